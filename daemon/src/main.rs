@@ -1,7 +1,9 @@
 //! The `fractune` binary: the daemon, its client and the offline tools.
 
 mod cli;
+mod csv;
 mod files;
+mod plot;
 
 use clap::Parser;
 use clap::error::ErrorKind;

@@ -171,6 +171,8 @@ fn discretize_json_keys_and_accuracy() {
         "0.4",
         "--order",
         "5",
+        "--method",
+        "oustaloup",
         "--json",
     ]);
     assert_eq!(v["method"], "oustaloup");
@@ -187,11 +189,264 @@ fn discretize_json_keys_and_accuracy() {
     let b = v["recurrence"]["b"].as_array().expect("b");
     assert_eq!(a.len(), b.len() + 1);
     let be = &v["band_error"];
+    // Measured: 0.59 % / 0.146° over [0.004, 40] rad/s.
     assert!(
-        f(be, "max_rel_mag") < 0.01 && f(be, "max_phase_deg") < 0.3,
+        f(be, "max_rel_mag") < 0.0065 && f(be, "max_phase_deg") < 0.16,
         "{be}"
     );
     assert_eq!(be["band"][0].as_f64(), Some(0.004));
+}
+
+#[test]
+fn discretize_auto_beats_oustaloup_and_checks_the_loop() {
+    let dir = tempdir();
+    let c = dir.join("afopi.toml");
+    std::fs::write(
+        &c,
+        "kind = \"fo-pi\"\nkp = 0.0025\nki = 38.3771\nlambda = 0.932\n",
+    )
+    .expect("write");
+    let bode = dir.join("bode.svg");
+    let v = run_json(&[
+        "discretize",
+        "--controller",
+        c.to_str().expect("utf8"),
+        "--ts",
+        "0.0065",
+        "--wc",
+        "0.4",
+        "--plant",
+        "vtol",
+        "--plot",
+        bode.to_str().expect("utf8"),
+        "--json",
+    ]);
+    // Measured: NRTF order 8, α = 0.9: 0.32 % / 0.082°, loop MSE 3.4e-8.
+    assert_eq!(v["method"], "nrtf");
+    let be = &v["band_error"];
+    assert!(
+        f(be, "max_rel_mag") < 0.004 && f(be, "max_phase_deg") < 0.1,
+        "{be}"
+    );
+    assert!((0.0..=1.0).contains(&f(&v, "alpha")));
+    assert!(f(&v, "closed_loop_mse") < 1e-6);
+    assert!(v["candidates"].as_array().is_some_and(|c| c.len() > 20));
+    let svg = std::fs::read_to_string(&bode).expect("bode plot written");
+    assert!(svg.contains("<svg") && svg.contains("exact C"));
+
+    // FO-KC at Ts = 0.1 s, order 4 (the paper's setting): NRTF 2.6 % / 4.1°,
+    // Oustaloup+Tustin 22.6 % / 8.2° (ωc is half the Nyquist frequency).
+    let k = dir.join("fokc.toml");
+    std::fs::write(
+        &k,
+        "kind = \"fo-pi\"\nkp = 28.71\nki = 6.44\nlambda = 0.85\n",
+    )
+    .expect("write");
+    let band = |method: &str| {
+        let v = run_json(&[
+            "discretize",
+            "--controller",
+            k.to_str().expect("utf8"),
+            "--ts",
+            "0.1",
+            "--wc",
+            "15.7",
+            "--order",
+            "4",
+            "--method",
+            method,
+            "--json",
+        ]);
+        (
+            f(&v["band_error"], "max_rel_mag"),
+            f(&v["band_error"], "max_phase_deg"),
+        )
+    };
+    let (nm, np) = band("nrtf");
+    let (om, op) = band("oustaloup");
+    assert!(nm < 0.03 && np < 4.5, "nrtf {nm} {np}");
+    assert!(om < 0.25 && op < 9.0, "oustaloup {om} {op}");
+    let (gm, _) = band("gl");
+    assert!(
+        gm > nm,
+        "GL with a finite memory is the least accurate here"
+    );
+}
+
+#[test]
+fn simulate_reports_metrics_against_the_continuous_loop() {
+    let dir = tempdir();
+    let c = dir.join("afopi.toml");
+    std::fs::write(
+        &c,
+        "kind = \"fo-pi\"\nkp = 0.0025\nki = 38.3771\nlambda = 0.932\n",
+    )
+    .expect("write");
+    let plot = dir.join("step.svg");
+    let csv = dir.join("step.csv");
+    let v = run_json(&[
+        "simulate",
+        "--plant",
+        "vtol",
+        "--controller",
+        c.to_str().expect("utf8"),
+        "--ts",
+        "0.0065",
+        "--duration",
+        "40",
+        "--plot",
+        plot.to_str().expect("utf8"),
+        "--csv",
+        csv.to_str().expect("utf8"),
+        "--json",
+    ]);
+    let m = &v["metrics"];
+    let cm = &v["continuous"];
+    // Measured: no overshoot, 2 % settling 15.26 s in both loops.
+    assert!(f(m, "overshoot_pct") < 0.5);
+    assert!((f(m, "settling_time") - f(cm, "settling_time")).abs() < 0.1);
+    assert!((f(m, "settling_time") - 15.26).abs() < 0.3, "{m}");
+    assert!((f(m, "final_output") - 1.0).abs() < 0.01);
+    assert!(f(&v, "closed_loop_mse") < 1e-6);
+    for key in [
+        "iae",
+        "ise",
+        "itae",
+        "control_tv",
+        "peak_control",
+        "rise_time",
+    ] {
+        assert!(m[key].is_number(), "{key} missing in {m}");
+    }
+    assert_eq!(v["samples"].as_u64(), Some(6155));
+    let text = std::fs::read_to_string(&csv).expect("csv");
+    assert!(text.starts_with("t,r,y,u,y_continuous\n"));
+    assert_eq!(text.lines().count(), 6156);
+    assert!(
+        std::fs::read_to_string(&plot)
+            .expect("plot")
+            .contains("<svg")
+    );
+}
+
+/// A VTOL-like record (`wn` 2.346, `zeta` 0.17, K 4.27, 0.8 s dead time),
+/// 6.3 V step, 5 ms sampling, 2 % noise, in the AFOPI `v,u` form.
+fn vtol_record() -> String {
+    let (k, wn, z, d) = (
+        4.27f64,
+        1.0 / 0.1817f64.sqrt(),
+        0.1449 / (2.0 * 0.1817f64.sqrt()),
+        0.8,
+    );
+    let mut state = 0x2545_F491_4F6C_DD1Du64;
+    let mut uniform = move || {
+        state ^= state >> 12;
+        state ^= state << 25;
+        state ^= state >> 27;
+        ((state.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+    };
+    let mut text = String::from("v,u\n");
+    for i in 0..8001 {
+        let t = f64::from(i) * 0.005;
+        let s = t - d;
+        let y = if s > 0.0 {
+            let (sg, wd) = (z * wn, wn * (1.0 - z * z).sqrt());
+            k * (1.0 - (-sg * s).exp() * ((wd * s).cos() + sg / wd * (wd * s).sin()))
+        } else {
+            0.0
+        };
+        let noise = (-2.0 * uniform().ln()).sqrt() * (std::f64::consts::TAU * uniform()).cos();
+        text.push_str(&format!("{:.6},6.3\n", 6.3 * y + 0.02 * 6.3 * k * noise));
+    }
+    text
+}
+
+#[test]
+fn identify_feeds_design() {
+    let dir = tempdir();
+    let csv = dir.join("vtol.csv");
+    std::fs::write(&csv, vtol_record()).expect("write");
+    let model = dir.join("model.toml");
+    let fit = dir.join("fit.svg");
+    let v = run_json(&[
+        "identify",
+        csv.to_str().expect("utf8"),
+        "--ts",
+        "0.005",
+        "--save",
+        model.to_str().expect("utf8"),
+        "--plot",
+        fit.to_str().expect("utf8"),
+        "--json",
+    ]);
+    let p = &v["plant"];
+    assert_eq!(p["kind"], "sopdt");
+    assert!(rel(f(p, "k"), 4.27) < 0.02, "{p}");
+    assert!(rel(f(p, "wn"), 2.346) < 0.03, "{p}");
+    assert!(rel(f(p, "zeta"), 0.17) < 0.05, "{p}");
+    assert!((f(p, "delay") - 0.8).abs() < 0.02, "{p}");
+    assert_eq!(v["quality"]["order"], "sopdt");
+    assert_eq!(v["quality"]["settled"], true);
+    assert!(rel(f(&v["quality"], "noise_relative"), 0.02) < 0.2);
+    assert!((f(&v["step"], "amplitude") - 6.3).abs() < 1e-9);
+    assert!(f(&v, "r2") > 0.98);
+    assert!(
+        ["paper", "areas-to-end", "least-squares"].contains(&v["method"].as_str().unwrap_or(""))
+    );
+    assert!(
+        std::fs::read_to_string(&fit)
+            .expect("plot")
+            .contains("<svg")
+    );
+    // The saved model is a plant file `design` accepts.
+    let d = run_json(&[
+        "design",
+        "afopi",
+        "--plant",
+        model.to_str().expect("utf8"),
+        "--wc",
+        "0.4",
+        "--pm",
+        "75",
+        "--json",
+    ]);
+    assert!((f(&d["controller"], "lambda") - 0.932).abs() < 0.02, "{d}");
+    assert_eq!(d["stable"], true);
+}
+
+#[test]
+fn identify_errors_name_file_line_and_column() {
+    let dir = tempdir();
+    let csv = dir.join("bad.csv");
+    std::fs::write(&csv, "t,u,y\n0,0,0\n0.1,1,oops\n").expect("write");
+    let (code, err) = run_err(&["identify", csv.to_str().expect("utf8")]);
+    assert_eq!(code, 1);
+    assert!(err.contains("bad.csv:3:7:") && err.contains("`y`"), "{err}");
+    assert_eq!(err.trim().lines().count(), 1);
+    // Non-increasing time is reported at its line.
+    let mut text = String::from("t,u,y\n");
+    for i in 0..40 {
+        let t = if i == 25 {
+            24.0 * 0.1
+        } else {
+            f64::from(i) * 0.1
+        };
+        text.push_str(&format!("{t},1,{}\n", f64::from(i)));
+    }
+    std::fs::write(&csv, text).expect("write");
+    let (_, err) = run_err(&["identify", csv.to_str().expect("utf8")]);
+    assert!(
+        err.contains("bad.csv:27:") && err.contains("increase"),
+        "{err}"
+    );
+    // A record without a step.
+    std::fs::write(
+        &csv,
+        "t,u,y\n".to_string() + &(0..40).map(|i| format!("{i},0,1\n")).collect::<String>(),
+    )
+    .expect("write");
+    let (_, err) = run_err(&["identify", csv.to_str().expect("utf8")]);
+    assert!(err.contains("no step"), "{err}");
 }
 
 #[test]

@@ -84,6 +84,8 @@ fn discrete_tick_order_8(b: divan::Bencher) {
             wc: 0.4,
             order: 8,
             method: Method::Oustaloup,
+            alpha: None,
+            memory: None,
         },
     )
     .expect("discretize");
@@ -94,4 +96,50 @@ fn discrete_tick_order_8(b: divan::Bencher) {
         e = -e;
         coeffs.process(&mut st, black_box(e))
     });
+}
+
+/// `--method auto` on the AFOPI controller at 6.5 ms: every method and order
+/// ranked by band error (no plant). Issue #3 target: < 100 ms.
+#[divan::bench(sample_count = 10)]
+fn discretize_auto_afopi(b: divan::Bencher) {
+    use fractune_tuning::Controller;
+    use fractune_tuning::discrete::auto::select;
+    let c = Controller::FoPi {
+        kp: 0.0025,
+        ki: 38.3771,
+        lambda: 0.932,
+    };
+    b.bench(|| select(black_box(&c), 0.0065, 0.4, None).expect("auto"));
+}
+
+/// Step identification of a 10 000-sample noisy SOPDT record (VTOL-like,
+/// 5 ms, 2 % noise). Issue #3 target: < 20 ms.
+#[divan::bench(sample_count = 20)]
+fn identify_10k_samples(b: divan::Bencher) {
+    use fractune_tuning::identify::{IdentifyOptions, StepModel, identify};
+    let truth = StepModel::Sopdt {
+        k: 4.27,
+        wn: 2.346,
+        zeta: 0.17,
+        delay: 0.8,
+    };
+    let mut state = 0x9E37_79B9_7F4A_7C15u64;
+    let mut normal = move || {
+        let mut u = || {
+            state ^= state >> 12;
+            state ^= state << 25;
+            state ^= state >> 27;
+            ((state.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+        };
+        let (a, c) = (u(), u());
+        (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * c).cos()
+    };
+    let t: Vec<f64> = (0..10_000).map(|i| f64::from(i) * 0.005).collect();
+    let u = vec![6.3; t.len()];
+    let y: Vec<f64> = t
+        .iter()
+        .map(|&v| 6.3 * truth.response(v) + 0.02 * 6.3 * 4.27 * normal())
+        .collect();
+    let opts = IdentifyOptions::default();
+    b.bench(|| identify(black_box(&t), &u, &y, &opts).expect("identify"));
 }

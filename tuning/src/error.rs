@@ -63,6 +63,20 @@ pub enum TuningError {
         /// Details.
         reason: String,
     },
+    /// Measured data (a step record, a sample series) is unusable at a given sample.
+    #[error("sample {index}: {reason}")]
+    BadData {
+        /// 0-based index of the offending sample in the series as given.
+        index: usize,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// The data as a whole cannot support the requested estimate.
+    #[error("unusable data: {reason}")]
+    Unusable {
+        /// Why (too short, no step, no response, ...).
+        reason: String,
+    },
     /// A test or check does not apply to this loop (e.g. Matignon with dead time).
     #[error("{test} does not apply: {reason}")]
     NotApplicable {
@@ -129,6 +143,20 @@ pub(crate) fn in_closed_open(
             name,
             value,
             expected,
+        })
+    }
+}
+
+/// Checks `0 <= value <= 1`.
+pub(crate) fn in_unit_interval(name: &'static str, value: f64) -> Result<f64> {
+    finite(name, value)?;
+    if (0.0..=1.0).contains(&value) {
+        Ok(value)
+    } else {
+        Err(TuningError::OutOfRange {
+            name,
+            value,
+            expected: "within [0, 1]",
         })
     }
 }

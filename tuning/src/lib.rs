@@ -30,10 +30,12 @@ pub mod design;
 pub mod discrete;
 pub mod error;
 pub mod frequency;
+pub mod identify;
 pub mod margins;
 mod numeric;
 pub mod plant;
 pub mod poly;
+pub mod simulate;
 pub mod stability;
 
 pub use analysis::{Analysis, analyze};

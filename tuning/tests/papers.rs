@@ -12,6 +12,9 @@ use fractune_tuning::{Controller, Plant, TuningError};
 use num_complex::Complex64;
 use proptest::prelude::*;
 
+mod closed_loop;
+mod identification;
+
 fn rel(a: f64, b: f64) -> f64 {
     (a - b).abs() / b.abs()
 }

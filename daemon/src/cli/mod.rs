@@ -3,7 +3,9 @@
 pub mod analyze;
 pub mod design;
 pub mod discretize;
+pub mod identify;
 mod output;
+pub mod simulate;
 
 use clap::{Parser, Subcommand};
 use num_complex::Complex64;
@@ -26,6 +28,10 @@ pub enum Command {
     Analyze(analyze::AnalyzeArgs),
     /// Discrete IIR (second-order sections, eq. 28 recurrence) of a controller.
     Discretize(discretize::DiscretizeArgs),
+    /// FOPDT/SOPDT model from a step-response record (CSV).
+    Identify(identify::IdentifyArgs),
+    /// Closed-loop step of a discrete controller against the continuous FO loop.
+    Simulate(simulate::SimulateArgs),
 }
 
 /// Runs a parsed command line.
@@ -34,6 +40,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Design(a) => design::run(a),
         Command::Analyze(a) => analyze::run(a),
         Command::Discretize(a) => discretize::run(a),
+        Command::Identify(a) => identify::run(a),
+        Command::Simulate(a) => simulate::run(a),
     }
 }
 

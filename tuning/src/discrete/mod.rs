@@ -1,6 +1,8 @@
 //! From a continuous FO controller to an IIR the loop runs (afopi section 3,
 //! eq. 25-28): approximation, discretisation, band-error report, runtime.
 
+pub mod auto;
+mod direct;
 pub mod oustaloup;
 pub mod runtime;
 pub mod sos;
@@ -10,7 +12,7 @@ pub use runtime::{DiscreteCoefficients, DiscreteState};
 pub use sos::{Recurrence, Section, recurrence};
 
 use crate::controller::Controller;
-use crate::error::{Result, in_open, positive};
+use crate::error::{Result, TuningError, in_open, in_unit_interval, positive};
 use crate::frequency::{FrequencyResponse, logspace, wrap_pi};
 use serde::Serialize;
 use std::f64::consts::PI;
@@ -21,7 +23,18 @@ use std::f64::consts::PI;
 pub enum Method {
     /// Oustaloup on the fractional remainder, then Tustin pre-warped at ωc.
     Oustaloup,
+    /// Continued-fraction expansion of the eq. 25 operator's power (default
+    /// operator Al-Alaoui, `alpha = 1/7`; `alpha = 1` is Tustin).
+    Cfe,
+    /// Direct discrete fit through the eq. 25 operator (NRTF; `alpha`
+    /// searched over [0, 1] unless given).
+    Nrtf,
+    /// Grünwald–Letnikov sum with a finite memory (an FIR of `memory + 1` taps).
+    Gl,
 }
+
+/// Al-Alaoui's operator parameter in eq. 25 form.
+pub const AL_ALAOUI: f64 = 1.0 / 7.0;
 
 /// Discretisation settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -34,6 +47,25 @@ pub struct DiscretizeSpec {
     pub order: usize,
     /// Method.
     pub method: Method,
+    /// Operator parameter `α ∈ [0, 1]` of eq. 25 (CFE and NRTF only).
+    pub alpha: Option<f64>,
+    /// Grünwald–Letnikov memory length `L` in samples (default: the period of
+    /// `0.1 ωc`, at most 4096).
+    pub memory: Option<usize>,
+}
+
+impl DiscretizeSpec {
+    /// Oustaloup + Tustin at `ts`, pre-warped at `wc`, order `order`.
+    pub fn oustaloup(ts: f64, wc: f64, order: usize) -> Self {
+        DiscretizeSpec {
+            ts,
+            wc,
+            order,
+            method: Method::Oustaloup,
+            alpha: None,
+            memory: None,
+        }
+    }
 }
 
 /// In-band accuracy of a discrete controller against the exact `C(jω)`.
@@ -56,8 +88,14 @@ pub struct Discretization {
     pub order: usize,
     /// Sampling period (s).
     pub ts: f64,
+    /// Operator parameter of eq. 25 used (CFE and NRTF).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub alpha: Option<f64>,
     /// Second-order sections (what the loop runs).
     pub sections: Vec<Section>,
+    /// FIR taps in parallel with the sections (Grünwald–Letnikov only).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub fir: Vec<f64>,
     /// Eq. 28 recurrence coefficients.
     pub recurrence: Recurrence,
     /// In-band error.
@@ -69,6 +107,33 @@ pub fn band(wc: f64, ts: f64) -> [f64; 2] {
     [0.01 * wc, (100.0 * wc).min(0.8 * PI / ts)]
 }
 
+/// Frequency response of FIR taps at ω.
+pub fn fir_response(taps: &[f64], w: f64, ts: f64) -> num_complex::Complex64 {
+    let step = num_complex::Complex64::from_polar(1.0, -w * ts);
+    let mut zk = num_complex::Complex64::new(1.0, 0.0);
+    let mut acc = num_complex::Complex64::new(0.0, 0.0);
+    for &h in taps {
+        acc += h * zk;
+        zk *= step;
+    }
+    acc
+}
+
+/// Frequency response of sections in parallel with FIR taps at ω.
+pub fn structure_response(
+    sections: &[Section],
+    fir: &[f64],
+    w: f64,
+    ts: f64,
+) -> num_complex::Complex64 {
+    let iir = if sections.is_empty() {
+        num_complex::Complex64::new(0.0, 0.0)
+    } else {
+        cascade_response(sections, w, ts)
+    };
+    iir + fir_response(fir, w, ts)
+}
+
 /// Frequency response of a cascade at ω.
 pub fn cascade_response(sections: &[Section], w: f64, ts: f64) -> num_complex::Complex64 {
     sections
@@ -77,14 +142,20 @@ pub fn cascade_response(sections: &[Section], w: f64, ts: f64) -> num_complex::C
         .product::<num_complex::Complex64>()
 }
 
-/// Band error of `sections` against `c`.
-pub fn band_error(c: &Controller, sections: &[Section], ts: f64, wc: f64) -> BandError {
+/// Band error of `sections` (in parallel with `fir`) against `c`.
+pub fn band_error(
+    c: &Controller,
+    sections: &[Section],
+    fir: &[f64],
+    ts: f64,
+    wc: f64,
+) -> BandError {
     let [lo, hi] = band(wc, ts);
     let mut e_mag: f64 = 0.0;
     let mut e_ph: f64 = 0.0;
     for w in logspace(lo, hi, 400) {
         let exact = c.response(w);
-        let h = cascade_response(sections, w, ts);
+        let h = structure_response(sections, fir, w, ts);
         e_mag = e_mag.max(((h.norm() - exact.norm()) / exact.norm()).abs());
         e_ph = e_ph.max(wrap_pi(h.arg() - exact.arg()).abs().to_degrees());
     }
@@ -109,24 +180,99 @@ pub fn discretize(c: &Controller, spec: &DiscretizeSpec) -> Result<Discretizatio
         "below the Nyquist frequency π/ts",
     )?;
     let [lo, hi] = band(spec.wc, spec.ts);
-    // Approximate over a slightly wider band than the one we are judged on.
-    let sections = tustin::oustaloup_tustin(
-        c,
-        spec.ts,
-        lo / 100.0,
-        (hi * 10.0).min(nyquist * 0.95),
-        spec.order,
-        spec.wc,
-    )?;
-    let band_error = band_error(c, &sections, spec.ts, spec.wc);
-    Ok(Discretization {
+    let assemble = |sections: Vec<Section>, alpha: Option<f64>| Discretization {
         method: spec.method,
         order: spec.order,
         ts: spec.ts,
+        alpha,
         recurrence: recurrence(&sections),
+        band_error: band_error(c, &sections, &[], spec.ts, spec.wc),
         sections,
-        band_error,
-    })
+        fir: Vec::new(),
+    };
+    let alpha = match spec.alpha {
+        Some(a) => Some(in_unit_interval("alpha", a)?),
+        None => None,
+    };
+    match spec.method {
+        Method::Oustaloup => {
+            // Approximate over a slightly wider band than the one we are judged on.
+            let sections = tustin::oustaloup_tustin(
+                c,
+                spec.ts,
+                lo / 100.0,
+                (hi * 10.0).min(nyquist * 0.95),
+                spec.order,
+                spec.wc,
+            )?;
+            Ok(assemble(sections, None))
+        }
+        Method::Cfe => {
+            let a = alpha.unwrap_or(AL_ALAOUI);
+            Ok(assemble(direct::cfe(c, spec.ts, spec.order, a)?, Some(a)))
+        }
+        Method::Nrtf => {
+            let candidates: Vec<f64> = match alpha {
+                Some(a) => vec![a],
+                None => (0..=10).map(|i| f64::from(i) / 10.0).collect(),
+            };
+            let mut best: Option<Discretization> = None;
+            let mut last_err = None;
+            for a in candidates {
+                match direct::nrtf(c, spec.ts, spec.order, a, [lo, hi]) {
+                    Ok(sections) => {
+                        let d = assemble(sections, Some(a));
+                        if best
+                            .as_ref()
+                            .is_none_or(|b| d.band_error.score() < b.band_error.score())
+                        {
+                            best = Some(d);
+                        }
+                    }
+                    Err(e) => last_err = Some(e),
+                }
+            }
+            best.ok_or_else(|| {
+                last_err.unwrap_or(TuningError::Numerical {
+                    what: "NRTF",
+                    reason: "no fit".into(),
+                })
+            })
+        }
+        Method::Gl => {
+            let default = (2.0 * PI / (0.1 * spec.wc * spec.ts)).ceil().min(4096.0) as usize;
+            let memory = spec.memory.unwrap_or(default);
+            in_open(
+                "memory",
+                memory as f64,
+                0.5,
+                100_000.5,
+                "1 <= memory <= 100000",
+            )?;
+            let fir = direct::grunwald_letnikov(c, spec.ts, memory)?;
+            Ok(Discretization {
+                method: Method::Gl,
+                order: memory,
+                ts: spec.ts,
+                alpha: None,
+                recurrence: Recurrence {
+                    a: fir.clone(),
+                    b: Vec::new(),
+                },
+                band_error: band_error(c, &[], &fir, spec.ts, spec.wc),
+                sections: Vec::new(),
+                fir,
+            })
+        }
+    }
+}
+
+impl BandError {
+    /// One number to rank approximations: the larger of the relative
+    /// magnitude error and the phase error in radians.
+    pub fn score(&self) -> f64 {
+        self.max_rel_mag.max(self.max_phase_deg.to_radians())
+    }
 }
 
 #[cfg(test)]
@@ -134,12 +280,7 @@ mod tests {
     use super::*;
 
     fn spec(ts: f64, wc: f64, order: usize) -> DiscretizeSpec {
-        DiscretizeSpec {
-            ts,
-            wc,
-            order,
-            method: Method::Oustaloup,
-        }
+        DiscretizeSpec::oustaloup(ts, wc, order)
     }
 
     #[test]
@@ -151,8 +292,8 @@ mod tests {
         };
         // Band [0.157, 25.1] rad/s: its top is 0.8 of the Nyquist frequency.
         let d = discretize(&c, &spec(0.1, 15.7, 4)).expect("discretize");
-        // Measured: 22.6 % / 8.2° (Tustin this close to Nyquist; the direct
-        // NRTF method of the paper is the remedy, not yet implemented).
+        // Measured: 22.6 % / 8.2° (Tustin this close to Nyquist; the NRTF
+        // fit reaches 2.6 % / 4.1° here, see the e2e tests).
         assert!(d.band_error.max_rel_mag < 0.25, "{:?}", d.band_error);
         assert!(d.band_error.max_phase_deg < 9.0, "{:?}", d.band_error);
         // The runtime reproduces the sections' frequency response: a sine in, steady state out.

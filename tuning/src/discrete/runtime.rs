@@ -1,34 +1,57 @@
 //! The controller the loop runs: immutable coefficients, a small mutable
 //! state, output clamp with anti-windup, bumpless initialisation.
+//!
+//! The structure is a cascade of second-order sections (what every IIR
+//! method produces) in parallel with an optional FIR (the Grünwald–Letnikov
+//! method's short-memory sum): `u = SOS(e) + Σ h_j e[k − j]`.
 
 use super::sos::Section;
 use crate::error::{Result, TuningError, finite};
 use serde::Serialize;
 
-/// Validated coefficients: sections, sampling period, output limits.
+/// Validated coefficients: sections and/or FIR taps, sampling period, output limits.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct DiscreteCoefficients {
     sections: Vec<Section>,
+    fir: Vec<f64>,
     ts: f64,
     u_min: f64,
     u_max: f64,
-    /// Sign of the instantaneous gain Π b0: the direction `e` drives `u`.
+    /// Sign of the instantaneous gain: the direction `e` drives `u`.
     gain_sign: f64,
 }
 
-/// Transposed direct form II states, two per section.
+/// Transposed direct form II states (two per section) and the FIR's past inputs.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct DiscreteState {
     s: Vec<[f64; 2]>,
+    /// Ring buffer of `e[k−1], e[k−2], …` (FIR only).
+    past: Vec<f64>,
+    /// Index of `e[k−1]` in `past`.
+    head: usize,
 }
 
 impl DiscreteCoefficients {
     /// Checks that every coefficient is finite and the limits are ordered.
     pub fn new(sections: Vec<Section>, ts: f64, u_min: f64, u_max: f64) -> Result<Self> {
+        Self::with_fir(sections, Vec::new(), ts, u_min, u_max)
+    }
+
+    /// Sections in parallel with FIR taps `h_0, h_1, …` (either may be empty, not both).
+    pub fn with_fir(
+        sections: Vec<Section>,
+        fir: Vec<f64>,
+        ts: f64,
+        u_min: f64,
+        u_max: f64,
+    ) -> Result<Self> {
         for sec in &sections {
             for &c in sec.b.iter().chain(sec.a.iter()) {
                 finite("sos", c)?;
             }
+        }
+        for &c in &fir {
+            finite("fir", c)?;
         }
         crate::error::positive("ts", ts)?;
         if u_min.is_nan() || u_max.is_nan() || u_min >= u_max {
@@ -37,16 +60,22 @@ impl DiscreteCoefficients {
                 reason: format!("need u_min < u_max, got [{u_min}, {u_max}]"),
             });
         }
-        if sections.is_empty() {
+        if sections.is_empty() && fir.is_empty() {
             return Err(TuningError::Invalid {
                 what: "discrete controller",
-                reason: "no sections".into(),
+                reason: "no sections and no FIR taps".into(),
             });
         }
-        let b0: f64 = sections.iter().map(|s| s.b[0]).product();
+        let b0: f64 = if sections.is_empty() {
+            0.0
+        } else {
+            sections.iter().map(|s| s.b[0]).product()
+        };
+        let direct = b0 + fir.first().copied().unwrap_or(0.0);
         Ok(Self {
-            gain_sign: if b0 < 0.0 { -1.0 } else { 1.0 },
+            gain_sign: if direct < 0.0 { -1.0 } else { 1.0 },
             sections,
+            fir,
             ts,
             u_min,
             u_max,
@@ -57,6 +86,10 @@ impl DiscreteCoefficients {
     pub fn sections(&self) -> &[Section] {
         &self.sections
     }
+    /// The FIR taps (empty for a pure IIR).
+    pub fn fir(&self) -> &[f64] {
+        &self.fir
+    }
     /// Sampling period (s).
     pub fn ts(&self) -> f64 {
         self.ts
@@ -66,6 +99,8 @@ impl DiscreteCoefficients {
     pub fn zero_state(&self) -> DiscreteState {
         DiscreteState {
             s: vec![[0.0; 2]; self.sections.len()],
+            past: vec![0.0; self.fir.len().saturating_sub(1)],
+            head: 0,
         }
     }
 
@@ -75,7 +110,7 @@ impl DiscreteCoefficients {
     /// saturated and `e` would drive it further out, the states are held.
     #[inline]
     pub fn process(&self, state: &mut DiscreteState, e: f64) -> f64 {
-        let y = self.output(&state.s, e);
+        let y = self.output(state, e);
         let push = e * self.gain_sign;
         let winding = (y > self.u_max && push > 0.0) || (y < self.u_min && push < 0.0);
         if !winding {
@@ -89,25 +124,62 @@ impl DiscreteCoefficients {
                 ];
                 x = y;
             }
+            if !state.past.is_empty() {
+                state.head = state.head.checked_sub(1).unwrap_or(state.past.len() - 1);
+                state.past[state.head] = e;
+            }
         }
         y.clamp(self.u_min, self.u_max)
     }
 
-    /// Unclamped cascade output for input `e` from states `s`, without
-    /// touching them (TDF-II: `y = b0·x + s1` per section).
-    fn output(&self, s: &[[f64; 2]], e: f64) -> f64 {
-        self.sections
-            .iter()
-            .zip(s)
-            .fold(e, |x, (sec, st)| sec.b[0] * x + st[0])
+    /// Unclamped output for input `e` from `state`, without touching it
+    /// (TDF-II: `y = b0·x + s1` per section; FIR over the ring buffer).
+    fn output(&self, state: &DiscreteState, e: f64) -> f64 {
+        let iir = if self.sections.is_empty() {
+            0.0
+        } else {
+            self.sections
+                .iter()
+                .zip(&state.s)
+                .fold(e, |x, (sec, st)| sec.b[0] * x + st[0])
+        };
+        iir + self.fir_output(state, e)
+    }
+
+    fn fir_output(&self, state: &DiscreteState, e: f64) -> f64 {
+        let Some((&h0, taps)) = self.fir.split_first() else {
+            return 0.0;
+        };
+        let (wrapped, from_head) = state.past.split_at(state.head);
+        // past[head..] holds e[k−1], e[k−2], …; wrapping to past[..head].
+        let mut acc = h0 * e;
+        let mut hs = taps.iter();
+        for (h, x) in hs.by_ref().zip(from_head) {
+            acc += h * x;
+        }
+        for (h, x) in hs.zip(wrapped) {
+            acc += h * x;
+        }
+        acc
     }
 
     /// Initialises `state` so that the first output for error `e0` is `u0`
     /// (bumpless transfer): every section starts at its DC steady state for
     /// the input that the new controller would see in steady state, and the
-    /// last section's first state absorbs the remaining difference.
+    /// last section's first state absorbs the remaining difference. A pure
+    /// FIR starts from the constant past error that gives `u0`.
     pub fn bumpless_state(&self, u0: f64, e0: f64) -> DiscreteState {
         let mut st = self.zero_state();
+        if self.sections.is_empty() {
+            let tail: f64 = self.fir.iter().skip(1).sum();
+            let x = if tail != 0.0 && tail.is_finite() {
+                (u0 - self.fir[0] * e0) / tail
+            } else {
+                0.0
+            };
+            st.past.fill(x);
+            return st;
+        }
         // Steady-state input of the cascade that yields u0 (0 if integrating).
         let gains: Vec<f64> = self.sections.iter().map(Section::dc_gain).collect();
         let mut x = {
@@ -125,7 +197,8 @@ impl DiscreteCoefficients {
             st.s[i] = [y - sec.b[0] * x, sec.b[2] * x - sec.a[1] * y];
             x = y;
         }
-        let y = self.output(&st.s, e0);
+        st.past.fill(e0);
+        let y = self.output(&st, e0);
         if let Some(last) = st.s.last_mut() {
             last[0] += u0 - y;
         }
@@ -171,6 +244,21 @@ mod tests {
         let st = c.bumpless_state(0.37, 0.2);
         let mut s2 = st.clone();
         assert!((c.process(&mut s2, 0.2) - 0.37).abs() < 1e-12);
+    }
+
+    #[test]
+    fn fir_part_convolves_past_errors() {
+        let c = DiscreteCoefficients::with_fir(vec![], vec![1.0, 0.5, 0.25], 0.1, -10.0, 10.0)
+            .expect("valid");
+        let mut s = c.zero_state();
+        let out: Vec<f64> = [1.0, 0.0, 0.0, 0.0, 2.0, 0.0]
+            .iter()
+            .map(|&e| c.process(&mut s, e))
+            .collect();
+        assert_eq!(out, vec![1.0, 0.5, 0.25, 0.0, 2.0, 1.0]);
+        let st = c.bumpless_state(3.0, 1.0);
+        let mut s2 = st.clone();
+        assert!((c.process(&mut s2, 1.0) - 3.0).abs() < 1e-12);
     }
 
     #[test]

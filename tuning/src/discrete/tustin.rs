@@ -11,10 +11,10 @@ use num_complex::Complex64;
 /// A discrete term `G·Π(z − zᵢ)/Π(z − pⱼ)` with roots stored as `δ = root − 1`
 /// (accurate for roots crowding z = 1, where `z` itself would round).
 #[derive(Debug, Clone)]
-struct DTerm {
-    gain: f64,
-    zeros: Vec<Complex64>,
-    poles: Vec<Complex64>,
+pub(super) struct DTerm {
+    pub gain: f64,
+    pub zeros: Vec<Complex64>,
+    pub poles: Vec<Complex64>,
 }
 
 /// `c·s^α` → continuous ZPK: `s^⌊α⌋` exactly (zeros/poles at 0), the
@@ -93,7 +93,7 @@ fn add_scaled(acc: &mut Vec<f64>, p: &[f64], g: f64) {
 /// sign, found by bisection to full relative precision. Expanding into a
 /// polynomial instead loses the roots near z = 1 (errata: poles within 1e-5
 /// of z = 1); that route is only the fallback for complex or repeated poles.
-fn sum_terms(terms: &[DTerm]) -> Result<DTerm> {
+pub(super) fn sum_terms(terms: &[DTerm]) -> Result<DTerm> {
     let poles: Vec<Complex64> = terms.iter().flat_map(|t| t.poles.iter().copied()).collect();
     if let Some(zeros) = secular_zeros(terms) {
         let d: f64 = terms.iter().map(|t| t.gain).sum();
@@ -211,7 +211,7 @@ fn secular_zeros(terms: &[DTerm]) -> Option<Vec<Complex64>> {
 }
 
 /// The terms `c·s^α` whose sum is the controller (parallel forms only).
-fn power_terms(c: &Controller) -> Result<Vec<(f64, f64)>> {
+pub(super) fn power_terms(c: &Controller) -> Result<Vec<(f64, f64)>> {
     Ok(match *c {
         Controller::FoPi { kp, ki, lambda } => vec![(kp, 0.0), (kp * ki, -lambda)],
         Controller::FoPid {
@@ -229,7 +229,7 @@ fn power_terms(c: &Controller) -> Result<Vec<(f64, f64)>> {
         }
         Controller::Pid { .. } | Controller::PiLambdaDMu { .. } => {
             return Err(TuningError::NotApplicable {
-                test: "oustaloup discretisation",
+                test: "discretisation by powers of s",
                 reason: format!(
                     "`{}` is not a sum of powers of s; use another method",
                     c.kind()
@@ -287,7 +287,11 @@ pub fn oustaloup_tustin(
         .into_iter()
         .map(|(coef, alpha)| power_term(coef, alpha, wb, wh, n).map(|z| tustin(&z, ts, wp)))
         .collect::<Result<Vec<_>>>()?;
-    let total = sum_terms(&terms)?;
+    sections(&sum_terms(&terms)?)
+}
+
+/// Second-order sections of a discrete term (roots in δ-form).
+pub(super) fn sections(total: &DTerm) -> Result<Vec<Section>> {
     let num = quadratic_factors(&total.zeros)?;
     let den = quadratic_factors(&total.poles)?;
     let count = num.len().max(den.len());

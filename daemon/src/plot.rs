@@ -1,0 +1,167 @@
+//! SVG plots (plotters): data against model, Bode of the exact against the
+//! discrete controller, closed-loop steps.
+
+use crate::csv::StepCsv;
+use anyhow::{Result, anyhow};
+use fractune_tuning::identify::Identification;
+use plotters::coord::Shift;
+use plotters::prelude::*;
+
+/// One named curve.
+pub struct Curve<'a> {
+    /// Legend text.
+    pub name: &'a str,
+    /// Points `(x, y)`.
+    pub points: Vec<(f64, f64)>,
+}
+
+const COLOURS: [RGBColor; 5] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(148, 103, 189),
+    RGBColor(255, 127, 14),
+];
+
+fn range(curves: &[Curve], axis: impl Fn(&(f64, f64)) -> f64) -> (f64, f64) {
+    let (lo, hi) = curves
+        .iter()
+        .flat_map(|c| c.points.iter().map(&axis))
+        .filter(|v| v.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+            (a.min(v), b.max(v))
+        });
+    if !lo.is_finite() {
+        return (0.0, 1.0);
+    }
+    let pad = if hi > lo {
+        0.05 * (hi - lo)
+    } else {
+        0.5 * lo.abs().max(1.0)
+    };
+    (lo - pad, hi + pad)
+}
+
+fn panel(
+    area: &DrawingArea<SVGBackend, Shift>,
+    title: &str,
+    x_desc: &str,
+    y_desc: &str,
+    curves: &[Curve],
+    log_x: bool,
+) -> Result<()> {
+    let err = |e: &dyn std::fmt::Display| anyhow!("plot: {e}");
+    let (x0, x1) = range(curves, |p| p.0);
+    let (y0, y1) = range(curves, |p| p.1);
+    let mut builder = ChartBuilder::on(area);
+    builder
+        .caption(title, ("sans-serif", 18))
+        .margin(12)
+        .x_label_area_size(36)
+        .y_label_area_size(64);
+    macro_rules! draw {
+        ($chart:expr) => {{
+            let mut chart = $chart.map_err(|e| err(&e))?;
+            chart
+                .configure_mesh()
+                .x_desc(x_desc)
+                .y_desc(y_desc)
+                .draw()
+                .map_err(|e| err(&e))?;
+            for (i, c) in curves.iter().enumerate() {
+                let colour = COLOURS[i % COLOURS.len()];
+                chart
+                    .draw_series(LineSeries::new(
+                        c.points.iter().copied(),
+                        colour.stroke_width(2),
+                    ))
+                    .map_err(|e| err(&e))?
+                    .label(c.name)
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], colour));
+            }
+            chart
+                .configure_series_labels()
+                .background_style(WHITE.mix(0.8))
+                .border_style(BLACK)
+                .draw()
+                .map_err(|e| err(&e))?;
+        }};
+    }
+    if log_x {
+        let lo = curves
+            .iter()
+            .flat_map(|c| c.points.iter().map(|p| p.0))
+            .filter(|v| *v > 0.0)
+            .fold(f64::INFINITY, f64::min);
+        let hi = x1.max(lo * 10.0);
+        draw!(builder.build_cartesian_2d((lo..hi).log_scale(), y0..y1));
+    } else {
+        draw!(builder.build_cartesian_2d(x0..x1, y0..y1));
+    }
+    Ok(())
+}
+
+/// One chart of curves against a linear x axis.
+pub fn lines(path: &str, title: &str, x_desc: &str, y_desc: &str, curves: &[Curve]) -> Result<()> {
+    let root = SVGBackend::new(path, (960, 540)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| anyhow!("plot {path}: {e}"))?;
+    panel(&root, title, x_desc, y_desc, curves, false)?;
+    root.present().map_err(|e| anyhow!("plot {path}: {e}"))
+}
+
+/// Stacked charts sharing a linear x axis (e.g. output and control).
+pub fn stacked(path: &str, panels: &[(&str, &str, &str, Vec<Curve>)]) -> Result<()> {
+    let root = SVGBackend::new(path, (960, 360 * panels.len() as u32)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| anyhow!("plot {path}: {e}"))?;
+    for (area, (title, x, y, curves)) in root.split_evenly((panels.len(), 1)).iter().zip(panels) {
+        panel(area, title, x, y, curves, false)?;
+    }
+    root.present().map_err(|e| anyhow!("plot {path}: {e}"))
+}
+
+/// Bode magnitude (dB) and phase (deg) panels over a log frequency axis.
+pub fn bode(path: &str, title: &str, magnitude: &[Curve], phase: &[Curve]) -> Result<()> {
+    let root = SVGBackend::new(path, (960, 720)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| anyhow!("plot {path}: {e}"))?;
+    let (top, bottom) = root.split_vertically(360);
+    panel(&top, title, "ω (rad/s)", "|C| (dB)", magnitude, true)?;
+    panel(&bottom, "", "ω (rad/s)", "arg C (deg)", phase, true)?;
+    root.present().map_err(|e| anyhow!("plot {path}: {e}"))
+}
+
+/// Measured output against the identified model's response, in output units.
+pub fn identification(path: &str, data: &StepCsv, id: &Identification) -> Result<()> {
+    let s = &id.step;
+    let measured: Vec<(f64, f64)> = data.t.iter().copied().zip(data.y.iter().copied()).collect();
+    let model: Vec<(f64, f64)> = data
+        .t
+        .iter()
+        .map(|&t| {
+            let m = if t >= s.time {
+                id.model.response(t - s.time)
+            } else {
+                0.0
+            };
+            (t, s.y0 + s.amplitude * m)
+        })
+        .collect();
+    lines(
+        path,
+        &format!(
+            "step identification: {:?}, R² = {:.4}",
+            id.quality.order, id.r2
+        ),
+        "t (s)",
+        "y",
+        &[
+            Curve {
+                name: "measured",
+                points: measured,
+            },
+            Curve {
+                name: "model",
+                points: model,
+            },
+        ],
+    )
+}

@@ -1,0 +1,174 @@
+//! Closed-loop step simulation: a ZOH-sampled plant (exact, fractional dead
+//! time) under a discrete controller, with output limits and measurement
+//! noise; and a near-continuous FO reference loop to compare it with (the
+//! AFOPI paper's closed-loop comparison of the continuous and discrete designs).
+
+mod metrics;
+mod zoh;
+
+pub use metrics::{StepMetrics, step_metrics};
+pub use zoh::ZohPlant;
+
+use crate::controller::Controller;
+use crate::discrete::{DiscreteCoefficients, DiscretizeSpec, Method, discretize};
+use crate::error::{Result, TuningError, positive};
+use crate::plant::Plant;
+use serde::Serialize;
+use std::f64::consts::PI;
+
+/// Settings of a closed-loop step run.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct SimulationSpec {
+    /// Reference step size (applied at `t = 0`).
+    pub step: f64,
+    /// Duration (s).
+    pub duration: f64,
+    /// Measurement-noise standard deviation (output units).
+    pub noise_sigma: f64,
+    /// Seed of the noise generator (runs are reproducible).
+    pub seed: u64,
+}
+
+/// Samples of one run and its metrics.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Trace {
+    /// Sampling period (s).
+    pub ts: f64,
+    /// Plant output `y[k]` (noise-free).
+    pub y: Vec<f64>,
+    /// Control `u[k]` after the output clamp.
+    pub u: Vec<f64>,
+    /// Step metrics.
+    pub metrics: StepMetrics,
+}
+
+impl Trace {
+    /// Sample times.
+    pub fn times(&self) -> impl Iterator<Item = f64> + '_ {
+        (0..self.y.len()).map(|k| k as f64 * self.ts)
+    }
+}
+
+/// Largest run accepted (samples), so a typo in `--duration` cannot hang.
+pub const MAX_SAMPLES: usize = 20_000_000;
+
+/// Deterministic Gaussian noise (xorshift64* + Box–Muller), pure and seeded.
+struct Gaussian(u64);
+
+impl Gaussian {
+    fn uniform(&mut self) -> f64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        ((self.0.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+    }
+    fn normal(&mut self) -> f64 {
+        let (a, b) = (self.uniform(), self.uniform());
+        (-2.0 * a.ln()).sqrt() * (2.0 * PI * b).cos()
+    }
+}
+
+fn samples(duration: f64, ts: f64) -> Result<usize> {
+    positive("duration", duration)?;
+    let n = (duration / ts).round() as usize + 1;
+    if n > MAX_SAMPLES {
+        return Err(TuningError::OutOfRange {
+            name: "duration",
+            value: duration,
+            expected: "at most 2e7 samples (duration / ts)",
+        });
+    }
+    Ok(n)
+}
+
+/// Unity-feedback step response of `plant` under `controller` at the
+/// controller's sampling period: `e = r − (y + noise)`, `u = C(e)` clamped
+/// with anti-windup, `u` held over the period.
+pub fn closed_loop(
+    plant: &Plant,
+    controller: &DiscreteCoefficients,
+    spec: &SimulationSpec,
+) -> Result<Trace> {
+    let ts = controller.ts();
+    let n = samples(spec.duration, ts)?;
+    let mut p = ZohPlant::new(plant, ts)?;
+    let mut state = controller.zero_state();
+    let mut rng = Gaussian(spec.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1);
+    let (mut y, mut u) = (Vec::with_capacity(n), Vec::with_capacity(n));
+    for _ in 0..n {
+        let yk = p.output();
+        let noise = if spec.noise_sigma > 0.0 {
+            spec.noise_sigma * rng.normal()
+        } else {
+            0.0
+        };
+        let uk = controller.process(&mut state, spec.step - (yk + noise));
+        if !yk.is_finite() || yk.abs() > 1e12 * (1.0 + spec.step.abs()) {
+            return Err(TuningError::Numerical {
+                what: "closed-loop simulation",
+                reason: format!("the loop diverged at t = {:.4} s", y.len() as f64 * ts),
+            });
+        }
+        y.push(yk);
+        u.push(uk);
+        p.step(uk);
+    }
+    let metrics = step_metrics(ts, spec.step, &y, &u);
+    Ok(Trace { ts, y, u, metrics })
+}
+
+/// The near-continuous loop: `C(s)` by Oustaloup order 8 over a band reaching
+/// 100 ωc, run at `ts/m` with `π/(ts/m) ≥ 1000 ωc` (and `m ≥ 10`), returned on
+/// the `ts` grid so that it lines up with a discrete run.
+pub fn continuous_reference(
+    plant: &Plant,
+    controller: &Controller,
+    wc: f64,
+    ts: f64,
+    u_limits: (f64, f64),
+    spec: &SimulationSpec,
+) -> Result<Trace> {
+    positive("ts", ts)?;
+    positive("wc", wc)?;
+    let m = ((ts * 1000.0 * wc / PI).ceil() as usize).max(10);
+    let h = ts / m as f64;
+    let fine = discretize(
+        controller,
+        &DiscretizeSpec {
+            ts: h,
+            wc,
+            order: 8,
+            method: Method::Oustaloup,
+            alpha: None,
+            memory: None,
+        },
+    )?;
+    let coeffs = DiscreteCoefficients::new(fine.sections, h, u_limits.0, u_limits.1)?;
+    let fine_run = closed_loop(
+        plant,
+        &coeffs,
+        &SimulationSpec {
+            noise_sigma: 0.0,
+            ..*spec
+        },
+    )?;
+    let y: Vec<f64> = fine_run.y.iter().step_by(m).copied().collect();
+    let u: Vec<f64> = fine_run.u.iter().step_by(m).copied().collect();
+    let metrics = step_metrics(ts, spec.step, &y, &u);
+    Ok(Trace { ts, y, u, metrics })
+}
+
+/// Mean squared difference of two runs' outputs on their common samples
+/// (the AFOPI paper's closed-loop MSE between continuous and discrete loops).
+pub fn output_mse(a: &Trace, b: &Trace) -> f64 {
+    let n = a.y.len().min(b.y.len());
+    if n == 0 {
+        return f64::NAN;
+    }
+    a.y.iter()
+        .zip(&b.y)
+        .take(n)
+        .map(|(x, y)| (x - y).powi(2))
+        .sum::<f64>()
+        / n as f64
+}

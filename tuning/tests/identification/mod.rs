@@ -1,0 +1,338 @@
+//! Step identification on synthetic records (issue #3 accuracy targets):
+//! several plants, noise levels and seeds; the table prints with `--nocapture`.
+
+use fractune_tuning::identify::{IdentifyOptions, Order, StepModel, identify};
+
+/// Deterministic xorshift64* with Box–Muller normals (no extra dependency).
+pub struct Noise(u64);
+
+impl Noise {
+    pub fn new(seed: u64) -> Self {
+        Noise(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1)
+    }
+    fn uniform(&mut self) -> f64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        ((self.0.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+    }
+    pub fn normal(&mut self) -> f64 {
+        let (a, b) = (self.uniform(), self.uniform());
+        (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()
+    }
+}
+
+/// A sampled step experiment on `truth`: input `u0 → u0 + du` at `t_step`,
+/// output around `y0`, white noise σ = `noise · |K du|`.
+pub struct Experiment {
+    pub truth: StepModel,
+    pub ts: f64,
+    pub duration: f64,
+    pub t_step: f64,
+    pub u0: f64,
+    pub du: f64,
+    pub y0: f64,
+}
+
+impl Experiment {
+    pub fn record(&self, noise: f64, seed: u64) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+        let mut rng = Noise::new(seed);
+        let n = (self.duration / self.ts).round() as usize + 1;
+        let sigma = noise * (self.truth.gain() * self.du).abs();
+        let t: Vec<f64> = (0..n).map(|i| i as f64 * self.ts).collect();
+        let u = t
+            .iter()
+            .map(|&v| {
+                if v >= self.t_step - 1e-12 {
+                    self.u0 + self.du
+                } else {
+                    self.u0
+                }
+            })
+            .collect();
+        let y = t
+            .iter()
+            .map(|&v| {
+                self.y0 + self.du * self.truth.response(v - self.t_step) + sigma * rng.normal()
+            })
+            .collect();
+        (t, u, y)
+    }
+}
+
+fn params(m: &StepModel) -> (f64, f64, f64, f64) {
+    match *m {
+        StepModel::Fopdt { k, tau, delay } => (k, delay, tau, f64::NAN),
+        StepModel::Sopdt { k, wn, zeta, delay } => (k, delay, wn, zeta),
+    }
+}
+
+fn rel(a: f64, b: f64) -> f64 {
+    ((a - b) / b).abs()
+}
+
+pub fn cases() -> Vec<(&'static str, Experiment)> {
+    vec![
+        (
+            "fopdt k2 tau3 d1",
+            Experiment {
+                truth: StepModel::Fopdt {
+                    k: 2.0,
+                    tau: 3.0,
+                    delay: 1.0,
+                },
+                ts: 0.05,
+                duration: 40.0,
+                t_step: 2.0,
+                u0: 1.0,
+                du: 2.0,
+                y0: 5.0,
+            },
+        ),
+        (
+            "sopdt over, k<0, step down",
+            Experiment {
+                truth: StepModel::Sopdt {
+                    k: -1.5,
+                    wn: 0.5,
+                    zeta: 1.25,
+                    delay: 0.5,
+                },
+                ts: 0.05,
+                duration: 60.0,
+                t_step: 5.0,
+                u0: 10.0,
+                du: -4.0,
+                y0: -3.0,
+            },
+        ),
+        (
+            "sopdt zeta 0.6",
+            Experiment {
+                truth: StepModel::Sopdt {
+                    k: 0.8,
+                    wn: 1.2,
+                    zeta: 0.6,
+                    delay: 0.25,
+                },
+                ts: 0.02,
+                duration: 20.0,
+                t_step: 1.0,
+                u0: 0.0,
+                du: 1.0,
+                y0: 0.0,
+            },
+        ),
+        (
+            "VTOL-like 5 ms, 6.3 step",
+            Experiment {
+                truth: StepModel::Sopdt {
+                    k: 4.27,
+                    wn: 1.0 / 0.1817f64.sqrt(),
+                    zeta: 0.1449 / (2.0 * 0.1817f64.sqrt()),
+                    delay: 0.8,
+                },
+                ts: 0.005,
+                duration: 40.0,
+                t_step: 0.0,
+                u0: 0.0,
+                du: 6.3,
+                y0: 0.0,
+            },
+        ),
+    ]
+}
+
+#[test]
+fn identification_meets_accuracy_targets() {
+    eprintln!(
+        "{:<28} {:>5} {:>4} {:>5} {:>9} {:>10} {:>9} {:>9} {:>13}",
+        "case", "noise", "seed", "order", "K err %", "delay err", "τ/ωn %", "ζ %", "method"
+    );
+    let mut failures = Vec::new();
+    for (name, exp) in cases() {
+        let (k0, d0, a0, z0) = params(&exp.truth);
+        for (noise, seeds) in [(0.0, 1..2u64), (0.02, 1..6u64)] {
+            for seed in seeds {
+                let (t, u, y) = exp.record(noise, seed);
+                let id = identify(&t, &u, &y, &IdentifyOptions::default()).expect(name);
+                let (k, d, a, z) = params(&id.model);
+                let ek = rel(k, k0);
+                let ed = (d - d0).abs() / exp.ts;
+                let ea = rel(a, a0);
+                let ez = if z0.is_nan() { 0.0 } else { rel(z, z0) };
+                eprintln!(
+                    "{name:<28} {:>5.2} {seed:>4} {:>5?} {:>9.4} {:>7.2} smp {:>9.3} {:>9.3} {:>13?}",
+                    noise,
+                    id.quality.order,
+                    100.0 * ek,
+                    ed,
+                    100.0 * ea,
+                    100.0 * ez,
+                    id.method
+                );
+                let order_ok = id.quality.order == exp.truth.order();
+                let ok = if noise == 0.0 {
+                    order_ok && ek < 0.005 && ed <= 2.0 && ea < 0.03 && ez < 0.03
+                } else {
+                    order_ok && ek < 0.02 && ea < 0.10
+                };
+                if !ok {
+                    failures.push(format!("{name} noise {noise} seed {seed}: {:?}", id.model));
+                }
+                assert!(id.r2 > 0.95, "{name}: R² {}", id.r2);
+                assert!(id.quality.settled, "{name}");
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+}
+
+#[test]
+fn flags_unsettled_records_and_the_dead_time_bound() {
+    let exp = Experiment {
+        truth: StepModel::Fopdt {
+            k: 1.0,
+            tau: 10.0,
+            delay: 0.5,
+        },
+        ts: 0.1,
+        duration: 12.0,
+        t_step: 0.0,
+        u0: 0.0,
+        du: 1.0,
+        y0: 0.0,
+    };
+    let (t, u, y) = exp.record(0.0, 1);
+    let id = identify(&t, &u, &y, &IdentifyOptions::default()).expect("flagged, not refused");
+    assert!(!id.quality.settled);
+    assert!(
+        id.quality
+            .warnings
+            .iter()
+            .any(|w| w.contains("not settled"))
+    );
+    // Even unsettled, the least-squares fit recovers the clean FOPDT.
+    let StepModel::Fopdt { k, tau, delay } = id.model else {
+        panic!("{:?}", id.model)
+    };
+    assert!(rel(k, 1.0) < 1e-6 && rel(tau, 10.0) < 1e-6 && (delay - 0.5).abs() < 1e-6);
+
+    let (_, settled) = cases().swap_remove(0);
+    let (t, u, y) = settled.record(0.0, 1);
+    let capped = IdentifyOptions {
+        dead_time_max: Some(0.6),
+        ..IdentifyOptions::default()
+    };
+    let id = identify(&t, &u, &y, &capped).expect("flagged");
+    assert!(id.quality.dead_time_at_bound, "{:?}", id.model);
+    assert!(id.model.delay() <= 0.6 + 1e-12);
+    assert!(
+        id.quality
+            .warnings
+            .iter()
+            .any(|w| w.contains("search bound"))
+    );
+}
+
+#[test]
+fn order_is_sopdt_for_a_lag_chain_and_fopdt_for_a_single_lag() {
+    let (_, e) = cases().swap_remove(1);
+    let (t, u, y) = e.record(0.0, 1);
+    let id = identify(&t, &u, &y, &IdentifyOptions::default()).expect("sopdt");
+    assert_eq!(id.quality.order, Order::Sopdt);
+    // The plant file form of an overdamped SOPDT uses time constants.
+    let spec = id.plant_spec();
+    let text = format!("{spec:?}");
+    assert!(
+        text.contains("tau1: Some") && text.contains("tau2: Some"),
+        "{text}"
+    );
+}
+
+#[test]
+fn area_methods_alone_on_clean_data() {
+    // Without the least-squares polish: the paper's method and the variant
+    // integrating to the end of the record, noise-free.
+    let area_only = IdentifyOptions {
+        least_squares: false,
+        ..IdentifyOptions::default()
+    };
+    for (name, exp) in cases() {
+        let (t, u, y) = exp.record(0.0, 1);
+        let id = identify(&t, &u, &y, &area_only).expect(name);
+        let (k0, d0, a0, z0) = params(&exp.truth);
+        for c in id
+            .candidates
+            .iter()
+            .filter(|c| c.model.order() == exp.truth.order())
+        {
+            let (k, d, a, z) = params(&c.model);
+            let ez = if z0.is_nan() { 0.0 } else { rel(z, z0) };
+            eprintln!(
+                "{name:<28} {:>12?} K {:>7.4} % delay {:>6.2} smp τ/ωn {:>7.3} % ζ {:>7.3} %",
+                c.method,
+                100.0 * rel(k, k0),
+                (d - d0).abs() / exp.ts,
+                100.0 * rel(a, a0),
+                100.0 * ez
+            );
+        }
+        let (k, d, a, z) = params(&id.model);
+        assert!(rel(k, k0) < 0.005, "{name}: K {k}");
+        assert!((d - d0).abs() <= 2.0 * exp.ts, "{name}: delay {d}");
+        assert!(rel(a, a0) < 0.03, "{name}: {a}");
+        assert!(z0.is_nan() || rel(z, z0) < 0.03, "{name}: ζ {z}");
+    }
+}
+
+#[test]
+fn non_uniform_sampling_and_inverse_response() {
+    // Jittered sample times (±30 % of the period).
+    let truth = StepModel::Fopdt {
+        k: 1.3,
+        tau: 2.0,
+        delay: 0.7,
+    };
+    let mut rng = Noise::new(7);
+    let mut t = vec![0.0];
+    while *t.last().expect("non-empty") < 25.0 {
+        let last = *t.last().expect("non-empty");
+        t.push(last + 0.05 * (1.0 + 0.6 * (rng.normal() * 0.5).clamp(-1.0, 1.0)));
+    }
+    let u: Vec<f64> = t
+        .iter()
+        .map(|&v| if v >= 1.0 { 1.0 } else { 0.0 })
+        .collect();
+    let step = t.iter().position(|&v| v >= 1.0).expect("step");
+    let y: Vec<f64> = t.iter().map(|&v| truth.response(v - t[step])).collect();
+    let id = identify(&t, &u, &y, &IdentifyOptions::default()).expect("non-uniform");
+    let (k, d, a, _) = params(&id.model);
+    assert!(
+        rel(k, 1.3) < 1e-4 && rel(a, 2.0) < 1e-3 && (d - 0.7).abs() < 1e-3,
+        "{:?}",
+        id.model
+    );
+
+    // Inverse response: (1 - 2s)/((2s+1)(s+1)) has a wrong-way dip.
+    let inv = |s: f64| {
+        if s <= 0.0 {
+            0.0
+        } else {
+            // Residues of (1-2s)/(s(2s+1)(s+1)) at 0, -1/2, -1.
+            1.0 - 4.0 * (-s / 2.0).exp() + 3.0 * (-s).exp()
+        }
+    };
+    let t: Vec<f64> = (0..1500).map(|i| f64::from(i) * 0.02).collect();
+    let u = vec![1.0; t.len()];
+    let y: Vec<f64> = t.iter().map(|&v| inv(v)).collect();
+    let id = identify(&t, &u, &y, &IdentifyOptions::default()).expect("inverse response");
+    assert!(id.quality.inverse_response);
+    assert!(rel(id.model.gain(), 1.0) < 0.005);
+    assert!(
+        id.model.delay() > 0.5,
+        "the dip is folded into the dead time: {:?}",
+        id.model
+    );
+    assert!(id.r2 > 0.95, "{}", id.r2);
+}
