@@ -221,15 +221,21 @@ fn discretize_auto_beats_oustaloup_and_checks_the_loop() {
         bode.to_str().expect("utf8"),
         "--json",
     ]);
-    // Measured: NRTF order 8, α = 0.9: 0.32 % / 0.082°, loop MSE 3.4e-8.
-    assert_eq!(v["method"], "nrtf");
+    // Measured: refined Oustaloup order 8 (0.29 % / 0.133°, loop MSE 3.4e-8) wins the
+    // closed-loop check among the three best band scores; NRTF N 8 is 0.32 % / 0.082°.
+    assert_eq!(v["method"], "refined-oustaloup");
     let be = &v["band_error"];
     assert!(
-        f(be, "max_rel_mag") < 0.004 && f(be, "max_phase_deg") < 0.1,
+        f(be, "max_rel_mag") < 0.0035 && f(be, "max_phase_deg") < 0.17,
         "{be}"
     );
-    assert!((0.0..=1.0).contains(&f(&v, "alpha")));
     assert!(f(&v, "closed_loop_mse") < 1e-6);
+    let nrtf = v["candidates"]
+        .as_array()
+        .and_then(|c| c.iter().find(|c| c["method"] == "nrtf" && c["order"] == 8))
+        .expect("nrtf order 8 was tried");
+    assert!((0.0..=1.0).contains(&f(nrtf, "alpha")));
+    assert!(f(&nrtf["band_error"], "max_phase_deg") < 0.1, "{nrtf}");
     assert!(v["candidates"].as_array().is_some_and(|c| c.len() > 20));
     let svg = std::fs::read_to_string(&bode).expect("bode plot written");
     assert!(svg.contains("<svg") && svg.contains("exact C"));

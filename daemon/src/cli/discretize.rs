@@ -26,6 +26,8 @@ pub enum MethodArg {
     Nrtf,
     /// Oustaloup on the fractional remainder + Tustin pre-warped at ωc.
     Oustaloup,
+    /// Refined (Xue) Oustaloup on the fractional remainder + pre-warped Tustin.
+    RefinedOustaloup,
     /// Continued-fraction expansion of the eq. 25 operator (Al-Alaoui unless --alpha).
     Cfe,
     /// Grünwald–Letnikov sum with memory --memory (an FIR).
@@ -123,6 +125,7 @@ pub fn build(
         }
         MethodArg::Nrtf => Method::Nrtf,
         MethodArg::Oustaloup => Method::Oustaloup,
+        MethodArg::RefinedOustaloup => Method::RefinedOustaloup,
         MethodArg::Cfe => Method::Cfe,
         MethodArg::Gl => Method::Gl,
     };

@@ -77,6 +77,11 @@ pub fn select(
     let base = DiscretizeSpec::oustaloup(ts, wc, 2);
     for order in ORDERS {
         attempt(DiscretizeSpec { order, ..base });
+        attempt(DiscretizeSpec {
+            order,
+            method: Method::RefinedOustaloup,
+            ..base
+        });
         for alpha in [AL_ALAOUI, 1.0] {
             attempt(DiscretizeSpec {
                 order,

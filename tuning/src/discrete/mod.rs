@@ -23,6 +23,8 @@ use std::f64::consts::PI;
 pub enum Method {
     /// Oustaloup on the fractional remainder, then Tustin pre-warped at ωc.
     Oustaloup,
+    /// Refined (Xue) Oustaloup on the fractional remainder, then pre-warped Tustin.
+    RefinedOustaloup,
     /// Continued-fraction expansion of the eq. 25 operator's power (default
     /// operator Al-Alaoui, `alpha = 1/7`; `alpha = 1` is Tustin).
     Cfe,
@@ -195,16 +197,15 @@ pub fn discretize(c: &Controller, spec: &DiscretizeSpec) -> Result<Discretizatio
         None => None,
     };
     match spec.method {
-        Method::Oustaloup => {
+        Method::Oustaloup | Method::RefinedOustaloup => {
             // Approximate over a slightly wider band than the one we are judged on.
-            let sections = tustin::oustaloup_tustin(
-                c,
-                spec.ts,
-                lo / 100.0,
-                (hi * 10.0).min(nyquist * 0.95),
-                spec.order,
-                spec.wc,
-            )?;
+            let band = tustin::Band {
+                wb: lo / 100.0,
+                wh: (hi * 10.0).min(nyquist * 0.95),
+                n: spec.order,
+                refined: spec.method == Method::RefinedOustaloup,
+            };
+            let sections = tustin::oustaloup_tustin(c, spec.ts, band, spec.wc)?;
             Ok(assemble(sections, None))
         }
         Method::Cfe => {

@@ -1,7 +1,7 @@
 //! From `C(s)` to second-order sections: Oustaloup on each fractional
 //! remainder, Tustin with pre-warping, terms summed in `w = z − 1`.
 
-use super::oustaloup::{Zpk, oustaloup};
+use super::oustaloup::{Zpk, oustaloup, refined_oustaloup};
 use super::sos::Section;
 use crate::controller::Controller;
 use crate::error::{Result, TuningError};
@@ -19,7 +19,7 @@ pub(super) struct DTerm {
 
 /// `c·s^α` → continuous ZPK: `s^⌊α⌋` exactly (zeros/poles at 0), the
 /// remainder `s^{α − ⌊α⌋}` by Oustaloup on `[wb, wh]`.
-fn power_term(c: f64, alpha: f64, wb: f64, wh: f64, n: usize) -> Result<Zpk> {
+fn power_term(c: f64, alpha: f64, wb: f64, wh: f64, n: usize, refined: bool) -> Result<Zpk> {
     let int = alpha.floor();
     let frac = alpha - int;
     let mut z = if frac.abs() < 1e-12 {
@@ -28,6 +28,8 @@ fn power_term(c: f64, alpha: f64, wb: f64, wh: f64, n: usize) -> Result<Zpk> {
             poles: vec![],
             gain: 1.0,
         }
+    } else if refined {
+        refined_oustaloup(frac, wb, wh, n)?
     } else {
         oustaloup(frac, wb, wh, n)?
     };
@@ -38,6 +40,15 @@ fn power_term(c: f64, alpha: f64, wb: f64, wh: f64, n: usize) -> Result<Zpk> {
         } else {
             z.poles.push(origin);
         }
+    }
+    // The refined filter has a zero at s = 0; against an integrator it cancels
+    // exactly (left in, the pair would sit on z = 1 and spoil the sum).
+    while let (Some(i), Some(j)) = (
+        z.zeros.iter().position(|r| *r == origin),
+        z.poles.iter().position(|r| *r == origin),
+    ) {
+        z.zeros.swap_remove(i);
+        z.poles.swap_remove(j);
     }
     z.gain *= c;
     Ok(z)
@@ -273,19 +284,28 @@ fn quadratic_factors(roots: &[Complex64]) -> Result<Vec<[f64; 2]>> {
     Ok(out)
 }
 
-/// Discretises `C` by Oustaloup (order `n`, band `[wb, wh]`) and Tustin
-/// pre-warped at `wp`, returning second-order sections.
-pub fn oustaloup_tustin(
-    c: &Controller,
-    ts: f64,
-    wb: f64,
-    wh: f64,
-    n: usize,
-    wp: f64,
-) -> Result<Vec<Section>> {
+/// Band and order of the continuous approximation.
+#[derive(Debug, Clone, Copy)]
+pub struct Band {
+    /// Lower edge (rad/s).
+    pub wb: f64,
+    /// Upper edge (rad/s).
+    pub wh: f64,
+    /// Oustaloup order.
+    pub n: usize,
+    /// Use the refined (Xue) filter.
+    pub refined: bool,
+}
+
+/// Discretises `C` by (refined) Oustaloup on `band` and Tustin pre-warped
+/// at `wp`, returning second-order sections.
+pub fn oustaloup_tustin(c: &Controller, ts: f64, band: Band, wp: f64) -> Result<Vec<Section>> {
     let terms = power_terms(c)?
         .into_iter()
-        .map(|(coef, alpha)| power_term(coef, alpha, wb, wh, n).map(|z| tustin(&z, ts, wp)))
+        .map(|(coef, alpha)| {
+            power_term(coef, alpha, band.wb, band.wh, band.n, band.refined)
+                .map(|z| tustin(&z, ts, wp))
+        })
         .collect::<Result<Vec<_>>>()?;
     sections(&sum_terms(&terms)?)
 }
