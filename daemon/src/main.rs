@@ -1,5 +1,6 @@
 //! The `fractune` binary: the daemon, its client and the offline tools.
 
+mod autotune;
 mod cli;
 mod csv;
 mod files;

@@ -607,3 +607,224 @@ fn tempdir() -> std::path::PathBuf {
     std::fs::create_dir_all(&d).expect("tempdir");
     d
 }
+
+// ---------------------------------------------------------------- autotune
+
+fn c_mul(a: (f64, f64), b: (f64, f64)) -> (f64, f64) {
+    (a.0 * b.0 - a.1 * b.1, a.0 * b.1 + a.1 * b.0)
+}
+fn c_div(a: (f64, f64), b: (f64, f64)) -> (f64, f64) {
+    let d = b.0 * b.0 + b.1 * b.1;
+    ((a.0 * b.0 + a.1 * b.1) / d, (a.1 * b.0 - a.0 * b.1) / d)
+}
+fn c_rel(a: (f64, f64), b: (f64, f64)) -> f64 {
+    ((a.0 - b.0).powi(2) + (a.1 - b.1).powi(2)).sqrt() / (b.0 * b.0 + b.1 * b.1).sqrt()
+}
+fn pair(v: &Value) -> (f64, f64) {
+    (v[0].as_f64().expect("re"), v[1].as_f64().expect("im"))
+}
+
+#[test]
+fn autotune_relay_on_the_servo_meets_the_spec_with_and_without_noise() {
+    // Noise σ = 0.0004 is 1 % of the relay's output oscillation (a ≈ 0.039 at θ = 0);
+    // 0.004 (10 %) still works.
+    for noise in ["0", "0.0004", "0.004"] {
+        let started = std::time::Instant::now();
+        let v = run_json(&[
+            "autotune", "--plant", "servo", "--method", "relay", "--wc", "2.3", "--pm", "72",
+            "--ts", "0.001", "--noise", noise, "--seed", "1", "--json",
+        ]);
+        assert!(
+            started.elapsed().as_secs_f64() < 2.0,
+            "took {:?}",
+            started.elapsed()
+        );
+        let est = &v["experiment"]["estimates"];
+        assert!(
+            rel(f(est, "omega"), 2.3) < 0.01,
+            "noise {noise}: ω {}",
+            f(est, "omega")
+        );
+        let ver = &v["verified"];
+        assert!(
+            (f(ver, "phase_margin_deg") - 72.0).abs() < 2.0,
+            "noise {noise}: {ver}"
+        );
+        assert!(
+            rel(f(ver, "gain_crossover"), 2.3) < 0.02,
+            "noise {noise}: {ver}"
+        );
+        assert_eq!(ver["stable"], true);
+        assert_eq!(v["controller"]["kind"], "pi-lambda-d-mu");
+        assert_eq!(v["experiment"]["kind"], "relay");
+        assert!(
+            v["experiment"]["samples"]
+                .as_u64()
+                .is_some_and(|n| n > 1000)
+        );
+        assert!((f(&v["predicted"], "phase_margin_deg") - 72.0).abs() < 1e-6);
+        assert!(
+            v["discrete"]["sos"]
+                .as_array()
+                .is_some_and(|s| !s.is_empty())
+        );
+        assert!(f(&v["discrete"]["band_error"], "max_phase_deg") < 1.0);
+    }
+}
+
+#[test]
+fn autotune_iso_damping_beats_ziegler_nichols() {
+    let v = run_json(&[
+        "autotune",
+        "--plant",
+        "servo",
+        "--method",
+        "relay",
+        "--wc",
+        "2.3",
+        "--pm",
+        "72",
+        "--gain-sweep",
+        "--json",
+    ]);
+    let iso = &v["iso_damping"];
+    let fo: Vec<f64> = iso["overshoot_pct"]
+        .as_array()
+        .expect("fo")
+        .iter()
+        .filter_map(Value::as_f64)
+        .collect();
+    let zn: Vec<f64> = iso["baseline_overshoot_pct"]
+        .as_array()
+        .expect("zn")
+        .iter()
+        .filter_map(Value::as_f64)
+        .collect();
+    assert_eq!((fo.len(), zn.len()), (7, 7));
+    eprintln!(
+        "gain ×0.7..×1.3: FO {fo:.2?} (spread {:.2}), ZN {zn:.2?} (spread {:.2})",
+        f(iso, "spread_pct"),
+        f(iso, "baseline_spread_pct")
+    );
+    // Measured: FO 10.2–14.0 % (spread 3.8), ZN 60.2–68.1 % (spread 7.9).
+    assert!(f(iso, "spread_pct") <= 0.6 * f(iso, "baseline_spread_pct"));
+    assert!(fo.iter().all(|&o| o < 20.0));
+    assert_eq!(v["baseline"]["controller"]["kind"], "pid");
+}
+
+#[test]
+fn autotune_sine_on_the_ur10_joint() {
+    let v = run_json(&[
+        "autotune",
+        "--plant",
+        "ur10-joint",
+        "--method",
+        "sine",
+        "--wc",
+        "15.7",
+        "--pm",
+        "60",
+        "--json",
+    ]);
+    // The model K/(s(τs+1)): P(jω) and dP/dω = −P (1/ω + jτ/(1 + jωτ)).
+    let (k, tau, w) = (0.42685, 0.0026825, 15.7);
+    let p = c_div((k, 0.0), c_mul((0.0, w), (1.0, w * tau)));
+    let inner = {
+        let q = c_div((0.0, tau), (1.0, w * tau));
+        (1.0 / w + q.0, q.1)
+    };
+    let dp = c_mul((-p.0, -p.1), inner);
+    let est = &v["experiment"]["estimates"];
+    assert!(c_rel(pair(&est["plant_response"]), p) < 0.01, "{est}");
+    assert!(c_rel(pair(&est["plant_slope"]), dp) < 0.02, "{est}");
+    assert_eq!(est["mode"]["loop"], "closed");
+    assert_eq!(v["controller"]["kind"], "fo-pi");
+    assert!((f(&v["verified"], "phase_margin_deg") - 60.0).abs() < 1.0);
+}
+
+#[test]
+fn autotune_step_on_the_vtol_and_its_report() {
+    let dir = tempdir();
+    let report = dir.join("report");
+    let v = run_json(&[
+        "autotune",
+        "--plant",
+        "vtol",
+        "--method",
+        "step",
+        "--wc",
+        "0.4",
+        "--pm",
+        "75",
+        "--ts",
+        "0.005",
+        "--noise",
+        "0.05",
+        "--report",
+        report.to_str().expect("utf8"),
+        "--json",
+    ]);
+    assert!(
+        (f(&v["controller"], "lambda") - 0.932).abs() < 0.02,
+        "{}",
+        v["controller"]
+    );
+    assert_eq!(v["experiment"]["estimates"]["model"]["kind"], "sopdt");
+    assert!((f(&v["predicted"], "phase_margin_deg") - 75.0).abs() < 1e-6);
+    assert!((f(&v["verified"], "phase_margin_deg") - 75.0).abs() < 2.0);
+    for name in [
+        "report.json",
+        "experiment.csv",
+        "experiment.svg",
+        "nyquist.svg",
+        "bode.svg",
+        "step.svg",
+    ] {
+        let text =
+            std::fs::read_to_string(report.join(name)).unwrap_or_else(|_| panic!("{name} written"));
+        assert!(text.len() > 100, "{name}");
+    }
+    let saved: Value =
+        serde_json::from_str(&std::fs::read_to_string(report.join("report.json")).expect("json"))
+            .expect("valid");
+    assert_eq!(saved["controller"], v["controller"]);
+}
+
+#[test]
+fn autotune_aborts_on_an_envelope_violation() {
+    let (code, err) = run_err(&[
+        "autotune",
+        "--plant",
+        "servo",
+        "--method",
+        "relay",
+        "--wc",
+        "2.3",
+        "--pm",
+        "72",
+        "--max-deviation",
+        "0.01",
+    ]);
+    assert_eq!(code, 1);
+    assert!(
+        err.contains("aborted") && err.contains("deviation"),
+        "{err}"
+    );
+    let (_, err) = run_err(&[
+        "autotune",
+        "--plant",
+        "servo",
+        "--method",
+        "relay",
+        "--wc",
+        "2.3",
+        "--pm",
+        "72",
+        "--max-duration",
+        "20",
+    ]);
+    assert!(
+        err.contains("timeout") || err.contains("no-oscillation"),
+        "{err}"
+    );
+}

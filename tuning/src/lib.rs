@@ -29,6 +29,7 @@ pub mod controller;
 pub mod design;
 pub mod discrete;
 pub mod error;
+pub mod experiment;
 pub mod frequency;
 pub mod identify;
 pub mod margins;

@@ -13,6 +13,7 @@ use num_complex::Complex64;
 use proptest::prelude::*;
 
 mod closed_loop;
+mod experiments;
 mod identification;
 
 fn rel(a: f64, b: f64) -> f64 {

@@ -1,6 +1,7 @@
 //! Command-line interface: argument definitions and dispatch.
 
 pub mod analyze;
+pub mod autotune;
 pub mod design;
 pub mod discretize;
 pub mod identify;
@@ -32,6 +33,8 @@ pub enum Command {
     Identify(identify::IdentifyArgs),
     /// Closed-loop step of a discrete controller against the continuous FO loop.
     Simulate(simulate::SimulateArgs),
+    /// Auto-tune on the simulated drive: experiment → estimate → design → check → discretise.
+    Autotune(autotune::AutotuneArgs),
 }
 
 /// Runs a parsed command line.
@@ -42,6 +45,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Discretize(a) => discretize::run(a),
         Command::Identify(a) => identify::run(a),
         Command::Simulate(a) => simulate::run(a),
+        Command::Autotune(a) => autotune::run(a),
     }
 }
 

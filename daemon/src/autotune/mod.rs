@@ -1,0 +1,424 @@
+//! The offline autotune pipeline: experiment (a sans-IO state machine driven
+//! against the simulated drive) → estimate → design → check on the estimate →
+//! discretise at the loop rate → verify on the true plant.
+//!
+//! The daemon will drive the same experiments against live drives; only
+//! [`drive`] knows that the axis here is simulated.
+
+pub mod report;
+
+use anyhow::{Context, Result, anyhow, bail};
+use fractune_drivers::sim::SimulatedAxis;
+use fractune_tuning::design::{
+    AfopiSpec, FoKcSpec, PidType, RelayFopidSpec, afopi, astrom_hagglund_pi, fo_kc, relay_fopid,
+    simc, ziegler_nichols,
+};
+use fractune_tuning::discrete::auto::{self, LoopCheck};
+use fractune_tuning::discrete::{DiscreteCoefficients, Discretization};
+use fractune_tuning::experiment::{
+    Abort, Envelope, Experiment, Record, RelaySearch, RelaySearchResult, RelaySearchSettings,
+    RelaySettings, SineMode, SineResult, SineSettings, SineTest, Step, StepSettings, StepTest,
+};
+use fractune_tuning::frequency::FrequencyResponse;
+use fractune_tuning::identify::{Identification, IdentifyOptions, identify};
+use fractune_tuning::simulate::{SimulationSpec, StepMetrics, closed_loop};
+use fractune_tuning::{Controller, MarginOptions, Plant, analyze};
+use num_complex::Complex64;
+use serde::Serialize;
+
+/// Which experiment (and so which design method) to run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Method {
+    /// Relay search → Monje–Vinagre PI^λD^μ (baseline: Ziegler–Nichols PID).
+    Relay,
+    /// Sine test → FO-KC FO-PI (baseline: Åström–Hägglund PI).
+    Sine,
+    /// Step test → identification → AFOPI FO-PI (baseline: SIMC).
+    Step,
+}
+
+/// What the user asked for.
+#[derive(Debug, Clone, Copy)]
+pub struct Request {
+    /// Experiment and design method.
+    pub method: Method,
+    /// Crossover (rad/s).
+    pub wc: f64,
+    /// Phase margin (deg).
+    pub pm: f64,
+    /// Loop (and experiment) sampling period (s).
+    pub ts: f64,
+    /// Excitation: relay amplitude, sine amplitude or step size.
+    pub amplitude: f64,
+    /// Relay hysteresis (output units).
+    pub hysteresis: f64,
+    /// Experiment limits.
+    pub envelope: Envelope,
+    /// Sine test in closed loop around this P gain (`None`: open loop).
+    pub sine_kp: Option<f64>,
+    /// Whole periods of the sine test.
+    pub sine_periods: usize,
+    /// Trailing flat window that ends a step test (s).
+    pub settle_window: f64,
+}
+
+/// Margins of a loop.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct LoopMargins {
+    /// Phase margin (deg).
+    pub phase_margin_deg: Option<f64>,
+    /// Gain crossover (rad/s).
+    pub gain_crossover: Option<f64>,
+    /// Gain margin (dB).
+    pub gain_margin_db: Option<f64>,
+    /// Closed-loop stable (with a model only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub stable: Option<bool>,
+    /// `|L(jωc)|` when only the measured point is known.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub loop_magnitude_at_wc: Option<f64>,
+}
+
+/// A controller checked on the true plant.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Verified {
+    /// Margins on the true plant.
+    #[serde(flatten)]
+    pub margins: LoopMargins,
+    /// Step metrics of the discrete loop on the true plant.
+    pub step: StepMetrics,
+}
+
+/// What the experiment found.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ExperimentSummary {
+    /// `relay`, `sine`, `step`.
+    pub kind: Method,
+    /// Duration (s).
+    pub duration_s: f64,
+    /// Samples recorded.
+    pub samples: usize,
+    /// Method-specific estimates.
+    pub estimates: serde_json::Value,
+}
+
+/// One autotune run.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Outcome {
+    /// Experiment summary.
+    pub experiment: ExperimentSummary,
+    /// The designed controller.
+    pub controller: Controller,
+    /// Margins predicted from the estimate (point or model).
+    pub predicted: LoopMargins,
+    /// The same measured on the true simulated plant, plus its step metrics.
+    pub verified: Verified,
+    /// The discrete controller at the loop rate.
+    pub discrete: Discretization,
+    /// The integer baseline from the same experiment, verified the same way.
+    pub baseline: Option<Baseline>,
+    /// Plain-language warnings.
+    pub warnings: Vec<String>,
+    /// The experiment's samples.
+    #[serde(skip)]
+    pub record: Record,
+}
+
+/// The integer baseline of an outcome.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Baseline {
+    /// Rule used.
+    pub rule: &'static str,
+    /// Controller.
+    pub controller: Controller,
+    /// On the true plant.
+    pub verified: Verified,
+}
+
+/// Drives `exp` against `axis` until it finishes (or `max_samples`).
+pub fn drive<E: Experiment>(
+    exp: &mut E,
+    axis: &mut SimulatedAxis,
+    max_samples: usize,
+) -> Result<E::Result> {
+    for _ in 0..max_samples {
+        let t = axis.time();
+        let y = axis.measure();
+        match exp.step(t, y) {
+            Step::Output(u) => axis.apply(u),
+            Step::Done(r) => {
+                axis.apply(exp.safe_output());
+                return Ok(r);
+            }
+            Step::Aborted(a) => {
+                axis.apply(exp.safe_output());
+                return Err(abort_error(&a));
+            }
+        }
+    }
+    bail!("experiment still running after {max_samples} samples")
+}
+
+fn abort_error(a: &Abort) -> anyhow::Error {
+    let reason = serde_json::to_value(&a.reason)
+        .map(|v| v.to_string())
+        .unwrap_or_else(|_| format!("{:?}", a.reason));
+    anyhow!(
+        "experiment aborted at t = {:.4} s after {} samples: {reason}",
+        a.at,
+        a.record.len()
+    )
+}
+
+fn margins_on(plant: &Plant, c: &Controller, wc: f64) -> Result<LoopMargins> {
+    let an = analyze(plant, c, &MarginOptions::around(wc, 3.0))?;
+    Ok(LoopMargins {
+        phase_margin_deg: an.margins.phase_margin_deg,
+        gain_crossover: an.margins.gain_crossover,
+        gain_margin_db: an.margins.gain_margin_db,
+        stable: Some(an.stable),
+        loop_magnitude_at_wc: None,
+    })
+}
+
+/// Margins known from one measured point: `L(jωc) = C(jωc)·P̂(jωc)`.
+fn margins_at_point(c: &Controller, p: Complex64, wc: f64) -> LoopMargins {
+    let l = c.response(wc) * p;
+    LoopMargins {
+        phase_margin_deg: Some(180.0 + l.arg().to_degrees()),
+        gain_crossover: Some(wc),
+        gain_margin_db: None,
+        stable: None,
+        loop_magnitude_at_wc: Some(l.norm()),
+    }
+}
+
+/// Step metrics of `d` on `plant` for a unit step.
+fn step_on(plant: &Plant, d: &Discretization, wc: f64) -> Result<StepMetrics> {
+    let coeffs = DiscreteCoefficients::with_fir(
+        d.sections.clone(),
+        d.fir.clone(),
+        d.ts,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+    )?;
+    let run = closed_loop(plant, &coeffs, &step_spec(plant, wc))?;
+    Ok(run.metrics)
+}
+
+fn step_spec(plant: &Plant, wc: f64) -> SimulationSpec {
+    SimulationSpec {
+        step: 1.0,
+        duration: 8.0 * std::f64::consts::TAU / wc + 5.0 * plant.delay(),
+        noise_sigma: 0.0,
+        seed: 1,
+    }
+}
+
+/// Discretises at the loop rate (`auto`), checking the loop on `model` when known.
+fn discretise(c: &Controller, ts: f64, wc: f64, model: Option<&Plant>) -> Result<Discretization> {
+    let check = model.map(|p| LoopCheck {
+        plant: p,
+        u_limits: (f64::NEG_INFINITY, f64::INFINITY),
+        run: step_spec(p, wc),
+    });
+    Ok(auto::select(c, ts, wc, check)?.chosen)
+}
+
+fn verify(truth: &Plant, c: &Controller, ts: f64, wc: f64) -> Result<(Verified, Discretization)> {
+    let d = discretise(c, ts, wc, None)?;
+    let margins = margins_on(truth, c, wc)?;
+    let step = step_on(truth, &d, wc)?;
+    Ok((Verified { margins, step }, d))
+}
+
+/// Refuses designs whose estimate-based check fails.
+fn check_prediction(p: &LoopMargins, pm_spec: f64) -> Result<()> {
+    if p.stable == Some(false) {
+        bail!("refused: the design is unstable on the identified model");
+    }
+    match p.phase_margin_deg {
+        Some(pm) if pm > 0.0 && (pm - pm_spec).abs() < 15.0 => Ok(()),
+        Some(pm) => bail!(
+            "refused: predicted phase margin {pm:.2}° (specified {pm_spec}°) on the estimated data"
+        ),
+        None => bail!("refused: no gain crossover on the estimated data"),
+    }
+}
+
+/// Runs one autotune on `truth` (simulated as `axis`).
+pub fn autotune(req: &Request, truth: &Plant, axis: &mut SimulatedAxis) -> Result<Outcome> {
+    let max_samples = (req.envelope.max_duration / req.ts).ceil() as usize + 10;
+    let mut warnings = Vec::new();
+    let (experiment, controller, predicted, baseline, model, record) = match req.method {
+        Method::Relay => {
+            let relay = RelaySettings {
+                hysteresis: req.hysteresis,
+                ..RelaySettings::new(0.0, 0.0, req.amplitude, req.envelope)
+            };
+            let mut search = RelaySearch::new(RelaySearchSettings::new(relay, req.wc))?;
+            let r: RelaySearchResult = drive(&mut search, axis, max_samples)?;
+            let design = relay_fopid(&RelayFopidSpec::new(
+                req.wc,
+                req.pm,
+                r.plant_point(),
+                r.phase_slope,
+            ))?;
+            let predicted = margins_at_point(&design.controller, r.plant_point(), req.wc);
+            let zn = ziegler_nichols(r.ultimate[0], r.ultimate[1], PidType::Pid, 10.0)?;
+            let estimates = serde_json::json!({
+                "plant_response": r.plant_response,
+                "phase_slope": r.phase_slope,
+                "omega": r.tests[r.at_target].omega,
+                "theta": r.tests[r.at_target].theta,
+                "ultimate": {"ku": r.ultimate[0], "tu": r.ultimate[1]},
+                "tests": r.tests,
+            });
+            (
+                estimates,
+                design.controller,
+                predicted,
+                Some(("ziegler-nichols", zn)),
+                None,
+                r.record,
+            )
+        }
+        Method::Sine => {
+            let mode = req
+                .sine_kp
+                .map_or(SineMode::Open, |kp| SineMode::Closed { kp });
+            let settings = SineSettings {
+                u0: 0.0,
+                y0: 0.0,
+                amplitude: req.amplitude,
+                omega: req.wc,
+                mode,
+                periods: req.sine_periods,
+                measure_periods: (req.sine_periods / 10).max(2),
+                envelope: req.envelope,
+            };
+            let mut test = SineTest::new(settings)?;
+            let r: SineResult = drive(&mut test, axis, max_samples)?;
+            let design = fo_kc(&FoKcSpec::new(req.wc, req.pm, r.response(), r.slope()))?;
+            let predicted = margins_at_point(&design.controller, r.response(), req.wc);
+            let pi = astrom_hagglund_pi(r.response(), req.wc, req.pm)?;
+            let estimates = serde_json::json!({
+                "plant_response": r.plant_response,
+                "plant_slope": r.plant_slope,
+                "omega": r.omega,
+                "mode": mode,
+            });
+            (
+                estimates,
+                design.controller,
+                predicted,
+                Some(("astrom-hagglund-pi", pi)),
+                None,
+                r.record,
+            )
+        }
+        Method::Step => {
+            let settings = StepSettings {
+                u0: 0.0,
+                y0: 0.0,
+                step: req.amplitude,
+                pre_step: 0.5,
+                settle_window: req.settle_window,
+                min_duration: req.settle_window,
+                settle_timeout: req.envelope.max_duration,
+                envelope: req.envelope,
+            };
+            let mut test = StepTest::new(settings)?;
+            let r = drive(&mut test, axis, max_samples)?;
+            let id: Identification = identify(
+                &r.record.t,
+                &r.record.u,
+                &r.record.y,
+                &IdentifyOptions::default(),
+            )
+            .context("identification of the step record")?;
+            warnings.extend(id.quality.warnings.iter().cloned());
+            let model = Plant::new(id.plant_spec())?;
+            let design = afopi(&model, &AfopiSpec::new(req.wc, req.pm))?;
+            let predicted = margins_on(&model, &design.controller, req.wc)?;
+            let baseline = simc(&model, None, 10.0).ok().map(|c| ("simc", c));
+            let estimates = serde_json::json!({
+                "model": id.plant_spec(),
+                "method": id.method,
+                "mse": id.mse,
+                "r2": id.r2,
+                "quality": id.quality,
+                "settled_after": r.settled_after,
+            });
+            (
+                estimates,
+                design.controller,
+                predicted,
+                baseline,
+                Some(model),
+                r.record,
+            )
+        }
+    };
+    check_prediction(&predicted, req.pm)?;
+    let discrete = discretise(&controller, req.ts, req.wc, model.as_ref())?;
+    let margins = margins_on(truth, &controller, req.wc)?;
+    let step = step_on(truth, &discrete, req.wc)?;
+    if margins.stable == Some(false) {
+        warnings.push("the design is unstable on the true plant: do not apply".into());
+    }
+    let baseline = match baseline {
+        Some((rule, c)) => match verify(truth, &c, req.ts, req.wc) {
+            Ok((verified, _)) => Some(Baseline {
+                rule,
+                controller: c,
+                verified,
+            }),
+            Err(e) => {
+                warnings.push(format!("baseline {rule} not verified: {e}"));
+                None
+            }
+        },
+        None => None,
+    };
+    Ok(Outcome {
+        experiment: ExperimentSummary {
+            kind: req.method,
+            duration_s: record.duration(),
+            samples: record.len(),
+            estimates: experiment,
+        },
+        controller,
+        predicted,
+        verified: Verified { margins, step },
+        discrete,
+        baseline,
+        warnings,
+        record,
+    })
+}
+
+/// Overshoot (%) of the discrete loops of `c` on `truth` with its gain scaled by each of `gains`.
+pub fn overshoot_over_gains(
+    truth: &Plant,
+    c: &Controller,
+    ts: f64,
+    wc: f64,
+    gains: &[f64],
+) -> Result<Vec<f64>> {
+    let d = discretise(c, ts, wc, None)?;
+    gains
+        .iter()
+        .map(|&g| {
+            let num: Vec<f64> = truth
+                .numerator()
+                .descending()
+                .iter()
+                .map(|v| v * g)
+                .collect();
+            let scaled = Plant::tf(&num, &truth.denominator().descending(), truth.delay())?;
+            Ok(step_on(&scaled, &d, wc)?.overshoot_pct)
+        })
+        .collect()
+}

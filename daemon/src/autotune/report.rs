@@ -1,0 +1,177 @@
+//! `--report DIR`: `report.json`, the raw samples as CSV, and SVG plots
+//! (experiment trace, Nyquist with the FO-KC forbidden region, Bode of the
+//! loop, closed-loop step on the true plant).
+
+use super::{Method, Outcome};
+use crate::plot::{self, Curve};
+use anyhow::{Context, Result};
+use fractune_tuning::Plant;
+use fractune_tuning::discrete::DiscreteCoefficients;
+use fractune_tuning::frequency::{FrequencyResponse, logspace};
+use fractune_tuning::simulate::{SimulationSpec, closed_loop};
+use std::fmt::Write as _;
+use std::path::Path;
+
+/// Writes the report files into `dir` (created if needed).
+pub fn write(
+    dir: &Path,
+    json: &serde_json::Value,
+    outcome: &Outcome,
+    truth: &Plant,
+    pm: f64,
+) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let path = |name: &str| dir.join(name);
+    let s = |p: &Path| p.to_string_lossy().into_owned();
+    std::fs::write(path("report.json"), serde_json::to_string_pretty(json)?)
+        .context("cannot write report.json")?;
+
+    let r = &outcome.record;
+    let mut csv = String::from("t,u,y\n");
+    for i in 0..r.len() {
+        let _ = writeln!(csv, "{},{},{}", r.t[i], r.u[i], r.y[i]);
+    }
+    std::fs::write(path("experiment.csv"), csv).context("cannot write experiment.csv")?;
+
+    let pts =
+        |v: &[f64]| -> Vec<(f64, f64)> { r.t.iter().copied().zip(v.iter().copied()).collect() };
+    plot::stacked(
+        &s(&path("experiment.svg")),
+        &[
+            (
+                "experiment: output",
+                "t (s)",
+                "y",
+                vec![Curve {
+                    name: "y",
+                    points: pts(&r.y),
+                }],
+            ),
+            (
+                "experiment: input",
+                "t (s)",
+                "u",
+                vec![Curve {
+                    name: "u",
+                    points: pts(&r.u),
+                }],
+            ),
+        ],
+    )?;
+
+    let wc = outcome.predicted.gain_crossover.unwrap_or(1.0);
+    let ws = logspace(wc / 100.0, wc * 100.0, 400);
+    let c = &outcome.controller;
+    let loop_at = |w: f64| truth.response(w) * c.response(w);
+    let mut nyquist = vec![Curve {
+        name: "L(jω) on the true plant",
+        points: ws
+            .iter()
+            .map(|&w| loop_at(w))
+            .filter(|l| l.norm() < 5.0)
+            .map(|l| (l.re, l.im))
+            .collect(),
+    }];
+    let circle = |cx: f64, r: f64| -> Vec<(f64, f64)> {
+        (0..=200)
+            .map(|k| {
+                let a = std::f64::consts::TAU * f64::from(k) / 200.0;
+                (cx + r * a.cos(), r * a.sin())
+            })
+            .collect()
+    };
+    nyquist.push(Curve {
+        name: "unit circle",
+        points: circle(0.0, 1.0),
+    });
+    if outcome.experiment.kind == Method::Sine || pm > 0.0 {
+        // FO-KC forbidden region (fo-kc eq. 2): centre −1/cos PM, radius tan PM.
+        let centre = 1.0 / pm.to_radians().cos();
+        nyquist.push(Curve {
+            name: "forbidden region (PM)",
+            points: circle(-centre, (centre * centre - 1.0).sqrt()),
+        });
+    }
+    plot::lines(
+        &s(&path("nyquist.svg")),
+        "Nyquist of the loop",
+        "Re L",
+        "Im L",
+        &nyquist,
+    )?;
+
+    let mag: Vec<(f64, f64)> = ws
+        .iter()
+        .map(|&w| (w, 20.0 * loop_at(w).norm().log10()))
+        .collect();
+    let mut phase_ref = None::<f64>;
+    let phase: Vec<(f64, f64)> = ws
+        .iter()
+        .map(|&w| {
+            let p = truth.phase(w) + c.response(w).arg();
+            let p = match phase_ref {
+                Some(prev) => fractune_tuning::frequency::nearest_branch(p, prev),
+                None => p,
+            };
+            phase_ref = Some(p);
+            (w, p.to_degrees())
+        })
+        .collect();
+    plot::bode(
+        &s(&path("bode.svg")),
+        "loop on the true plant",
+        &[Curve {
+            name: "|L|",
+            points: mag,
+        }],
+        &[Curve {
+            name: "arg L",
+            points: phase,
+        }],
+    )?;
+
+    let d = &outcome.discrete;
+    let coeffs = DiscreteCoefficients::with_fir(
+        d.sections.clone(),
+        d.fir.clone(),
+        d.ts,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+    )?;
+    let run = closed_loop(
+        truth,
+        &coeffs,
+        &SimulationSpec {
+            step: 1.0,
+            duration: 8.0 * std::f64::consts::TAU / wc + 5.0 * truth.delay(),
+            noise_sigma: 0.0,
+            seed: 1,
+        },
+    )?;
+    let y: Vec<(f64, f64)> = run.times().zip(run.y.iter().copied()).collect();
+    let u: Vec<(f64, f64)> = run.times().zip(run.u.iter().copied()).collect();
+    plot::stacked(
+        &s(&path("step.svg")),
+        &[
+            (
+                "closed-loop step (true plant, discrete controller)",
+                "t (s)",
+                "y",
+                vec![Curve {
+                    name: "y",
+                    points: y,
+                }],
+            ),
+            (
+                "control",
+                "t (s)",
+                "u",
+                vec![Curve {
+                    name: "u",
+                    points: u,
+                }],
+            ),
+        ],
+    )?;
+    Ok(())
+}

@@ -1,0 +1,198 @@
+//! `fractune autotune`: experiment → estimate → design → check → discretise → verify,
+//! against the simulated drive.
+
+use super::output::{describe, print_json};
+use super::parse_finite;
+use crate::autotune::{self, Method, Request, overshoot_over_gains};
+use crate::files::load_plant;
+use anyhow::{Result, bail};
+use clap::{Args, ValueEnum};
+use fractune_drivers::sim::{SimOptions, SimulatedAxis};
+use fractune_tuning::experiment::Envelope;
+use serde_json::{Value, json};
+use std::path::PathBuf;
+
+/// Experiment to run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum MethodArg {
+    /// Relay with artificial delay → PI^λD^μ.
+    Relay,
+    /// Single sine test → FO-KC FO-PI.
+    Sine,
+    /// Step test → identification → AFOPI FO-PI.
+    Step,
+}
+
+/// `fractune autotune`.
+#[derive(Debug, Args)]
+pub struct AutotuneArgs {
+    /// Plant to simulate (file or built-in name).
+    #[arg(long)]
+    pub plant: String,
+    /// Experiment and design method.
+    #[arg(long, value_enum)]
+    pub method: MethodArg,
+    /// Gain crossover frequency ωc (rad/s).
+    #[arg(long, value_parser = parse_finite)]
+    pub wc: f64,
+    /// Phase margin (degrees).
+    #[arg(long, value_parser = parse_finite)]
+    pub pm: f64,
+    /// Loop and experiment sampling period (s).
+    #[arg(long, default_value_t = 0.001, value_parser = parse_finite)]
+    pub ts: f64,
+    /// Measurement noise σ (output units).
+    #[arg(long, default_value_t = 0.0, value_parser = parse_finite)]
+    pub noise: f64,
+    /// Noise seed.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Excitation: relay amplitude, sine amplitude or step size.
+    #[arg(long, default_value_t = 1.0, value_parser = parse_finite, allow_negative_numbers = true)]
+    pub amplitude: f64,
+    /// Relay hysteresis (output units). Default: 3 × --noise.
+    #[arg(long, value_parser = parse_finite)]
+    pub hysteresis: Option<f64>,
+    /// Output limit of the experiment (|u| ≤ this). Default: 10 × |amplitude|.
+    #[arg(long, value_parser = parse_finite)]
+    pub u_limit: Option<f64>,
+    /// Largest |y − y0| the experiment may cause.
+    #[arg(long, default_value_t = 1e3, value_parser = parse_finite)]
+    pub max_deviation: f64,
+    /// Longest experiment (s).
+    #[arg(long, default_value_t = 600.0, value_parser = parse_finite)]
+    pub max_duration: f64,
+    /// Sine test in closed loop around this P gain. Default: 1 for a plant with
+    /// an integrator (the UR10 case), open loop otherwise.
+    #[arg(long, value_parser = parse_finite)]
+    pub sine_kp: Option<f64>,
+    /// Whole periods of the sine test.
+    #[arg(long, default_value_t = 100)]
+    pub sine_periods: usize,
+    /// Flat trailing window that ends the step test (s).
+    #[arg(long, default_value_t = 5.0, value_parser = parse_finite)]
+    pub settle_window: f64,
+    /// Also report step overshoot over plant gains ×0.7..×1.3 for the design and the baseline.
+    #[arg(long)]
+    pub gain_sweep: bool,
+    /// Write report.json, experiment.csv and SVG plots into this directory.
+    #[arg(long)]
+    pub report: Option<PathBuf>,
+    /// Print one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Runs `fractune autotune`.
+pub fn run(a: AutotuneArgs) -> Result<()> {
+    let truth = load_plant(&a.plant)?;
+    if a.amplitude == 0.0 {
+        bail!("--amplitude must be non-zero");
+    }
+    let u_limit = a.u_limit.unwrap_or(10.0 * a.amplitude.abs());
+    let method = match a.method {
+        MethodArg::Relay => Method::Relay,
+        MethodArg::Sine => Method::Sine,
+        MethodArg::Step => Method::Step,
+    };
+    let sine_kp = match (a.sine_kp, truth.integrators()) {
+        (Some(k), _) => Some(k),
+        (None, 0) => None,
+        (None, _) => Some(1.0),
+    };
+    let req = Request {
+        method,
+        wc: a.wc,
+        pm: a.pm,
+        ts: a.ts,
+        amplitude: a.amplitude,
+        hysteresis: a.hysteresis.unwrap_or(3.0 * a.noise),
+        envelope: Envelope {
+            u_min: -u_limit,
+            u_max: u_limit,
+            max_deviation: a.max_deviation,
+            max_duration: a.max_duration,
+        },
+        sine_kp,
+        sine_periods: a.sine_periods,
+        settle_window: a.settle_window,
+    };
+    let mut axis = SimulatedAxis::new(
+        &truth,
+        a.ts,
+        SimOptions {
+            noise_sigma: a.noise,
+            seed: a.seed,
+            ..SimOptions::default()
+        },
+    )?;
+    let outcome = autotune::autotune(&req, &truth, &mut axis)?;
+    let mut v = serde_json::to_value(&outcome)?;
+    if let Value::Object(map) = &mut v {
+        map.insert("method".into(), json!(method));
+        map.insert(
+            "discrete".into(),
+            Value::Object(super::discretize::json_of(&outcome.discrete, a.wc)?),
+        );
+        if a.gain_sweep {
+            let gains: Vec<f64> = (0..=6).map(|i| 0.7 + 0.1 * f64::from(i)).collect();
+            let fo = overshoot_over_gains(&truth, &outcome.controller, a.ts, a.wc, &gains)?;
+            let mut sweep = json!({"gains": gains, "overshoot_pct": fo, "spread_pct": spread(&fo)});
+            if let Some(b) = &outcome.baseline {
+                let bo = overshoot_over_gains(&truth, &b.controller, a.ts, a.wc, &gains)?;
+                sweep["baseline_overshoot_pct"] = json!(bo);
+                sweep["baseline_spread_pct"] = json!(spread(&bo));
+            }
+            map.insert("iso_damping".into(), sweep);
+        }
+    }
+    if let Some(dir) = &a.report {
+        autotune::report::write(dir, &v, &outcome, &truth, a.pm)?;
+    }
+    if a.json
+        && let Value::Object(map) = &v
+    {
+        return print_json(map);
+    }
+    let f = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.4}"));
+    println!(
+        "{:?} experiment: {:.2} s, {} samples",
+        method, outcome.experiment.duration_s, outcome.experiment.samples
+    );
+    println!("{}", describe(&outcome.controller));
+    println!(
+        "  predicted: PM {} deg at {} rad/s, GM {} dB",
+        f(outcome.predicted.phase_margin_deg),
+        f(outcome.predicted.gain_crossover),
+        f(outcome.predicted.gain_margin_db)
+    );
+    let vm = &outcome.verified.margins;
+    println!(
+        "  verified on the true plant: PM {} deg at {} rad/s, GM {} dB, step overshoot {:.2} %",
+        f(vm.phase_margin_deg),
+        f(vm.gain_crossover),
+        f(vm.gain_margin_db),
+        outcome.verified.step.overshoot_pct
+    );
+    println!(
+        "  discrete: {:?} order {} at {} s, band error {:.4} / {:.3} deg",
+        outcome.discrete.method,
+        outcome.discrete.order,
+        outcome.discrete.ts,
+        outcome.discrete.band_error.max_rel_mag,
+        outcome.discrete.band_error.max_phase_deg
+    );
+    for w in &outcome.warnings {
+        println!("  warning: {w}");
+    }
+    Ok(())
+}
+
+fn spread(v: &[f64]) -> f64 {
+    let (lo, hi) = v
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+            (a.min(x), b.max(x))
+        });
+    hi - lo
+}

@@ -1,0 +1,574 @@
+//! Relay feedback with an artificial delay after the relay (relay paper
+//! Fig. 1, eq. 4-5), and the search over the delay that places the limit
+//! cycle at a target frequency (section 2), with two extra tests around it
+//! for the phase slope.
+
+use super::envelope::{Abort, AbortReason, Envelope, Record, check_sample};
+use super::{Experiment, Step};
+use crate::error::{Result, TuningError, non_negative, positive};
+use crate::frequency::wrap_pi;
+use num_complex::Complex64;
+use serde::Serialize;
+use std::f64::consts::PI;
+
+/// Settings of one relay test.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct RelaySettings {
+    /// Output at the operating point (the relay switches around it).
+    pub u0: f64,
+    /// Output-side operating point: the relay compares `y` with it.
+    pub y0: f64,
+    /// Relay amplitude `d`.
+    pub amplitude: f64,
+    /// Hysteresis `ε` (switch at `e > ε` / `e < −ε`).
+    pub hysteresis: f64,
+    /// Artificial delay `θ` after the relay (s).
+    pub theta: f64,
+    /// Periods to wait before the convergence check.
+    pub min_periods: usize,
+    /// Whole periods compared for convergence and used for the estimates.
+    pub check_periods: usize,
+    /// Relative spread allowed between those periods (amplitude: twice this).
+    pub tolerance: f64,
+    /// Time allowed to reach a converged limit cycle, per test (s).
+    pub oscillation_timeout: f64,
+    /// Limits.
+    pub envelope: Envelope,
+}
+
+impl RelaySettings {
+    /// Defaults around an operating point: 6 periods to settle, 4 compared, 1 %.
+    pub fn new(u0: f64, y0: f64, amplitude: f64, envelope: Envelope) -> Self {
+        RelaySettings {
+            u0,
+            y0,
+            amplitude,
+            hysteresis: 0.0,
+            theta: 0.0,
+            min_periods: 6,
+            check_periods: 4,
+            tolerance: 0.01,
+            oscillation_timeout: envelope.max_duration,
+            envelope,
+        }
+    }
+
+    fn validate(&self) -> Result<()> {
+        self.envelope.validate()?;
+        positive("amplitude", self.amplitude)?;
+        non_negative("hysteresis", self.hysteresis)?;
+        non_negative("theta", self.theta)?;
+        positive("tolerance", self.tolerance)?;
+        positive("oscillation_timeout", self.oscillation_timeout)?;
+        if self.check_periods < 2 {
+            return Err(TuningError::OutOfRange {
+                name: "check_periods",
+                value: self.check_periods as f64,
+                expected: ">= 2",
+            });
+        }
+        self.envelope
+            .admits("u0 + amplitude", self.u0 + self.amplitude)?;
+        self.envelope
+            .admits("u0 - amplitude", self.u0 - self.amplitude)?;
+        Ok(())
+    }
+}
+
+/// The plant point a converged relay test measured.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct RelayResult {
+    /// Artificial delay used (s).
+    pub theta: f64,
+    /// Oscillation frequency (rad/s).
+    pub omega: f64,
+    /// Oscillation period (s).
+    pub period: f64,
+    /// Half peak-to-peak amplitude `a` of `y`.
+    pub amplitude: f64,
+    /// `G(jω)` by the describing function (eq. 4-5, with hysteresis): `[re, im]`.
+    pub describing_function: [f64; 2],
+    /// `G(jω)` as the first-harmonic ratio `Y1/U1` of the recorded signals: `[re, im]`.
+    pub harmonic: [f64; 2],
+    /// Periods observed in this test.
+    pub periods: usize,
+    /// Time at which the test converged (s).
+    pub converged_at: f64,
+}
+
+impl RelayResult {
+    /// `G(jω)` from the first-harmonic ratio (the accurate estimate).
+    pub fn plant_response(&self) -> Complex64 {
+        Complex64::new(self.harmonic[0], self.harmonic[1])
+    }
+    /// Ultimate gain `Ku = 4d/(πa)` (meaningful at `θ = 0`).
+    pub fn ultimate_gain(&self, relay_amplitude: f64) -> f64 {
+        4.0 * relay_amplitude / (PI * self.amplitude)
+    }
+}
+
+/// One relay test at a fixed delay.
+#[derive(Debug, Clone)]
+pub struct RelayTest {
+    s: RelaySettings,
+    record: Record,
+    /// Relay state ±1 and its switching history `(t, state)` for the delay line.
+    state: f64,
+    switches: Vec<(f64, f64)>,
+    /// Times of −→+ switches of the undelayed relay since this test began.
+    ups: Vec<f64>,
+    t0: Option<f64>,
+    test_start: f64,
+    finished: bool,
+}
+
+impl RelayTest {
+    /// A validated relay test.
+    pub fn new(settings: RelaySettings) -> Result<Self> {
+        settings.validate()?;
+        Ok(RelayTest {
+            s: settings,
+            record: Record::default(),
+            state: 1.0,
+            switches: Vec::new(),
+            ups: Vec::new(),
+            t0: None,
+            test_start: f64::NEG_INFINITY,
+            finished: false,
+        })
+    }
+
+    /// Continues the same oscillation with a new delay: measurements restart,
+    /// the relay state, its history and the record carry on.
+    fn retarget(&mut self, theta: f64, t: f64) {
+        self.s.theta = theta;
+        self.ups.clear();
+        self.test_start = t;
+        self.finished = false;
+    }
+
+    /// The samples so far.
+    pub fn record(&self) -> &Record {
+        &self.record
+    }
+
+    fn delayed_state(&self, t: f64) -> f64 {
+        let Some(start) = self.t0 else { return 0.0 };
+        let tau = t - self.s.theta;
+        if tau < start {
+            return 0.0;
+        }
+        // Last switch at or before tau; the relay starts at +1.
+        let i = self.switches.partition_point(|(ts, _)| *ts <= tau);
+        if i == 0 { 1.0 } else { self.switches[i - 1].1 }
+    }
+
+    fn abort(&mut self, reason: AbortReason, t: f64) -> Step<RelayResult> {
+        self.finished = true;
+        Step::Aborted(Abort {
+            reason,
+            at: t,
+            record: self.record.clone(),
+        })
+    }
+
+    /// Estimates over the last `check_periods` whole periods, if converged.
+    fn converged(&self, t: f64) -> Option<RelayResult> {
+        let n = self.ups.len();
+        let m = self.s.check_periods;
+        if n < (self.s.min_periods + 1).max(m + 1) {
+            return None;
+        }
+        let window = &self.ups[n - m - 1..];
+        let periods: Vec<f64> = window.windows(2).map(|w| w[1] - w[0]).collect();
+        let mean = periods.iter().sum::<f64>() / m as f64;
+        let spread = |v: &[f64], mean: f64| {
+            let (lo, hi) = v
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+                    (a.min(x), b.max(x))
+                });
+            (hi - lo) / mean.abs().max(f64::MIN_POSITIVE)
+        };
+        if spread(&periods, mean) > self.s.tolerance {
+            return None;
+        }
+        let (ta, tb) = (window[0], window[m]);
+        let first = self.record.t.partition_point(|&x| x < ta);
+        let last = self.record.t.partition_point(|&x| x < tb);
+        if last <= first + 4 {
+            return None;
+        }
+        let ts = &self.record.t[first..last];
+        let ys = &self.record.y[first..last];
+        let us = &self.record.u[first..last];
+        // Amplitude per period must agree too.
+        let amps: Vec<f64> = window
+            .windows(2)
+            .map(|w| {
+                let a = self.record.t.partition_point(|&x| x < w[0]);
+                let b = self.record.t.partition_point(|&x| x < w[1]);
+                let (lo, hi) = self.record.y[a..b.max(a + 1)]
+                    .iter()
+                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(p, q), &v| {
+                        (p.min(v), q.max(v))
+                    });
+                0.5 * (hi - lo)
+            })
+            .collect();
+        let amp = amps.iter().sum::<f64>() / m as f64;
+        if spread(&amps, amp) > 2.0 * self.s.tolerance || amp <= 0.0 {
+            return None;
+        }
+        let omega = 2.0 * PI / mean;
+        let y1 = first_harmonic(ts, ys, omega, ta, tb);
+        let u1 = first_harmonic(ts, us, omega, ta, tb);
+        let harmonic = y1 / u1;
+        let lag = (self.s.hysteresis / amp).min(1.0).asin();
+        let df = Complex64::from_polar(
+            PI * amp / (4.0 * self.s.amplitude),
+            -PI + omega * self.s.theta + lag,
+        );
+        Some(RelayResult {
+            theta: self.s.theta,
+            omega,
+            period: mean,
+            amplitude: amp,
+            describing_function: [df.re, df.im],
+            harmonic: [harmonic.re, harmonic.im],
+            periods: n - 1,
+            converged_at: t,
+        })
+    }
+
+    fn advance(&mut self, t: f64, y: f64) -> Step<RelayResult> {
+        if self.finished {
+            return Step::Output(self.s.u0);
+        }
+        let last_t = self.record.t.last().copied();
+        if let Some(reason) = check_sample(&self.s.envelope, self.t0, last_t, self.s.y0, t, y) {
+            return self.abort(reason, t);
+        }
+        if self.t0.is_none() {
+            self.t0 = Some(t);
+            if self.test_start == f64::NEG_INFINITY {
+                self.test_start = t;
+            }
+        }
+        if t - self.test_start > self.s.oscillation_timeout {
+            let periods = self.ups.len().saturating_sub(1);
+            return self.abort(AbortReason::NoOscillation { periods }, t);
+        }
+        // Relay with hysteresis on e = y0 − y.
+        let e = self.s.y0 - y;
+        let next = if e > self.s.hysteresis {
+            1.0
+        } else if e < -self.s.hysteresis {
+            -1.0
+        } else {
+            self.state
+        };
+        let mut new_period = false;
+        if next != self.state || self.switches.is_empty() {
+            if next > self.state && t >= self.test_start {
+                self.ups.push(t);
+                new_period = true;
+            }
+            self.state = next;
+            self.switches.push((t, next));
+        }
+        let u = self.s.u0 + self.s.amplitude * self.delayed_state(t);
+        if u < self.s.envelope.u_min || u > self.s.envelope.u_max {
+            self.record.push(t, self.s.u0, y);
+            return self.abort(AbortReason::OutputLimit { u }, t);
+        }
+        self.record.push(t, u, y);
+        // A period ends only at an up-switch: check convergence there only.
+        let verdict = if new_period { self.converged(t) } else { None };
+        match verdict {
+            Some(r) => {
+                self.finished = true;
+                Step::Done(r)
+            }
+            None => Step::Output(u),
+        }
+    }
+}
+
+impl Experiment for RelayTest {
+    type Result = RelayResult;
+    fn step(&mut self, t: f64, y: f64) -> Step<RelayResult> {
+        self.advance(t, y)
+    }
+    fn safe_output(&self) -> f64 {
+        self.s.u0
+    }
+}
+
+/// `(2/T) ∫_{ta}^{tb} (x − x̄) e^{−jωt} dt` by the trapezoid rule.
+fn first_harmonic(t: &[f64], x: &[f64], omega: f64, ta: f64, tb: f64) -> Complex64 {
+    let mean = x.iter().sum::<f64>() / x.len() as f64;
+    let mut acc = Complex64::new(0.0, 0.0);
+    for i in 1..t.len() {
+        let h = t[i] - t[i - 1];
+        let a = (x[i - 1] - mean) * Complex64::from_polar(1.0, -omega * t[i - 1]);
+        let b = (x[i] - mean) * Complex64::from_polar(1.0, -omega * t[i]);
+        acc += 0.5 * h * (a + b);
+    }
+    acc * (2.0 / (tb - ta))
+}
+
+/// Settings of the delay search.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct RelaySearchSettings {
+    /// The relay (its `theta` is ignored: the search sets it).
+    pub relay: RelaySettings,
+    /// Target frequency ωc (rad/s).
+    pub target: f64,
+    /// Relative frequency tolerance (default 0.005, inside the 1 % target).
+    pub tolerance: f64,
+    /// Most relay tests in the search (default 12).
+    pub max_tests: usize,
+    /// Relative frequency offset of the two slope tests (default 0.1).
+    pub slope_span: f64,
+}
+
+impl RelaySearchSettings {
+    /// Defaults for a target frequency.
+    pub fn new(relay: RelaySettings, target: f64) -> Self {
+        RelaySearchSettings {
+            relay,
+            target,
+            tolerance: 0.005,
+            max_tests: 12,
+            slope_span: 0.1,
+        }
+    }
+}
+
+/// Result of a delay search.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RelaySearchResult {
+    /// Target frequency (rad/s).
+    pub target: f64,
+    /// Every converged test in order (θ = 0 first: the classic ultimate point).
+    pub tests: Vec<RelayResult>,
+    /// Index in `tests` of the test that met the target.
+    pub at_target: usize,
+    /// `G(jωc)` at exactly the target, interpolated from the tests around it: `[re, im]`.
+    pub plant_response: [f64; 2],
+    /// Phase slope `d arg G/dω` at ωc (rad per rad/s) from the two slope tests.
+    pub phase_slope: f64,
+    /// Ultimate gain and period from the θ = 0 test.
+    pub ultimate: [f64; 2],
+    /// All samples of the search.
+    #[serde(skip)]
+    pub record: Record,
+}
+
+impl RelaySearchResult {
+    /// `G(jωc)`.
+    pub fn plant_point(&self) -> Complex64 {
+        Complex64::new(self.plant_response[0], self.plant_response[1])
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Phase {
+    Search,
+    SlopeLow,
+    SlopeHigh,
+}
+
+/// The θ search of section 2 (`θn = θn−1 + (ωc − ωn−1)/(ωn−1 − ωn−2)·(θn−1 − θn−2)`)
+/// followed by two tests at `ωc(1 ± span)` for the phase slope, as one experiment.
+#[derive(Debug, Clone)]
+pub struct RelaySearch {
+    s: RelaySearchSettings,
+    test: RelayTest,
+    tests: Vec<RelayResult>,
+    phase: Phase,
+    at_target: usize,
+    finished: bool,
+}
+
+impl RelaySearch {
+    /// A validated search.
+    pub fn new(settings: RelaySearchSettings) -> Result<Self> {
+        positive("target", settings.target)?;
+        positive("tolerance", settings.tolerance)?;
+        positive("slope_span", settings.slope_span)?;
+        let test = RelayTest::new(RelaySettings {
+            theta: 0.0,
+            ..settings.relay
+        })?;
+        Ok(RelaySearch {
+            s: settings,
+            test,
+            tests: Vec::new(),
+            phase: Phase::Search,
+            at_target: 0,
+            finished: false,
+        })
+    }
+
+    fn abort(&mut self, reason: AbortReason, t: f64) -> Step<RelaySearchResult> {
+        self.finished = true;
+        Step::Aborted(Abort {
+            reason,
+            at: t,
+            record: self.test.record().clone(),
+        })
+    }
+
+    /// Next θ after a converged test, or the final result.
+    fn next(&mut self, r: RelayResult, t: f64) -> std::result::Result<Option<f64>, AbortReason> {
+        let wc = self.s.target;
+        self.tests.push(r);
+        let n = self.tests.len();
+        match self.phase {
+            Phase::Search => {
+                if (r.omega - wc).abs() <= self.s.tolerance * wc {
+                    self.at_target = n - 1;
+                    self.phase = Phase::SlopeLow;
+                    return Ok(Some(self.slope_theta(-1.0)));
+                }
+                if n == 1 {
+                    if wc > r.omega {
+                        return Err(AbortReason::Unreachable {
+                            detail: format!(
+                                "target {wc} rad/s is above the relay oscillation at θ = 0 ({:.4} rad/s): it needs phase lead, not delay",
+                                r.omega
+                            ),
+                        });
+                    }
+                    // First guess: the phase rises by up to 90° from ω0 down to 0.
+                    return Ok(Some((1.0 - wc / r.omega) * 0.5 * PI / wc));
+                }
+                if n >= self.s.max_tests {
+                    return Err(AbortReason::Unreachable {
+                        detail: format!(
+                            "{n} relay tests did not reach {wc} rad/s within {} % (last {:.4} rad/s)",
+                            100.0 * self.s.tolerance,
+                            r.omega
+                        ),
+                    });
+                }
+                let (a, b) = (self.tests[n - 2], self.tests[n - 1]);
+                if b.omega == a.omega {
+                    return Err(AbortReason::Unreachable {
+                        detail: "two delays gave the same frequency".into(),
+                    });
+                }
+                let theta = b.theta + (wc - b.omega) / (b.omega - a.omega) * (b.theta - a.theta);
+                Ok(Some(theta.max(0.0)))
+            }
+            Phase::SlopeLow => {
+                self.phase = Phase::SlopeHigh;
+                Ok(Some(self.slope_theta(1.0)))
+            }
+            Phase::SlopeHigh => {
+                let _ = t;
+                Ok(None)
+            }
+        }
+    }
+
+    /// θ for a test at `ωc(1 + side·span)`, from the local dθ/dω of the search.
+    fn slope_theta(&self, side: f64) -> f64 {
+        let k = self.at_target;
+        let target = &self.tests[k];
+        // Local dθ/dω from the two search tests nearest the target.
+        let mut near: Vec<&RelayResult> = self.tests[..=k].iter().collect();
+        near.sort_by(|a, b| {
+            (a.omega - target.omega)
+                .abs()
+                .total_cmp(&(b.omega - target.omega).abs())
+        });
+        let dtheta_dw = match near.get(1) {
+            Some(o) if o.omega != target.omega => {
+                (o.theta - target.theta) / (o.omega - target.omega)
+            }
+            _ => -1.0 / (target.omega * target.omega),
+        };
+        let dw = side * self.s.slope_span * self.s.target;
+        (target.theta + dtheta_dw * dw).max(0.0)
+    }
+
+    fn finish(&self) -> RelaySearchResult {
+        let k = self.at_target;
+        let n = self.tests.len();
+        let (lo, hi) = (self.tests[n - 2], self.tests[n - 1]);
+        let mid = self.tests[k];
+        let g = |r: &RelayResult| r.plant_response();
+        let slope = wrap_pi(g(&hi).arg() - g(&lo).arg()) / (hi.omega - lo.omega);
+        // G at exactly ωc: quadratic through the three points in (ln|G|, arg G).
+        let pts = [lo, mid, hi];
+        let ln_mag: Vec<f64> = pts.iter().map(|r| g(r).norm().ln()).collect();
+        let phase: Vec<f64> = pts
+            .iter()
+            .map(|r| g(&mid).arg() + wrap_pi(g(r).arg() - g(&mid).arg()))
+            .collect();
+        let w: Vec<f64> = pts.iter().map(|r| r.omega).collect();
+        let at = lagrange(&w, &ln_mag, self.s.target);
+        let ph = lagrange(&w, &phase, self.s.target);
+        let p = Complex64::from_polar(at.exp(), ph);
+        let first = self.tests[0];
+        RelaySearchResult {
+            target: self.s.target,
+            tests: self.tests.clone(),
+            at_target: k,
+            plant_response: [p.re, p.im],
+            phase_slope: slope,
+            ultimate: [first.ultimate_gain(self.s.relay.amplitude), first.period],
+            record: self.test.record().clone(),
+        }
+    }
+}
+
+/// Quadratic Lagrange interpolation through three points.
+fn lagrange(x: &[f64], y: &[f64], at: f64) -> f64 {
+    (0..3)
+        .map(|i| {
+            let mut l = y[i];
+            for j in 0..3 {
+                if j != i {
+                    l *= (at - x[j]) / (x[i] - x[j]);
+                }
+            }
+            l
+        })
+        .sum()
+}
+
+impl Experiment for RelaySearch {
+    type Result = RelaySearchResult;
+    fn step(&mut self, t: f64, y: f64) -> Step<RelaySearchResult> {
+        if self.finished {
+            return Step::Output(self.s.relay.u0);
+        }
+        match self.test.advance(t, y) {
+            Step::Output(u) => Step::Output(u),
+            Step::Aborted(a) => {
+                self.finished = true;
+                Step::Aborted(a)
+            }
+            Step::Done(r) => match self.next(r, t) {
+                Err(reason) => self.abort(reason, t),
+                Ok(None) => {
+                    self.finished = true;
+                    Step::Done(self.finish())
+                }
+                Ok(Some(theta)) => {
+                    self.test.retarget(theta, t);
+                    // Keep driving the plant this sample with the new delay.
+                    let u = self.s.relay.u0 + self.s.relay.amplitude * self.test.delayed_state(t);
+                    Step::Output(u)
+                }
+            },
+        }
+    }
+    fn safe_output(&self) -> f64 {
+        self.s.relay.u0
+    }
+}

@@ -1,0 +1,175 @@
+//! The open-loop step test of the AFOPI toolbox: a baseline, a step of given
+//! size, and a record until the output has settled; the record goes to
+//! [`crate::identify::identify`].
+
+use super::envelope::{Abort, AbortReason, Envelope, Record, check_sample};
+use super::{Experiment, Step};
+use crate::error::{Result, TuningError, non_negative, positive};
+use serde::Serialize;
+
+/// Settings of a step test.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct StepSettings {
+    /// Output at the operating point (before the step).
+    pub u0: f64,
+    /// Output-side operating point (for the deviation limit).
+    pub y0: f64,
+    /// Step size `Δu` (signed).
+    pub step: f64,
+    /// Baseline recorded before the step (s).
+    pub pre_step: f64,
+    /// Length of the trailing window that must be flat to call it settled (s).
+    pub settle_window: f64,
+    /// Shortest time after the step before settling is checked (s).
+    pub min_duration: f64,
+    /// Time after the step allowed to settle (s); then the test aborts `NotSettled`.
+    pub settle_timeout: f64,
+    /// Limits.
+    pub envelope: Envelope,
+}
+
+/// A finished step test.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct StepTestResult {
+    /// Time of the step (s).
+    pub step_time: f64,
+    /// Step size.
+    pub step: f64,
+    /// Time from the step to the settling verdict (s).
+    pub settled_after: f64,
+    /// The record (`t, u, y`), ready for identification.
+    #[serde(skip)]
+    pub record: Record,
+}
+
+/// One step test.
+#[derive(Debug, Clone)]
+pub struct StepTest {
+    s: StepSettings,
+    record: Record,
+    t0: Option<f64>,
+    finished: bool,
+    last_check: f64,
+}
+
+impl StepTest {
+    /// A validated step test.
+    pub fn new(settings: StepSettings) -> Result<Self> {
+        settings.envelope.validate()?;
+        if settings.step == 0.0 || !settings.step.is_finite() {
+            return Err(TuningError::OutOfRange {
+                name: "step",
+                value: settings.step,
+                expected: "a non-zero finite step",
+            });
+        }
+        non_negative("pre_step", settings.pre_step)?;
+        positive("settle_window", settings.settle_window)?;
+        non_negative("min_duration", settings.min_duration)?;
+        positive("settle_timeout", settings.settle_timeout)?;
+        settings.envelope.admits("u0", settings.u0)?;
+        settings
+            .envelope
+            .admits("u0 + step", settings.u0 + settings.step)?;
+        Ok(StepTest {
+            s: settings,
+            record: Record::default(),
+            t0: None,
+            finished: false,
+            last_check: f64::NEG_INFINITY,
+        })
+    }
+
+    fn abort(&mut self, reason: AbortReason, t: f64) -> Step<StepTestResult> {
+        self.finished = true;
+        Step::Aborted(Abort {
+            reason,
+            at: t,
+            record: self.record.clone(),
+        })
+    }
+
+    /// Settled: the trailing window's block means stay within a 4 % range of
+    /// the change (plus their noise), and the change is above the noise.
+    fn settled(&self, step_time: f64, t: f64) -> bool {
+        let r = &self.record;
+        let pre_end = r.t.partition_point(|&x| x < step_time);
+        let pre = &r.y[..pre_end];
+        let sigma = if pre.len() >= 5 {
+            let m = pre.iter().sum::<f64>() / pre.len() as f64;
+            (pre.iter().map(|v| (v - m).powi(2)).sum::<f64>() / (pre.len() - 1) as f64).sqrt()
+        } else {
+            0.0
+        };
+        let base = if pre.is_empty() {
+            r.y[0]
+        } else {
+            pre.iter().sum::<f64>() / pre.len() as f64
+        };
+        let w0 = r.t.partition_point(|&x| x < t - self.s.settle_window);
+        let window = &r.y[w0..];
+        if window.len() < 10 {
+            return false;
+        }
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+        // Ten block means must lie in a ±2 % band of the change (plus their
+        // noise): a slow drift and an oscillation both fail it.
+        let blocks = 10;
+        let len = window.len() / blocks;
+        let means: Vec<f64> = window.chunks(len).take(blocks).map(mean).collect();
+        let (lo, hi) = means
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+                (a.min(x), b.max(x))
+            });
+        let change = (mean(window) - base).abs();
+        let noise = 6.0 * sigma / (len as f64).sqrt();
+        change > 5.0 * sigma && hi - lo <= 0.04 * change + noise
+    }
+}
+
+impl Experiment for StepTest {
+    type Result = StepTestResult;
+    fn step(&mut self, t: f64, y: f64) -> Step<StepTestResult> {
+        if self.finished {
+            return Step::Output(self.s.u0);
+        }
+        let last = self.record.t.last().copied();
+        if let Some(reason) = check_sample(&self.s.envelope, self.t0, last, self.s.y0, t, y) {
+            return self.abort(reason, t);
+        }
+        let t0 = *self.t0.get_or_insert(t);
+        let step_time = t0 + self.s.pre_step;
+        let u = if t >= step_time {
+            self.s.u0 + self.s.step
+        } else {
+            self.s.u0
+        };
+        self.record.push(t, u, y);
+        let after = t - step_time;
+        // The settling check costs a window; run it every tenth of a window.
+        let due = after - self.last_check >= 0.1 * self.s.settle_window;
+        if due {
+            self.last_check = after;
+        }
+        if due
+            && after >= self.s.min_duration.max(self.s.settle_window)
+            && self.settled(step_time, t)
+        {
+            self.finished = true;
+            return Step::Done(StepTestResult {
+                step_time,
+                step: self.s.step,
+                settled_after: after,
+                record: self.record.clone(),
+            });
+        }
+        if after > self.s.settle_timeout {
+            return self.abort(AbortReason::NotSettled { elapsed: after }, t);
+        }
+        Step::Output(u)
+    }
+    fn safe_output(&self) -> f64 {
+        self.s.u0
+    }
+}

@@ -1,0 +1,289 @@
+//! The experiments against exactly sampled plants (issue #4 acceptance for the
+//! state machines; the pipeline tests run the binary).
+
+use fractune_tuning::experiment::*;
+use fractune_tuning::frequency::FrequencyResponse;
+use fractune_tuning::simulate::ZohPlant;
+use fractune_tuning::{Plant, TuningError};
+use num_complex::Complex64;
+
+fn servo() -> Plant {
+    Plant::tf(&[0.55], &[0.6, 1.0, 0.0], 0.05).expect("servo")
+}
+
+fn envelope(u: f64, dev: f64, duration: f64) -> Envelope {
+    Envelope {
+        u_min: -u,
+        u_max: u,
+        max_deviation: dev,
+        max_duration: duration,
+    }
+}
+
+/// Runs `exp` against `plant` at `ts` until it finishes or `limit` samples.
+fn run<E: Experiment>(exp: &mut E, plant: &Plant, ts: f64, limit: usize) -> Step<E::Result> {
+    let mut p = ZohPlant::new(plant, ts).expect("zoh");
+    for k in 0..limit {
+        let t = k as f64 * ts;
+        match exp.step(t, p.output()) {
+            Step::Output(u) => p.step(u),
+            other => return other,
+        }
+    }
+    panic!("experiment did not finish in {limit} samples")
+}
+
+fn rel(a: Complex64, b: Complex64) -> f64 {
+    (a - b).norm() / b.norm()
+}
+
+#[test]
+fn relay_search_reaches_the_target_on_the_servo() {
+    let relay = RelaySettings::new(0.0, 0.0, 1.0, envelope(2.0, 5.0, 600.0));
+    let mut search = RelaySearch::new(RelaySearchSettings::new(relay, 2.3)).expect("settings");
+    let Step::Done(r) = run(&mut search, &servo(), 0.001, 1_000_000) else {
+        panic!("search failed")
+    };
+    let hit = r.tests[r.at_target];
+    assert!((hit.omega - 2.3).abs() < 0.01 * 2.3, "ω = {}", hit.omega);
+    // The first-harmonic ratio is the plant; the describing function is biased.
+    let exact = servo().response(hit.omega);
+    let harmonic = Complex64::new(hit.harmonic[0], hit.harmonic[1]);
+    let df = Complex64::new(hit.describing_function[0], hit.describing_function[1]);
+    assert!(
+        rel(harmonic, exact) < 2e-3,
+        "harmonic {harmonic} vs {exact}"
+    );
+    assert!(rel(df, exact) > rel(harmonic, exact), "DF {df}");
+    // G(jωc) at exactly 2.3 and the phase slope (exact −0.25658 rad/(rad/s)).
+    assert!(rel(r.plant_point(), servo().response(2.3)) < 2e-3);
+    assert!(
+        (r.phase_slope + 0.25658).abs() < 0.01,
+        "slope {}",
+        r.phase_slope
+    );
+    assert!(r.tests.len() <= 12 && r.tests[0].theta == 0.0);
+    eprintln!(
+        "relay search: {} tests, θ* = {:.4} s, ω = {:.5}, slope {:.5}, Ku {:.4}, Tu {:.4}",
+        r.tests.len(),
+        hit.theta,
+        hit.omega,
+        r.phase_slope,
+        r.ultimate[0],
+        r.ultimate[1]
+    );
+}
+
+#[test]
+fn sine_test_on_the_ur10_joint_in_closed_loop() {
+    let joint = Plant::tf(&[0.42685], &[0.0026825, 1.0, 0.0], 0.0).expect("joint");
+    let w = 15.7;
+    let settings = SineSettings {
+        u0: 0.0,
+        y0: 0.0,
+        amplitude: 1.0,
+        omega: w,
+        mode: SineMode::Closed { kp: 1.0 },
+        periods: 100,
+        measure_periods: 10,
+        envelope: envelope(10.0, 5.0, 100.0),
+    };
+    let mut test = SineTest::new(settings).expect("settings");
+    let Step::Done(r) = run(&mut test, &joint, 0.001, 1_000_000) else {
+        panic!("sine failed")
+    };
+    let p = joint.response(w);
+    let dp = joint.derivative(w);
+    eprintln!(
+        "sine: P {} vs {p} ({:.2e}), dP {} vs {dp} ({:.2e})",
+        r.response(),
+        rel(r.response(), p),
+        r.slope(),
+        rel(r.slope(), dp)
+    );
+    assert!(rel(r.response(), p) < 0.01);
+    assert!(rel(r.slope(), dp) < 0.02);
+}
+
+#[test]
+fn sine_test_open_loop_on_a_lag() {
+    let lag = Plant::fopdt(2.0, 0.5, 0.1).expect("lag");
+    let settings = SineSettings {
+        u0: 0.5,
+        y0: 1.0,
+        amplitude: 0.2,
+        omega: 3.0,
+        mode: SineMode::Open,
+        periods: 40,
+        measure_periods: 8,
+        envelope: envelope(1.0, 2.0, 100.0),
+    };
+    let mut test = SineTest::new(settings).expect("settings");
+    let mut p = ZohPlant::new(&lag, 0.001).expect("zoh");
+    // Start at the operating point: u0 = 0.5 held long before.
+    for _ in 0..20_000 {
+        p.step(0.5);
+    }
+    let mut k = 0;
+    let r = loop {
+        let t = k as f64 * 0.001;
+        match test.step(t, p.output()) {
+            Step::Output(u) => p.step(u),
+            Step::Done(r) => break r,
+            Step::Aborted(a) => panic!("{a:?}"),
+        }
+        k += 1;
+    };
+    assert!(
+        rel(r.response(), lag.response(3.0)) < 2e-3,
+        "{}",
+        r.response()
+    );
+    assert!(rel(r.slope(), lag.derivative(3.0)) < 0.01, "{}", r.slope());
+}
+
+#[test]
+fn every_envelope_violation_aborts_in_the_sample_that_shows_it() {
+    let env = envelope(2.0, 1.0, 10.0);
+    let base = StepSettings {
+        u0: 0.0,
+        y0: 0.0,
+        step: 1.0,
+        pre_step: 0.1,
+        settle_window: 1.0,
+        min_duration: 0.5,
+        settle_timeout: 5.0,
+        envelope: env,
+    };
+    // Deviation: the 5th sample jumps past 1.0.
+    let mut t = StepTest::new(base).expect("ok");
+    for k in 0..4 {
+        assert!(t.step(k as f64 * 0.01, 0.0).output().is_some());
+    }
+    match t.step(0.04, 1.5) {
+        Step::Aborted(a) => {
+            assert!(matches!(a.reason, AbortReason::Deviation { .. }), "{a:?}");
+            assert_eq!(a.record.len(), 4, "the data so far");
+            assert_eq!(a.at, 0.04);
+        }
+        s => panic!("{s:?}"),
+    }
+    // Afterwards the safe output, nothing recorded.
+    assert_eq!(t.step(0.05, 0.0), Step::Output(0.0));
+    // NaN sample, time going backwards.
+    let mut t = StepTest::new(base).expect("ok");
+    t.step(0.0, 0.0);
+    assert!(matches!(
+        t.step(0.01, f64::NAN),
+        Step::Aborted(Abort {
+            reason: AbortReason::BadSample { .. },
+            ..
+        })
+    ));
+    let mut t = StepTest::new(base).expect("ok");
+    t.step(0.0, 0.0);
+    assert!(matches!(
+        t.step(0.0, 0.0),
+        Step::Aborted(Abort {
+            reason: AbortReason::BadTime { .. },
+            ..
+        })
+    ));
+    // Not settled: the output keeps ramping.
+    let mut t = StepTest::new(StepSettings {
+        envelope: envelope(2.0, 100.0, 100.0),
+        ..base
+    })
+    .expect("ok");
+    let mut k = 0;
+    let reason = loop {
+        let tt = k as f64 * 0.01;
+        if let Step::Aborted(a) = t.step(tt, 0.1 * tt) {
+            break a;
+        }
+        k += 1;
+    };
+    assert!(
+        matches!(reason.reason, AbortReason::NotSettled { .. }),
+        "{reason:?}"
+    );
+    assert!(
+        (reason.at - 5.11).abs() < 0.011,
+        "aborts right after the timeout: {}",
+        reason.at
+    );
+    // Timeout (max duration) on a sine test.
+    let mut s = SineTest::new(SineSettings {
+        u0: 0.0,
+        y0: 0.0,
+        amplitude: 0.5,
+        omega: 1.0,
+        mode: SineMode::Open,
+        periods: 100,
+        measure_periods: 5,
+        envelope: envelope(2.0, 10.0, 1.0),
+    })
+    .expect("ok");
+    let mut k = 0;
+    let a = loop {
+        if let Step::Aborted(a) = s.step(k as f64 * 0.01, 0.0) {
+            break a;
+        }
+        k += 1;
+    };
+    assert!(matches!(a.reason, AbortReason::Timeout { .. }));
+    assert!(a.at > 1.0 && a.at <= 1.0 + 0.011);
+    // Output limit: the closed-loop sine would command too much.
+    let mut s = SineTest::new(SineSettings {
+        mode: SineMode::Closed { kp: 10.0 },
+        envelope: envelope(1.0, 10.0, 100.0),
+        ..SineSettings {
+            u0: 0.0,
+            y0: 0.0,
+            amplitude: 0.5,
+            omega: 1.0,
+            mode: SineMode::Open,
+            periods: 100,
+            measure_periods: 5,
+            envelope: envelope(2.0, 10.0, 1.0),
+        }
+    })
+    .expect("ok");
+    let mut k = 0;
+    let a = loop {
+        if let Step::Aborted(a) = s.step(k as f64 * 0.01, 0.0) {
+            break a;
+        }
+        k += 1;
+    };
+    assert!(matches!(a.reason, AbortReason::OutputLimit { .. }), "{a:?}");
+    // No oscillation: a relay on a plant that never crosses back.
+    let relay = RelaySettings {
+        oscillation_timeout: 2.0,
+        ..RelaySettings::new(0.0, 0.0, 1.0, envelope(2.0, 100.0, 100.0))
+    };
+    let mut r = RelayTest::new(relay).expect("ok");
+    let mut k = 0;
+    let a = loop {
+        if let Step::Aborted(a) = r.step(k as f64 * 0.01, -0.5) {
+            break a;
+        }
+        k += 1;
+    };
+    assert!(
+        matches!(a.reason, AbortReason::NoOscillation { .. }),
+        "{a:?}"
+    );
+    assert!(a.at > 2.0 && a.at <= 2.011);
+    // Unreachable target: above the θ = 0 frequency.
+    let relay = RelaySettings::new(0.0, 0.0, 1.0, envelope(2.0, 5.0, 600.0));
+    let mut search = RelaySearch::new(RelaySearchSettings::new(relay, 50.0)).expect("ok");
+    match run(&mut search, &servo(), 0.001, 1_000_000) {
+        Step::Aborted(a) => assert!(matches!(a.reason, AbortReason::Unreachable { .. }), "{a:?}"),
+        s => panic!("{s:?}"),
+    }
+    // Invalid settings are refused up front.
+    let e = RelayTest::new(RelaySettings::new(0.0, 0.0, 3.0, envelope(2.0, 5.0, 10.0)))
+        .expect_err("relay amplitude outside the output limits");
+    assert!(matches!(e, TuningError::OutOfRange { .. }), "{e}");
+}
