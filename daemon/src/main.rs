@@ -5,6 +5,7 @@ mod cli;
 mod csv;
 mod files;
 mod plot;
+mod robot;
 
 use clap::Parser;
 use clap::error::ErrorKind;

@@ -828,3 +828,32 @@ fn autotune_aborts_on_an_envelope_violation() {
         "{err}"
     );
 }
+
+#[test]
+fn optimize_robot2link_is_seeded_and_reports_table_5() {
+    let args = [
+        "optimize",
+        "robot2link",
+        "--seed",
+        "3",
+        "--population",
+        "8",
+        "--generations",
+        "4",
+        "--json",
+    ];
+    let v = run_json(&args);
+    for key in ["fopid_two_zone", "fopid_three_zone", "pid"] {
+        let d = &v[key];
+        assert_eq!(d["stable"], true, "{key}: {d}");
+        assert!(f(d, "matignon_margin_rad") > 0.0);
+        assert!(f(d, "mse_x") < 1e-3 && f(d, "mse_y") < 1e-3, "{key}: {d}");
+        assert!(d["joints"].as_array().is_some_and(|j| j.len() == 2));
+    }
+    assert_eq!(f(&v["pid"], "lambda"), 1.0);
+    let lambda = f(&v["fopid_two_zone"], "lambda");
+    assert!(lambda > 0.0 && lambda < 1.0 && ((lambda * 10.0).round() - lambda * 10.0).abs() < 1e-9);
+    assert_eq!(v["arm"]["l1"].as_f64(), Some(0.425));
+    // Same seed, same answer.
+    assert_eq!(run_json(&args), v);
+}

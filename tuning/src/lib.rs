@@ -34,6 +34,7 @@ pub mod frequency;
 pub mod identify;
 pub mod margins;
 mod numeric;
+pub mod optimize;
 pub mod plant;
 pub mod poly;
 pub mod simulate;

@@ -108,10 +108,16 @@ impl Polynomial {
                 companion[(i + 1, i)] = 1.0;
             }
         }
-        let eig = companion.complex_eigenvalues();
         let core_poly = Polynomial {
             ascending: core.to_vec(),
         };
+        // A bounded QR iteration: the unbounded one can cycle forever on
+        // badly scaled companions; then fall back to Aberth's iteration.
+        let eig: Vec<Complex64> =
+            match nalgebra::linalg::Schur::try_new(companion, f64::EPSILON, 20_000) {
+                Some(schur) => schur.complex_eigenvalues().iter().copied().collect(),
+                None => core_poly.aberth(n)?,
+            };
         let deriv = core_poly.derivative();
         for r in eig.iter() {
             let mut x = *r;
@@ -140,6 +146,50 @@ impl Polynomial {
             });
         }
         Ok(roots)
+    }
+
+    /// Aberth–Ehrlich simultaneous iteration for the `n` roots of a
+    /// polynomial without roots at the origin (the fallback of [`Self::roots`]).
+    fn aberth(&self, n: usize) -> Result<Vec<Complex64>> {
+        let c = &self.ascending;
+        // Start on a circle of the Cauchy-bound-free radius |c0/cn|^{1/n}, rotated off the axes.
+        let radius = (c[0].abs() / c[n].abs()).powf(1.0 / n as f64).max(1e-300);
+        let mut z: Vec<Complex64> = (0..n)
+            .map(|k| {
+                Complex64::from_polar(
+                    radius,
+                    (2.0 * std::f64::consts::PI * k as f64 + 0.7) / n as f64,
+                )
+            })
+            .collect();
+        let deriv = self.derivative();
+        for _ in 0..2000 {
+            let mut worst: f64 = 0.0;
+            for i in 0..n {
+                let p = self.eval(z[i]);
+                let d = deriv.eval(z[i]);
+                if p.norm() == 0.0 {
+                    continue;
+                }
+                let ratio = p / d;
+                let sum: Complex64 = (0..n)
+                    .filter(|&j| j != i)
+                    .map(|j| (z[i] - z[j]).inv())
+                    .sum();
+                let w = ratio / (1.0 - ratio * sum);
+                if w.re.is_finite() && w.im.is_finite() {
+                    z[i] -= w;
+                    worst = worst.max(w.norm() / z[i].norm().max(1e-300));
+                }
+            }
+            if worst < 1e-14 {
+                return Ok(z);
+            }
+        }
+        Err(TuningError::Numerical {
+            what: "polynomial roots",
+            reason: format!("neither QR nor Aberth's iteration converged (degree {n})"),
+        })
     }
 
     /// The derivative polynomial `p'(s)`.

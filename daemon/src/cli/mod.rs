@@ -5,6 +5,7 @@ pub mod autotune;
 pub mod design;
 pub mod discretize;
 pub mod identify;
+pub mod optimize;
 mod output;
 pub mod simulate;
 
@@ -35,6 +36,8 @@ pub enum Command {
     Simulate(simulate::SimulateArgs),
     /// Auto-tune on the simulated drive: experiment → estimate → design → check → discretise.
     Autotune(autotune::AutotuneArgs),
+    /// Controller optimisation problems (the two-link arm FOPID of the multilink paper).
+    Optimize(optimize::OptimizeArgs),
 }
 
 /// Runs a parsed command line.
@@ -46,6 +49,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Identify(a) => identify::run(a),
         Command::Simulate(a) => simulate::run(a),
         Command::Autotune(a) => autotune::run(a),
+        Command::Optimize(a) => optimize::run(a),
     }
 }
 

@@ -320,6 +320,25 @@ mod tests {
     }
 
     #[test]
+    fn three_term_fopid_sum_finds_its_complex_zeros() {
+        // Regression: the bracketing of the secular equation missed complex
+        // zeros of the summed FOPID and the polynomial fallback returned
+        // garbage (band error 1.6e24); Aberth completion fixes it.
+        let c = Controller::FoPid {
+            kp: 3000.0,
+            ki: 1.0,
+            lambda: 0.9,
+            kd: 100.0 / 3000.0,
+            mu: 0.9,
+        };
+        let d = discretize(&c, &spec(0.001, 20.0, 4)).expect("discretize");
+        assert!(d.band_error.max_rel_mag < 0.15, "{:?}", d.band_error);
+        // Below the top decade (away from Tustin's warping of s^μ): 1.3 % / 3.1°.
+        let low = band_error(&c, &d.sections, &[], 0.001, 2.0);
+        assert!(low.max_rel_mag < 0.02 && low.max_phase_deg < 4.0, "{low:?}");
+    }
+
+    #[test]
     fn afopi_controller_at_6_5_ms() {
         let c = Controller::FoPi {
             kp: 0.0025,

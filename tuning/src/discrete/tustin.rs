@@ -218,7 +218,95 @@ fn secular_zeros(terms: &[DTerm]) -> Option<Vec<Complex64>> {
             zeros.push(Complex64::new(bisect(near.min(far), near.max(far)), 0.0));
         }
     }
+    if zeros.len() < n && d != 0.0 {
+        complete_zeros(&residues, d, &mut zeros);
+    }
     (zeros.len() == n).then_some(zeros)
+}
+
+/// Finds the zeros of `f(w) = d + Σ r/(w − p)` that the bracketing missed
+/// (complex pairs, or two zeros in one gap) by Aberth's iteration on `f`
+/// deflated by the zeros already found. Everything is evaluated in the
+/// partial-fraction form, so zeros crowding `δ = 0` stay accurate.
+fn complete_zeros(residues: &[(f64, f64)], d: f64, zeros: &mut Vec<Complex64>) {
+    let n = residues.len();
+    let missing = n - zeros.len();
+    // Start in the pole gaps that hold no zero, above and below the axis.
+    let mut guesses = Vec::with_capacity(missing);
+    for w in residues.windows(2) {
+        let (a, b) = (w[0].0, w[1].0);
+        if zeros.iter().any(|z| z.re > a && z.re < b) {
+            continue;
+        }
+        let mid = 0.5 * (a + b);
+        let half = 0.5 * (b - a);
+        for sign in [1.0, -1.0] {
+            if guesses.len() < missing {
+                guesses.push(Complex64::new(mid, sign * half));
+            }
+        }
+    }
+    let span = residues[n - 1].0 - residues[0].0 + 1.0;
+    let mut k = 0.0;
+    while guesses.len() < missing {
+        k += 1.0;
+        guesses.push(Complex64::new(residues[0].0 - k * span, 0.5 * span * k));
+    }
+    let log_derivative = |w: Complex64, found: &[Complex64]| {
+        let mut f = Complex64::new(d, 0.0);
+        let mut df = Complex64::new(0.0, 0.0);
+        let mut poles = Complex64::new(0.0, 0.0);
+        for &(p, r) in residues {
+            let inv = (w - p).inv();
+            f += r * inv;
+            df -= r * inv * inv;
+            poles += inv;
+        }
+        let known: Complex64 = found.iter().map(|z| (w - z).inv()).sum();
+        df / f + poles - known
+    };
+    let found = zeros.clone();
+    let mut w = guesses;
+    for _ in 0..500 {
+        let mut worst: f64 = 0.0;
+        for i in 0..w.len() {
+            let others: Complex64 = (0..w.len())
+                .filter(|&j| j != i)
+                .map(|j| (w[i] - w[j]).inv())
+                .sum();
+            let step = (log_derivative(w[i], &found) - others).inv();
+            if step.re.is_finite() && step.im.is_finite() {
+                w[i] -= step;
+                worst = worst.max(step.norm() / (1e-300 + w[i].norm()));
+            }
+        }
+        if worst < 1e-15 {
+            break;
+        }
+    }
+    // Real or exact conjugate pairs, as the section builder expects.
+    let mut done = vec![false; w.len()];
+    for i in 0..w.len() {
+        if done[i] {
+            continue;
+        }
+        done[i] = true;
+        let scale = 1e-9 * (1.0 + w[i].norm());
+        if w[i].im.abs() <= scale {
+            zeros.push(Complex64::new(w[i].re, 0.0));
+            continue;
+        }
+        let partner = (0..w.len()).filter(|&j| !done[j]).min_by(|&a, &b| {
+            (w[a] - w[i].conj())
+                .norm()
+                .total_cmp(&(w[b] - w[i].conj()).norm())
+        });
+        let Some(j) = partner else { return };
+        done[j] = true;
+        let avg = 0.5 * (w[i] + w[j].conj());
+        zeros.push(avg);
+        zeros.push(avg.conj());
+    }
 }
 
 /// The terms `c·s^α` whose sum is the controller (parallel forms only).

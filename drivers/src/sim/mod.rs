@@ -3,6 +3,8 @@
 //! measurement noise, quantisation, actuator saturation, a load disturbance,
 //! a gain error, all seeded and reproducible.
 
+pub mod arm;
+
 use crate::error::{DriverError, Result};
 use fractune_tuning::Plant;
 use fractune_tuning::simulate::ZohPlant;

@@ -1,0 +1,155 @@
+//! `fractune optimize robot2link`: per-joint FOPID for the two-link arm by a
+//! seeded evolutionary search (Table 3 penalty + tracking), against an
+//! integer PID optimised the same way (the shape of Table 5).
+
+use super::output::print_json;
+use crate::robot::{self, ArmDesign, GAIN_BOUNDS};
+use anyhow::{Result, bail};
+use clap::{Args, Subcommand, ValueEnum};
+use fractune_drivers::sim::arm::ArmParameters;
+use fractune_tuning::optimize::commensurate::Zones;
+use fractune_tuning::optimize::{DeSettings, differential_evolution};
+use serde_json::{Map, Value, json};
+
+/// `fractune optimize`.
+#[derive(Debug, Args)]
+pub struct OptimizeArgs {
+    /// Problem.
+    #[command(subcommand)]
+    pub problem: Problem,
+}
+
+/// Optimisation problems.
+#[derive(Debug, Subcommand)]
+pub enum Problem {
+    /// FOPID for the two-link arm (fopid-multilink-robot-stability paper).
+    Robot2link(Robot2linkArgs),
+}
+
+/// Penalty zones.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum ZonesArg {
+    /// Two-zone penalty (Table 3, left).
+    Two,
+    /// Three-zone penalty (Table 3, right).
+    Three,
+    /// Both, each its own search.
+    Both,
+}
+
+/// `fractune optimize robot2link`.
+#[derive(Debug, Args)]
+pub struct Robot2linkArgs {
+    /// Seed of the evolutionary search.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Penalty zones.
+    #[arg(long, value_enum, default_value = "both")]
+    pub zones: ZonesArg,
+    /// Candidates per generation.
+    #[arg(long, default_value_t = 24)]
+    pub population: usize,
+    /// Generations.
+    #[arg(long, default_value_t = 40)]
+    pub generations: usize,
+    /// Print one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Runs `fractune optimize`.
+pub fn run(a: OptimizeArgs) -> Result<()> {
+    match a.problem {
+        Problem::Robot2link(r) => robot2link(r),
+    }
+}
+
+fn describe(p: &ArmParameters, d: &ArmDesign, zones: Zones, evaluations: usize) -> Result<Value> {
+    let Some(t) = robot::track(p, d)? else {
+        bail!("the optimised design runs away on the trajectory");
+    };
+    let (margin, penalty, roots) = robot::stability(p, d, zones)?;
+    Ok(json!({
+        "joints": d.joints,
+        "lambda": d.lambda,
+        "mu": d.mu,
+        "mse_x": t.mse_x,
+        "mse_y": t.mse_y,
+        "max_error_m": t.max_error,
+        "matignon_margin_rad": margin,
+        "stable": margin > 0.0,
+        "penalty": penalty,
+        "roots": roots,
+        "evaluations": evaluations,
+    }))
+}
+
+fn robot2link(a: Robot2linkArgs) -> Result<()> {
+    let p = ArmParameters::default();
+    let settings = DeSettings {
+        population: a.population,
+        generations: a.generations,
+        seed: a.seed,
+        ..DeSettings::default()
+    };
+    let mut out = Map::new();
+    let zones: Vec<(Zones, &str)> = match a.zones {
+        ZonesArg::Two => vec![(Zones::Two, "fopid_two_zone")],
+        ZonesArg::Three => vec![(Zones::Three, "fopid_three_zone")],
+        ZonesArg::Both => vec![
+            (Zones::Two, "fopid_two_zone"),
+            (Zones::Three, "fopid_three_zone"),
+        ],
+    };
+    let mut fo_bounds = GAIN_BOUNDS.to_vec();
+    fo_bounds.push([0.05, 0.95]);
+    fo_bounds.push([0.05, 0.95]);
+    for (z, key) in &zones {
+        let best = differential_evolution(&fo_bounds, &settings, |x| {
+            robot::cost(&p, &robot::fractional(x), *z)
+        });
+        out.insert(
+            (*key).into(),
+            describe(&p, &robot::fractional(&best.x), *z, best.evaluations)?,
+        );
+    }
+    let pid_zones = zones[0].0;
+    let best = differential_evolution(&GAIN_BOUNDS, &settings, |x| {
+        robot::cost(&p, &robot::integer(x), pid_zones)
+    });
+    out.insert(
+        "pid".into(),
+        describe(&p, &robot::integer(&best.x), pid_zones, best.evaluations)?,
+    );
+    out.insert(
+        "arm".into(),
+        json!({"l1": p.l1, "l2": p.l2, "m1": p.m1, "m2": p.m2, "m3": p.m3, "damping": p.damping,
+               "trajectory": {"from_m": robot::START, "to_m": robot::END, "move_s": robot::MOVE_TIME, "run_s": robot::RUN_TIME},
+               "ts": robot::TS}),
+    );
+    out.insert("seed".into(), json!(a.seed));
+    if a.json {
+        return print_json(&out);
+    }
+    println!(
+        "two-link arm, trajectory (500, 320) mm → (200, 600) mm in 1 s; mean squared tracking errors (m²):"
+    );
+    println!(
+        "  {:<18} {:>12} {:>12} {:>10} {:>8} {:>8}",
+        "controller", "MSE x", "MSE y", "margin", "λ", "μ"
+    );
+    for (k, v) in &out {
+        if let Some(mx) = v.get("mse_x").and_then(Value::as_f64) {
+            println!(
+                "  {:<18} {:>12.4e} {:>12.4e} {:>10.4} {:>8} {:>8}",
+                k,
+                mx,
+                v["mse_y"].as_f64().unwrap_or(f64::NAN),
+                v["matignon_margin_rad"].as_f64().unwrap_or(f64::NAN),
+                v["lambda"],
+                v["mu"]
+            );
+        }
+    }
+    Ok(())
+}
