@@ -213,23 +213,21 @@ pub fn cost(p: &ArmParameters, design: &ArmDesign, zones: Zones) -> f64 {
     }
 }
 
+/// Per-joint gains from an optimiser point `[Kp1, Kp2, Ki1, Ki2, Kd1, Kd2, …]`.
+fn gains(x: &[f64]) -> [JointGains; 2] {
+    [0, 1].map(|k| JointGains {
+        kp: x[k],
+        ki: x[2 + k],
+        kd: x[4 + k],
+    })
+}
+
 /// A fractional design from an optimiser point `[Kp1, Kp2, Ki1, Ki2, Kd1, Kd2, λ, μ]`,
 /// orders rounded to the 1/N_GRID grid.
 pub fn fractional(x: &[f64]) -> ArmDesign {
     let grid = |v: f64| (v * N_GRID as f64).round().clamp(1.0, (N_GRID - 1) as f64) / N_GRID as f64;
     ArmDesign {
-        joints: [
-            JointGains {
-                kp: x[0],
-                ki: x[2],
-                kd: x[4],
-            },
-            JointGains {
-                kp: x[1],
-                ki: x[3],
-                kd: x[5],
-            },
-        ],
+        joints: gains(x),
         lambda: grid(x[6]),
         mu: grid(x[7]),
     }
@@ -238,18 +236,7 @@ pub fn fractional(x: &[f64]) -> ArmDesign {
 /// An integer PID design from `[Kp1, Kp2, Ki1, Ki2, Kd1, Kd2]`.
 pub fn integer(x: &[f64]) -> ArmDesign {
     ArmDesign {
-        joints: [
-            JointGains {
-                kp: x[0],
-                ki: x[2],
-                kd: x[4],
-            },
-            JointGains {
-                kp: x[1],
-                ki: x[3],
-                kd: x[5],
-            },
-        ],
+        joints: gains(x),
         lambda: 1.0,
         mu: 1.0,
     }

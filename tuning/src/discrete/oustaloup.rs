@@ -24,6 +24,20 @@ impl Zpk {
     }
 }
 
+/// `0 < wb < wh`.
+fn check_band(wb: f64, wh: f64) -> Result<()> {
+    positive("wb", wb)?;
+    positive("wh", wh)?;
+    if wh <= wb {
+        return Err(TuningError::OutOfRange {
+            name: "wh",
+            value: wh,
+            expected: "> wb",
+        });
+    }
+    Ok(())
+}
+
 /// Oustaloup approximation of `s^α`, `|α| < 1`, order `n` (2n+1 zero/pole pairs)
 /// on `[wb, wh]`: zeros `−ω'ₖ`, poles `−ωₖ`,
 /// `ω'ₖ = wb (wh/wb)^{(k + n + (1 − α)/2)/(2n + 1)}`,
@@ -36,15 +50,7 @@ pub fn oustaloup(alpha: f64, wb: f64, wh: f64, n: usize) -> Result<Zpk> {
         1.0,
         "|alpha| < 1 (split off the integer power first)",
     )?;
-    positive("wb", wb)?;
-    positive("wh", wh)?;
-    if wh <= wb {
-        return Err(TuningError::OutOfRange {
-            name: "wh",
-            value: wh,
-            expected: "> wb",
-        });
-    }
+    check_band(wb, wh)?;
     let r = wh / wb;
     let m = (2 * n + 1) as f64;
     let mut zeros = Vec::with_capacity(2 * n + 1);
@@ -84,15 +90,7 @@ pub fn refined_oustaloup(alpha: f64, wb: f64, wh: f64, n: usize) -> Result<Zpk> 
         1.0,
         "0 < alpha < 1 (the fractional remainder)",
     )?;
-    positive("wb", wb)?;
-    positive("wh", wh)?;
-    if wh <= wb {
-        return Err(TuningError::OutOfRange {
-            name: "wh",
-            value: wh,
-            expected: "> wb",
-        });
-    }
+    check_band(wb, wh)?;
     let (b, d) = (10.0, 9.0);
     let w0 = (wb * wh).sqrt();
     let whp = (wh / wb).sqrt();

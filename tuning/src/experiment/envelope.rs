@@ -143,6 +143,21 @@ pub struct Abort {
     pub record: Record,
 }
 
+/// Ends an experiment: marks it finished and returns the abort with the record so far.
+pub(crate) fn abort_with<R>(
+    finished: &mut bool,
+    reason: AbortReason,
+    t: f64,
+    record: &Record,
+) -> super::Step<R> {
+    *finished = true;
+    super::Step::Aborted(Abort {
+        reason,
+        at: t,
+        record: record.clone(),
+    })
+}
+
 /// The per-sample checks shared by all experiments: time, finiteness,
 /// deviation, duration. Returns the reason for the first violation.
 pub(crate) fn check_sample(

@@ -3,7 +3,7 @@
 //! cycle at a target frequency (section 2), with two extra tests around it
 //! for the phase slope.
 
-use super::envelope::{Abort, AbortReason, Envelope, Record, check_sample};
+use super::envelope::{AbortReason, Envelope, Record, abort_with, check_sample};
 use super::{Experiment, Step};
 use crate::error::{Result, TuningError, non_negative, positive};
 use crate::frequency::wrap_pi;
@@ -164,12 +164,7 @@ impl RelayTest {
     }
 
     fn abort(&mut self, reason: AbortReason, t: f64) -> Step<RelayResult> {
-        self.finished = true;
-        Step::Aborted(Abort {
-            reason,
-            at: t,
-            record: self.record.clone(),
-        })
+        abort_with(&mut self.finished, reason, t, &self.record)
     }
 
     /// Estimates over the last `check_periods` whole periods, if converged.
@@ -413,12 +408,7 @@ impl RelaySearch {
     }
 
     fn abort(&mut self, reason: AbortReason, t: f64) -> Step<RelaySearchResult> {
-        self.finished = true;
-        Step::Aborted(Abort {
-            reason,
-            at: t,
-            record: self.test.record().clone(),
-        })
+        abort_with(&mut self.finished, reason, t, self.test.record())
     }
 
     /// Next θ after a converged test, or the final result.

@@ -11,7 +11,7 @@
 //! the same estimator gives `T` and `T'` from `r` to `y`, and with the sampled
 //! feedback `d = e^{−jωTs/2}`: `P = T/(kp(1 − T d))`, `P' = (T' + T² d')/(kp(1 − T d)²)`.
 
-use super::envelope::{Abort, AbortReason, Envelope, Record, check_sample};
+use super::envelope::{AbortReason, Envelope, Record, abort_with, check_sample};
 use super::{Experiment, Step};
 use crate::error::{Result, positive};
 use num_complex::Complex64;
@@ -130,12 +130,7 @@ impl SineTest {
     }
 
     fn abort(&mut self, reason: AbortReason, t: f64) -> Step<SineResult> {
-        self.finished = true;
-        Step::Aborted(Abort {
-            reason,
-            at: t,
-            record: self.record.clone(),
-        })
+        abort_with(&mut self.finished, reason, t, &self.record)
     }
 
     /// The estimator of the module docs on the samples, up to `n` whole periods.

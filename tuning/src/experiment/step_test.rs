@@ -2,7 +2,7 @@
 //! size, and a record until the output has settled; the record goes to
 //! [`crate::identify::identify`].
 
-use super::envelope::{Abort, AbortReason, Envelope, Record, check_sample};
+use super::envelope::{AbortReason, Envelope, Record, abort_with, check_sample};
 use super::{Experiment, Step};
 use crate::error::{Result, TuningError, non_negative, positive};
 use serde::Serialize;
@@ -81,12 +81,7 @@ impl StepTest {
     }
 
     fn abort(&mut self, reason: AbortReason, t: f64) -> Step<StepTestResult> {
-        self.finished = true;
-        Step::Aborted(Abort {
-            reason,
-            at: t,
-            record: self.record.clone(),
-        })
+        abort_with(&mut self.finished, reason, t, &self.record)
     }
 
     /// Settled: the trailing window's block means stay within a 4 % range of

@@ -33,6 +33,17 @@ fn run<E: Experiment>(exp: &mut E, plant: &Plant, ts: f64, limit: usize) -> Step
     panic!("experiment did not finish in {limit} samples")
 }
 
+/// Feeds `exp` samples `y(t)` every 10 ms until it aborts.
+fn until_abort<E: Experiment>(exp: &mut E, y: impl Fn(f64) -> f64) -> Abort {
+    for k in 0..1_000_000 {
+        let t = k as f64 * 0.01;
+        if let Step::Aborted(a) = exp.step(t, y(t)) {
+            return a;
+        }
+    }
+    panic!("no abort")
+}
+
 fn rel(a: Complex64, b: Complex64) -> f64 {
     (a - b).norm() / b.norm()
 }
@@ -195,14 +206,7 @@ fn every_envelope_violation_aborts_in_the_sample_that_shows_it() {
         ..base
     })
     .expect("ok");
-    let mut k = 0;
-    let reason = loop {
-        let tt = k as f64 * 0.01;
-        if let Step::Aborted(a) = t.step(tt, 0.1 * tt) {
-            break a;
-        }
-        k += 1;
-    };
+    let reason = until_abort(&mut t, |tt| 0.1 * tt);
     assert!(
         matches!(reason.reason, AbortReason::NotSettled { .. }),
         "{reason:?}"
@@ -224,13 +228,7 @@ fn every_envelope_violation_aborts_in_the_sample_that_shows_it() {
         envelope: envelope(2.0, 10.0, 1.0),
     })
     .expect("ok");
-    let mut k = 0;
-    let a = loop {
-        if let Step::Aborted(a) = s.step(k as f64 * 0.01, 0.0) {
-            break a;
-        }
-        k += 1;
-    };
+    let a = until_abort(&mut s, |_| 0.0);
     assert!(matches!(a.reason, AbortReason::Timeout { .. }));
     assert!(a.at > 1.0 && a.at <= 1.0 + 0.011);
     // Output limit: the closed-loop sine would command too much.
@@ -249,13 +247,7 @@ fn every_envelope_violation_aborts_in_the_sample_that_shows_it() {
         }
     })
     .expect("ok");
-    let mut k = 0;
-    let a = loop {
-        if let Step::Aborted(a) = s.step(k as f64 * 0.01, 0.0) {
-            break a;
-        }
-        k += 1;
-    };
+    let a = until_abort(&mut s, |_| 0.0);
     assert!(matches!(a.reason, AbortReason::OutputLimit { .. }), "{a:?}");
     // No oscillation: a relay on a plant that never crosses back.
     let relay = RelaySettings {
@@ -263,13 +255,7 @@ fn every_envelope_violation_aborts_in_the_sample_that_shows_it() {
         ..RelaySettings::new(0.0, 0.0, 1.0, envelope(2.0, 100.0, 100.0))
     };
     let mut r = RelayTest::new(relay).expect("ok");
-    let mut k = 0;
-    let a = loop {
-        if let Step::Aborted(a) = r.step(k as f64 * 0.01, -0.5) {
-            break a;
-        }
-        k += 1;
-    };
+    let a = until_abort(&mut r, |_| -0.5);
     assert!(
         matches!(a.reason, AbortReason::NoOscillation { .. }),
         "{a:?}"
