@@ -2,10 +2,12 @@
 
 mod autotune;
 mod cli;
+mod config;
 mod csv;
 mod files;
 mod plot;
 mod robot;
+mod rt;
 
 use clap::Parser;
 use clap::error::ErrorKind;

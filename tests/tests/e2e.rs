@@ -857,3 +857,50 @@ fn optimize_robot2link_is_seeded_and_reports_table_5() {
     // Same seed, same answer.
     assert_eq!(run_json(&args), v);
 }
+
+// ---------------------------------------------------------------- daemon loops
+
+#[test]
+fn run_on_the_simulator_holds_its_rates_and_tracks() {
+    let v = run_json(&["run", "--duration", "6", "--json"]);
+    let axes = v["axes"].as_array().expect("axes");
+    assert_eq!(axes.len(), 2);
+    for a in axes {
+        let rate = f(a, "rate_hz");
+        let ticks = f(a, "ticks");
+        assert!((ticks - 6.0 * rate).abs() <= 1.0, "{a}");
+        let t = &a["timing"];
+        assert!(f(t, "periods") >= ticks - 1.0);
+        // Absolute deadlines: the median period error is small even on a busy CI box.
+        assert!(f(t, "p50_us") < 500.0, "{t}");
+    }
+    let servo = &axes[0];
+    assert_eq!(servo["name"], "servo");
+    assert!((f(servo, "measurement") - 1.0).abs() < 0.3, "{servo}");
+    let vtol = &axes[1];
+    assert!(
+        f(vtol, "measurement") > 5.0 && f(vtol, "measurement") < 12.0,
+        "{vtol}"
+    );
+}
+
+#[test]
+fn check_config_reports_every_error() {
+    let dir = tempdir();
+    let bad = dir.join("bad.toml");
+    let text = std::fs::read_to_string(workspace_root().join("configs/sim.toml"))
+        .expect("sim.toml")
+        .replace("output_max = 10.0", "output_max = -20.0")
+        .replace("comm_timeout_ms = 50.0", "comm_timeout_ms = 0.0");
+    std::fs::write(&bad, &text).expect("write");
+    let (code, err) = run_err(&["check-config", bad.to_str().expect("utf8")]);
+    assert_eq!(code, 1);
+    assert!(err.contains("2 error(s)"), "one error per cause: {err}");
+    assert!(
+        err.contains("axis[0].output_max") && err.contains("axis[1].comm_timeout_ms"),
+        "{err}"
+    );
+    let out = run(&["check-config", "configs/sim.toml"]);
+    assert!(out.status.success());
+    assert!(String::from_utf8_lossy(&out.stdout).contains("servo, vtol"));
+}

@@ -7,6 +7,7 @@ pub mod discretize;
 pub mod identify;
 pub mod optimize;
 mod output;
+pub mod run;
 pub mod simulate;
 
 use clap::{Parser, Subcommand};
@@ -16,14 +17,18 @@ use num_complex::Complex64;
 #[derive(Debug, Parser)]
 #[command(name = "fractune", version, about, long_about = None, propagate_version = true)]
 pub struct Cli {
-    /// What to do.
+    /// What to do (default: `run` on the embedded simulator).
     #[command(subcommand)]
-    pub command: Command,
+    pub command: Option<Command>,
 }
 
 /// Top-level subcommands.
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// Run the daemon's control loops (default config: the embedded simulator).
+    Run(run::RunArgs),
+    /// Validate a daemon configuration, reporting every error with file:line:col and key.
+    CheckConfig(run::CheckConfigArgs),
     /// Design a controller from a specification (ωc, PM) and plant data.
     Design(design::DesignArgs),
     /// Margins, crossovers and closed-loop stability of a plant and a controller.
@@ -42,7 +47,16 @@ pub enum Command {
 
 /// Runs a parsed command line.
 pub fn run(cli: Cli) -> anyhow::Result<()> {
-    match cli.command {
+    let Some(command) = cli.command else {
+        return run::run(run::RunArgs {
+            config: None,
+            duration: None,
+            json: false,
+        });
+    };
+    match command {
+        Command::Run(a) => run::run(a),
+        Command::CheckConfig(a) => run::check(a),
         Command::Design(a) => design::run(a),
         Command::Analyze(a) => analyze::run(a),
         Command::Discretize(a) => discretize::run(a),

@@ -1,0 +1,114 @@
+//! `fractune run` and `fractune check-config`.
+
+use super::output::print_json;
+use crate::config::{DEFAULT_CONFIG, load};
+use anyhow::{Context, Result};
+use clap::Args;
+use serde_json::{Map, json};
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+
+/// `fractune run`.
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    /// Daemon configuration (default: the embedded `configs/sim.toml`).
+    #[arg(long)]
+    pub config: Option<String>,
+    /// Stop after this many seconds and print each loop's report (default: run until killed).
+    #[arg(long, value_parser = super::parse_finite)]
+    pub duration: Option<f64>,
+    /// Print the reports as one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `fractune check-config`.
+#[derive(Debug, Args)]
+pub struct CheckConfigArgs {
+    /// The configuration file.
+    pub file: String,
+}
+
+fn read(config: Option<&str>) -> Result<(String, String)> {
+    match config {
+        Some(path) => Ok((
+            std::fs::read_to_string(path).with_context(|| format!("cannot read {path}"))?,
+            path.to_string(),
+        )),
+        None => Ok((
+            DEFAULT_CONFIG.to_string(),
+            "configs/sim.toml (built in)".into(),
+        )),
+    }
+}
+
+/// Runs `fractune check-config`.
+pub fn check(a: CheckConfigArgs) -> Result<()> {
+    let (text, source) = read(Some(&a.file))?;
+    let loaded = load(&text, &source)?;
+    let axes = &loaded.axes;
+    println!(
+        "{source}: ok, {} axis(es): {}",
+        axes.len(),
+        axes.iter()
+            .map(|a| a.config.name.as_str())
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    Ok(())
+}
+
+/// Runs `fractune run`.
+pub fn run(a: RunArgs) -> Result<()> {
+    let (text, source) = read(a.config.as_deref())?;
+    let loaded = load(&text, &source)?;
+    let axes = loaded.axes;
+    if !a.json {
+        println!(
+            "state dir {}, IPC prefix `{}`, {:?} logs",
+            loaded.daemon.state_dir.display(),
+            loaded.daemon.ipc_prefix,
+            loaded.daemon.log_format
+        );
+        for ax in &axes {
+            println!(
+                "axis {}: {} Hz, {:?} order {} ({} sections), setpoint {}",
+                ax.config.name,
+                ax.config.rate_hz,
+                ax.discrete.method,
+                ax.discrete.order,
+                ax.discrete.sections.len(),
+                ax.config.setpoint
+            );
+        }
+    }
+    if a.duration.is_none() && !a.json {
+        println!("running; stop with Ctrl-C (or pass --duration S for a timed run with a report)");
+    }
+    let reports = crate::rt::run(&axes, a.duration, Arc::new(AtomicBool::new(false)))?;
+    if a.json {
+        let mut obj = Map::new();
+        obj.insert("config".into(), json!(source));
+        obj.insert(
+            "daemon".into(),
+            json!({"state_dir": loaded.daemon.state_dir, "ipc_prefix": loaded.daemon.ipc_prefix}),
+        );
+        obj.insert("axes".into(), serde_json::to_value(&reports)?);
+        return print_json(&obj);
+    }
+    for r in &reports {
+        println!(
+            "{}: {} ticks, period error p50 {} µs, p99 {} µs, max {:.1} µs, {} overruns; y = {:.5} (setpoint {}), u = {:.5}",
+            r.name,
+            r.ticks,
+            r.timing.p50_us,
+            r.timing.p99_us,
+            r.timing.max_us,
+            r.timing.overruns,
+            r.measurement,
+            r.setpoint,
+            r.output
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,444 @@
+//! The daemon's configuration: strict TOML (unknown keys are errors, units in
+//! key names), parsed, then validated as a whole so that `check-config`
+//! reports every problem with file, line, column and key path.
+
+use crate::files::{line_col, load_plant, parse_toml};
+use anyhow::{Result, anyhow};
+use fractune_tuning::discrete::auto::{self};
+use fractune_tuning::discrete::{DiscreteCoefficients, Discretization};
+use fractune_tuning::{Controller, Plant};
+use serde::Deserialize;
+use std::path::PathBuf;
+
+/// The default configuration (two axes on the simulator), used without `--config`.
+pub const DEFAULT_CONFIG: &str = include_str!("../../configs/sim.toml");
+
+/// The whole file.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    /// Daemon-wide settings.
+    #[serde(default)]
+    pub daemon: DaemonConfig,
+    /// One entry per axis.
+    pub axis: Vec<AxisConfig>,
+}
+
+/// `[daemon]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DaemonConfig {
+    /// Where applied controllers and reports live.
+    #[serde(default = "default_state_dir")]
+    pub state_dir: PathBuf,
+    /// Prefix of the IPC service names.
+    #[serde(default = "default_prefix")]
+    pub ipc_prefix: String,
+    /// `text` or `json` logs.
+    #[serde(default)]
+    pub log_format: LogFormat,
+}
+
+impl Default for DaemonConfig {
+    fn default() -> Self {
+        DaemonConfig {
+            state_dir: default_state_dir(),
+            ipc_prefix: default_prefix(),
+            log_format: LogFormat::Text,
+        }
+    }
+}
+
+fn default_state_dir() -> PathBuf {
+    PathBuf::from("/var/lib/fractune")
+}
+fn default_prefix() -> String {
+    "fractune".into()
+}
+
+/// Log format.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LogFormat {
+    /// Human-readable lines.
+    #[default]
+    Text,
+    /// One JSON object per line.
+    Json,
+}
+
+/// `[[axis]]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AxisConfig {
+    /// Unique name (used by `ctl` and in IPC service names).
+    pub name: String,
+    /// Loop rate (Hz).
+    pub rate_hz: f64,
+    /// The drive.
+    pub drive: DriveConfig,
+    /// Initial controller (the keys of a controller file).
+    pub controller: Controller,
+    /// How it is discretised at the loop rate.
+    #[serde(default)]
+    pub discretization: DiscretizationConfig,
+    /// Lowest output.
+    pub output_min: f64,
+    /// Highest output.
+    pub output_max: f64,
+    /// Largest output change per second (none: unlimited).
+    #[serde(default)]
+    pub slew_per_s: Option<f64>,
+    /// Setpoint at start.
+    #[serde(default)]
+    pub setpoint: f64,
+    /// Safety settings.
+    pub safety: SafetyConfig,
+    /// Defaults for retunes.
+    #[serde(default)]
+    pub tuning: TuningDefaults,
+}
+
+/// The drive of an axis.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum DriveConfig {
+    /// The embedded simulator running a plant (built-in name or plant file).
+    Sim {
+        /// Plant.
+        plant: String,
+        /// Measurement noise σ.
+        #[serde(default)]
+        noise_sigma: f64,
+        /// Noise seed.
+        #[serde(default = "one")]
+        seed: u64,
+    },
+}
+
+fn one() -> u64 {
+    1
+}
+
+/// Discretisation of the axis controller.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DiscretizationConfig {
+    /// Band centre ωc (rad/s); default: the controller's corner frequency.
+    #[serde(default)]
+    pub wc_rad_s: Option<f64>,
+}
+
+/// `[axis.safety]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SafetyConfig {
+    /// Feedback older than this puts the axis in its safe state (ms).
+    pub comm_timeout_ms: f64,
+    /// Output in the safe state.
+    pub safe_output: f64,
+    /// Largest excitation an experiment may use.
+    pub max_amplitude: f64,
+    /// Largest deviation of the measurement an experiment may cause.
+    pub max_deviation: f64,
+    /// Longest experiment (s).
+    pub max_duration_s: f64,
+}
+
+/// `[axis.tuning]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TuningDefaults {
+    /// `relay`, `sine` or `step`.
+    #[serde(default = "relay")]
+    pub method: String,
+    /// Crossover (rad/s).
+    #[serde(default)]
+    pub wc_rad_s: Option<f64>,
+    /// Phase margin (deg).
+    #[serde(default = "sixty")]
+    pub pm_deg: f64,
+}
+
+impl Default for TuningDefaults {
+    fn default() -> Self {
+        TuningDefaults {
+            method: relay(),
+            wc_rad_s: None,
+            pm_deg: sixty(),
+        }
+    }
+}
+
+fn relay() -> String {
+    "relay".into()
+}
+fn sixty() -> f64 {
+    60.0
+}
+
+/// An axis ready to run: plant, discrete controller, limits.
+#[derive(Debug, Clone)]
+pub struct ReadyAxis {
+    /// Its configuration.
+    pub config: AxisConfig,
+    /// The simulated plant.
+    pub plant: Plant,
+    /// The discrete controller at the loop rate.
+    pub discrete: Discretization,
+    /// Runtime coefficients with the output limits.
+    pub coefficients: DiscreteCoefficients,
+}
+
+/// A validated configuration.
+#[derive(Debug, Clone)]
+pub struct Loaded {
+    /// `[daemon]`.
+    pub daemon: DaemonConfig,
+    /// The axes, ready to run.
+    pub axes: Vec<ReadyAxis>,
+}
+
+/// Parses and validates; every semantic problem is reported, each as
+/// `source:line:col: axis[i].key: message`.
+pub fn load(text: &str, source: &str) -> Result<Loaded> {
+    let config: Config = parse_toml(text, source)?;
+    let mut errors = Vec::new();
+    let mut ready = Vec::new();
+    if config.axis.is_empty() {
+        errors.push(format!("{source}: no [[axis]] entries"));
+    }
+    for (i, a) in config.axis.iter().enumerate() {
+        let mut bad = |key: &str, msg: String| {
+            let at = locate(text, i, key).map_or(String::new(), |(l, c)| format!("{l}:{c}:"));
+            errors.push(format!("{source}:{at} axis[{i}].{key}: {msg}"));
+        };
+        if config.axis[..i].iter().any(|b| b.name == a.name) {
+            bad("name", format!("`{}` is used by an earlier axis", a.name));
+        }
+        // A bad rate or bad limits end this axis's checks: no cascading errors.
+        let mut fatal = false;
+        if !(a.rate_hz.is_finite() && a.rate_hz > 0.0 && a.rate_hz <= 20_000.0) {
+            bad("rate_hz", format!("{} must be in (0, 20000]", a.rate_hz));
+            fatal = true;
+        }
+        let limits_ok = a.output_min < a.output_max;
+        if !limits_ok {
+            bad(
+                "output_max",
+                format!("{} must exceed output_min {}", a.output_max, a.output_min),
+            );
+            fatal = true;
+        }
+        if let Some(s) = a.slew_per_s
+            && !(s.is_finite() && s > 0.0)
+        {
+            bad("slew_per_s", format!("{s} must be positive"));
+        }
+        if !a.setpoint.is_finite() {
+            bad("setpoint", "must be finite".into());
+        }
+        let s = &a.safety;
+        if limits_ok && !(s.safe_output >= a.output_min && s.safe_output <= a.output_max) {
+            bad(
+                "safe_output",
+                format!("{} is outside [output_min, output_max]", s.safe_output),
+            );
+        }
+        for (key, v) in [
+            ("comm_timeout_ms", s.comm_timeout_ms),
+            ("max_amplitude", s.max_amplitude),
+            ("max_deviation", s.max_deviation),
+            ("max_duration_s", s.max_duration_s),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                bad(key, format!("{v} must be positive"));
+            }
+        }
+        if !(a.tuning.pm_deg > 0.0 && a.tuning.pm_deg < 90.0) {
+            bad("pm_deg", format!("{} must be in (0, 90)", a.tuning.pm_deg));
+        }
+        if !["relay", "sine", "step"].contains(&a.tuning.method.as_str()) {
+            bad(
+                "method",
+                format!("`{}` is not relay, sine or step", a.tuning.method),
+            );
+        }
+        let DriveConfig::Sim { plant, .. } = &a.drive;
+        let plant = match load_plant(plant) {
+            Ok(p) => Some(p),
+            Err(e) => {
+                bad("plant", e.to_string());
+                None
+            }
+        };
+        if fatal {
+            continue;
+        }
+        let ts = 1.0 / a.rate_hz;
+        let wc = a.discretization.wc_rad_s.or(match a.controller {
+            Controller::FoPi { ki, lambda, .. } | Controller::FoPid { ki, lambda, .. } => {
+                Some(ki.powf(1.0 / lambda))
+            }
+            _ => a.tuning.wc_rad_s,
+        });
+        let Some(wc) = wc else {
+            bad(
+                "wc_rad_s",
+                "set [axis.discretization] wc_rad_s for this controller kind".into(),
+            );
+            continue;
+        };
+        if !(wc > 0.0 && wc < std::f64::consts::PI / ts) {
+            bad(
+                "wc_rad_s",
+                format!(
+                    "{wc} rad/s must lie below the Nyquist frequency {:.1}",
+                    std::f64::consts::PI / ts
+                ),
+            );
+            continue;
+        }
+        let discrete = match auto::select(&a.controller, ts, wc, None) {
+            Ok(c) => c.chosen,
+            Err(e) => {
+                bad(
+                    "controller",
+                    format!("cannot be discretised at {} Hz: {e}", a.rate_hz),
+                );
+                continue;
+            }
+        };
+        let coefficients = match DiscreteCoefficients::with_fir(
+            discrete.sections.clone(),
+            discrete.fir.clone(),
+            ts,
+            a.output_min,
+            a.output_max,
+        ) {
+            Ok(c) => c,
+            Err(e) => {
+                bad("controller", e.to_string());
+                continue;
+            }
+        };
+        if let Some(plant) = plant {
+            ready.push(ReadyAxis {
+                config: a.clone(),
+                plant,
+                discrete,
+                coefficients,
+            });
+        }
+    }
+    if config.daemon.ipc_prefix.is_empty()
+        || !config
+            .daemon
+            .ipc_prefix
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+    {
+        let at = find_daemon_key(text, "ipc_prefix");
+        errors.push(format!(
+            "{source}:{at} daemon.ipc_prefix: `{}` must be non-empty ASCII letters, digits, - or _",
+            config.daemon.ipc_prefix
+        ));
+    }
+    if errors.is_empty() {
+        Ok(Loaded {
+            daemon: config.daemon,
+            axes: ready,
+        })
+    } else {
+        Err(anyhow!("{} error(s):\n{}", errors.len(), errors.join("\n")))
+    }
+}
+
+fn find_daemon_key(text: &str, key: &str) -> String {
+    text.lines()
+        .position(|l| l.trim_start().starts_with(key))
+        .map_or(String::new(), |i| format!("{}:1:", i + 1))
+}
+
+/// Line and column of `key =` inside the `index`-th `[[axis]]` block.
+fn locate(text: &str, index: usize, key: &str) -> Option<(usize, usize)> {
+    let mut seen = None;
+    let mut offset = 0;
+    for line in text.split_inclusive('\n') {
+        let t = line.trim_start();
+        if t.starts_with("[[axis]]") {
+            seen = Some(seen.map_or(0, |s: usize| s + 1));
+        } else if seen == Some(index)
+            && t.starts_with(key)
+            && t[key.len()..].trim_start().starts_with('=')
+        {
+            let col = line.len() - t.len();
+            return Some(line_col(text, offset + col));
+        }
+        offset += line.len();
+    }
+    None
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_shipped_config_loads() {
+        let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs");
+        let mut daemon_configs = 0;
+        for entry in std::fs::read_dir(dir).expect("configs/") {
+            let path = entry.expect("entry").path();
+            if path.extension().is_some_and(|e| e == "toml") {
+                let text = std::fs::read_to_string(&path).expect("read");
+                let loaded = load(&text, &path.display().to_string()).expect("valid config");
+                assert!(!loaded.axes.is_empty());
+                daemon_configs += 1;
+            }
+        }
+        assert!(daemon_configs >= 1);
+        let builtin = load(DEFAULT_CONFIG, "sim.toml").expect("default");
+        assert_eq!(builtin.axes.len(), 2);
+        assert_eq!(builtin.axes[0].config.name, "servo");
+    }
+
+    #[test]
+    fn every_semantic_error_is_reported_with_line_and_key() {
+        let text = DEFAULT_CONFIG
+            .replace("output_max = 10.0", "output_max = -20.0")
+            .replace("rate_hz = 153.846", "rate_hz = -1.0")
+            .replace("plant = \"vtol\"", "plant = \"nosuch\"");
+        let e = load(&text, "bad.toml").expect_err("invalid").to_string();
+        assert!(e.starts_with("3 error(s)"), "{e}");
+        let line_of = |needle: &str| {
+            text.lines()
+                .position(|l| l.contains(needle))
+                .expect("present")
+                + 1
+        };
+        assert!(
+            e.contains(&format!(
+                "bad.toml:{}:1: axis[0].output_max",
+                line_of("output_max = -20.0")
+            )),
+            "{e}"
+        );
+        assert!(
+            e.contains(&format!(
+                "bad.toml:{}:1: axis[1].rate_hz",
+                line_of("rate_hz = -1.0")
+            )),
+            "{e}"
+        );
+        assert!(e.contains("axis[1].plant"), "{e}");
+        // Unknown keys are parse errors with their position.
+        let e = load(
+            &DEFAULT_CONFIG.replace("setpoint = 1.0", "setpiont = 1.0"),
+            "typo.toml",
+        )
+        .expect_err("unknown key")
+        .to_string();
+        assert!(e.contains("typo.toml:") && e.contains("setpiont"), "{e}");
+    }
+}

@@ -1,0 +1,167 @@
+//! The fixed-rate control loops: one OS thread per axis, absolute deadlines,
+//! no allocation, locking or I/O on the tick path.
+//!
+//! Today the drive is the embedded simulator, stepped in lock-step with the
+//! tick (it *is* the plant); the drivers issue puts real drives behind a
+//! process image served by I/O tasks.
+
+pub mod clock;
+pub mod stats;
+
+use crate::config::ReadyAxis;
+use fractune_drivers::sim::{SimOptions, SimulatedAxis};
+use fractune_tuning::discrete::{DiscreteCoefficients, DiscreteState};
+use serde::Serialize;
+use stats::{TimingStats, TimingSummary};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// What a loop reports when it stops.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct LoopReport {
+    /// Axis name.
+    pub name: String,
+    /// Ticks run.
+    pub ticks: u64,
+    /// Nominal rate (Hz).
+    pub rate_hz: f64,
+    /// Period timing.
+    pub timing: TimingSummary,
+    /// Setpoint.
+    pub setpoint: f64,
+    /// Last measurement.
+    pub measurement: f64,
+    /// Last output.
+    pub output: f64,
+    /// Mean |setpoint − measurement| over the last second.
+    pub mean_abs_error_last_s: f64,
+}
+
+/// One axis's loop state. Everything the tick touches is allocated here.
+struct AxisLoop {
+    name: String,
+    period_ns: u64,
+    rate_hz: f64,
+    coefficients: DiscreteCoefficients,
+    state: DiscreteState,
+    sim: SimulatedAxis,
+    setpoint: f64,
+    slew_per_tick: f64,
+    output: f64,
+    measurement: f64,
+    stats: TimingStats,
+    /// Ring of |e| over the last second.
+    errors: Vec<f64>,
+}
+
+impl AxisLoop {
+    fn new(axis: &ReadyAxis) -> anyhow::Result<Self> {
+        let c = &axis.config;
+        let ts = 1.0 / c.rate_hz;
+        let crate::config::DriveConfig::Sim {
+            noise_sigma, seed, ..
+        } = c.drive;
+        let sim = SimulatedAxis::new(
+            &axis.plant,
+            ts,
+            SimOptions {
+                noise_sigma,
+                seed,
+                u_min: c.output_min,
+                u_max: c.output_max,
+                ..SimOptions::default()
+            },
+        )?;
+        let output = c.safety.safe_output;
+        Ok(AxisLoop {
+            name: c.name.clone(),
+            period_ns: (1e9 / c.rate_hz).round() as u64,
+            rate_hz: c.rate_hz,
+            // From rest: the state that holds the safe output with zero error (a
+            // bumpless state for the current error would hide a large offset).
+            state: axis.coefficients.bumpless_state(output, 0.0),
+            coefficients: axis.coefficients.clone(),
+            sim,
+            setpoint: c.setpoint,
+            slew_per_tick: c.slew_per_s.map_or(f64::INFINITY, |s| s * ts),
+            output,
+            measurement: 0.0,
+            stats: TimingStats::default(),
+            errors: vec![0.0; (c.rate_hz.round() as usize).max(1)],
+        })
+    }
+
+    /// One tick: measure, control, slew-limit, clamp (in the controller), apply.
+    #[inline]
+    fn tick(&mut self, k: u64) {
+        let y = self.sim.measure();
+        let e = self.setpoint - y;
+        let u = self.coefficients.process(&mut self.state, e);
+        let u = u.clamp(
+            self.output - self.slew_per_tick,
+            self.output + self.slew_per_tick,
+        );
+        self.sim.apply(u);
+        self.output = u;
+        self.measurement = y;
+        let n = self.errors.len();
+        self.errors[(k as usize) % n] = e.abs();
+    }
+
+    fn run(mut self, ticks: Option<u64>, stop: &AtomicBool) -> LoopReport {
+        let start = clock::now_ns();
+        let mut last = start;
+        let mut k = 0u64;
+        while ticks.is_none_or(|n| k < n) && !stop.load(Ordering::Relaxed) {
+            let deadline = start + (k + 1) * self.period_ns;
+            self.tick(k);
+            k += 1;
+            if clock::now_ns() > deadline {
+                self.stats.record_overrun(k);
+            }
+            clock::sleep_until(deadline);
+            let now = clock::now_ns();
+            self.stats
+                .record_period(now.abs_diff(last + self.period_ns));
+            last = now;
+        }
+        let n = (k as usize).min(self.errors.len()).max(1);
+        LoopReport {
+            name: self.name,
+            ticks: k,
+            rate_hz: self.rate_hz,
+            timing: self.stats.summary(),
+            setpoint: self.setpoint,
+            measurement: self.measurement,
+            output: self.output,
+            mean_abs_error_last_s: self.errors.iter().take(n).sum::<f64>() / n as f64,
+        }
+    }
+}
+
+/// Runs every axis on its own thread for `duration_s` (forever if `None`, until `stop`).
+pub fn run(
+    axes: &[ReadyAxis],
+    duration_s: Option<f64>,
+    stop: Arc<AtomicBool>,
+) -> anyhow::Result<Vec<LoopReport>> {
+    let mut handles = Vec::new();
+    for axis in axes {
+        let lp = AxisLoop::new(axis)?;
+        let ticks = duration_s.map(|d| (d * axis.config.rate_hz).round() as u64);
+        let stop = Arc::clone(&stop);
+        let name = format!("loop-{}", axis.config.name);
+        handles.push(
+            std::thread::Builder::new()
+                .name(name)
+                .spawn(move || lp.run(ticks, &stop))?,
+        );
+    }
+    handles
+        .into_iter()
+        .map(|h| {
+            h.join()
+                .map_err(|_| anyhow::anyhow!("a loop thread panicked"))
+        })
+        .collect()
+}
