@@ -5,6 +5,7 @@ mod cli;
 mod config;
 mod csv;
 mod files;
+mod ipc;
 mod plot;
 mod robot;
 mod rt;

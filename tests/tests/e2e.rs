@@ -904,3 +904,65 @@ fn check_config_reports_every_error() {
     assert!(out.status.success());
     assert!(String::from_utf8_lossy(&out.stdout).contains("servo, vtol"));
 }
+
+#[test]
+fn ctl_watch_receives_every_tick_over_iceoryx2() {
+    let dir = tempdir();
+    let prefix = format!("fractune-e2e-{}", std::process::id());
+    let config = dir.join("sim.toml");
+    let text = std::fs::read_to_string(workspace_root().join("configs/sim.toml"))
+        .expect("sim.toml")
+        .replace(
+            "ipc_prefix = \"fractune\"",
+            &format!("ipc_prefix = \"{prefix}\""),
+        );
+    std::fs::write(&config, text).expect("write");
+    let cfg = config.to_str().expect("utf8").to_string();
+    let daemon = std::process::Command::new(fractune_e2e::fractune_bin())
+        .args(["run", "--config", &cfg, "--duration", "4", "--json"])
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .expect("start the daemon");
+    let out = run(&[
+        "ctl", "watch", "servo", "--config", &cfg, "--count", "1000", "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let samples: Vec<Value> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("JSON line"))
+        .collect();
+    assert_eq!(samples.len(), 1000);
+    // 1 kHz telemetry with the shared QoS: no sample lost between the first and the last.
+    let seq: Vec<u64> = samples
+        .iter()
+        .map(|s| s["seq"].as_u64().expect("seq"))
+        .collect();
+    assert!(
+        seq.windows(2).all(|w| w[1] == w[0] + 1),
+        "gap in {:?}…",
+        &seq[..10]
+    );
+    assert!(samples.iter().all(|s| s["setpoint"].as_f64() == Some(1.0)));
+    let first = samples[0]["measurement"].as_f64().expect("y");
+    assert!(first.is_finite());
+    let report = daemon.wait_with_output().expect("daemon exits");
+    assert!(report.status.success());
+    // A wrong prefix is a clear error, not a hang.
+    let (_, err) = run_err(&[
+        "ctl",
+        "watch",
+        "servo",
+        "--prefix",
+        "nobody-here",
+        "--timeout",
+        "0.5",
+    ]);
+    assert!(
+        err.contains("no telemetry") && err.contains("nobody-here"),
+        "{err}"
+    );
+}

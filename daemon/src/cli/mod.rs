@@ -2,6 +2,7 @@
 
 pub mod analyze;
 pub mod autotune;
+pub mod ctl;
 pub mod design;
 pub mod discretize;
 pub mod identify;
@@ -27,6 +28,8 @@ pub struct Cli {
 pub enum Command {
     /// Run the daemon's control loops (default config: the embedded simulator).
     Run(run::RunArgs),
+    /// Talk to a running daemon (live telemetry).
+    Ctl(ctl::CtlArgs),
     /// Validate a daemon configuration, reporting every error with file:line:col and key.
     CheckConfig(run::CheckConfigArgs),
     /// Design a controller from a specification (ωc, PM) and plant data.
@@ -57,6 +60,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match command {
         Command::Run(a) => run::run(a),
         Command::CheckConfig(a) => run::check(a),
+        Command::Ctl(a) => ctl::run(a),
         Command::Design(a) => design::run(a),
         Command::Analyze(a) => analyze::run(a),
         Command::Discretize(a) => discretize::run(a),

@@ -85,7 +85,12 @@ pub fn run(a: RunArgs) -> Result<()> {
     if a.duration.is_none() && !a.json {
         println!("running; stop with Ctrl-C (or pass --duration S for a timed run with a report)");
     }
-    let reports = crate::rt::run(&axes, a.duration, Arc::new(AtomicBool::new(false)))?;
+    let reports = crate::rt::run(
+        &axes,
+        a.duration,
+        Arc::new(AtomicBool::new(false)),
+        &loaded.daemon.ipc_prefix,
+    )?;
     if a.json {
         let mut obj = Map::new();
         obj.insert("config".into(), json!(source));

@@ -9,6 +9,7 @@ pub mod clock;
 pub mod stats;
 
 use crate::config::ReadyAxis;
+use crate::ipc::{self, Telemetry};
 use fractune_drivers::sim::{SimOptions, SimulatedAxis};
 use fractune_tuning::discrete::{DiscreteCoefficients, DiscreteState};
 use serde::Serialize;
@@ -108,7 +109,9 @@ impl AxisLoop {
         self.errors[(k as usize) % n] = e.abs();
     }
 
-    fn run(mut self, ticks: Option<u64>, stop: &AtomicBool) -> LoopReport {
+    fn run(mut self, ticks: Option<u64>, stop: &AtomicBool, prefix: &str) -> LoopReport {
+        // iceoryx2 ports are !Send: created here, on the loop's own thread.
+        let ipc = telemetry_publisher(prefix, &self.name);
         let start = clock::now_ns();
         let mut last = start;
         let mut k = 0u64;
@@ -116,8 +119,23 @@ impl AxisLoop {
             let deadline = start + (k + 1) * self.period_ns;
             self.tick(k);
             k += 1;
-            if clock::now_ns() > deadline {
+            let late = clock::now_ns() > deadline;
+            if late {
                 self.stats.record_overrun(k);
+            }
+            if let Some((_, _, publisher)) = &ipc {
+                let sample = Telemetry {
+                    time_ns: clock::now_ns(),
+                    seq: k,
+                    setpoint: self.setpoint,
+                    measurement: self.measurement,
+                    output: self.output,
+                    error: self.setpoint - self.measurement,
+                    mode: 0,
+                    flags: u32::from(late) << 1,
+                };
+                // A full or absent subscriber never blocks the loop.
+                let _ = publisher.send_copy(sample);
             }
             clock::sleep_until(deadline);
             let now = clock::now_ns();
@@ -139,22 +157,56 @@ impl AxisLoop {
     }
 }
 
-/// Runs every axis on its own thread for `duration_s` (forever if `None`, until `stop`).
+type TelemetryPorts = (
+    iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>,
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+        iceoryx2::prelude::ipc::Service,
+        Telemetry,
+        (),
+    >,
+    iceoryx2::port::publisher::Publisher<iceoryx2::prelude::ipc::Service, Telemetry, ()>,
+);
+
+/// The axis's telemetry publisher, or `None` (with a warning) if IPC is unavailable.
+fn telemetry_publisher(prefix: &str, axis: &str) -> Option<TelemetryPorts> {
+    let made = (|| -> anyhow::Result<TelemetryPorts> {
+        let node = ipc::node(&format!("fractune-loop-{axis}"))?;
+        let service = ipc::telemetry(&node, prefix, axis)?;
+        let publisher = service
+            .publisher_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("telemetry publisher: {e:?}"))?;
+        Ok((node, service, publisher))
+    })();
+    match made {
+        Ok(p) => Some(p),
+        Err(e) => {
+            eprintln!("warning: axis {axis}: no telemetry: {e:#}");
+            None
+        }
+    }
+}
+
+/// Runs every axis on its own thread for `duration_s` (forever if `None`, until `stop`),
+/// publishing telemetry under `prefix`.
 pub fn run(
     axes: &[ReadyAxis],
     duration_s: Option<f64>,
     stop: Arc<AtomicBool>,
+    prefix: &str,
 ) -> anyhow::Result<Vec<LoopReport>> {
+    ipc::cleanup_dead_nodes();
     let mut handles = Vec::new();
     for axis in axes {
         let lp = AxisLoop::new(axis)?;
         let ticks = duration_s.map(|d| (d * axis.config.rate_hz).round() as u64);
         let stop = Arc::clone(&stop);
         let name = format!("loop-{}", axis.config.name);
+        let prefix = prefix.to_string();
         handles.push(
             std::thread::Builder::new()
                 .name(name)
-                .spawn(move || lp.run(ticks, &stop))?,
+                .spawn(move || lp.run(ticks, &stop, &prefix))?,
         );
     }
     handles

@@ -1,0 +1,81 @@
+//! IPC over iceoryx2 shared memory: per-axis telemetry published every tick.
+//!
+//! Service names are `{ipc_prefix}/{axis}/telemetry`; every participant uses
+//! the same QoS ([`TELEMETRY_BUFFER`]) or the open fails (crates.md §4).
+//! Nodes disable iceoryx2's signal handling: the daemon owns SIGINT/SIGTERM.
+
+use anyhow::{Result, anyhow};
+use iceoryx2::prelude::*;
+
+/// Subscriber buffer of the telemetry service: a 1 kHz reader polling every
+/// few ms loses nothing (the default of 2 does).
+pub const TELEMETRY_BUFFER: usize = 256;
+
+/// One telemetry sample (C layout, shared with other languages by type name).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("FractuneTelemetry")]
+pub struct Telemetry {
+    /// CLOCK_MONOTONIC time of the tick (ns).
+    pub time_ns: u64,
+    /// Tick number.
+    pub seq: u64,
+    /// Setpoint.
+    pub setpoint: f64,
+    /// Measurement.
+    pub measurement: f64,
+    /// Output applied.
+    pub output: f64,
+    /// Setpoint − measurement.
+    pub error: f64,
+    /// 0: controller, 1: experiment, 2: safe state.
+    pub mode: u32,
+    /// Bit 0: output clamped; bit 1: overrun on this tick.
+    pub flags: u32,
+}
+
+/// The telemetry service name of an axis.
+pub fn telemetry_service(prefix: &str, axis: &str) -> String {
+    format!("{prefix}/{axis}/telemetry")
+}
+
+/// A node with iceoryx2's signal handling off (and its config-file notice muted).
+pub fn node(name: &str) -> Result<Node<ipc::Service>> {
+    set_log_level(LogLevel::Error);
+    NodeBuilder::new()
+        .name(&NodeName::new(name).map_err(|e| anyhow!("node name `{name}`: {e:?}"))?)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(|e| anyhow!("iceoryx2 node `{name}`: {e:?}"))
+}
+
+/// Opens (or creates) the telemetry service of an axis.
+pub fn telemetry(
+    node: &Node<ipc::Service>,
+    prefix: &str,
+    axis: &str,
+) -> Result<
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, Telemetry, ()>,
+> {
+    let name = telemetry_service(prefix, axis);
+    let service_name: ServiceName = name
+        .as_str()
+        .try_into()
+        .map_err(|e| anyhow!("service `{name}`: {e:?}"))?;
+    node.service_builder(&service_name)
+        .publish_subscribe::<Telemetry>()
+        .subscriber_max_buffer_size(TELEMETRY_BUFFER)
+        .history_size(0)
+        .open_or_create()
+        .map_err(|e| anyhow!("service `{name}`: {e:?}"))
+}
+
+/// Removes the resources of dead nodes (a previous kill -9).
+pub fn cleanup_dead_nodes() {
+    let _ = Node::<ipc::Service>::list(Config::global_config(), |state| {
+        if let NodeState::Dead(dead) = state {
+            let _ = dead.try_remove_stale_resources();
+        }
+        CallbackProgression::Continue
+    });
+}
