@@ -966,3 +966,66 @@ fn ctl_watch_receives_every_tick_over_iceoryx2() {
         "{err}"
     );
 }
+
+#[test]
+fn sd_notify_ready_watchdog_and_a_clean_sigterm() {
+    use std::os::unix::net::UnixDatagram;
+    let dir = tempdir();
+    let socket_path = dir.join("notify.sock");
+    let socket = UnixDatagram::bind(&socket_path).expect("bind notify socket");
+    socket
+        .set_read_timeout(Some(std::time::Duration::from_secs(10)))
+        .expect("timeout");
+    let prefix = format!("fractune-e2e-sd-{}", std::process::id());
+    let config = dir.join("sim.toml");
+    let text = std::fs::read_to_string(workspace_root().join("configs/sim.toml"))
+        .expect("sim.toml")
+        .replace(
+            "ipc_prefix = \"fractune\"",
+            &format!("ipc_prefix = \"{prefix}\""),
+        );
+    std::fs::write(&config, text).expect("write");
+    let daemon = std::process::Command::new(fractune_e2e::fractune_bin())
+        .args(["run", "--config", config.to_str().expect("utf8")])
+        .env("NOTIFY_SOCKET", &socket_path)
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .expect("start");
+    let mut buf = [0u8; 256];
+    let mut recv = || {
+        let n = socket.recv(&mut buf).expect("a notify message");
+        String::from_utf8_lossy(&buf[..n]).into_owned()
+    };
+    assert_eq!(recv(), "READY=1");
+    assert_eq!(
+        recv(),
+        "WATCHDOG=1",
+        "the loops tick, so the watchdog is fed"
+    );
+    let status = std::process::Command::new("kill")
+        .args(["-TERM", &daemon.id().to_string()])
+        .status()
+        .expect("kill");
+    assert!(status.success());
+    let mut last = recv();
+    while last == "WATCHDOG=1" {
+        last = recv();
+    }
+    assert_eq!(last, "STOPPING=1");
+    let out = daemon.wait_with_output().expect("exit");
+    assert!(out.status.success(), "SIGTERM exits 0");
+    let report: Value = serde_json::from_str(
+        String::from_utf8_lossy(&out.stdout)
+            .lines()
+            .last()
+            .expect("a report line"),
+    )
+    .expect("JSON report");
+    for axis in report["axes"].as_array().expect("axes") {
+        assert_eq!(
+            axis["output"].as_f64(),
+            Some(0.0),
+            "safe output on stop: {axis}"
+        );
+    }
+}

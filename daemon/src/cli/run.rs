@@ -85,13 +85,14 @@ pub fn run(a: RunArgs) -> Result<()> {
     if a.duration.is_none() && !a.json {
         println!("running; stop with Ctrl-C (or pass --duration S for a timed run with a report)");
     }
+    crate::rt::systemd::install_signal_handlers();
     let reports = crate::rt::run(
         &axes,
         a.duration,
         Arc::new(AtomicBool::new(false)),
         &loaded.daemon.ipc_prefix,
     )?;
-    if a.json {
+    if a.json || a.duration.is_none() {
         let mut obj = Map::new();
         obj.insert("config".into(), json!(source));
         obj.insert(

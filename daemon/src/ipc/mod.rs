@@ -72,6 +72,7 @@ pub fn telemetry(
 
 /// Removes the resources of dead nodes (a previous kill -9).
 pub fn cleanup_dead_nodes() {
+    set_log_level(LogLevel::Error);
     let _ = Node::<ipc::Service>::list(Config::global_config(), |state| {
         if let NodeState::Dead(dead) = state {
             let _ = dead.try_remove_stale_resources();

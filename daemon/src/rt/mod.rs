@@ -7,6 +7,7 @@
 
 pub mod clock;
 pub mod stats;
+pub mod systemd;
 
 use crate::config::ReadyAxis;
 use crate::ipc::{self, Telemetry};
@@ -15,7 +16,7 @@ use fractune_tuning::discrete::{DiscreteCoefficients, DiscreteState};
 use serde::Serialize;
 use stats::{TimingStats, TimingSummary};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 /// What a loop reports when it stops.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -53,6 +54,8 @@ struct AxisLoop {
     stats: TimingStats,
     /// Ring of |e| over the last second.
     errors: Vec<f64>,
+    /// Output applied when the loop stops.
+    safe_output: f64,
 }
 
 impl AxisLoop {
@@ -89,6 +92,7 @@ impl AxisLoop {
             measurement: 0.0,
             stats: TimingStats::default(),
             errors: vec![0.0; (c.rate_hz.round() as usize).max(1)],
+            safe_output: c.safety.safe_output,
         })
     }
 
@@ -109,13 +113,22 @@ impl AxisLoop {
         self.errors[(k as usize) % n] = e.abs();
     }
 
-    fn run(mut self, ticks: Option<u64>, stop: &AtomicBool, prefix: &str) -> LoopReport {
+    fn run(
+        mut self,
+        ticks: Option<u64>,
+        stop: &AtomicBool,
+        prefix: &str,
+        beat: &AtomicU64,
+    ) -> LoopReport {
         // iceoryx2 ports are !Send: created here, on the loop's own thread.
         let ipc = telemetry_publisher(prefix, &self.name);
         let start = clock::now_ns();
         let mut last = start;
         let mut k = 0u64;
-        while ticks.is_none_or(|n| k < n) && !stop.load(Ordering::Relaxed) {
+        while ticks.is_none_or(|n| k < n)
+            && !stop.load(Ordering::Relaxed)
+            && !systemd::SHUTDOWN.load(Ordering::Relaxed)
+        {
             let deadline = start + (k + 1) * self.period_ns;
             self.tick(k);
             k += 1;
@@ -142,7 +155,11 @@ impl AxisLoop {
             self.stats
                 .record_period(now.abs_diff(last + self.period_ns));
             last = now;
+            beat.store(k, Ordering::Relaxed);
         }
+        // Stopping: the drive gets its safe output.
+        self.sim.apply(self.safe_output);
+        self.output = self.safe_output;
         let n = (k as usize).min(self.errors.len()).max(1);
         LoopReport {
             name: self.name,
@@ -187,6 +204,23 @@ fn telemetry_publisher(prefix: &str, axis: &str) -> Option<TelemetryPorts> {
     }
 }
 
+/// Tells systemd READY once the loops run, WATCHDOG while every loop keeps
+/// ticking, STOPPING at the end.
+fn supervise<T>(handles: &[std::thread::JoinHandle<T>], beats: &[Arc<AtomicU64>]) {
+    systemd::notify("READY=1");
+    let mut last: Vec<u64> = beats.iter().map(|b| b.load(Ordering::Relaxed)).collect();
+    while !handles.iter().all(|h| h.is_finished()) {
+        std::thread::sleep(std::time::Duration::from_millis(200));
+        let now: Vec<u64> = beats.iter().map(|b| b.load(Ordering::Relaxed)).collect();
+        let all_alive = handles.iter().all(|h| !h.is_finished());
+        if all_alive && now.iter().zip(&last).all(|(n, l)| n > l) {
+            systemd::notify("WATCHDOG=1");
+        }
+        last = now;
+    }
+    systemd::notify("STOPPING=1");
+}
+
 /// Runs every axis on its own thread for `duration_s` (forever if `None`, until `stop`),
 /// publishing telemetry under `prefix`.
 pub fn run(
@@ -197,18 +231,22 @@ pub fn run(
 ) -> anyhow::Result<Vec<LoopReport>> {
     ipc::cleanup_dead_nodes();
     let mut handles = Vec::new();
+    let mut beats = Vec::new();
     for axis in axes {
         let lp = AxisLoop::new(axis)?;
         let ticks = duration_s.map(|d| (d * axis.config.rate_hz).round() as u64);
         let stop = Arc::clone(&stop);
         let name = format!("loop-{}", axis.config.name);
         let prefix = prefix.to_string();
+        let beat = Arc::new(AtomicU64::new(0));
+        beats.push(Arc::clone(&beat));
         handles.push(
             std::thread::Builder::new()
                 .name(name)
-                .spawn(move || lp.run(ticks, &stop, &prefix))?,
+                .spawn(move || lp.run(ticks, &stop, &prefix, &beat))?,
         );
     }
+    supervise(&handles, &beats);
     handles
         .into_iter()
         .map(|h| {
