@@ -1029,3 +1029,53 @@ fn sd_notify_ready_watchdog_and_a_clean_sigterm() {
         );
     }
 }
+
+#[test]
+fn ctl_status_and_setpoint_over_the_control_service() {
+    let dir = tempdir();
+    let prefix = format!("fractune-e2e-ctl-{}", std::process::id());
+    let config = dir.join("sim.toml");
+    let text = std::fs::read_to_string(workspace_root().join("configs/sim.toml"))
+        .expect("sim.toml")
+        .replace(
+            "ipc_prefix = \"fractune\"",
+            &format!("ipc_prefix = \"{prefix}\""),
+        );
+    std::fs::write(&config, text).expect("write");
+    let cfg = config.to_str().expect("utf8").to_string();
+    let daemon = std::process::Command::new(fractune_e2e::fractune_bin())
+        .args(["run", "--config", &cfg, "--duration", "6", "--json"])
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .expect("start the daemon");
+    let status = run_json(&["ctl", "status", "--prefix", &prefix, "--json"]);
+    let axes = status["axes"].as_array().expect("axes");
+    assert_eq!(axes.len(), 2);
+    assert_eq!(axes[0]["axis"], "servo");
+    assert_eq!(axes[1]["axis"], "vtol");
+    assert!(f(&axes[0], "ticks") > 0.0 && f(&axes[0], "setpoint") == 1.0);
+    let set = run_json(&[
+        "ctl", "setpoint", "servo", "-0.5", "--prefix", &prefix, "--json",
+    ]);
+    assert_eq!(f(&set, "setpoint"), -0.5);
+    // A rejected request changes nothing.
+    let (code, err) = run_err(&["ctl", "setpoint", "nosuch", "3", "--prefix", &prefix]);
+    assert_eq!(code, 1);
+    assert!(
+        err.contains("unknown axis `nosuch`") && err.contains("servo, vtol"),
+        "{err}"
+    );
+    let (code, _) = run_err(&["ctl", "setpoint", "servo", "nan", "--prefix", &prefix]);
+    assert_eq!(code, 2, "refused at the command line");
+    let after = run_json(&["ctl", "status", "servo", "--prefix", &prefix, "--json"]);
+    assert_eq!(f(&after["axes"][0], "setpoint"), -0.5);
+    // The loop follows the new setpoint.
+    let report = daemon.wait_with_output().expect("daemon exits");
+    let v: Value = serde_json::from_slice(&report.stdout).expect("report");
+    let servo = &v["axes"][0];
+    assert_eq!(f(servo, "setpoint"), -0.5);
+    assert!(
+        f(servo, "measurement") < 0.5,
+        "moving towards −0.5: {servo}"
+    );
+}

@@ -1,7 +1,7 @@
-//! `fractune ctl`: the client of a running daemon (today: live telemetry).
+//! `fractune ctl`: the client of a running daemon: status, setpoint, live telemetry.
 
 use crate::config::{DEFAULT_CONFIG, load};
-use crate::ipc::{self, Telemetry};
+use crate::ipc::{self, Telemetry, control};
 use anyhow::{Context, Result, anyhow, bail};
 use clap::{Args, Subcommand};
 use serde_json::json;
@@ -24,8 +24,103 @@ pub struct CtlArgs {
 /// Client commands.
 #[derive(Debug, Subcommand)]
 pub enum CtlCommand {
+    /// Status of every axis (or one).
+    Status(StatusArgs),
+    /// Set an axis's setpoint.
+    Setpoint(SetpointArgs),
     /// Live telemetry of an axis: one line per sample.
     Watch(WatchArgs),
+}
+
+/// `ctl status`.
+#[derive(Debug, Args)]
+pub struct StatusArgs {
+    /// Only this axis.
+    pub axis: Option<String>,
+    /// Print one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `ctl setpoint`.
+#[derive(Debug, Args)]
+pub struct SetpointArgs {
+    /// Axis name.
+    pub axis: String,
+    /// New setpoint.
+    #[arg(allow_negative_numbers = true, value_parser = super::parse_finite)]
+    pub value: f64,
+    /// Print one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+const CALL_TIMEOUT: Duration = Duration::from_secs(3);
+
+fn request(prefix: &str, kind: u32, axis: &str, value: f64) -> Result<control::Response> {
+    if axis.len() > control::NAME_LEN {
+        bail!(
+            "axis name `{axis}` is longer than {} bytes",
+            control::NAME_LEN
+        );
+    }
+    let reply = control::call(
+        prefix,
+        control::Request {
+            kind,
+            reserved: 0,
+            axis: control::pack(axis),
+            value,
+        },
+        CALL_TIMEOUT,
+    )?;
+    if reply.code != control::code::OK {
+        bail!("{}", control::unpack(&reply.message));
+    }
+    Ok(reply)
+}
+
+fn status_value(r: &control::Response) -> serde_json::Value {
+    json!({"axis": control::unpack(&r.message), "ticks": r.ticks, "rate_hz": r.rate_hz,
+           "setpoint": r.setpoint, "measurement": r.measurement, "output": r.output,
+           "mode": if r.mode == 0 { "controller" } else { "experiment" }})
+}
+
+fn status(prefix: &str, s: &StatusArgs) -> Result<()> {
+    let names: Vec<String> = match &s.axis {
+        Some(a) => vec![a.clone()],
+        None => control::unpack(&request(prefix, control::kind::LIST, "", 0.0)?.message)
+            .split(',')
+            .filter(|n| !n.is_empty())
+            .map(str::to_string)
+            .collect(),
+    };
+    let mut axes = Vec::new();
+    for n in &names {
+        axes.push(status_value(&request(
+            prefix,
+            control::kind::STATUS,
+            n,
+            0.0,
+        )?));
+    }
+    if s.json {
+        println!("{}", json!({"prefix": prefix, "axes": axes}));
+        return Ok(());
+    }
+    for a in &axes {
+        println!(
+            "{:<12} {:>10} ticks at {} Hz  setpoint {:>10.5}  y {:>10.5}  u {:>10.5}  {}",
+            a["axis"].as_str().unwrap_or("?"),
+            a["ticks"],
+            a["rate_hz"],
+            a["setpoint"].as_f64().unwrap_or(f64::NAN),
+            a["measurement"].as_f64().unwrap_or(f64::NAN),
+            a["output"].as_f64().unwrap_or(f64::NAN),
+            a["mode"].as_str().unwrap_or("?")
+        );
+    }
+    Ok(())
 }
 
 /// `ctl watch`.
@@ -62,6 +157,16 @@ fn prefix(a: &CtlArgs) -> Result<String> {
 pub fn run(a: CtlArgs) -> Result<()> {
     let prefix = prefix(&a)?;
     match a.command {
+        CtlCommand::Status(s) => status(&prefix, &s),
+        CtlCommand::Setpoint(s) => {
+            let r = request(&prefix, control::kind::SETPOINT, &s.axis, s.value)?;
+            if s.json {
+                println!("{}", status_value(&r));
+            } else {
+                println!("{}: setpoint {}", s.axis, r.setpoint);
+            }
+            Ok(())
+        }
         CtlCommand::Watch(w) => watch(&prefix, &w),
     }
 }

@@ -3,6 +3,9 @@
 //! Service names are `{ipc_prefix}/{axis}/telemetry`; every participant uses
 //! the same QoS ([`TELEMETRY_BUFFER`]) or the open fails (crates.md §4).
 //! Nodes disable iceoryx2's signal handling: the daemon owns SIGINT/SIGTERM.
+//! The control service (status, setpoint) is in [`control`].
+
+pub mod control;
 
 use anyhow::{Result, anyhow};
 use iceoryx2::prelude::*;

@@ -10,7 +10,7 @@ pub mod stats;
 pub mod systemd;
 
 use crate::config::ReadyAxis;
-use crate::ipc::{self, Telemetry};
+use crate::ipc::{self, Telemetry, control};
 use fractune_drivers::sim::{SimOptions, SimulatedAxis};
 use fractune_tuning::discrete::{DiscreteCoefficients, DiscreteState};
 use serde::Serialize;
@@ -37,6 +37,42 @@ pub struct LoopReport {
     pub output: f64,
     /// Mean |setpoint − measurement| over the last second.
     pub mean_abs_error_last_s: f64,
+}
+
+/// What a loop shares with the supervisor: plain atomics (f64 as bits), so
+/// the tick never takes a lock.
+#[derive(Debug)]
+pub struct AxisShared {
+    /// Axis name.
+    pub name: String,
+    /// Loop rate (Hz).
+    pub rate_hz: f64,
+    /// Ticks so far (the watchdog's heartbeat).
+    pub ticks: AtomicU64,
+    /// Setpoint (written by the control service, read every tick).
+    pub setpoint: AtomicU64,
+    /// Last measurement.
+    pub measurement: AtomicU64,
+    /// Last output.
+    pub output: AtomicU64,
+}
+
+impl AxisShared {
+    fn load(v: &AtomicU64) -> f64 {
+        f64::from_bits(v.load(Ordering::Relaxed))
+    }
+    /// Current setpoint.
+    pub fn setpoint(&self) -> f64 {
+        Self::load(&self.setpoint)
+    }
+    /// Last measurement.
+    pub fn measurement(&self) -> f64 {
+        Self::load(&self.measurement)
+    }
+    /// Last output.
+    pub fn output(&self) -> f64 {
+        Self::load(&self.output)
+    }
 }
 
 /// One axis's loop state. Everything the tick touches is allocated here.
@@ -118,7 +154,7 @@ impl AxisLoop {
         ticks: Option<u64>,
         stop: &AtomicBool,
         prefix: &str,
-        beat: &AtomicU64,
+        shared: &AxisShared,
     ) -> LoopReport {
         // iceoryx2 ports are !Send: created here, on the loop's own thread.
         let ipc = telemetry_publisher(prefix, &self.name);
@@ -130,7 +166,14 @@ impl AxisLoop {
             && !systemd::SHUTDOWN.load(Ordering::Relaxed)
         {
             let deadline = start + (k + 1) * self.period_ns;
+            self.setpoint = shared.setpoint();
             self.tick(k);
+            shared
+                .measurement
+                .store(self.measurement.to_bits(), Ordering::Relaxed);
+            shared
+                .output
+                .store(self.output.to_bits(), Ordering::Relaxed);
             k += 1;
             let late = clock::now_ns() > deadline;
             if late {
@@ -155,11 +198,14 @@ impl AxisLoop {
             self.stats
                 .record_period(now.abs_diff(last + self.period_ns));
             last = now;
-            beat.store(k, Ordering::Relaxed);
+            shared.ticks.store(k, Ordering::Relaxed);
         }
         // Stopping: the drive gets its safe output.
         self.sim.apply(self.safe_output);
         self.output = self.safe_output;
+        shared
+            .output
+            .store(self.output.to_bits(), Ordering::Relaxed);
         let n = (k as usize).min(self.errors.len()).max(1);
         LoopReport {
             name: self.name,
@@ -205,20 +251,131 @@ fn telemetry_publisher(prefix: &str, axis: &str) -> Option<TelemetryPorts> {
 }
 
 /// Tells systemd READY once the loops run, WATCHDOG while every loop keeps
-/// ticking, STOPPING at the end.
-fn supervise<T>(handles: &[std::thread::JoinHandle<T>], beats: &[Arc<AtomicU64>]) {
+/// ticking, STOPPING at the end; serves the control service meanwhile.
+fn supervise<T>(handles: &[std::thread::JoinHandle<T>], shared: &[Arc<AxisShared>], prefix: &str) {
+    let server = control_server(prefix);
     systemd::notify("READY=1");
-    let mut last: Vec<u64> = beats.iter().map(|b| b.load(Ordering::Relaxed)).collect();
+    let ticks = |s: &[Arc<AxisShared>]| -> Vec<u64> {
+        s.iter().map(|a| a.ticks.load(Ordering::Relaxed)).collect()
+    };
+    let mut last = ticks(shared);
+    let mut last_beat = std::time::Instant::now();
     while !handles.iter().all(|h| h.is_finished()) {
-        std::thread::sleep(std::time::Duration::from_millis(200));
-        let now: Vec<u64> = beats.iter().map(|b| b.load(Ordering::Relaxed)).collect();
-        let all_alive = handles.iter().all(|h| !h.is_finished());
-        if all_alive && now.iter().zip(&last).all(|(n, l)| n > l) {
-            systemd::notify("WATCHDOG=1");
+        std::thread::sleep(std::time::Duration::from_millis(5));
+        if let Some((_, _, server)) = &server {
+            serve(server, shared);
         }
-        last = now;
+        if last_beat.elapsed() >= std::time::Duration::from_millis(200) {
+            last_beat = std::time::Instant::now();
+            let now = ticks(shared);
+            let all_alive = handles.iter().all(|h| !h.is_finished());
+            if all_alive && now.iter().zip(&last).all(|(n, l)| n > l) {
+                systemd::notify("WATCHDOG=1");
+            }
+            last = now;
+        }
     }
     systemd::notify("STOPPING=1");
+}
+
+type ControlPorts = (
+    iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>,
+    iceoryx2::service::port_factory::request_response::PortFactory<
+        iceoryx2::prelude::ipc::Service,
+        control::Request,
+        (),
+        control::Response,
+        (),
+    >,
+    iceoryx2::port::server::Server<
+        iceoryx2::prelude::ipc::Service,
+        control::Request,
+        (),
+        control::Response,
+        (),
+    >,
+);
+
+fn control_server(prefix: &str) -> Option<ControlPorts> {
+    let made = (|| -> anyhow::Result<ControlPorts> {
+        let node = ipc::node("fractune-daemon")?;
+        let svc = control::service(&node, prefix)?;
+        let server = svc
+            .server_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("control server: {e:?}"))?;
+        Ok((node, svc, server))
+    })();
+    match made {
+        Ok(p) => Some(p),
+        Err(e) => {
+            eprintln!("warning: no control service: {e:#}");
+            None
+        }
+    }
+}
+
+/// Answers every pending request: validated, a typed code and a message each.
+fn serve(
+    server: &iceoryx2::port::server::Server<
+        iceoryx2::prelude::ipc::Service,
+        control::Request,
+        (),
+        control::Response,
+        (),
+    >,
+    shared: &[Arc<AxisShared>],
+) {
+    while let Ok(Some(active)) = server.receive() {
+        let req: control::Request = *active;
+        let _ = active.send_copy(answer(&req, shared));
+    }
+}
+
+fn answer(req: &control::Request, shared: &[Arc<AxisShared>]) -> control::Response {
+    use control::{Response, code, kind, pack, unpack};
+    let names: Vec<&str> = shared.iter().map(|a| a.name.as_str()).collect();
+    let fail = |c: u32, m: String| Response {
+        code: c,
+        message: pack(&m),
+        ..Response::default()
+    };
+    if req.kind == kind::LIST {
+        return Response {
+            message: pack(&names.join(",")),
+            ..Response::default()
+        };
+    }
+    let axis = unpack(&req.axis);
+    let Some(a) = shared.iter().find(|a| a.name == axis) else {
+        return fail(
+            code::UNKNOWN_AXIS,
+            format!("unknown axis `{axis}` (axes: {})", names.join(", ")),
+        );
+    };
+    match req.kind {
+        kind::STATUS => {}
+        kind::SETPOINT => {
+            if !req.value.is_finite() {
+                return fail(
+                    code::INVALID,
+                    format!("setpoint {} is not finite", req.value),
+                );
+            }
+            a.setpoint.store(req.value.to_bits(), Ordering::Relaxed);
+        }
+        other => return fail(code::INVALID, format!("unknown request kind {other}")),
+    }
+    Response {
+        code: code::OK,
+        mode: 0,
+        ticks: a.ticks.load(Ordering::Relaxed),
+        setpoint: a.setpoint(),
+        measurement: a.measurement(),
+        output: a.output(),
+        rate_hz: a.rate_hz,
+        message: pack(&axis),
+    }
 }
 
 /// Runs every axis on its own thread for `duration_s` (forever if `None`, until `stop`),
@@ -231,22 +388,29 @@ pub fn run(
 ) -> anyhow::Result<Vec<LoopReport>> {
     ipc::cleanup_dead_nodes();
     let mut handles = Vec::new();
-    let mut beats = Vec::new();
+    let mut shared = Vec::new();
     for axis in axes {
         let lp = AxisLoop::new(axis)?;
         let ticks = duration_s.map(|d| (d * axis.config.rate_hz).round() as u64);
         let stop = Arc::clone(&stop);
         let name = format!("loop-{}", axis.config.name);
         let prefix = prefix.to_string();
-        let beat = Arc::new(AtomicU64::new(0));
-        beats.push(Arc::clone(&beat));
+        let state = Arc::new(AxisShared {
+            name: axis.config.name.clone(),
+            rate_hz: axis.config.rate_hz,
+            ticks: AtomicU64::new(0),
+            setpoint: AtomicU64::new(axis.config.setpoint.to_bits()),
+            measurement: AtomicU64::new(0f64.to_bits()),
+            output: AtomicU64::new(axis.config.safety.safe_output.to_bits()),
+        });
+        shared.push(Arc::clone(&state));
         handles.push(
             std::thread::Builder::new()
                 .name(name)
-                .spawn(move || lp.run(ticks, &stop, &prefix, &beat))?,
+                .spawn(move || lp.run(ticks, &stop, &prefix, &state))?,
         );
     }
-    supervise(&handles, &beats);
+    supervise(&handles, &shared, prefix);
     handles
         .into_iter()
         .map(|h| {
