@@ -170,6 +170,30 @@ mod tests {
     }
 
     #[test]
+    fn load_disturbance_steps_in_at_its_time() {
+        let p = Plant::fopdt(2.0, 0.1, 0.0).expect("plant");
+        let opts = SimOptions {
+            disturbance: 0.5,
+            disturbance_time: 1.0,
+            ..SimOptions::default()
+        };
+        let mut axis = SimulatedAxis::new(&p, 0.01, opts).expect("axis");
+        for _ in 0..100 {
+            axis.apply(0.0);
+        }
+        assert!(axis.true_output().abs() < 1e-12, "nothing before t = 1 s");
+        for _ in 0..200 {
+            axis.apply(0.0);
+        }
+        // 0.5 at the input through a gain of 2.
+        assert!(
+            (axis.true_output() - 1.0).abs() < 1e-6,
+            "{}",
+            axis.true_output()
+        );
+    }
+
+    #[test]
     fn noise_is_seeded() {
         let p = Plant::fopdt(1.0, 1.0, 0.0).expect("plant");
         let opts = SimOptions {
