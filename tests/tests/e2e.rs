@@ -907,22 +907,8 @@ fn check_config_reports_every_error() {
 
 #[test]
 fn ctl_watch_receives_every_tick_over_iceoryx2() {
-    let dir = tempdir();
-    let prefix = format!("fractune-e2e-{}", std::process::id());
-    let config = dir.join("sim.toml");
-    let text = std::fs::read_to_string(workspace_root().join("configs/sim.toml"))
-        .expect("sim.toml")
-        .replace(
-            "ipc_prefix = \"fractune\"",
-            &format!("ipc_prefix = \"{prefix}\""),
-        );
-    std::fs::write(&config, text).expect("write");
-    let cfg = config.to_str().expect("utf8").to_string();
-    let daemon = std::process::Command::new(fractune_e2e::fractune_bin())
-        .args(["run", "--config", &cfg, "--duration", "4", "--json"])
-        .stdout(std::process::Stdio::piped())
-        .spawn()
-        .expect("start the daemon");
+    let (cfg, prefix) = sim_config("t1");
+    let daemon = spawn_daemon(&cfg, &["--duration", "4", "--json"]);
     let out = run(&[
         "ctl", "watch", "servo", "--config", &cfg, "--count", "1000", "--json",
     ]);
@@ -976,17 +962,9 @@ fn sd_notify_ready_watchdog_and_a_clean_sigterm() {
     socket
         .set_read_timeout(Some(std::time::Duration::from_secs(10)))
         .expect("timeout");
-    let prefix = format!("fractune-e2e-sd-{}", std::process::id());
-    let config = dir.join("sim.toml");
-    let text = std::fs::read_to_string(workspace_root().join("configs/sim.toml"))
-        .expect("sim.toml")
-        .replace(
-            "ipc_prefix = \"fractune\"",
-            &format!("ipc_prefix = \"{prefix}\""),
-        );
-    std::fs::write(&config, text).expect("write");
+    let (cfg, _prefix) = sim_config("sd");
     let daemon = std::process::Command::new(fractune_e2e::fractune_bin())
-        .args(["run", "--config", config.to_str().expect("utf8")])
+        .args(["run", "--config", &cfg])
         .env("NOTIFY_SOCKET", &socket_path)
         .stdout(std::process::Stdio::piped())
         .spawn()
@@ -1032,22 +1010,8 @@ fn sd_notify_ready_watchdog_and_a_clean_sigterm() {
 
 #[test]
 fn ctl_status_and_setpoint_over_the_control_service() {
-    let dir = tempdir();
-    let prefix = format!("fractune-e2e-ctl-{}", std::process::id());
-    let config = dir.join("sim.toml");
-    let text = std::fs::read_to_string(workspace_root().join("configs/sim.toml"))
-        .expect("sim.toml")
-        .replace(
-            "ipc_prefix = \"fractune\"",
-            &format!("ipc_prefix = \"{prefix}\""),
-        );
-    std::fs::write(&config, text).expect("write");
-    let cfg = config.to_str().expect("utf8").to_string();
-    let daemon = std::process::Command::new(fractune_e2e::fractune_bin())
-        .args(["run", "--config", &cfg, "--duration", "6", "--json"])
-        .stdout(std::process::Stdio::piped())
-        .spawn()
-        .expect("start the daemon");
+    let (cfg, prefix) = sim_config("t3");
+    let daemon = spawn_daemon(&cfg, &["--duration", "6", "--json"]);
     let status = run_json(&["ctl", "status", "--prefix", &prefix, "--json"]);
     let axes = status["axes"].as_array().expect("axes");
     assert_eq!(axes.len(), 2);
@@ -1078,4 +1042,29 @@ fn ctl_status_and_setpoint_over_the_control_service() {
         f(servo, "measurement") < 0.5,
         "moving towards −0.5: {servo}"
     );
+}
+
+/// A copy of `configs/sim.toml` under a unique IPC prefix, in a fresh temp dir.
+fn sim_config(tag: &str) -> (String, String) {
+    let dir = tempdir();
+    let prefix = format!("fractune-e2e-{tag}-{}", std::process::id());
+    let config = dir.join("sim.toml");
+    let text = std::fs::read_to_string(workspace_root().join("configs/sim.toml"))
+        .expect("sim.toml")
+        .replace(
+            "ipc_prefix = \"fractune\"",
+            &format!("ipc_prefix = \"{prefix}\""),
+        );
+    std::fs::write(&config, text).expect("write");
+    (config.to_str().expect("utf8").to_string(), prefix)
+}
+
+/// Starts `fractune run --config CFG ARGS…` in the background.
+fn spawn_daemon(cfg: &str, args: &[&str]) -> std::process::Child {
+    std::process::Command::new(fractune_e2e::fractune_bin())
+        .args(["run", "--config", cfg])
+        .args(args)
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .expect("start the daemon")
 }

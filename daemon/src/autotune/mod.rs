@@ -194,8 +194,12 @@ fn margins_at_point(c: &Controller, p: Complex64, wc: f64) -> LoopMargins {
     }
 }
 
-/// Step metrics of `d` on `plant` for a unit step.
-fn step_on(plant: &Plant, d: &Discretization, wc: f64) -> Result<StepMetrics> {
+/// The unit-step run of `d` on `plant` (no output limits).
+pub fn step_run(
+    plant: &Plant,
+    d: &Discretization,
+    wc: f64,
+) -> Result<fractune_tuning::simulate::Trace> {
     let coeffs = DiscreteCoefficients::with_fir(
         d.sections.clone(),
         d.fir.clone(),
@@ -203,8 +207,12 @@ fn step_on(plant: &Plant, d: &Discretization, wc: f64) -> Result<StepMetrics> {
         f64::NEG_INFINITY,
         f64::INFINITY,
     )?;
-    let run = closed_loop(plant, &coeffs, &step_spec(plant, wc))?;
-    Ok(run.metrics)
+    Ok(closed_loop(plant, &coeffs, &step_spec(plant, wc))?)
+}
+
+/// Step metrics of `d` on `plant` for a unit step.
+fn step_on(plant: &Plant, d: &Discretization, wc: f64) -> Result<StepMetrics> {
+    Ok(step_run(plant, d, wc)?.metrics)
 }
 
 fn step_spec(plant: &Plant, wc: f64) -> SimulationSpec {

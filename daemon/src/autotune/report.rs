@@ -6,9 +6,7 @@ use super::{Method, Outcome};
 use crate::plot::{self, Curve};
 use anyhow::{Context, Result};
 use fractune_tuning::Plant;
-use fractune_tuning::discrete::DiscreteCoefficients;
 use fractune_tuning::frequency::{FrequencyResponse, logspace};
-use fractune_tuning::simulate::{SimulationSpec, closed_loop};
 use std::fmt::Write as _;
 use std::path::Path;
 
@@ -130,24 +128,7 @@ pub fn write(
         }],
     )?;
 
-    let d = &outcome.discrete;
-    let coeffs = DiscreteCoefficients::with_fir(
-        d.sections.clone(),
-        d.fir.clone(),
-        d.ts,
-        f64::NEG_INFINITY,
-        f64::INFINITY,
-    )?;
-    let run = closed_loop(
-        truth,
-        &coeffs,
-        &SimulationSpec {
-            step: 1.0,
-            duration: 8.0 * std::f64::consts::TAU / wc + 5.0 * truth.delay(),
-            noise_sigma: 0.0,
-            seed: 1,
-        },
-    )?;
+    let run = super::step_run(truth, &outcome.discrete, wc)?;
     let y: Vec<(f64, f64)> = run.times().zip(run.y.iter().copied()).collect();
     let u: Vec<(f64, f64)> = run.times().zip(run.u.iter().copied()).collect();
     plot::stacked(
