@@ -907,7 +907,7 @@ fn check_config_reports_every_error() {
 
 #[test]
 fn ctl_watch_receives_every_tick_over_iceoryx2() {
-    let (cfg, prefix) = sim_config("t1");
+    let (cfg, _prefix) = sim_config("t1");
     let daemon = spawn_daemon(&cfg, &["--duration", "4", "--json"]);
     let out = run(&[
         "ctl", "watch", "servo", "--config", &cfg, "--count", "1000", "--json",
