@@ -37,6 +37,12 @@ pub struct DaemonConfig {
     /// `text` or `json` logs.
     #[serde(default)]
     pub log_format: LogFormat,
+    /// SCHED_FIFO priority of the loop threads (1-99); none: normal scheduling.
+    #[serde(default)]
+    pub realtime_priority: Option<i32>,
+    /// Lock the daemon's memory (`mlockall`) so a tick never page-faults.
+    #[serde(default)]
+    pub lock_memory: bool,
 }
 
 impl Default for DaemonConfig {
@@ -45,6 +51,8 @@ impl Default for DaemonConfig {
             state_dir: default_state_dir(),
             ipc_prefix: default_prefix(),
             log_format: LogFormat::Text,
+            realtime_priority: None,
+            lock_memory: false,
         }
     }
 }
@@ -97,6 +105,9 @@ pub struct AxisConfig {
     /// Defaults for retunes.
     #[serde(default)]
     pub tuning: TuningDefaults,
+    /// Pin the loop thread to this CPU.
+    #[serde(default)]
+    pub cpu: Option<usize>,
 }
 
 /// The drive of an axis.
@@ -342,6 +353,14 @@ pub fn load(text: &str, source: &str) -> Result<Loaded> {
         errors.push(format!(
             "{source}:{at} daemon.ipc_prefix: `{}` must be non-empty ASCII letters, digits, - or _",
             config.daemon.ipc_prefix
+        ));
+    }
+    if let Some(p) = config.daemon.realtime_priority
+        && !(1..=99).contains(&p)
+    {
+        let at = find_daemon_key(text, "realtime_priority");
+        errors.push(format!(
+            "{source}:{at} daemon.realtime_priority: {p} must be in 1..=99"
         ));
     }
     if errors.is_empty() {

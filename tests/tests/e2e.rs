@@ -885,6 +885,21 @@ fn run_on_the_simulator_holds_its_rates_and_tracks() {
 }
 
 #[test]
+fn the_realtime_example_runs_with_or_without_privileges() {
+    let v = run_json(&[
+        "run",
+        "--config",
+        "configs/sim-realtime.toml",
+        "--duration",
+        "1",
+        "--json",
+    ]);
+    let axes = v["axes"].as_array().expect("axes");
+    assert_eq!(axes.len(), 2);
+    assert!((f(&axes[0], "ticks") - 1000.0).abs() <= 1.0);
+}
+
+#[test]
 fn check_config_reports_every_error() {
     let dir = tempdir();
     let bad = dir.join("bad.toml");

@@ -91,6 +91,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         a.duration,
         Arc::new(AtomicBool::new(false)),
         &loaded.daemon.ipc_prefix,
+        &loaded.daemon,
     )?;
     if a.json || a.duration.is_none() {
         let mut obj = Map::new();

@@ -6,6 +6,7 @@
 //! process image served by I/O tasks.
 
 pub mod clock;
+pub mod realtime;
 pub mod stats;
 pub mod systemd;
 
@@ -155,7 +156,9 @@ impl AxisLoop {
         stop: &AtomicBool,
         prefix: &str,
         shared: &AxisShared,
+        rt: realtime::ThreadSettings,
     ) -> LoopReport {
+        realtime::apply_to_current_thread(&self.name, rt);
         // iceoryx2 ports are !Send: created here, on the loop's own thread.
         let ipc = telemetry_publisher(prefix, &self.name);
         let start = clock::now_ns();
@@ -385,8 +388,12 @@ pub fn run(
     duration_s: Option<f64>,
     stop: Arc<AtomicBool>,
     prefix: &str,
+    daemon: &crate::config::DaemonConfig,
 ) -> anyhow::Result<Vec<LoopReport>> {
     ipc::cleanup_dead_nodes();
+    if daemon.lock_memory {
+        realtime::lock_memory();
+    }
     let mut handles = Vec::new();
     let mut shared = Vec::new();
     for axis in axes {
@@ -395,6 +402,10 @@ pub fn run(
         let stop = Arc::clone(&stop);
         let name = format!("loop-{}", axis.config.name);
         let prefix = prefix.to_string();
+        let rt = realtime::ThreadSettings {
+            priority: daemon.realtime_priority,
+            cpu: axis.config.cpu,
+        };
         let state = Arc::new(AxisShared {
             name: axis.config.name.clone(),
             rate_hz: axis.config.rate_hz,
@@ -407,7 +418,7 @@ pub fn run(
         handles.push(
             std::thread::Builder::new()
                 .name(name)
-                .spawn(move || lp.run(ticks, &stop, &prefix, &state))?,
+                .spawn(move || lp.run(ticks, &stop, &prefix, &state, rt))?,
         );
     }
     supervise(&handles, &shared, prefix);

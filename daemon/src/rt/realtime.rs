@@ -1,0 +1,62 @@
+//! Optional real-time settings of the loop threads: SCHED_FIFO priority, CPU
+//! affinity, locked memory. Each falls back with a warning when not
+//! permitted (e.g. without CAP_SYS_NICE / RLIMIT_RTPRIO), never fails the run.
+
+/// Per-thread settings.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ThreadSettings {
+    /// SCHED_FIFO priority (1-99).
+    pub priority: Option<i32>,
+    /// CPU to pin to.
+    pub cpu: Option<usize>,
+}
+
+/// Applies `s` to the calling thread, warning on what the system refuses.
+pub fn apply_to_current_thread(axis: &str, s: ThreadSettings) {
+    if let Some(priority) = s.priority {
+        let param = libc::sched_param {
+            sched_priority: priority,
+        };
+        // SAFETY: `param` is a valid sched_param for the duration of the call;
+        // pid 0 names the calling thread; the call only changes its policy.
+        let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
+        if rc != 0 {
+            eprintln!(
+                "warning: axis {axis}: SCHED_FIFO priority {priority} refused ({}); running with normal scheduling",
+                std::io::Error::last_os_error()
+            );
+        }
+    }
+    if let Some(cpu) = s.cpu {
+        // SAFETY: `set` is a zero-initialised cpu_set_t owned by this frame;
+        // CPU_SET writes inside it (cpu is range-checked against CPU_SETSIZE);
+        // sched_setaffinity reads `size_of::<cpu_set_t>()` bytes from it.
+        let rc = unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            if cpu >= libc::CPU_SETSIZE as usize {
+                -1
+            } else {
+                libc::CPU_SET(cpu, &mut set);
+                libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set)
+            }
+        };
+        if rc != 0 {
+            eprintln!(
+                "warning: axis {axis}: pinning to CPU {cpu} refused ({}); running unpinned",
+                std::io::Error::last_os_error()
+            );
+        }
+    }
+}
+
+/// `mlockall(MCL_CURRENT | MCL_FUTURE)`, warning if refused.
+pub fn lock_memory() {
+    // SAFETY: mlockall takes flags only and has no memory-safety preconditions.
+    let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
+    if rc != 0 {
+        eprintln!(
+            "warning: locking memory refused ({}); pages may be swapped",
+            std::io::Error::last_os_error()
+        );
+    }
+}
