@@ -28,7 +28,7 @@ pub struct Cli {
 pub enum Command {
     /// Run the daemon's control loops (default config: the embedded simulator).
     Run(run::RunArgs),
-    /// Talk to a running daemon (live telemetry).
+    /// Talk to a running daemon: status, setpoint, live telemetry.
     Ctl(ctl::CtlArgs),
     /// Validate a daemon configuration, reporting every error with file:line:col and key.
     CheckConfig(run::CheckConfigArgs),
