@@ -374,9 +374,16 @@ pub fn load(text: &str, source: &str) -> Result<Loaded> {
 }
 
 fn find_daemon_key(text: &str, key: &str) -> String {
-    text.lines()
-        .position(|l| l.trim_start().starts_with(key))
-        .map_or(String::new(), |i| format!("{}:1:", i + 1))
+    let mut offset = 0;
+    for line in text.split_inclusive('\n') {
+        let t = line.trim_start();
+        if t.starts_with(key) && t[key.len()..].trim_start().starts_with('=') {
+            let (l, c) = line_col(text, offset + line.len() - t.len());
+            return format!("{l}:{c}:");
+        }
+        offset += line.len();
+    }
+    String::new()
 }
 
 /// Line and column of `key =` inside the `index`-th `[[axis]]` block.

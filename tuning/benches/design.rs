@@ -123,22 +123,12 @@ fn identify_10k_samples(b: divan::Bencher) {
         zeta: 0.17,
         delay: 0.8,
     };
-    let mut state = 0x9E37_79B9_7F4A_7C15u64;
-    let mut normal = move || {
-        let mut u = || {
-            state ^= state >> 12;
-            state ^= state << 25;
-            state ^= state >> 27;
-            ((state.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-        };
-        let (a, c) = (u(), u());
-        (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * c).cos()
-    };
+    let mut rng = fractune_tuning::rng::Rng::new(1);
     let t: Vec<f64> = (0..10_000).map(|i| f64::from(i) * 0.005).collect();
     let u = vec![6.3; t.len()];
     let y: Vec<f64> = t
         .iter()
-        .map(|&v| 6.3 * truth.response(v) + 0.02 * 6.3 * 4.27 * normal())
+        .map(|&v| 6.3 * truth.response(v) + 0.02 * 6.3 * 4.27 * rng.normal())
         .collect();
     let opts = IdentifyOptions::default();
     b.bench(|| identify(black_box(&t), &u, &y, &opts).expect("identify"));

@@ -37,6 +37,7 @@ mod numeric;
 pub mod optimize;
 pub mod plant;
 pub mod poly;
+pub mod rng;
 pub mod simulate;
 pub mod stability;
 

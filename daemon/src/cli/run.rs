@@ -5,8 +5,6 @@ use crate::config::{DEFAULT_CONFIG, load};
 use anyhow::{Context, Result};
 use clap::Args;
 use serde_json::{Map, json};
-use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
 
 /// `fractune run`.
 #[derive(Debug, Args)]
@@ -86,13 +84,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         println!("running; stop with Ctrl-C (or pass --duration S for a timed run with a report)");
     }
     crate::rt::systemd::install_signal_handlers();
-    let reports = crate::rt::run(
-        &axes,
-        a.duration,
-        Arc::new(AtomicBool::new(false)),
-        &loaded.daemon.ipc_prefix,
-        &loaded.daemon,
-    )?;
+    let reports = crate::rt::run(&axes, a.duration, &loaded.daemon.ipc_prefix, &loaded.daemon)?;
     if a.json || a.duration.is_none() {
         let mut obj = Map::new();
         obj.insert("config".into(), json!(source));

@@ -17,7 +17,7 @@ use fractune_tuning::discrete::{DiscreteCoefficients, DiscreteState};
 use serde::Serialize;
 use stats::{TimingStats, TimingSummary};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, Ordering};
 
 /// What a loop reports when it stops.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -153,7 +153,6 @@ impl AxisLoop {
     fn run(
         mut self,
         ticks: Option<u64>,
-        stop: &AtomicBool,
         prefix: &str,
         shared: &AxisShared,
         rt: realtime::ThreadSettings,
@@ -164,10 +163,7 @@ impl AxisLoop {
         let start = clock::now_ns();
         let mut last = start;
         let mut k = 0u64;
-        while ticks.is_none_or(|n| k < n)
-            && !stop.load(Ordering::Relaxed)
-            && !systemd::SHUTDOWN.load(Ordering::Relaxed)
-        {
+        while ticks.is_none_or(|n| k < n) && !systemd::SHUTDOWN.load(Ordering::Relaxed) {
             let deadline = start + (k + 1) * self.period_ns;
             self.setpoint = shared.setpoint();
             self.tick(k);
@@ -178,13 +174,14 @@ impl AxisLoop {
                 .output
                 .store(self.output.to_bits(), Ordering::Relaxed);
             k += 1;
-            let late = clock::now_ns() > deadline;
+            let done = clock::now_ns();
+            let late = done > deadline;
             if late {
                 self.stats.record_overrun(k);
             }
             if let Some((_, _, publisher)) = &ipc {
                 let sample = Telemetry {
-                    time_ns: clock::now_ns(),
+                    time_ns: done,
                     seq: k,
                     setpoint: self.setpoint,
                     measurement: self.measurement,
@@ -381,12 +378,12 @@ fn answer(req: &control::Request, shared: &[Arc<AxisShared>]) -> control::Respon
     }
 }
 
-/// Runs every axis on its own thread for `duration_s` (forever if `None`, until `stop`),
+/// Runs every axis on its own thread for `duration_s` (forever if `None`, until
+/// SIGTERM/SIGINT sets [`systemd::SHUTDOWN`]),
 /// publishing telemetry under `prefix`.
 pub fn run(
     axes: &[ReadyAxis],
     duration_s: Option<f64>,
-    stop: Arc<AtomicBool>,
     prefix: &str,
     daemon: &crate::config::DaemonConfig,
 ) -> anyhow::Result<Vec<LoopReport>> {
@@ -399,7 +396,6 @@ pub fn run(
     for axis in axes {
         let lp = AxisLoop::new(axis)?;
         let ticks = duration_s.map(|d| (d * axis.config.rate_hz).round() as u64);
-        let stop = Arc::clone(&stop);
         let name = format!("loop-{}", axis.config.name);
         let prefix = prefix.to_string();
         let rt = realtime::ThreadSettings {
@@ -418,7 +414,7 @@ pub fn run(
         handles.push(
             std::thread::Builder::new()
                 .name(name)
-                .spawn(move || lp.run(ticks, &stop, &prefix, &state, rt))?,
+                .spawn(move || lp.run(ticks, &prefix, &state, rt))?,
         );
     }
     supervise(&handles, &shared, prefix);

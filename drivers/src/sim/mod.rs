@@ -7,6 +7,7 @@ pub mod arm;
 
 use crate::error::{DriverError, Result};
 use fractune_tuning::Plant;
+use fractune_tuning::rng::Rng;
 use fractune_tuning::simulate::ZohPlant;
 
 /// Imperfections of the simulated axis.
@@ -50,7 +51,7 @@ impl Default for SimOptions {
 pub struct SimulatedAxis {
     plant: ZohPlant,
     options: SimOptions,
-    rng: u64,
+    rng: Rng,
     t: f64,
     ts: f64,
     last_u: f64,
@@ -78,7 +79,7 @@ impl SimulatedAxis {
         })?;
         Ok(SimulatedAxis {
             plant,
-            rng: options.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1,
+            rng: Rng::new(options.seed),
             options,
             t: 0.0,
             ts,
@@ -105,7 +106,7 @@ impl SimulatedAxis {
     pub fn measure(&mut self) -> f64 {
         let mut y = self.plant.output();
         if self.options.noise_sigma > 0.0 {
-            y += self.options.noise_sigma * self.normal();
+            y += self.options.noise_sigma * self.rng.normal();
         }
         if self.options.quantum > 0.0 {
             y = (y / self.options.quantum).round() * self.options.quantum;
@@ -130,18 +131,6 @@ impl SimulatedAxis {
     /// The last input the plant received (after saturation).
     pub fn applied(&self) -> f64 {
         self.last_u
-    }
-
-    fn uniform(&mut self) -> f64 {
-        self.rng ^= self.rng >> 12;
-        self.rng ^= self.rng << 25;
-        self.rng ^= self.rng >> 27;
-        ((self.rng.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-    }
-
-    fn normal(&mut self) -> f64 {
-        let (a, b) = (self.uniform(), self.uniform());
-        (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()
     }
 }
 

@@ -3,6 +3,7 @@
 
 pub mod commensurate;
 
+use crate::rng::Rng;
 use serde::Serialize;
 
 /// Settings of [`differential_evolution`].
@@ -45,20 +46,6 @@ pub struct Optimum {
     pub history: Vec<f64>,
 }
 
-struct Rng(u64);
-
-impl Rng {
-    fn uniform(&mut self) -> f64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        ((self.0.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-    }
-    fn below(&mut self, n: usize) -> usize {
-        ((self.uniform() * n as f64) as usize).min(n - 1)
-    }
-}
-
 /// DE/rand/1/bin within the box `bounds` (`[lo, hi]` per coordinate),
 /// minimising `cost`; non-finite costs count as +∞.
 pub fn differential_evolution(
@@ -68,7 +55,7 @@ pub fn differential_evolution(
 ) -> Optimum {
     let dim = bounds.len();
     let np = settings.population.max(4);
-    let mut rng = Rng(settings.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1);
+    let mut rng = Rng::new(settings.seed);
     let clean = |c: f64| if c.is_finite() { c } else { f64::INFINITY };
     let mut pop: Vec<Vec<f64>> = (0..np)
         .map(|_| {

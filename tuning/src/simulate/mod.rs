@@ -13,6 +13,7 @@ use crate::controller::Controller;
 use crate::discrete::{DiscreteCoefficients, DiscretizeSpec, Method, discretize};
 use crate::error::{Result, TuningError, positive};
 use crate::plant::Plant;
+use crate::rng::Rng;
 use serde::Serialize;
 use std::f64::consts::PI;
 
@@ -52,22 +53,6 @@ impl Trace {
 /// Largest run accepted (samples), so a typo in `--duration` cannot hang.
 pub const MAX_SAMPLES: usize = 20_000_000;
 
-/// Deterministic Gaussian noise (xorshift64* + Box–Muller), pure and seeded.
-struct Gaussian(u64);
-
-impl Gaussian {
-    fn uniform(&mut self) -> f64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        ((self.0.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-    }
-    fn normal(&mut self) -> f64 {
-        let (a, b) = (self.uniform(), self.uniform());
-        (-2.0 * a.ln()).sqrt() * (2.0 * PI * b).cos()
-    }
-}
-
 fn samples(duration: f64, ts: f64) -> Result<usize> {
     positive("duration", duration)?;
     let n = (duration / ts).round() as usize + 1;
@@ -93,7 +78,7 @@ pub fn closed_loop(
     let n = samples(spec.duration, ts)?;
     let mut p = ZohPlant::new(plant, ts)?;
     let mut state = controller.zero_state();
-    let mut rng = Gaussian(spec.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1);
+    let mut rng = Rng::new(spec.seed);
     let (mut y, mut u) = (Vec::with_capacity(n), Vec::with_capacity(n));
     for _ in 0..n {
         let yk = p.output();

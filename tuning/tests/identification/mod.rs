@@ -2,25 +2,7 @@
 //! several plants, noise levels and seeds; the table prints with `--nocapture`.
 
 use fractune_tuning::identify::{IdentifyOptions, Order, StepModel, identify};
-
-/// Deterministic xorshift64* with Box–Muller normals (no extra dependency).
-pub struct Noise(u64);
-
-impl Noise {
-    pub fn new(seed: u64) -> Self {
-        Noise(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1)
-    }
-    fn uniform(&mut self) -> f64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        ((self.0.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-    }
-    pub fn normal(&mut self) -> f64 {
-        let (a, b) = (self.uniform(), self.uniform());
-        (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()
-    }
-}
+use fractune_tuning::rng::Rng;
 
 /// A sampled step experiment on `truth`: input `u0 → u0 + du` at `t_step`,
 /// output around `y0`, white noise σ = `noise · |K du|`.
@@ -36,7 +18,7 @@ pub struct Experiment {
 
 impl Experiment {
     pub fn record(&self, noise: f64, seed: u64) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
-        let mut rng = Noise::new(seed);
+        let mut rng = Rng::new(seed);
         let n = (self.duration / self.ts).round() as usize + 1;
         let sigma = noise * (self.truth.gain() * self.du).abs();
         let t: Vec<f64> = (0..n).map(|i| i as f64 * self.ts).collect();
@@ -294,7 +276,7 @@ fn non_uniform_sampling_and_inverse_response() {
         tau: 2.0,
         delay: 0.7,
     };
-    let mut rng = Noise::new(7);
+    let mut rng = Rng::new(7);
     let mut t = vec![0.0];
     while *t.last().expect("non-empty") < 25.0 {
         let last = *t.last().expect("non-empty");
