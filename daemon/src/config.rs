@@ -105,6 +105,9 @@ pub struct AxisConfig {
     /// Defaults for retunes.
     #[serde(default)]
     pub tuning: TuningDefaults,
+    /// The gate a staged controller must pass, and the validation after apply.
+    #[serde(default)]
+    pub apply: ApplyConfig,
     /// Pin the loop thread to this CPU.
     #[serde(default)]
     pub cpu: Option<usize>,
@@ -169,6 +172,27 @@ pub struct TuningDefaults {
     /// Phase margin (deg).
     #[serde(default = "sixty")]
     pub pm_deg: f64,
+    /// Excitation: relay amplitude, sine amplitude or step size (output
+    /// units); default: half of `safety.max_amplitude`.
+    #[serde(default)]
+    pub amplitude: Option<f64>,
+    /// Relay hysteresis (output units); default: 3 × the simulated noise σ.
+    #[serde(default)]
+    pub hysteresis: Option<f64>,
+    /// Sine test in closed loop around this P gain (none: open loop, or 1 for
+    /// a simulated plant with an integrator).
+    #[serde(default)]
+    pub sine_kp: Option<f64>,
+    /// Whole periods of the sine test.
+    #[serde(default = "twenty")]
+    pub sine_periods: usize,
+    /// Flat trailing window that ends a step test (s).
+    #[serde(default = "five")]
+    pub settle_window_s: f64,
+    /// An experiment starts only from a settled loop: mean |e| over the last
+    /// second at most this (default: a tenth of `safety.max_deviation`).
+    #[serde(default)]
+    pub max_start_error: Option<f64>,
 }
 
 impl Default for TuningDefaults {
@@ -177,8 +201,101 @@ impl Default for TuningDefaults {
             method: relay(),
             wc_rad_s: None,
             pm_deg: sixty(),
+            amplitude: None,
+            hysteresis: None,
+            sine_kp: None,
+            sine_periods: twenty(),
+            settle_window_s: five(),
+            max_start_error: None,
         }
     }
+}
+
+fn twenty() -> usize {
+    20
+}
+fn five() -> f64 {
+    5.0
+}
+
+/// `[axis.apply]`: what `ctl apply` requires of a staged controller, and the
+/// validation window that rolls a misbehaving one back.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ApplyConfig {
+    /// Smallest predicted phase margin (deg).
+    #[serde(default = "thirty")]
+    pub min_pm_deg: f64,
+    /// Smallest predicted gain margin (dB).
+    #[serde(default = "six")]
+    pub min_gm_db: f64,
+    /// Apply a design whose gain margin is unknown (a one-point design with no
+    /// model to check it on). Off: such a design is refused.
+    #[serde(default)]
+    pub allow_unknown_gm: bool,
+    /// Time a new controller tracks the loop's error before it takes over
+    /// (its output unused), so the switch keeps its dynamics (s).
+    #[serde(default = "half")]
+    pub warmup_s: f64,
+    /// Time the output offset at a controller change takes to fade out (s):
+    /// the output stays continuous and becomes the new controller's own.
+    #[serde(default = "half")]
+    pub transfer_s: f64,
+    /// Validation window after apply (s); 0: none.
+    #[serde(default)]
+    pub validation_s: f64,
+    /// During validation, |setpoint − measurement| above this rolls back.
+    #[serde(default)]
+    pub max_error: Option<f64>,
+    /// During validation, more sign changes of the error than this (counting
+    /// only excursions beyond `oscillation_band`) roll back.
+    #[serde(default = "eight")]
+    pub max_oscillations: u32,
+    /// Error band below which sign changes do not count; default `max_error / 4`.
+    #[serde(default)]
+    pub oscillation_band: Option<f64>,
+    /// Setpoint step of the saturated check (the design's discrete loop with
+    /// the axis's output limits on the plant or model).
+    #[serde(default = "one_f")]
+    pub check_step: f64,
+    /// Largest overshoot of that check (%).
+    #[serde(default = "thirty")]
+    pub max_overshoot_pct: f64,
+}
+
+fn one_f() -> f64 {
+    1.0
+}
+
+impl Default for ApplyConfig {
+    fn default() -> Self {
+        ApplyConfig {
+            min_pm_deg: thirty(),
+            min_gm_db: six(),
+            allow_unknown_gm: false,
+            warmup_s: half(),
+            transfer_s: half(),
+            validation_s: 0.0,
+            max_error: None,
+            max_oscillations: eight(),
+            oscillation_band: None,
+            check_step: one_f(),
+            max_overshoot_pct: thirty(),
+        }
+    }
+}
+
+fn half() -> f64 {
+    0.5
+}
+fn thirty() -> f64 {
+    30.0
+}
+fn six() -> f64 {
+    6.0
+}
+fn eight() -> u32 {
+    8
 }
 
 fn relay() -> String {
@@ -197,8 +314,8 @@ pub struct ReadyAxis {
     pub plant: Plant,
     /// The discrete controller at the loop rate.
     pub discrete: Discretization,
-    /// Runtime coefficients with the output limits.
-    pub coefficients: DiscreteCoefficients,
+    /// Band centre it was discretised about (rad/s).
+    pub wc_rad_s: f64,
 }
 
 /// A validated configuration.
@@ -275,6 +392,100 @@ pub fn load(text: &str, source: &str) -> Result<Loaded> {
                 format!("`{}` is not relay, sine or step", a.tuning.method),
             );
         }
+        let t = &a.tuning;
+        if let Some(amp) = t.amplitude
+            && !(amp.is_finite() && amp != 0.0 && amp.abs() <= s.max_amplitude)
+        {
+            bad(
+                "amplitude",
+                format!(
+                    "{amp} must be non-zero and within safety.max_amplitude {}",
+                    s.max_amplitude
+                ),
+            );
+        }
+        if let Some(h) = t.hysteresis
+            && !(h.is_finite() && h >= 0.0)
+        {
+            bad("hysteresis", format!("{h} must be non-negative"));
+        }
+        if let Some(k) = t.sine_kp
+            && !(k.is_finite() && k > 0.0)
+        {
+            bad("sine_kp", format!("{k} must be positive"));
+        }
+        if t.sine_periods < 4 {
+            bad(
+                "sine_periods",
+                format!("{} must be at least 4", t.sine_periods),
+            );
+        }
+        if let Some(m) = t.max_start_error
+            && !(m.is_finite() && m > 0.0)
+        {
+            bad("max_start_error", format!("{m} must be positive"));
+        }
+        if !(t.settle_window_s.is_finite() && t.settle_window_s > 0.0) {
+            bad(
+                "settle_window_s",
+                format!("{} must be positive", t.settle_window_s),
+            );
+        }
+        let ap = &a.apply;
+        if !(ap.min_pm_deg.is_finite() && ap.min_pm_deg >= 0.0 && ap.min_pm_deg < 90.0) {
+            bad(
+                "min_pm_deg",
+                format!("{} must be in [0, 90)", ap.min_pm_deg),
+            );
+        }
+        if !(ap.min_gm_db.is_finite() && ap.min_gm_db >= 0.0) {
+            bad(
+                "min_gm_db",
+                format!("{} must be non-negative", ap.min_gm_db),
+            );
+        }
+        if !(ap.warmup_s.is_finite() && (0.0..=60.0).contains(&ap.warmup_s)) {
+            bad("warmup_s", format!("{} must be in [0, 60]", ap.warmup_s));
+        }
+        if !(ap.transfer_s.is_finite() && ap.transfer_s > 0.0 && ap.transfer_s <= 60.0) {
+            bad(
+                "transfer_s",
+                format!("{} must be in (0, 60]", ap.transfer_s),
+            );
+        }
+        if !(ap.validation_s.is_finite() && ap.validation_s >= 0.0) {
+            bad(
+                "validation_s",
+                format!("{} must be non-negative", ap.validation_s),
+            );
+        } else if ap.validation_s > 0.0 && ap.max_error.is_none() {
+            bad(
+                "validation_s",
+                "a validation window needs apply.max_error".into(),
+            );
+        }
+        if !(ap.check_step.is_finite() && ap.check_step != 0.0) {
+            bad(
+                "check_step",
+                format!("{} must be finite and non-zero", ap.check_step),
+            );
+        }
+        if !(ap.max_overshoot_pct.is_finite() && ap.max_overshoot_pct >= 0.0) {
+            bad(
+                "max_overshoot_pct",
+                format!("{} must be non-negative", ap.max_overshoot_pct),
+            );
+        }
+        for (key, v) in [
+            ("max_error", ap.max_error),
+            ("oscillation_band", ap.oscillation_band),
+        ] {
+            if let Some(v) = v
+                && !(v.is_finite() && v > 0.0)
+            {
+                bad(key, format!("{v} must be positive"));
+            }
+        }
         let DriveConfig::Sim { plant, .. } = &a.drive;
         let plant = match load_plant(plant) {
             Ok(p) => Some(p),
@@ -320,25 +531,22 @@ pub fn load(text: &str, source: &str) -> Result<Loaded> {
                 continue;
             }
         };
-        let coefficients = match DiscreteCoefficients::with_fir(
+        if let Err(e) = DiscreteCoefficients::with_fir(
             discrete.sections.clone(),
             discrete.fir.clone(),
             ts,
             a.output_min,
             a.output_max,
         ) {
-            Ok(c) => c,
-            Err(e) => {
-                bad("controller", e.to_string());
-                continue;
-            }
-        };
+            bad("controller", e.to_string());
+            continue;
+        }
         if let Some(plant) = plant {
             ready.push(ReadyAxis {
                 config: a.clone(),
                 plant,
                 discrete,
-                coefficients,
+                wc_rad_s: wc,
             });
         }
     }

@@ -9,6 +9,7 @@ mod ipc;
 mod plot;
 mod robot;
 mod rt;
+mod supervisor;
 
 use clap::Parser;
 use clap::error::ErrorKind;

@@ -1069,6 +1069,10 @@ fn sim_config(tag: &str) -> (String, String) {
         .replace(
             "ipc_prefix = \"fractune\"",
             &format!("ipc_prefix = \"{prefix}\""),
+        )
+        .replace(
+            "state_dir = \"/tmp/fractune-state\"",
+            &format!("state_dir = \"{}\"", dir.join("state").display()),
         );
     std::fs::write(&config, text).expect("write");
     (config.to_str().expect("utf8").to_string(), prefix)
@@ -1082,4 +1086,392 @@ fn spawn_daemon(cfg: &str, args: &[&str]) -> std::process::Child {
         .stdout(std::process::Stdio::piped())
         .spawn()
         .expect("start the daemon")
+}
+
+// ---------------------------------------------------------------- retunes
+
+/// A daemon config for retunes that finish in seconds: `servo`, the relay
+/// paper's servo ten times faster (0.55 e^{-0.005 s}/(s(0.06 s + 1)), its
+/// relay search takes ~17 s), and `fast`, a first-order lag with dead time
+/// (1/(0.05 s + 1) e^{-0.01 s}, a step test takes ~1.2 s). Returns
+/// (config path, IPC prefix, state dir).
+fn retune_config(tag: &str) -> (String, String, std::path::PathBuf) {
+    let dir = tempdir();
+    let prefix = format!("fractune-e2e-{tag}-{}", std::process::id());
+    let state = dir.join("state");
+    std::fs::write(
+        dir.join("servo10.toml"),
+        "kind = \"tf\"\nnum = [0.55]\nden = [0.06, 1.0, 0.0]\ndelay = 0.005\n",
+    )
+    .expect("plant");
+    std::fs::write(
+        dir.join("fopdt.toml"),
+        "kind = \"tf\"\nnum = [1.0]\nden = [0.05, 1.0]\ndelay = 0.01\n",
+    )
+    .expect("plant");
+    let text = format!(
+        r#"[daemon]
+state_dir = "{state}"
+ipc_prefix = "{prefix}"
+
+[[axis]]
+name = "servo"
+rate_hz = 1000.0
+output_min = -10.0
+output_max = 10.0
+setpoint = 1.0
+
+[axis.drive]
+kind = "sim"
+plant = "{dir}/servo10.toml"
+
+# The relay paper's servo design, time-scaled for the 10x faster plant.
+[axis.controller]
+kind = "pi-lambda-d-mu"
+k_prime = 14.61
+x = 0.0010368
+lambda1 = 0.0434783
+lambda = 1.1648
+lambda2 = 0.3946786
+mu = 1.144
+
+[axis.discretization]
+wc_rad_s = 23.0
+
+[axis.safety]
+comm_timeout_ms = 20.0
+safe_output = 0.0
+max_amplitude = 2.0
+max_deviation = 1.0
+max_duration_s = 60.0
+
+[axis.tuning]
+method = "relay"
+wc_rad_s = 23.0
+pm_deg = 72.0
+amplitude = 1.0
+
+[[axis]]
+name = "fast"
+rate_hz = 1000.0
+output_min = -5.0
+output_max = 5.0
+setpoint = 1.0
+
+[axis.drive]
+kind = "sim"
+plant = "{dir}/fopdt.toml"
+
+[axis.controller]
+kind = "fo-pi"
+kp = 0.2
+ki = 10.0
+lambda = 0.9
+
+[axis.safety]
+comm_timeout_ms = 20.0
+safe_output = 0.0
+max_amplitude = 1.0
+max_deviation = 2.0
+max_duration_s = 10.0
+
+[axis.tuning]
+method = "step"
+wc_rad_s = 20.0
+pm_deg = 60.0
+amplitude = 0.5
+settle_window_s = 0.5
+
+[axis.apply]
+min_pm_deg = 45.0
+min_gm_db = 6.0
+validation_s = 2.0
+max_error = 0.3
+"#,
+        state = state.display(),
+        dir = dir.display(),
+    );
+    let config = dir.join("retune.toml");
+    std::fs::write(&config, text).expect("write");
+    (config.to_str().expect("utf8").to_string(), prefix, state)
+}
+
+/// `fractune run --config CFG` with stdout and stderr captured.
+fn spawn_daemon_logged(cfg: &str) -> std::process::Child {
+    std::process::Command::new(fractune_e2e::fractune_bin())
+        .args(["run", "--config", cfg, "--json"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("start the daemon")
+}
+
+/// [`spawn_daemon_logged`], returning once the daemon told systemd READY
+/// (its loops run; nothing else touched the IPC before its start-up cleanup).
+fn spawn_daemon_ready(cfg: &str) -> std::process::Child {
+    use std::os::unix::net::UnixDatagram;
+    let socket_path = tempdir().join("notify.sock");
+    let socket = UnixDatagram::bind(&socket_path).expect("bind notify socket");
+    socket
+        .set_read_timeout(Some(std::time::Duration::from_secs(30)))
+        .expect("timeout");
+    let child = std::process::Command::new(fractune_e2e::fractune_bin())
+        .args(["run", "--config", cfg, "--json"])
+        .env("NOTIFY_SOCKET", &socket_path)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("start the daemon");
+    let mut buf = [0u8; 256];
+    let n = socket.recv(&mut buf).expect("READY within 30 s");
+    assert_eq!(&buf[..n], b"READY=1");
+    child
+}
+
+fn axis_status(prefix: &str, axis: &str) -> Value {
+    run_json(&["ctl", "status", axis, "--prefix", prefix, "--json"])["axes"][0].clone()
+}
+
+fn stop(daemon: std::process::Child, signal: &str) -> (std::process::ExitStatus, String) {
+    let status = std::process::Command::new("kill")
+        .args([signal, &daemon.id().to_string()])
+        .status()
+        .expect("kill");
+    assert!(status.success());
+    let out = daemon.wait_with_output().expect("exit");
+    (
+        out.status,
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// Waits (up to `secs`) until `cond` holds on the axis's status.
+fn wait_status(prefix: &str, axis: &str, secs: f64, cond: impl Fn(&Value) -> bool) -> Value {
+    let start = std::time::Instant::now();
+    loop {
+        let s = axis_status(prefix, axis);
+        if cond(&s) {
+            return s;
+        }
+        assert!(
+            start.elapsed().as_secs_f64() < secs,
+            "condition not met within {secs} s: {s}"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+}
+
+/// The daemon says the loop is settled (an experiment may start) and it sits
+/// at its setpoint.
+fn settled(s: &Value) -> bool {
+    s["settled"] == true && (f(s, "setpoint") - f(s, "measurement")).abs() < 0.01
+}
+
+#[test]
+fn retune_step_stage_apply_validate_rollback_restart() {
+    let (cfg, prefix, state) = retune_config("step");
+    let daemon = spawn_daemon_logged(&cfg);
+    let before = wait_status(&prefix, "fast", 10.0, settled);
+    assert_eq!(before["retune"], "idle");
+    assert_eq!(f(&before, "active_id"), 0.0);
+    // Rejected requests get a clear error and change nothing.
+    let (code, err) = run_err(&["ctl", "tune", "nosuch", "--prefix", &prefix]);
+    assert_eq!(code, 1);
+    assert!(err.contains("unknown axis `nosuch`"), "{err}");
+    let (_, err) = run_err(&[
+        "ctl",
+        "tune",
+        "fast",
+        "--amplitude",
+        "3",
+        "--prefix",
+        &prefix,
+    ]);
+    assert!(
+        err.contains("amplitude 3 is above the envelope") && err.contains("max_amplitude 1"),
+        "{err}"
+    );
+    let (_, err) = run_err(&["ctl", "apply", "fast", "--prefix", &prefix]);
+    assert!(err.contains("nothing is staged"), "{err}");
+    let same = axis_status(&prefix, "fast");
+    assert_eq!(same["retune"], "idle");
+    assert_eq!(f(&same, "stage_id"), 0.0);
+    assert_eq!(f(&same, "setpoint"), 1.0);
+    assert!(
+        !state.join("axes/fast/stages").exists(),
+        "no stage was made"
+    );
+
+    // Tune: a step test about the operating point, identified and designed.
+    let staged = run_json(&[
+        "ctl", "tune", "fast", "--method", "step", "--wait", "--json", "--prefix", &prefix,
+    ]);
+    assert_eq!(staged["retune"], "staged", "{staged}");
+    assert_eq!(staged["gate_passed"], true, "{staged}");
+    assert!((f(&staged, "staged_pm_deg") - 60.0).abs() < 1.0, "{staged}");
+    let id = f(&staged, "stage_id");
+    let dir = std::path::PathBuf::from(staged["report_dir"].as_str().expect("report dir"));
+    for file in ["report.json", "experiment.csv", "experiment.svg"] {
+        assert!(dir.join(file).exists(), "{file} in {}", dir.display());
+    }
+    let report = run_json(&["ctl", "report", "fast", "--json", "--prefix", &prefix]);
+    assert_eq!(report["status"], "staged");
+    assert_eq!(report["gate"]["passed"], true);
+    assert_eq!(report["gate"]["basis"], "identified model");
+    // The model identified from the live loop's record is the plant.
+    let model = &report["experiment"]["estimates"]["model"];
+    assert_eq!(model["kind"], "fopdt", "{model}");
+    assert!(rel(f(model, "k"), 1.0) < 0.03, "{model}");
+    assert!(rel(f(model, "tau"), 0.05) < 0.1, "{model}");
+    assert!((f(model, "delay") - 0.01).abs() < 0.003, "{model}");
+    let samples = std::fs::read_to_string(dir.join("experiment.csv")).expect("csv");
+    assert!(samples.lines().count() > 1000);
+
+    // Apply: bumpless, then the validation window passes.
+    let watch = std::process::Command::new(fractune_e2e::fractune_bin())
+        .args([
+            "ctl", "watch", "fast", "--json", "--count", "3000", "--prefix", &prefix,
+        ])
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .expect("watch");
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    let applied = run_json(&["ctl", "apply", "fast", "--json", "--prefix", &prefix]);
+    assert_eq!(f(&applied, "active_id"), id, "{applied}");
+    let samples = watch.wait_with_output().expect("watch ends");
+    let rows: Vec<Value> = String::from_utf8_lossy(&samples.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("sample"))
+        .collect();
+    let warm = rows
+        .iter()
+        .position(|r| f(r, "flags") as u32 & 4 != 0)
+        .expect("the warm-up shows in the flags");
+    let worst_step = rows[warm..]
+        .windows(2)
+        .map(|w| (f(&w[1], "output") - f(&w[0], "output")).abs())
+        .fold(0.0, f64::max);
+    assert!(
+        worst_step < 0.05,
+        "output jumped by {worst_step} around the swap"
+    );
+    let validated = wait_status(&prefix, "fast", 6.0, |s| s["validating"] == false);
+    assert_eq!(f(&validated, "active_id"), id);
+    assert_eq!(validated["can_roll_back"], true);
+    let applied_file: Value = serde_json::from_str(
+        &std::fs::read_to_string(state.join("axes/fast/applied.json")).expect("applied.json"),
+    )
+    .expect("json");
+    assert_eq!(applied_file["id"].as_f64(), Some(id));
+    assert_eq!(applied_file["event"], "apply");
+
+    // A second design, applied, then upset during validation: rolled back.
+    wait_status(&prefix, "fast", 5.0, settled);
+    let second = run_json(&[
+        "ctl", "tune", "fast", "--wait", "--json", "--prefix", &prefix,
+    ]);
+    assert_eq!(second["retune"], "staged", "{second}");
+    let id2 = f(&second, "stage_id");
+    run_json(&["ctl", "apply", "fast", "--json", "--prefix", &prefix]);
+    run_json(&[
+        "ctl", "setpoint", "fast", "2", "--json", "--prefix", &prefix,
+    ]);
+    let back = wait_status(&prefix, "fast", 5.0, |s| f(s, "active_id") == id);
+    assert_eq!(back["can_roll_back"], false);
+    assert!(id2 > id);
+    let applied_file: Value = serde_json::from_str(
+        &std::fs::read_to_string(state.join("axes/fast/applied.json")).expect("applied.json"),
+    )
+    .expect("json");
+    assert_eq!(applied_file["event"], "validation-rollback");
+    let (_, err) = run_err(&["ctl", "rollback", "fast", "--prefix", &prefix]);
+    assert!(err.contains("no previous controller"), "{err}");
+
+    // SIGTERM: a clean exit; the restart loads the applied controller.
+    let (status, _) = stop(daemon, "-TERM");
+    assert!(status.success(), "SIGTERM exits 0");
+    let daemon = spawn_daemon_logged(&cfg);
+    let restarted = wait_status(&prefix, "fast", 5.0, |s| f(s, "ticks") > 100.0);
+    assert_eq!(f(&restarted, "active_id"), id, "{restarted}");
+    // A corrupt applied.json: reported, kept aside, the last good one used.
+    let (status, _) = stop(daemon, "-TERM");
+    assert!(status.success());
+    std::fs::write(state.join("axes/fast/applied.json"), "{\"id\": 9, trunc").expect("corrupt");
+    let daemon = spawn_daemon_logged(&cfg);
+    let again = wait_status(&prefix, "fast", 5.0, |s| f(s, "ticks") > 100.0);
+    assert_eq!(f(&again, "active_id"), id, "{again}");
+    let (status, log) = stop(daemon, "-TERM");
+    assert!(status.success());
+    assert!(
+        log.contains("applied.json is corrupt") && log.contains("using the last good one"),
+        "{log}"
+    );
+    let kept = std::fs::read_dir(state.join("axes/fast"))
+        .expect("dir")
+        .flatten()
+        .any(|e| {
+            e.file_name()
+                .to_string_lossy()
+                .starts_with("applied.json.corrupt-")
+        });
+    assert!(kept, "the corrupt file is kept");
+}
+
+#[test]
+fn retune_relay_on_the_servo_abort_and_kill_9() {
+    let (cfg, prefix, state) = retune_config("relay");
+    let daemon = spawn_daemon_logged(&cfg);
+    wait_status(&prefix, "servo", 10.0, settled);
+    let staged = run_json(&[
+        "ctl", "tune", "servo", "--method", "relay", "--wc", "23", "--pm", "72", "--wait",
+        "--json", "--prefix", &prefix,
+    ]);
+    assert_eq!(staged["retune"], "staged", "{staged}");
+    assert!((f(&staged, "staged_pm_deg") - 72.0).abs() < 0.5, "{staged}");
+    assert!(f(&staged, "staged_gm_db") > 6.0, "{staged}");
+    assert_eq!(staged["gate_passed"], true);
+    let id = f(&staged, "stage_id");
+    let report = run_json(&["ctl", "report", "servo", "--json", "--prefix", &prefix]);
+    // On the simulated drive's plant the design meets its spec.
+    let pm = f(&report["verified"], "phase_margin_deg");
+    assert!((pm - 72.0).abs() < 3.0, "verified PM {pm}");
+    let omega = f(&report["experiment"]["estimates"], "omega");
+    assert!((omega - 23.0).abs() < 0.01 * 23.0, "relay hit ω = {omega}");
+    let applied = run_json(&["ctl", "apply", "servo", "--json", "--prefix", &prefix]);
+    assert_eq!(f(&applied, "active_id"), id);
+
+    // Abort: the controller is back at once, the retune is failed and recorded.
+    wait_status(&prefix, "servo", 10.0, settled);
+    let started = run_json(&["ctl", "tune", "servo", "--json", "--prefix", &prefix]);
+    assert_eq!(started["retune"], "running", "{started}");
+    let id2 = f(&started, "stage_id");
+    wait_status(&prefix, "servo", 3.0, |s| s["mode"] == "experiment");
+    let (_, err) = run_err(&["ctl", "setpoint", "servo", "0.5", "--prefix", &prefix]);
+    assert!(err.contains("an experiment runs"), "{err}");
+    run_json(&["ctl", "abort", "servo", "--json", "--prefix", &prefix]);
+    let after = wait_status(&prefix, "servo", 2.0, |s| s["mode"] == "controller");
+    assert_eq!(after["retune"], "failed");
+    assert!(
+        after["message"]
+            .as_str()
+            .expect("message")
+            .contains("aborted on request"),
+        "{after}"
+    );
+    assert_eq!(f(&after, "active_id"), id);
+    assert!(
+        state
+            .join(format!("axes/servo/stages/{id2}/failed.json"))
+            .exists()
+    );
+
+    // kill -9: the restart cleans the dead nodes' IPC, serves, and reloads.
+    let (status, _) = stop(daemon, "-KILL");
+    assert!(!status.success());
+    let daemon = spawn_daemon_ready(&cfg);
+    let back = wait_status(&prefix, "servo", 5.0, |s| f(s, "ticks") > 100.0);
+    assert_eq!(f(&back, "active_id"), id);
+    let (status, log) = stop(daemon, "-TERM");
+    assert!(status.success());
+    assert!(log.contains("removed the stale IPC resources of"), "{log}");
 }

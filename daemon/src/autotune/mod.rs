@@ -18,6 +18,7 @@ use fractune_tuning::discrete::{DiscreteCoefficients, Discretization};
 use fractune_tuning::experiment::{
     Abort, Envelope, Experiment, Record, RelaySearch, RelaySearchResult, RelaySearchSettings,
     RelaySettings, SineMode, SineResult, SineSettings, SineTest, Step, StepSettings, StepTest,
+    StepTestResult,
 };
 use fractune_tuning::frequency::FrequencyResponse;
 use fractune_tuning::identify::{Identification, IdentifyOptions, identify};
@@ -210,6 +211,25 @@ pub fn step_run(
     Ok(closed_loop(plant, &coeffs, &step_spec(plant, wc))?)
 }
 
+/// Step metrics of `d` on `plant` for a step of `step` with the output
+/// clamped to `[u_min, u_max]` (what the loop will really do, saturation and
+/// anti-windup included).
+pub fn limited_step(
+    plant: &Plant,
+    d: &Discretization,
+    wc: f64,
+    step: f64,
+    (u_min, u_max): (f64, f64),
+) -> Result<StepMetrics> {
+    let coeffs =
+        DiscreteCoefficients::with_fir(d.sections.clone(), d.fir.clone(), d.ts, u_min, u_max)?;
+    let spec = SimulationSpec {
+        step,
+        ..step_spec(plant, wc)
+    };
+    Ok(closed_loop(plant, &coeffs, &spec)?.metrics)
+}
+
 /// Step metrics of `d` on `plant` for a unit step.
 fn step_on(plant: &Plant, d: &Discretization, wc: f64) -> Result<StepMetrics> {
     Ok(step_run(plant, d, wc)?.metrics)
@@ -255,18 +275,141 @@ fn check_prediction(p: &LoopMargins, pm_spec: f64) -> Result<()> {
     }
 }
 
-/// Runs one autotune on `truth` (simulated as `axis`).
-pub fn autotune(req: &Request, truth: &Plant, axis: &mut SimulatedAxis) -> Result<Outcome> {
-    let max_samples = (req.envelope.max_duration / req.ts).ceil() as usize + 10;
+/// One of the three experiments, ready to be fed samples (by [`drive`]
+/// offline, or by the daemon's loop thread in place of the controller).
+#[derive(Debug, Clone)]
+// The loop holds it boxed; the variants' sizes do not matter.
+#[allow(clippy::large_enum_variant)]
+pub enum Running {
+    /// Relay search (`relay-autotuning-fo-pid` section 3).
+    Relay(RelaySearch),
+    /// Sine test (`fo-kc-autotuning-ur10` section 3).
+    Sine(SineTest),
+    /// Step test (`afopi-step-identification` section 2).
+    Step(StepTest),
+}
+
+/// What a finished experiment found.
+#[derive(Debug, Clone)]
+pub enum Finished {
+    /// Relay search result.
+    Relay(RelaySearchResult),
+    /// Sine test result.
+    Sine(SineResult),
+    /// Step test result.
+    Step(StepTestResult),
+}
+
+impl Running {
+    /// The experiment of `req` around the operating point `(u0, y0)`: the
+    /// output it holds and the measurement it oscillates or steps about.
+    pub fn start(req: &Request, u0: f64, y0: f64) -> Result<Self> {
+        Ok(match req.method {
+            Method::Relay => {
+                let relay = RelaySettings {
+                    hysteresis: req.hysteresis,
+                    ..RelaySettings::new(u0, y0, req.amplitude, req.envelope)
+                };
+                Running::Relay(RelaySearch::new(RelaySearchSettings::new(relay, req.wc))?)
+            }
+            Method::Sine => Running::Sine(SineTest::new(SineSettings {
+                u0,
+                y0,
+                amplitude: req.amplitude,
+                omega: req.wc,
+                mode: req
+                    .sine_kp
+                    .map_or(SineMode::Open, |kp| SineMode::Closed { kp }),
+                periods: req.sine_periods,
+                measure_periods: (req.sine_periods / 10).max(2),
+                envelope: req.envelope,
+            })?),
+            Method::Step => Running::Step(StepTest::new(StepSettings {
+                u0,
+                y0,
+                step: req.amplitude,
+                pre_step: 0.5,
+                settle_window: req.settle_window,
+                min_duration: req.settle_window,
+                settle_timeout: req.envelope.max_duration,
+                envelope: req.envelope,
+            })?),
+        })
+    }
+}
+
+impl Finished {
+    /// The experiment's samples.
+    pub fn record(&self) -> &Record {
+        match self {
+            Finished::Relay(r) => &r.record,
+            Finished::Sine(r) => &r.record,
+            Finished::Step(r) => &r.record,
+        }
+    }
+}
+
+impl Experiment for Running {
+    type Result = Finished;
+
+    #[inline]
+    fn step(&mut self, t: f64, y: f64) -> Step<Finished> {
+        fn map<R>(s: Step<R>, f: impl FnOnce(R) -> Finished) -> Step<Finished> {
+            match s {
+                Step::Output(u) => Step::Output(u),
+                Step::Done(r) => Step::Done(f(r)),
+                Step::Aborted(a) => Step::Aborted(a),
+            }
+        }
+        match self {
+            Running::Relay(e) => map(e.step(t, y), Finished::Relay),
+            Running::Sine(e) => map(e.step(t, y), Finished::Sine),
+            Running::Step(e) => map(e.step(t, y), Finished::Step),
+        }
+    }
+
+    fn safe_output(&self) -> f64 {
+        match self {
+            Running::Relay(e) => e.safe_output(),
+            Running::Sine(e) => e.safe_output(),
+            Running::Step(e) => e.safe_output(),
+        }
+    }
+
+    fn reserve(&mut self, samples: usize) {
+        match self {
+            Running::Relay(e) => e.reserve(samples),
+            Running::Sine(e) => e.reserve(samples),
+            Running::Step(e) => e.reserve(samples),
+        }
+    }
+}
+
+/// A design from a finished experiment: everything known without the true
+/// plant (what the daemon stages for a live drive).
+#[derive(Debug, Clone)]
+pub struct Design {
+    /// Experiment summary.
+    pub experiment: ExperimentSummary,
+    /// The designed controller.
+    pub controller: Controller,
+    /// Margins predicted from the estimate (point or model).
+    pub predicted: LoopMargins,
+    /// The discrete controller at the loop rate.
+    pub discrete: Discretization,
+    /// The integer baseline rule and controller from the same experiment.
+    pub baseline: Option<(&'static str, Controller)>,
+    /// Plain-language warnings.
+    pub warnings: Vec<String>,
+    /// The experiment's samples.
+    pub record: Record,
+}
+
+/// Estimates, designs, checks on the estimate and discretises at `req.ts`.
+pub fn design(req: &Request, finished: Finished) -> Result<Design> {
     let mut warnings = Vec::new();
-    let (experiment, controller, predicted, baseline, model, record) = match req.method {
-        Method::Relay => {
-            let relay = RelaySettings {
-                hysteresis: req.hysteresis,
-                ..RelaySettings::new(0.0, 0.0, req.amplitude, req.envelope)
-            };
-            let mut search = RelaySearch::new(RelaySearchSettings::new(relay, req.wc))?;
-            let r: RelaySearchResult = drive(&mut search, axis, max_samples)?;
+    let (estimates, controller, predicted, baseline, model, record) = match finished {
+        Finished::Relay(r) => {
             let design = relay_fopid(&RelayFopidSpec::new(
                 req.wc,
                 req.pm,
@@ -292,22 +435,7 @@ pub fn autotune(req: &Request, truth: &Plant, axis: &mut SimulatedAxis) -> Resul
                 r.record,
             )
         }
-        Method::Sine => {
-            let mode = req
-                .sine_kp
-                .map_or(SineMode::Open, |kp| SineMode::Closed { kp });
-            let settings = SineSettings {
-                u0: 0.0,
-                y0: 0.0,
-                amplitude: req.amplitude,
-                omega: req.wc,
-                mode,
-                periods: req.sine_periods,
-                measure_periods: (req.sine_periods / 10).max(2),
-                envelope: req.envelope,
-            };
-            let mut test = SineTest::new(settings)?;
-            let r: SineResult = drive(&mut test, axis, max_samples)?;
+        Finished::Sine(r) => {
             let design = fo_kc(&FoKcSpec::new(req.wc, req.pm, r.response(), r.slope()))?;
             let predicted = margins_at_point(&design.controller, r.response(), req.wc);
             let pi = astrom_hagglund_pi(r.response(), req.wc, req.pm)?;
@@ -315,7 +443,7 @@ pub fn autotune(req: &Request, truth: &Plant, axis: &mut SimulatedAxis) -> Resul
                 "plant_response": r.plant_response,
                 "plant_slope": r.plant_slope,
                 "omega": r.omega,
-                "mode": mode,
+                "mode": req.sine_kp.map_or(SineMode::Open, |kp| SineMode::Closed { kp }),
             });
             (
                 estimates,
@@ -326,19 +454,7 @@ pub fn autotune(req: &Request, truth: &Plant, axis: &mut SimulatedAxis) -> Resul
                 r.record,
             )
         }
-        Method::Step => {
-            let settings = StepSettings {
-                u0: 0.0,
-                y0: 0.0,
-                step: req.amplitude,
-                pre_step: 0.5,
-                settle_window: req.settle_window,
-                min_duration: req.settle_window,
-                settle_timeout: req.envelope.max_duration,
-                envelope: req.envelope,
-            };
-            let mut test = StepTest::new(settings)?;
-            let r = drive(&mut test, axis, max_samples)?;
+        Finished::Step(r) => {
             let id: Identification = identify(
                 &r.record.t,
                 &r.record.u,
@@ -371,12 +487,32 @@ pub fn autotune(req: &Request, truth: &Plant, axis: &mut SimulatedAxis) -> Resul
     };
     check_prediction(&predicted, req.pm)?;
     let discrete = discretise(&controller, req.ts, req.wc, model.as_ref())?;
-    let margins = margins_on(truth, &controller, req.wc)?;
-    let step = step_on(truth, &discrete, req.wc)?;
+    Ok(Design {
+        experiment: ExperimentSummary {
+            kind: req.method,
+            duration_s: record.duration(),
+            samples: record.len(),
+            estimates,
+        },
+        controller,
+        predicted,
+        discrete,
+        baseline,
+        warnings,
+        record,
+    })
+}
+
+/// Checks a design on `truth` (the simulated plant): margins, the discrete
+/// loop's step, and the integer baseline verified the same way.
+pub fn verify_design(req: &Request, d: Design, truth: &Plant) -> Result<Outcome> {
+    let mut warnings = d.warnings;
+    let margins = margins_on(truth, &d.controller, req.wc)?;
+    let step = step_on(truth, &d.discrete, req.wc)?;
     if margins.stable == Some(false) {
         warnings.push("the design is unstable on the true plant: do not apply".into());
     }
-    let baseline = match baseline {
+    let baseline = match d.baseline {
         Some((rule, c)) => match verify(truth, &c, req.ts, req.wc) {
             Ok((verified, _)) => Some(Baseline {
                 rule,
@@ -391,20 +527,23 @@ pub fn autotune(req: &Request, truth: &Plant, axis: &mut SimulatedAxis) -> Resul
         None => None,
     };
     Ok(Outcome {
-        experiment: ExperimentSummary {
-            kind: req.method,
-            duration_s: record.duration(),
-            samples: record.len(),
-            estimates: experiment,
-        },
-        controller,
-        predicted,
+        experiment: d.experiment,
+        controller: d.controller,
+        predicted: d.predicted,
         verified: Verified { margins, step },
-        discrete,
+        discrete: d.discrete,
         baseline,
         warnings,
-        record,
+        record: d.record,
     })
+}
+
+/// Runs one autotune on `truth` (simulated as `axis`, from rest).
+pub fn autotune(req: &Request, truth: &Plant, axis: &mut SimulatedAxis) -> Result<Outcome> {
+    let max_samples = (req.envelope.max_duration / req.ts).ceil() as usize + 10;
+    let mut running = Running::start(req, 0.0, 0.0)?;
+    let finished = drive(&mut running, axis, max_samples)?;
+    verify_design(req, design(req, finished)?, truth)
 }
 
 /// Overshoot (%) of the discrete loops of `c` on `truth` with its gain scaled by each of `gains`.

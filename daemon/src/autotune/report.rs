@@ -6,9 +6,22 @@ use super::{Method, Outcome};
 use crate::plot::{self, Curve};
 use anyhow::{Context, Result};
 use fractune_tuning::Plant;
+use fractune_tuning::experiment::Record;
 use fractune_tuning::frequency::{FrequencyResponse, logspace};
 use std::fmt::Write as _;
 use std::path::Path;
+
+/// Writes the raw samples of an experiment as `dir/experiment.csv` (`t,u,y`).
+pub fn write_samples(dir: &Path, r: &Record) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let mut csv = String::with_capacity(r.len() * 40 + 8);
+    csv.push_str("t,u,y\n");
+    for i in 0..r.len() {
+        let _ = writeln!(csv, "{},{},{}", r.t[i], r.u[i], r.y[i]);
+    }
+    let path = dir.join("experiment.csv");
+    std::fs::write(&path, csv).with_context(|| format!("cannot write {}", path.display()))
+}
 
 /// Writes the report files into `dir` (created if needed).
 pub fn write(
@@ -25,11 +38,7 @@ pub fn write(
         .context("cannot write report.json")?;
 
     let r = &outcome.record;
-    let mut csv = String::from("t,u,y\n");
-    for i in 0..r.len() {
-        let _ = writeln!(csv, "{},{},{}", r.t[i], r.u[i], r.y[i]);
-    }
-    std::fs::write(path("experiment.csv"), csv).context("cannot write experiment.csv")?;
+    write_samples(dir, r)?;
 
     let pts =
         |v: &[f64]| -> Vec<(f64, f64)> { r.t.iter().copied().zip(v.iter().copied()).collect() };

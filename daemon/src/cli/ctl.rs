@@ -1,4 +1,5 @@
-//! `fractune ctl`: the client of a running daemon: status, setpoint, live telemetry.
+//! `fractune ctl`: the client of a running daemon: status, setpoint, retunes
+//! (tune, abort, apply, rollback, report) and live telemetry.
 
 use crate::config::{DEFAULT_CONFIG, load};
 use crate::ipc::{self, Telemetry, control};
@@ -28,6 +29,16 @@ pub enum CtlCommand {
     Status(StatusArgs),
     /// Set an axis's setpoint.
     Setpoint(SetpointArgs),
+    /// Run a retune experiment in place of the controller; the design is staged.
+    Tune(TuneArgs),
+    /// Abort the running experiment (the controller resumes at once).
+    Abort(AxisArgs),
+    /// Install the staged design, if it passes the gate (bumpless).
+    Apply(AxisArgs),
+    /// Return to the previous controller (bumpless).
+    Rollback(AxisArgs),
+    /// The latest retune's report (summary, or the JSON with --json).
+    Report(AxisArgs),
     /// Live telemetry of an axis: one line per sample.
     Watch(WatchArgs),
 }
@@ -55,35 +66,113 @@ pub struct SetpointArgs {
     pub json: bool,
 }
 
+/// An axis and --json.
+#[derive(Debug, Args)]
+pub struct AxisArgs {
+    /// Axis name.
+    pub axis: String,
+    /// Print one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `ctl tune`.
+#[derive(Debug, Args)]
+pub struct TuneArgs {
+    /// Axis name.
+    pub axis: String,
+    /// Experiment and design method (default: the axis's tuning.method).
+    #[arg(long, value_enum)]
+    pub method: Option<super::autotune::MethodArg>,
+    /// Gain crossover ωc (rad/s; default: the axis's tuning.wc_rad_s).
+    #[arg(long, value_parser = super::parse_finite)]
+    pub wc: Option<f64>,
+    /// Phase margin (deg; default: the axis's tuning.pm_deg).
+    #[arg(long, value_parser = super::parse_finite)]
+    pub pm: Option<f64>,
+    /// Excitation amplitude (default: the axis's tuning.amplitude).
+    #[arg(long, value_parser = super::parse_finite, allow_negative_numbers = true)]
+    pub amplitude: Option<f64>,
+    /// Wait until the design is staged (or the retune fails).
+    #[arg(long)]
+    pub wait: bool,
+    /// Longest wait (s).
+    #[arg(long, default_value_t = 900.0)]
+    pub timeout: f64,
+    /// Print one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
 const CALL_TIMEOUT: Duration = Duration::from_secs(3);
 
+fn call(prefix: &str, req: control::Request) -> Result<control::Response> {
+    let axis = control::unpack(&req.axis);
+    let reply = control::call(prefix, req, CALL_TIMEOUT)?;
+    if reply.code != control::code::OK {
+        bail!(
+            "{} ({}{})",
+            control::unpack(&reply.message),
+            control::code::name(reply.code),
+            if axis.is_empty() {
+                String::new()
+            } else {
+                format!(", axis {axis}")
+            }
+        );
+    }
+    Ok(reply)
+}
+
 fn request(prefix: &str, kind: u32, axis: &str, value: f64) -> Result<control::Response> {
+    check_name(axis)?;
+    let mut req = control::Request::new(kind, axis);
+    req.value = value;
+    call(prefix, req)
+}
+
+fn check_name(axis: &str) -> Result<()> {
     if axis.len() > control::NAME_LEN {
         bail!(
             "axis name `{axis}` is longer than {} bytes",
             control::NAME_LEN
         );
     }
-    let reply = control::call(
-        prefix,
-        control::Request {
-            kind,
-            reserved: 0,
-            axis: control::pack(axis),
-            value,
-        },
-        CALL_TIMEOUT,
-    )?;
-    if reply.code != control::code::OK {
-        bail!("{}", control::unpack(&reply.message));
-    }
-    Ok(reply)
+    Ok(())
 }
 
-fn status_value(r: &control::Response) -> serde_json::Value {
-    json!({"axis": control::unpack(&r.message), "ticks": r.ticks, "rate_hz": r.rate_hz,
+fn nan_null(v: f64) -> serde_json::Value {
+    if v.is_finite() {
+        json!(v)
+    } else if v.is_infinite() {
+        json!("inf")
+    } else {
+        serde_json::Value::Null
+    }
+}
+
+fn mode_name(m: u32) -> &'static str {
+    match m {
+        crate::rt::mode::CONTROLLER => "controller",
+        crate::rt::mode::EXPERIMENT => "experiment",
+        crate::rt::mode::SAFE => "safe",
+        _ => "unknown",
+    }
+}
+
+fn status_value(axis: &str, r: &control::Response) -> serde_json::Value {
+    json!({"axis": axis, "ticks": r.ticks, "rate_hz": r.rate_hz,
            "setpoint": r.setpoint, "measurement": r.measurement, "output": r.output,
-           "mode": if r.mode == 0 { "controller" } else { "experiment" }})
+           "mode": mode_name(r.mode),
+           "retune": control::retune::name(r.retune),
+           "stage_id": r.stage_id, "active_id": r.active_id,
+           "elapsed_s": r.elapsed_s,
+           "staged_pm_deg": nan_null(r.staged_pm_deg), "staged_gm_db": nan_null(r.staged_gm_db),
+           "gate_passed": r.flags & control::flags::GATE_PASSED != 0,
+           "validating": r.flags & control::flags::VALIDATING != 0,
+           "can_roll_back": r.flags & control::flags::CAN_ROLL_BACK != 0,
+           "settled": r.flags & control::flags::SETTLED != 0,
+           "message": control::unpack(&r.message)})
 }
 
 fn status(prefix: &str, s: &StatusArgs) -> Result<()> {
@@ -97,12 +186,10 @@ fn status(prefix: &str, s: &StatusArgs) -> Result<()> {
     };
     let mut axes = Vec::new();
     for n in &names {
-        axes.push(status_value(&request(
-            prefix,
-            control::kind::STATUS,
+        axes.push(status_value(
             n,
-            0.0,
-        )?));
+            &request(prefix, control::kind::STATUS, n, 0.0)?,
+        ));
     }
     if s.json {
         println!("{}", json!({"prefix": prefix, "axes": axes}));
@@ -110,16 +197,222 @@ fn status(prefix: &str, s: &StatusArgs) -> Result<()> {
     }
     for a in &axes {
         println!(
-            "{:<12} {:>10} ticks at {} Hz  setpoint {:>10.5}  y {:>10.5}  u {:>10.5}  {}",
+            "{:<12} {:>10} ticks at {} Hz  setpoint {:>10.5}  y {:>10.5}  u {:>10.5}  {} #{}  retune {}{}",
             a["axis"].as_str().unwrap_or("?"),
             a["ticks"],
             a["rate_hz"],
             a["setpoint"].as_f64().unwrap_or(f64::NAN),
             a["measurement"].as_f64().unwrap_or(f64::NAN),
             a["output"].as_f64().unwrap_or(f64::NAN),
-            a["mode"].as_str().unwrap_or("?")
+            a["mode"].as_str().unwrap_or("?"),
+            a["active_id"],
+            a["retune"].as_str().unwrap_or("?"),
+            if a["validating"].as_bool() == Some(true) {
+                "  validating"
+            } else {
+                ""
+            }
         );
     }
+    Ok(())
+}
+
+type Listener = (
+    iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>,
+    iceoryx2::service::port_factory::event::PortFactory<iceoryx2::prelude::ipc::Service>,
+    iceoryx2::port::listener::Listener<iceoryx2::prelude::ipc::Service>,
+);
+
+/// A listener on the axis's events, created before the request it waits on.
+fn listen(prefix: &str, axis: &str) -> Result<Listener> {
+    let node = ipc::node(&format!("fractune-ctl-ev-{}", std::process::id()))?;
+    let svc = ipc::events(&node, prefix, axis)?;
+    let listener = svc
+        .listener_builder()
+        .create()
+        .map_err(|e| anyhow!("event listener: {e:?}"))?;
+    Ok((node, svc, listener))
+}
+
+/// Waits until `done(status)` holds, woken by events (and checking the status
+/// at least every second, so a lost wakeup costs a second, not the wait).
+fn wait_for(
+    prefix: &str,
+    axis: &str,
+    listener: &Listener,
+    timeout: Duration,
+    done: impl Fn(&control::Response) -> bool,
+) -> Result<control::Response> {
+    let start = Instant::now();
+    loop {
+        let status = request(prefix, control::kind::STATUS, axis, 0.0)?;
+        if done(&status) {
+            return Ok(status);
+        }
+        if start.elapsed() > timeout {
+            bail!(
+                "still waiting on `{axis}` after {:.0} s (retune {}, message: {})",
+                timeout.as_secs_f64(),
+                control::retune::name(status.retune),
+                control::unpack(&status.message)
+            );
+        }
+        listener
+            .2
+            .timed_wait(|_| {}, Duration::from_secs(1))
+            .map_err(|e| anyhow!("waiting for events: {e:?}"))?;
+    }
+}
+
+fn tune(prefix: &str, t: &TuneArgs) -> Result<()> {
+    use super::autotune::MethodArg;
+    check_name(&t.axis)?;
+    let listener = if t.wait {
+        Some(listen(prefix, &t.axis)?)
+    } else {
+        None
+    };
+    let mut req = control::Request::new(control::kind::TUNE, &t.axis);
+    req.method = match t.method {
+        None => control::method::DEFAULT,
+        Some(MethodArg::Relay) => control::method::RELAY,
+        Some(MethodArg::Sine) => control::method::SINE,
+        Some(MethodArg::Step) => control::method::STEP,
+    };
+    req.wc_rad_s = t.wc.unwrap_or(f64::NAN);
+    req.pm_deg = t.pm.unwrap_or(f64::NAN);
+    req.amplitude = t.amplitude.unwrap_or(f64::NAN);
+    let started = call(prefix, req)?;
+    let id = started.stage_id;
+    let Some(listener) = listener else {
+        if t.json {
+            println!("{}", status_value(&t.axis, &started));
+        } else {
+            println!("{}", control::unpack(&started.message));
+        }
+        return Ok(());
+    };
+    if !t.json {
+        eprintln!("{}", control::unpack(&started.message));
+    }
+    let end = wait_for(
+        prefix,
+        &t.axis,
+        &listener,
+        Duration::from_secs_f64(t.timeout.max(0.1)),
+        |s| {
+            s.stage_id != id
+                || matches!(
+                    s.retune,
+                    control::retune::STAGED | control::retune::FAILED | control::retune::IDLE
+                )
+        },
+    )?;
+    let report = request(prefix, control::kind::REPORT, &t.axis, 0.0)
+        .ok()
+        .map(|r| control::unpack(&r.message));
+    let failed = end.retune != control::retune::STAGED || end.stage_id != id;
+    if t.json {
+        let mut v = status_value(&t.axis, &end);
+        v["report_dir"] = json!(report);
+        println!("{v}");
+    } else if failed {
+        println!(
+            "retune #{id} of {} failed: {}",
+            t.axis,
+            control::unpack(&end.message)
+        );
+    } else {
+        println!(
+            "retune #{id} of {} staged: predicted PM {:.2}°, GM {} dB; gate {}{}",
+            t.axis,
+            end.staged_pm_deg,
+            if end.staged_gm_db.is_finite() {
+                format!("{:.2}", end.staged_gm_db)
+            } else {
+                "∞".into()
+            },
+            if end.flags & control::flags::GATE_PASSED != 0 {
+                "passed: `fractune ctl apply ".to_string() + &t.axis + "` installs it"
+            } else {
+                "refused: ".to_string() + &control::unpack(&end.message)
+            },
+            report.map_or(String::new(), |d| format!("\n  report: {d}"))
+        );
+    }
+    if failed {
+        bail!("retune #{id} of {} did not stage a design", t.axis);
+    }
+    Ok(())
+}
+
+/// Sends an apply or rollback and waits for the loop to run the new controller.
+fn swap(prefix: &str, a: &AxisArgs, kind: u32) -> Result<()> {
+    check_name(&a.axis)?;
+    let before = request(prefix, control::kind::STATUS, &a.axis, 0.0)?;
+    let listener = listen(prefix, &a.axis)?;
+    let sent = call(prefix, control::Request::new(kind, &a.axis))?;
+    let message = control::unpack(&sent.message);
+    let end = wait_for(prefix, &a.axis, &listener, Duration::from_secs(5), |s| {
+        s.active_id != before.active_id
+    })?;
+    if a.json {
+        let mut v = status_value(&a.axis, &end);
+        v["message"] = json!(message);
+        println!("{v}");
+    } else {
+        println!("{}: {message}; now running #{}", a.axis, end.active_id);
+    }
+    Ok(())
+}
+
+fn report(prefix: &str, a: &AxisArgs) -> Result<()> {
+    let dir = std::path::PathBuf::from(control::unpack(
+        &request(prefix, control::kind::REPORT, &a.axis, 0.0)?.message,
+    ));
+    let staged = dir.join("report.json");
+    let path = if staged.exists() {
+        staged
+    } else {
+        dir.join("failed.json")
+    };
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("cannot read the report {}", path.display()))?;
+    let v: serde_json::Value = serde_json::from_str(&text)
+        .with_context(|| format!("{} is not valid JSON", path.display()))?;
+    if a.json {
+        println!("{v}");
+        return Ok(());
+    }
+    println!(
+        "retune #{} of {}: {}",
+        v["id"],
+        a.axis,
+        v["status"].as_str().unwrap_or("?")
+    );
+    if let Some(e) = v["error"].as_str() {
+        println!("  error: {e}");
+    }
+    if v["controller"].is_object() {
+        println!("  controller: {}", v["controller"]);
+        let p = &v["predicted"];
+        println!(
+            "  predicted: PM {} deg at {} rad/s, GM {} dB",
+            p["phase_margin_deg"], p["gain_crossover"], p["gain_margin_db"]
+        );
+        let g = &v["gate"];
+        println!(
+            "  gate: {} ({}) {}",
+            if g["passed"].as_bool() == Some(true) {
+                "passed"
+            } else {
+                "refused"
+            },
+            g["basis"].as_str().unwrap_or(""),
+            g["reasons"]
+        );
+    }
+    println!("  files: {}", dir.display());
     Ok(())
 }
 
@@ -161,12 +454,25 @@ pub fn run(a: CtlArgs) -> Result<()> {
         CtlCommand::Setpoint(s) => {
             let r = request(&prefix, control::kind::SETPOINT, &s.axis, s.value)?;
             if s.json {
-                println!("{}", status_value(&r));
+                println!("{}", status_value(&s.axis, &r));
             } else {
                 println!("{}: setpoint {}", s.axis, r.setpoint);
             }
             Ok(())
         }
+        CtlCommand::Tune(t) => tune(&prefix, &t),
+        CtlCommand::Abort(x) => {
+            let r = request(&prefix, control::kind::ABORT, &x.axis, 0.0)?;
+            if x.json {
+                println!("{}", status_value(&x.axis, &r));
+            } else {
+                println!("{}: {}", x.axis, control::unpack(&r.message));
+            }
+            Ok(())
+        }
+        CtlCommand::Apply(x) => swap(&prefix, &x, control::kind::APPLY),
+        CtlCommand::Rollback(x) => swap(&prefix, &x, control::kind::ROLLBACK),
+        CtlCommand::Report(x) => report(&prefix, &x),
         CtlCommand::Watch(w) => watch(&prefix, &w),
     }
 }

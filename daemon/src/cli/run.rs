@@ -84,7 +84,8 @@ pub fn run(a: RunArgs) -> Result<()> {
         println!("running; stop with Ctrl-C (or pass --duration S for a timed run with a report)");
     }
     crate::rt::systemd::install_signal_handlers();
-    let reports = crate::rt::run(&axes, a.duration, &loaded.daemon.ipc_prefix, &loaded.daemon)?;
+    let reports =
+        crate::supervisor::run(&axes, a.duration, &loaded.daemon.ipc_prefix, &loaded.daemon)?;
     if a.json || a.duration.is_none() {
         let mut obj = Map::new();
         obj.insert("config".into(), json!(source));

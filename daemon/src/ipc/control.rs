@@ -1,5 +1,6 @@
 //! The control service `{prefix}/control` (iceoryx2 request-response):
 //! fixed-size `#[repr(C)]` requests and typed replies with a message.
+//! `examples/python/fractune_client.py` mirrors these layouts field for field.
 
 use anyhow::{Result, anyhow};
 use iceoryx2::prelude::*;
@@ -7,7 +8,7 @@ use iceoryx2::prelude::*;
 /// Longest axis name on the wire.
 pub const NAME_LEN: usize = 32;
 /// Longest reply message.
-pub const MESSAGE_LEN: usize = 192;
+pub const MESSAGE_LEN: usize = 256;
 
 /// Request kinds.
 pub mod kind {
@@ -17,6 +18,65 @@ pub mod kind {
     pub const STATUS: u32 = 2;
     /// Set an axis's setpoint to `value`.
     pub const SETPOINT: u32 = 3;
+    /// Start a retune experiment (`method`, `wc_rad_s`, `pm_deg`, `amplitude`; NaN: the axis default).
+    pub const TUNE: u32 = 4;
+    /// Abort the running experiment.
+    pub const ABORT: u32 = 5;
+    /// Apply the staged controller (through the gate).
+    pub const APPLY: u32 = 6;
+    /// Return to the previous controller.
+    pub const ROLLBACK: u32 = 7;
+    /// Where the latest stage's report is (its directory, in the message).
+    pub const REPORT: u32 = 8;
+}
+
+/// Retune methods of a [`kind::TUNE`] request.
+pub mod method {
+    /// The axis's configured default.
+    pub const DEFAULT: u32 = 0;
+    /// Relay with artificial delay → PI^λD^μ.
+    pub const RELAY: u32 = 1;
+    /// Sine test → FO-KC FO-PI.
+    pub const SINE: u32 = 2;
+    /// Step test → identification → AFOPI FO-PI.
+    pub const STEP: u32 = 3;
+}
+
+/// Retune states of an axis ([`Response::retune`]).
+pub mod retune {
+    /// Nothing staged, nothing running.
+    pub const IDLE: u32 = 0;
+    /// An experiment runs.
+    pub const RUNNING: u32 = 1;
+    /// The experiment finished; the design is being computed.
+    pub const DESIGNING: u32 = 2;
+    /// A design is staged (see the gate flag).
+    pub const STAGED: u32 = 3;
+    /// The last retune failed (message says why).
+    pub const FAILED: u32 = 4;
+    /// The name of a state.
+    pub fn name(state: u32) -> &'static str {
+        match state {
+            IDLE => "idle",
+            RUNNING => "running",
+            DESIGNING => "designing",
+            STAGED => "staged",
+            FAILED => "failed",
+            _ => "unknown",
+        }
+    }
+}
+
+/// [`Response::flags`] bits.
+pub mod flags {
+    /// A validation window after an apply runs.
+    pub const VALIDATING: u32 = 1 << 2;
+    /// The staged design passes the apply gate.
+    pub const GATE_PASSED: u32 = 1 << 8;
+    /// A previous controller exists (rollback possible).
+    pub const CAN_ROLL_BACK: u32 = 1 << 9;
+    /// The loop is settled: an experiment may start.
+    pub const SETTLED: u32 = 1 << 10;
 }
 
 /// Reply codes.
@@ -27,6 +87,27 @@ pub mod code {
     pub const UNKNOWN_AXIS: u32 = 1;
     /// The request is malformed or its value is refused.
     pub const INVALID: u32 = 2;
+    /// The axis is busy (an experiment or validation runs).
+    pub const BUSY: u32 = 3;
+    /// Nothing to act on (nothing staged, no previous controller, no report).
+    pub const NOTHING: u32 = 4;
+    /// The staged design fails the apply gate.
+    pub const REFUSED: u32 = 5;
+    /// The daemon failed (I/O); the message says what.
+    pub const FAILED: u32 = 6;
+    /// The name of a code.
+    pub fn name(code: u32) -> &'static str {
+        match code {
+            OK => "ok",
+            UNKNOWN_AXIS => "unknown-axis",
+            INVALID => "invalid",
+            BUSY => "busy",
+            NOTHING => "nothing",
+            REFUSED => "refused",
+            FAILED => "failed",
+            _ => "unknown",
+        }
+    }
 }
 
 /// A request.
@@ -36,12 +117,33 @@ pub mod code {
 pub struct Request {
     /// One of [`kind`].
     pub kind: u32,
-    /// Padding (keeps the layout explicit for other languages).
-    pub reserved: u32,
+    /// One of [`method`] (tune only).
+    pub method: u32,
     /// Axis name, NUL-padded UTF-8.
     pub axis: [u8; NAME_LEN],
     /// Argument (setpoint).
     pub value: f64,
+    /// Tune: crossover (rad/s); NaN: the axis default.
+    pub wc_rad_s: f64,
+    /// Tune: phase margin (deg); NaN: the axis default.
+    pub pm_deg: f64,
+    /// Tune: excitation amplitude; NaN: the axis default.
+    pub amplitude: f64,
+}
+
+impl Request {
+    /// A request of `kind` on `axis` with every tune parameter at its default.
+    pub fn new(kind: u32, axis: &str) -> Self {
+        Request {
+            kind,
+            method: method::DEFAULT,
+            axis: pack(axis),
+            value: 0.0,
+            wc_rad_s: f64::NAN,
+            pm_deg: f64::NAN,
+            amplitude: f64::NAN,
+        }
+    }
 }
 
 /// A reply.
@@ -63,6 +165,20 @@ pub struct Response {
     pub output: f64,
     /// Loop rate (Hz).
     pub rate_hz: f64,
+    /// One of [`retune`].
+    pub retune: u32,
+    /// [`flags`] bits.
+    pub flags: u32,
+    /// Id of the staged (or last) retune; 0: none.
+    pub stage_id: u64,
+    /// Id of the controller running (0: the configured one).
+    pub active_id: u64,
+    /// Seconds the running experiment has run.
+    pub elapsed_s: f64,
+    /// Predicted phase margin of the staged design (deg); NaN: none.
+    pub staged_pm_deg: f64,
+    /// Predicted (or simulator-checked) gain margin of the staged design (dB); NaN: unknown.
+    pub staged_gm_db: f64,
     /// Human-readable message (NUL-padded UTF-8).
     pub message: [u8; MESSAGE_LEN],
 }
@@ -77,6 +193,13 @@ impl Default for Response {
             measurement: 0.0,
             output: 0.0,
             rate_hz: 0.0,
+            retune: retune::IDLE,
+            flags: 0,
+            stage_id: 0,
+            active_id: 0,
+            elapsed_s: 0.0,
+            staged_pm_deg: f64::NAN,
+            staged_gm_db: f64::NAN,
             message: [0; MESSAGE_LEN],
         }
     }

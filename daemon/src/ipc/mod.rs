@@ -3,7 +3,9 @@
 //! Service names are `{ipc_prefix}/{axis}/telemetry`; every participant uses
 //! the same QoS ([`TELEMETRY_BUFFER`]) or the open fails (crates.md §4).
 //! Nodes disable iceoryx2's signal handling: the daemon owns SIGINT/SIGTERM.
-//! The control service (status, setpoint) is in [`control`].
+//! The control service (status, setpoint, tune, apply, …) is in [`control`];
+//! per-axis events (`{ipc_prefix}/{axis}/events`, ids in [`event`]) let
+//! clients wait for a retune without polling.
 
 pub mod control;
 
@@ -73,13 +75,54 @@ pub fn telemetry(
         .map_err(|e| anyhow!("service `{name}`: {e:?}"))
 }
 
-/// Removes the resources of dead nodes (a previous kill -9).
-pub fn cleanup_dead_nodes() {
+/// Event ids on `{prefix}/{axis}/events`: clients wait on these instead of polling.
+pub mod event {
+    /// A retune finished and its design is staged.
+    pub const STAGED: usize = 1;
+    /// A retune failed (experiment aborted or design refused).
+    pub const FAILED: usize = 2;
+    /// A staged controller was applied.
+    pub const APPLIED: usize = 4;
+    /// The axis rolled back (on request or after a failed validation).
+    pub const ROLLED_BACK: usize = 5;
+    /// The validation window after an apply passed.
+    pub const VALIDATED: usize = 6;
+}
+
+/// The event service name of an axis.
+pub fn events_service(prefix: &str, axis: &str) -> String {
+    format!("{prefix}/{axis}/events")
+}
+
+/// Opens (or creates) the event service of an axis.
+pub fn events(
+    node: &Node<ipc::Service>,
+    prefix: &str,
+    axis: &str,
+) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>> {
+    let name = events_service(prefix, axis);
+    let service_name: ServiceName = name
+        .as_str()
+        .try_into()
+        .map_err(|e| anyhow!("service `{name}`: {e:?}"))?;
+    node.service_builder(&service_name)
+        .event()
+        .open_or_create()
+        .map_err(|e| anyhow!("service `{name}`: {e:?}"))
+}
+
+/// Removes the resources of dead nodes (a previous kill -9); returns how
+/// many dead nodes were cleaned up.
+pub fn cleanup_dead_nodes() -> usize {
     set_log_level(LogLevel::Error);
+    let mut removed = 0;
     let _ = Node::<ipc::Service>::list(Config::global_config(), |state| {
-        if let NodeState::Dead(dead) = state {
-            let _ = dead.try_remove_stale_resources();
+        if let NodeState::Dead(dead) = state
+            && dead.try_remove_stale_resources().is_ok()
+        {
+            removed += 1;
         }
         CallbackProgression::Continue
     });
+    removed
 }

@@ -115,21 +115,31 @@ impl DiscreteCoefficients {
         let winding = (y > self.u_max && push > 0.0) || (y < self.u_min && push < 0.0);
         if !winding {
             // TDF-II update, section by section (each y is what `output` saw).
-            let mut x = e;
-            for (sec, st) in self.sections.iter().zip(state.s.iter_mut()) {
-                let y = sec.b[0] * x + st[0];
-                *st = [
-                    sec.b[1] * x - sec.a[0] * y + st[1],
-                    sec.b[2] * x - sec.a[1] * y,
-                ];
-                x = y;
-            }
-            if !state.past.is_empty() {
-                state.head = state.head.checked_sub(1).unwrap_or(state.past.len() - 1);
-                state.past[state.head] = e;
-            }
+            self.process_linear(state, e);
         }
         y.clamp(self.u_min, self.u_max)
+    }
+
+    /// Output for error `e` with no clamp and no anti-windup, updating
+    /// `state`: a controller tracking a loop it does not drive (the warm-up of
+    /// a bumpless transfer) must not freeze on limits it does not meet.
+    #[inline]
+    pub fn process_linear(&self, state: &mut DiscreteState, e: f64) -> f64 {
+        let y = self.output(state, e);
+        let mut x = e;
+        for (sec, st) in self.sections.iter().zip(state.s.iter_mut()) {
+            let y = sec.b[0] * x + st[0];
+            *st = [
+                sec.b[1] * x - sec.a[0] * y + st[1],
+                sec.b[2] * x - sec.a[1] * y,
+            ];
+            x = y;
+        }
+        if !state.past.is_empty() {
+            state.head = state.head.checked_sub(1).unwrap_or(state.past.len() - 1);
+            state.past[state.head] = e;
+        }
+        y
     }
 
     /// Unclamped output for input `e` from `state`, without touching it
@@ -170,6 +180,98 @@ impl DiscreteCoefficients {
     /// FIR starts from the constant past error that gives `u0`.
     pub fn bumpless_state(&self, u0: f64, e0: f64) -> DiscreteState {
         let mut st = self.zero_state();
+        self.bumpless_into(&mut st, u0, e0);
+        st
+    }
+
+    /// Shifts `state` so that the output for error `e` becomes `u0`, without
+    /// a transient: the holder section (the first pure integrator, else the
+    /// slowest section) moves its output by `Δz`, and every section after it
+    /// moves along its DC steady state, so the shifted trajectory is the old
+    /// one plus a constant `G·Δz` (exactly, for an integrating holder). The
+    /// dynamics the state carries (its error history) are kept. This is the
+    /// switch of a bumpless transfer after the controller tracked the loop's
+    /// real error; no allocation.
+    pub fn shift_to(&self, st: &mut DiscreteState, u0: f64, e: f64) {
+        if !self.fits(st) {
+            self.bumpless_into(st, u0, e);
+            return;
+        }
+        let Some(k) = self.holder() else {
+            // FIR only: move the whole past by the offset that gives u0.
+            let tail: f64 = self.fir.iter().skip(1).sum();
+            if tail != 0.0 && tail.is_finite() {
+                let d = (u0 - self.output(st, e)) / tail;
+                st.past.iter_mut().for_each(|x| *x += d);
+            }
+            return;
+        };
+        let below: f64 = self.sections[k + 1..]
+            .iter()
+            .map(Section::dc_gain)
+            .product();
+        let dz = if below.is_finite() && below != 0.0 {
+            (u0 - self.output(st, e)) / below
+        } else {
+            0.0
+        };
+        let mut dx = 0.0;
+        for (i, (sec, s)) in self
+            .sections
+            .iter()
+            .zip(st.s.iter_mut())
+            .enumerate()
+            .skip(k)
+        {
+            if i == k {
+                // Excite only the holder's slowest mode p: with no input the
+                // output then follows Δz·pᵏ (a constant for an integrator),
+                // leaving any fast or ringing mode untouched.
+                let p = slowest_real_pole(sec);
+                s[0] += dz;
+                s[1] += dz * (p + sec.a[0]);
+                dx = dz;
+                continue;
+            }
+            let dy = sec.dc_gain() * dx;
+            s[0] += dy - sec.b[0] * dx;
+            s[1] += sec.b[2] * dx - sec.a[1] * dy;
+            dx = dy;
+        }
+        let y = self.output(st, e);
+        if let Some(last) = st.s.last_mut() {
+            last[0] += u0 - y;
+        }
+    }
+
+    /// The section that holds the output: the first pure integrator, else
+    /// the one with the largest DC gain.
+    fn holder(&self) -> Option<usize> {
+        self.sections
+            .iter()
+            .position(|sec| !sec.dc_gain().is_finite())
+            .or_else(|| {
+                (0..self.sections.len()).max_by(|&a, &b| {
+                    let g = |i: usize| self.sections[i].dc_gain().abs();
+                    g(a).total_cmp(&g(b))
+                })
+            })
+    }
+
+    /// Whether `state` has the shape these coefficients need.
+    pub fn fits(&self, state: &DiscreteState) -> bool {
+        state.s.len() == self.sections.len() && state.past.len() == self.fir.len().saturating_sub(1)
+    }
+
+    /// [`bumpless_state`](Self::bumpless_state) into an existing state, without
+    /// allocating (for a swap inside a real-time tick). `state` must
+    /// [`fit`](Self::fits) (one from [`zero_state`](Self::zero_state)); a state
+    /// of another shape is reshaped first, which allocates.
+    pub fn bumpless_into(&self, st: &mut DiscreteState, u0: f64, e0: f64) {
+        if !self.fits(st) {
+            *st = self.zero_state();
+        }
+        st.head = 0;
         if self.sections.is_empty() {
             let tail: f64 = self.fir.iter().skip(1).sum();
             let x = if tail != 0.0 && tail.is_finite() {
@@ -178,31 +280,37 @@ impl DiscreteCoefficients {
                 0.0
             };
             st.past.fill(x);
-            return st;
+            return;
         }
-        // Steady-state input of the cascade that yields u0 (0 if integrating).
-        let gains: Vec<f64> = self.sections.iter().map(Section::dc_gain).collect();
-        let mut x = {
-            let g: f64 = gains.iter().product();
-            if g.is_finite() && g != 0.0 {
-                u0 / g
-            } else {
-                0.0
-            }
-        };
-        for (i, sec) in self.sections.iter().enumerate() {
-            let g = gains[i];
+        // Every section sits at its DC steady state for the input it sees
+        // when `e0` has been constant (no derivative kick; a pure integrator
+        // starts at 0), then the holder moves the output to `u0`.
+        st.past.fill(e0);
+        let mut x = e0;
+        for (sec, s) in self.sections.iter().zip(st.s.iter_mut()) {
+            let g = sec.dc_gain();
             let y = if g.is_finite() { g * x } else { 0.0 };
-            // TDF-II steady state: s1 = y − b0 x, s2 = b2 x − a2 y.
-            st.s[i] = [y - sec.b[0] * x, sec.b[2] * x - sec.a[1] * y];
+            *s = [y - sec.b[0] * x, sec.b[2] * x - sec.a[1] * y];
             x = y;
         }
-        st.past.fill(e0);
-        let y = self.output(&st, e0);
-        if let Some(last) = st.s.last_mut() {
-            last[0] += u0 - y;
-        }
-        st
+        self.shift_to(st, u0, e0);
+    }
+}
+
+/// The real pole of a section closest to z = 1 (1 when its poles are complex:
+/// the integrator-like increment is then the best available).
+fn slowest_real_pole(sec: &Section) -> f64 {
+    let [a1, a2] = sec.a;
+    let disc = a1 * a1 - 4.0 * a2;
+    if disc < 0.0 {
+        return 1.0;
+    }
+    let r = disc.sqrt();
+    let (p, q) = ((-a1 + r) / 2.0, (-a1 - r) / 2.0);
+    if (1.0 - p).abs() <= (1.0 - q).abs() {
+        p
+    } else {
+        q
     }
 }
 

@@ -113,6 +113,12 @@ impl Record {
         self.u.push(u);
         self.y.push(y);
     }
+    /// Makes room for `additional` more samples, so that pushing them never allocates.
+    pub fn reserve(&mut self, additional: usize) {
+        self.t.reserve(additional);
+        self.u.reserve(additional);
+        self.y.reserve(additional);
+    }
     /// Number of samples.
     pub fn len(&self) -> usize {
         self.t.len()

@@ -55,4 +55,7 @@ pub trait Experiment {
     fn step(&mut self, t: f64, y: f64) -> Step<Self::Result>;
     /// The output to apply before the first sample and after a terminal step.
     fn safe_output(&self) -> f64;
+    /// Makes room for `samples` samples, so that a run of that length pushes
+    /// into its record without allocating (a real-time loop calls this first).
+    fn reserve(&mut self, samples: usize);
 }

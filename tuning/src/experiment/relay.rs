@@ -107,6 +107,48 @@ impl RelayResult {
     }
 }
 
+/// Running mean, minimum and maximum.
+#[derive(Debug, Clone, Copy)]
+struct Spread {
+    sum: f64,
+    n: usize,
+    lo: f64,
+    hi: f64,
+}
+
+impl Default for Spread {
+    fn default() -> Self {
+        Spread {
+            sum: 0.0,
+            n: 0,
+            lo: f64::INFINITY,
+            hi: f64::NEG_INFINITY,
+        }
+    }
+}
+
+impl Spread {
+    fn add(&mut self, x: f64) {
+        self.sum += x;
+        self.n += 1;
+        self.lo = self.lo.min(x);
+        self.hi = self.hi.max(x);
+    }
+    fn mean(&self) -> f64 {
+        self.sum / self.n.max(1) as f64
+    }
+    /// (max − min) / |mean|.
+    fn relative(&self) -> f64 {
+        (self.hi - self.lo) / self.mean().abs().max(f64::MIN_POSITIVE)
+    }
+}
+
+/// Period and amplitude statistics of a window of periods.
+struct WindowStats {
+    period: Spread,
+    amplitude: Spread,
+}
+
 /// One relay test at a fixed delay.
 #[derive(Debug, Clone)]
 pub struct RelayTest {
@@ -167,54 +209,69 @@ impl RelayTest {
         abort_with(&mut self.finished, reason, t, &self.record)
     }
 
+    /// Mean period and half peak-to-peak amplitude of `y` over the periods
+    /// between `ups[a..=b]`, with their relative spreads (no allocation).
+    fn window_stats(&self, a: usize, b: usize) -> WindowStats {
+        let mut p = Spread::default();
+        let mut amp = Spread::default();
+        for w in self.ups[a..=b].windows(2) {
+            p.add(w[1] - w[0]);
+            let i = self.record.t.partition_point(|&x| x < w[0]);
+            let j = self.record.t.partition_point(|&x| x < w[1]);
+            let (lo, hi) = self.record.y[i..j.max(i + 1)]
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(p, q), &v| {
+                    (p.min(v), q.max(v))
+                });
+            amp.add(0.5 * (hi - lo));
+        }
+        WindowStats {
+            period: p,
+            amplitude: amp,
+        }
+    }
+
     /// Estimates over the last `check_periods` whole periods, if converged.
+    ///
+    /// Converged means: the periods and amplitudes of the last
+    /// `check_periods` agree within the tolerance (plus a sample or two of
+    /// period jitter: the relay switches on samples); or, when a biased
+    /// operating point makes the sampled cycle beat, the means of the last two
+    /// disjoint windows agree and no period is off by more than 5 %.
     fn converged(&self, t: f64) -> Option<RelayResult> {
         let n = self.ups.len();
         let m = self.s.check_periods;
         if n < (self.s.min_periods + 1).max(m + 1) {
             return None;
         }
-        let window = &self.ups[n - m - 1..];
-        let periods: Vec<f64> = window.windows(2).map(|w| w[1] - w[0]).collect();
-        let mean = periods.iter().sum::<f64>() / m as f64;
-        let spread = |v: &[f64], mean: f64| {
-            let (lo, hi) = v
-                .iter()
-                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
-                    (a.min(x), b.max(x))
-                });
-            (hi - lo) / mean.abs().max(f64::MIN_POSITIVE)
-        };
-        if spread(&periods, mean) > self.s.tolerance {
-            return None;
-        }
-        let (ta, tb) = (window[0], window[m]);
+        let (ta, tb) = (self.ups[n - m - 1], self.ups[n - 1]);
         let first = self.record.t.partition_point(|&x| x < ta);
         let last = self.record.t.partition_point(|&x| x < tb);
         if last <= first + 4 {
             return None;
         }
+        let dt = (tb - ta) / (last - first) as f64;
+        let now = self.window_stats(n - m - 1, n - 1);
+        let (mean, amp) = (now.period.mean(), now.amplitude.mean());
+        if amp <= 0.0 {
+            return None;
+        }
+        let tol = self.s.tolerance;
+        let steady =
+            now.period.relative() <= tol + 2.0 * dt / mean && now.amplitude.relative() <= 2.0 * tol;
+        let beating = n > self.s.min_periods + 2 * m && {
+            let before = self.window_stats(n - 2 * m - 1, n - m - 1);
+            (before.period.mean() - mean).abs() <= 0.5 * tol * mean + dt / m as f64
+                && (before.amplitude.mean() - amp).abs() <= tol * amp
+                && now.period.relative() <= 0.05
+                && now.amplitude.relative() <= 0.1
+        };
+        if !(steady || beating) {
+            return None;
+        }
         let ts = &self.record.t[first..last];
         let ys = &self.record.y[first..last];
         let us = &self.record.u[first..last];
-        // Amplitude per period must agree too.
-        let amps: Vec<f64> = window
-            .windows(2)
-            .map(|w| {
-                let a = self.record.t.partition_point(|&x| x < w[0]);
-                let b = self.record.t.partition_point(|&x| x < w[1]);
-                let (lo, hi) = self.record.y[a..b.max(a + 1)]
-                    .iter()
-                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(p, q), &v| {
-                        (p.min(v), q.max(v))
-                    });
-                0.5 * (hi - lo)
-            })
-            .collect();
-        let amp = amps.iter().sum::<f64>() / m as f64;
-        if spread(&amps, amp) > 2.0 * self.s.tolerance || amp <= 0.0 {
-            return None;
-        }
         let omega = 2.0 * PI / mean;
         let y1 = first_harmonic(ts, ys, omega, ta, tb);
         let u1 = first_harmonic(ts, us, omega, ta, tb);
@@ -297,6 +354,13 @@ impl Experiment for RelayTest {
     }
     fn safe_output(&self) -> f64 {
         self.s.u0
+    }
+    fn reserve(&mut self, samples: usize) {
+        self.record.reserve(samples);
+        // Room for a switch every 8 samples: a limit cycle faster than 16
+        // samples per period is unusable anyway (and then merely reallocates).
+        self.switches.reserve(samples / 8 + 16);
+        self.ups.reserve(samples / 16 + 16);
     }
 }
 
@@ -444,14 +508,7 @@ impl RelaySearch {
                         ),
                     });
                 }
-                let (a, b) = (self.tests[n - 2], self.tests[n - 1]);
-                if b.omega == a.omega {
-                    return Err(AbortReason::Unreachable {
-                        detail: "two delays gave the same frequency".into(),
-                    });
-                }
-                let theta = b.theta + (wc - b.omega) / (b.omega - a.omega) * (b.theta - a.theta);
-                Ok(Some(theta.max(0.0)))
+                Ok(Some(self.next_theta()))
             }
             Phase::SlopeLow => {
                 self.phase = Phase::SlopeHigh;
@@ -462,6 +519,45 @@ impl RelaySearch {
                 Ok(None)
             }
         }
+    }
+
+    /// The next delay of the search: the secant through the last two tests;
+    /// when that is undefined (a sampled cycle's frequency moves in steps, so
+    /// two delays can give the same one) or leaves the tightest bracket of
+    /// the target found so far, regula falsi inside that bracket, kept off
+    /// its ends; with no bracket yet, 1.5× (or half) the delay.
+    fn next_theta(&self) -> f64 {
+        let wc = self.s.target;
+        let n = self.tests.len();
+        let (a, b) = (self.tests[n - 2], self.tests[n - 1]);
+        let secant = (b.omega != a.omega)
+            .then(|| b.theta + (wc - b.omega) / (b.omega - a.omega) * (b.theta - a.theta))
+            .filter(|t| t.is_finite())
+            .map(|t| t.max(0.0));
+        let above = self
+            .tests
+            .iter()
+            .filter(|t| t.omega > wc)
+            .min_by(|a, b| a.omega.total_cmp(&b.omega));
+        let below = self
+            .tests
+            .iter()
+            .filter(|t| t.omega < wc)
+            .max_by(|a, b| a.omega.total_cmp(&b.omega));
+        if let (Some(a), Some(b)) = (above, below) {
+            let (lo, hi) = (a.theta.min(b.theta), a.theta.max(b.theta));
+            let margin = 0.1 * (hi - lo);
+            if let Some(t) = secant.filter(|t| *t > lo && *t < hi) {
+                return t;
+            }
+            let theta = a.theta + (wc - a.omega) / (b.omega - a.omega) * (b.theta - a.theta);
+            return theta.clamp(lo + margin, hi - margin);
+        }
+        secant.unwrap_or(if b.omega > wc {
+            1.5 * b.theta.max(a.theta)
+        } else {
+            0.5 * b.theta.min(a.theta)
+        })
     }
 
     /// θ for a test at `ωc(1 + side·span)`, from the local dθ/dω of the search.
@@ -560,5 +656,9 @@ impl Experiment for RelaySearch {
     }
     fn safe_output(&self) -> f64 {
         self.s.relay.u0
+    }
+    fn reserve(&mut self, samples: usize) {
+        self.test.reserve(samples);
+        self.tests.reserve(self.s.max_tests + 2);
     }
 }

@@ -167,4 +167,7 @@ impl Experiment for StepTest {
     fn safe_output(&self) -> f64 {
         self.s.u0
     }
+    fn reserve(&mut self, samples: usize) {
+        self.record.reserve(samples);
+    }
 }

@@ -113,3 +113,78 @@ fn fo_kc_ur10_discrete_loop_at_0_1_s() {
     let d_os = (discrete.metrics.overshoot_pct - reference.metrics.overshoot_pct).abs();
     assert!(d_os < 10.0, "overshoot differs by {d_os} points");
 }
+
+/// A swap in mid-run is bumpless: the relay paper's PI^λD^μ for the servo
+/// (eq. 1; a lead with x = 0.001 makes its high-frequency gain ~10³), started
+/// with `bumpless_state(u0, e0)` and fed the same error, stays at `u0` up to
+/// its integral action instead of kicking by that gain.
+#[test]
+fn bumpless_swap_does_not_kick_a_high_gain_lead() {
+    let c = Controller::PiLambdaDMu {
+        k_prime: 1.0,
+        x: 0.0010368,
+        lambda1: 0.434783,
+        lambda: 1.1648,
+        lambda2: 3.946786,
+        mu: 1.144,
+    };
+    let ts = 0.001;
+    let d = fractune_tuning::discrete::auto::select(&c, ts, 2.3, None)
+        .expect("discretises")
+        .chosen;
+    let coeffs = DiscreteCoefficients::with_fir(d.sections, d.fir, ts, -10.0, 10.0).expect("valid");
+    let (u0, e0) = (0.5, 0.1);
+    let mut st = coeffs.bumpless_state(u0, e0);
+    let first = coeffs.process(&mut st, e0);
+    assert!((first - u0).abs() < 1e-9, "first output {first}");
+    let mut worst: f64 = 0.0;
+    for _ in 0..100 {
+        worst = worst.max((coeffs.process(&mut st, e0) - u0).abs());
+    }
+    // Integral action over 0.1 s: of order ki·e0·t ≈ 0.1 at most.
+    assert!(worst < 0.1, "kick of {worst} within 0.1 s");
+}
+
+/// The switch of a tracked bumpless transfer: a controller that has run on
+/// the real error for a while is shifted to the output in use; its next
+/// outputs continue from there without a kick and keep its own dynamics.
+#[test]
+fn shift_to_keeps_the_dynamics_and_moves_the_output() {
+    let c = Controller::PiLambdaDMu {
+        k_prime: 1.0,
+        x: 0.0010368,
+        lambda1: 0.434783,
+        lambda: 1.1648,
+        lambda2: 3.946786,
+        mu: 1.144,
+    };
+    let ts = 0.001;
+    let d = fractune_tuning::discrete::auto::select(&c, ts, 2.3, None)
+        .expect("discretises")
+        .chosen;
+    let coeffs =
+        DiscreteCoefficients::with_fir(d.sections, d.fir, ts, -100.0, 100.0).expect("valid");
+    // Two copies track the same error history (a slow sine) for 1 s.
+    let e = |k: usize| 0.1 * (k as f64 * ts * 3.0).sin();
+    let mut a = coeffs.zero_state();
+    for k in 0..1000 {
+        coeffs.process(&mut a, e(k));
+    }
+    let mut b = a.clone();
+    let u0 = 0.7;
+    coeffs.shift_to(&mut b, u0, e(1000));
+    let (ua, ub) = (
+        coeffs.process(&mut a, e(1000)),
+        coeffs.process(&mut b, e(1000)),
+    );
+    assert!((ub - u0).abs() < 1e-9, "first output {ub}");
+    // From then on the shifted copy is the original plus a constant offset.
+    for k in 1001..1300 {
+        let (xa, xb) = (coeffs.process(&mut a, e(k)), coeffs.process(&mut b, e(k)));
+        let offset = (xb - xa) - (ub - ua);
+        assert!(
+            offset.abs() < 1e-4 * (1.0 + (ub - ua).abs()),
+            "drift {offset} at {k}"
+        );
+    }
+}

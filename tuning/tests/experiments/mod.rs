@@ -273,3 +273,34 @@ fn every_envelope_violation_aborts_in_the_sample_that_shows_it() {
         .expect_err("relay amplitude outside the output limits");
     assert!(matches!(e, TuningError::OutOfRange { .. }), "{e}");
 }
+
+/// The daemon's case: the search starts about a live operating point (a small
+/// output bias, a non-zero setpoint) on a fast servo whose limit cycle spans
+/// only ~120 samples, so its periods jitter by a sample.
+#[test]
+fn relay_search_converges_about_a_biased_operating_point() {
+    let fast = Plant::tf(&[0.55], &[0.06, 1.0, 0.0], 0.005).expect("servo/10");
+    let y0 = 1.0;
+    let relay = RelaySettings::new(-0.0017, y0, 1.0, envelope(2.0, 1.0, 60.0));
+    let mut search = RelaySearch::new(RelaySearchSettings::new(relay, 23.0)).expect("settings");
+    let mut p = ZohPlant::new(&fast, 0.001).expect("zoh");
+    let mut out = None;
+    for k in 0..60_000 {
+        let t = k as f64 * 0.001;
+        match search.step(t, p.output() + y0) {
+            Step::Output(u) => p.step(u),
+            Step::Done(r) => {
+                out = Some(r);
+                break;
+            }
+            Step::Aborted(a) => panic!("aborted: {:?} after {} tests", a.reason, a.record.len()),
+        }
+    }
+    let r = out.expect("finished within 60 s");
+    assert!(
+        (r.tests[r.at_target].omega - 23.0).abs() < 0.01 * 23.0,
+        "{:?}",
+        r.tests
+    );
+    assert!(rel(r.plant_point(), fast.response(23.0)) < 0.02);
+}

@@ -1,0 +1,160 @@
+//! The apply gate: a staged design goes on a drive only if its margins pass
+//! the axis's `[axis.apply]` minimums and its loop is known to be stable.
+//!
+//! The margins come from the best check available: the identified model
+//! (step test), else the one measured point (relay, sine: phase margin only),
+//! completed by the drive's own plant when the drive is the simulator.
+//! A quantity nobody can check (gain margin and stability of a one-point
+//! design on a real drive) fails the gate unless `allow_unknown_gm` is set.
+
+use crate::autotune::LoopMargins;
+use crate::config::ApplyConfig;
+use fractune_tuning::simulate::StepMetrics;
+use serde::Serialize;
+
+/// The design's discrete loop run with the axis's output limits.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SaturatedCheck {
+    /// Setpoint step.
+    pub step: f64,
+    /// Output limits.
+    pub u_limits: (f64, f64),
+    /// What it did.
+    pub metrics: StepMetrics,
+}
+
+/// The gate's verdict.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Gate {
+    /// Whether `apply` may install the design.
+    pub passed: bool,
+    /// Phase margin used (deg).
+    pub phase_margin_deg: Option<f64>,
+    /// Gain margin used (dB).
+    pub gain_margin_db: Option<f64>,
+    /// Closed-loop stability used.
+    pub stable: Option<bool>,
+    /// Where the margins come from.
+    pub basis: &'static str,
+    /// The saturated step check, when a plant or model was available.
+    pub saturated: Option<SaturatedCheck>,
+    /// Why it failed (empty when passed).
+    pub reasons: Vec<String>,
+}
+
+/// Judges `predicted` (from the experiment's data), completed by `plant_check`
+/// (the same design on the simulated drive's plant) where the data say nothing.
+pub fn judge(
+    cfg: &ApplyConfig,
+    predicted: &LoopMargins,
+    plant_check: Option<&LoopMargins>,
+    saturated: Option<SaturatedCheck>,
+) -> Gate {
+    let model_based = predicted.stable.is_some();
+    let (gm, stable, basis) = match (model_based, plant_check) {
+        (true, _) => (
+            predicted.gain_margin_db,
+            predicted.stable,
+            "identified model",
+        ),
+        (false, Some(p)) => (
+            p.gain_margin_db,
+            p.stable,
+            "measured point; gain margin and stability on the simulated drive's plant",
+        ),
+        (false, None) => (None, None, "measured point only"),
+    };
+    let pm = predicted.phase_margin_deg;
+    let mut reasons = Vec::new();
+    match pm {
+        Some(pm) if pm >= cfg.min_pm_deg => {}
+        Some(pm) => reasons.push(format!(
+            "phase margin {pm:.1}° is below the minimum {}°",
+            cfg.min_pm_deg
+        )),
+        None => reasons.push("no gain crossover: phase margin unknown".into()),
+    }
+    match stable {
+        Some(true) => {}
+        Some(false) => reasons.push("the closed loop is unstable".into()),
+        None if cfg.allow_unknown_gm => {}
+        None => reasons.push(
+            "stability unknown (one-point design, no model): run a step test or set apply.allow_unknown_gm"
+                .into(),
+        ),
+    }
+    match gm {
+        Some(gm) if gm >= cfg.min_gm_db => {}
+        Some(gm) => reasons.push(format!(
+            "gain margin {gm:.1} dB is below the minimum {} dB",
+            cfg.min_gm_db
+        )),
+        // No phase crossover at all: the gain margin is infinite.
+        None if stable == Some(true) => {}
+        None if cfg.allow_unknown_gm => {}
+        None => reasons.push("gain margin unknown".into()),
+    }
+    if let Some(s) = &saturated {
+        let m = &s.metrics;
+        let settled = (m.final_output - s.step).abs() <= 0.05 * s.step.abs();
+        if !settled || !m.final_output.is_finite() {
+            reasons.push(format!(
+                "with the output limited to [{}, {}], a step of {} ends at {:.4}: the saturated loop does not settle",
+                s.u_limits.0, s.u_limits.1, s.step, m.final_output
+            ));
+        } else if m.overshoot_pct > cfg.max_overshoot_pct {
+            reasons.push(format!(
+                "with the output limited to [{}, {}], a step of {} overshoots {:.1} % (maximum {} %)",
+                s.u_limits.0, s.u_limits.1, s.step, m.overshoot_pct, cfg.max_overshoot_pct
+            ));
+        }
+    }
+    Gate {
+        passed: reasons.is_empty(),
+        phase_margin_deg: pm,
+        gain_margin_db: gm,
+        stable,
+        basis,
+        saturated,
+        reasons,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn margins(pm: f64, gm: Option<f64>, stable: Option<bool>) -> LoopMargins {
+        LoopMargins {
+            phase_margin_deg: Some(pm),
+            gain_crossover: Some(1.0),
+            gain_margin_db: gm,
+            stable,
+            loop_magnitude_at_wc: None,
+        }
+    }
+
+    #[test]
+    fn passes_only_what_is_checked_and_good() {
+        let cfg = ApplyConfig::default();
+        assert!(judge(&cfg, &margins(60.0, Some(10.0), Some(true)), None, None).passed);
+        let low_pm = judge(&cfg, &margins(20.0, Some(10.0), Some(true)), None, None);
+        assert!(!low_pm.passed && low_pm.reasons[0].contains("phase margin 20.0°"));
+        let low_gm = judge(&cfg, &margins(60.0, Some(3.0), Some(true)), None, None);
+        assert!(!low_gm.passed && low_gm.reasons[0].contains("gain margin 3.0 dB"));
+        assert!(!judge(&cfg, &margins(60.0, Some(10.0), Some(false)), None, None).passed);
+        // A one-point design: unknown unless the plant is known or allowed.
+        let point = margins(70.0, None, None);
+        let g = judge(&cfg, &point, None, None);
+        assert!(!g.passed && g.reasons.iter().any(|r| r.contains("stability unknown")));
+        let on_plant = margins(71.0, Some(12.0), Some(true));
+        let g = judge(&cfg, &point, Some(&on_plant), None);
+        assert!(g.passed, "{g:?}");
+        assert_eq!(g.phase_margin_deg, Some(70.0));
+        let allow = ApplyConfig {
+            allow_unknown_gm: true,
+            ..ApplyConfig::default()
+        };
+        assert!(judge(&allow, &point, None, None).passed);
+    }
+}

@@ -1,0 +1,821 @@
+//! The supervisor: starts the loops with their persisted controllers, serves
+//! the control service, turns loop events into stages, applies, rollbacks and
+//! persisted history, notifies clients, and feeds the systemd watchdog.
+//!
+//! It runs on the main thread and never blocks on a loop: it polls its
+//! channels and the control server every 5 ms. Design jobs (seconds of
+//! numerics and file writes) run on worker threads.
+
+pub mod gate;
+pub mod retune;
+pub mod store;
+
+use crate::config::{DaemonConfig, ReadyAxis};
+use crate::ipc::{self, control, event};
+use crate::rt::command::{Active, Command, Event, RollbackReason, Validation};
+use crate::rt::{self, LoopHandle, LoopReport, flag, mode, systemd};
+use anyhow::Result;
+use fractune_tuning::discrete::DiscreteCoefficients;
+use fractune_tuning::discrete::auto;
+use fractune_tuning::experiment::Experiment;
+use retune::{DesignJob, Staged, TuneParams};
+use std::path::PathBuf;
+use std::sync::atomic::Ordering;
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+use store::{AppliedController, Store};
+
+/// Where an axis's retune stands.
+#[derive(Debug)]
+enum Retune {
+    Idle,
+    Running {
+        id: u64,
+        request: crate::autotune::Request,
+        started: Instant,
+    },
+    Designing {
+        id: u64,
+    },
+    Staged(Box<Staged>),
+    Failed {
+        id: u64,
+        message: String,
+    },
+}
+
+/// The supervisor's view of one axis.
+struct AxisControl {
+    axis: ReadyAxis,
+    handle: LoopHandle,
+    store: Store,
+    /// The controller the loop runs (as stored).
+    current: AppliedController,
+    /// The loop's rollback target.
+    previous: Option<AppliedController>,
+    retune: Retune,
+    /// An apply sent to the loop and not yet confirmed.
+    installing: Option<Box<Staged>>,
+    next_id: u64,
+    /// Directory of the newest stage (for `report`).
+    last_stage: Option<PathBuf>,
+}
+
+/// A design job's answer.
+struct DesignDone {
+    axis: usize,
+    id: u64,
+    result: Result<Staged, String>,
+}
+
+/// The stored form of the configured controller (id 0).
+fn configured(axis: &ReadyAxis) -> AppliedController {
+    AppliedController {
+        id: 0,
+        applied_unix_s: 0.0,
+        event: "config".into(),
+        controller: axis.config.controller.clone(),
+        wc_rad_s: axis.wc_rad_s,
+        ts: axis.discrete.ts,
+        method: format!("{:?}", axis.discrete.method),
+        sections: axis.discrete.sections.clone(),
+        fir: axis.discrete.fir.clone(),
+    }
+}
+
+/// Runtime coefficients of a stored controller at the axis's rate and limits;
+/// re-discretised if the rate changed since it was stored.
+fn coefficients_of(
+    a: &AppliedController,
+    axis: &ReadyAxis,
+) -> Result<(DiscreteCoefficients, Option<String>), String> {
+    let ts = 1.0 / axis.config.rate_hz;
+    let limits = (axis.config.output_min, axis.config.output_max);
+    if (a.ts - ts).abs() <= 1e-9 * ts {
+        return DiscreteCoefficients::with_fir(
+            a.sections.clone(),
+            a.fir.clone(),
+            ts,
+            limits.0,
+            limits.1,
+        )
+        .map(|c| (c, None))
+        .map_err(|e| e.to_string());
+    }
+    let d = auto::select(&a.controller, ts, a.wc_rad_s, None)
+        .map_err(|e| format!("cannot re-discretise at {} Hz: {e}", axis.config.rate_hz))?
+        .chosen;
+    let c = DiscreteCoefficients::with_fir(d.sections, d.fir, ts, limits.0, limits.1)
+        .map_err(|e| e.to_string())?;
+    Ok((
+        c,
+        Some(format!(
+            "stored at Ts = {} s, re-discretised for {} Hz",
+            a.ts, axis.config.rate_hz
+        )),
+    ))
+}
+
+/// The controller a restart runs, and the one before it (the rollback target).
+fn restore(axis: &ReadyAxis, store: &Store) -> (AppliedController, Option<AppliedController>) {
+    let name = &axis.config.name;
+    let restored = store.restore();
+    for w in &restored.warnings {
+        eprintln!("warning: axis {name}: {w}");
+    }
+    let Some(current) = restored.applied else {
+        return (configured(axis), None);
+    };
+    match coefficients_of(&current, axis) {
+        Ok((_, note)) => {
+            if let Some(n) = note {
+                eprintln!("warning: axis {name}: {n}");
+            }
+            eprintln!(
+                "axis {name}: running the applied controller #{} ({})",
+                current.id, current.event
+            );
+            let previous = store
+                .rollback_target()
+                .map(|p| p.unwrap_or_else(|| configured(axis)))
+                .filter(|p| coefficients_of(p, axis).is_ok());
+            (current, previous)
+        }
+        Err(e) => {
+            eprintln!(
+                "warning: axis {name}: the applied controller #{} is unusable ({e}); running the configured one",
+                current.id
+            );
+            (configured(axis), None)
+        }
+    }
+}
+
+fn active_of(a: &AppliedController, axis: &ReadyAxis) -> Option<Box<Active>> {
+    coefficients_of(a, axis)
+        .ok()
+        .map(|(c, _)| Active::new(a.id, c))
+}
+
+/// Runs every axis on its own thread for `duration_s` (forever if `None`,
+/// until SIGTERM/SIGINT), with the controllers persisted in the state dir.
+pub fn run(
+    axes: &[ReadyAxis],
+    duration_s: Option<f64>,
+    prefix: &str,
+    daemon: &DaemonConfig,
+) -> Result<Vec<LoopReport>> {
+    let stale = ipc::cleanup_dead_nodes();
+    if stale > 0 {
+        eprintln!("removed the stale IPC resources of {stale} dead node(s)");
+    }
+    if daemon.lock_memory {
+        rt::realtime::lock_memory();
+    }
+    let mut controls = Vec::new();
+    for axis in axes {
+        let store = Store::new(&daemon.state_dir, &axis.config.name);
+        let (current, previous) = restore(axis, &store);
+        let active = active_of(&current, axis)
+            .ok_or_else(|| anyhow::anyhow!("axis {}: no usable controller", axis.config.name))?;
+        let previous_active = previous.as_ref().and_then(|p| active_of(p, axis));
+        let ticks = duration_s.map(|d| (d * axis.config.rate_hz).round() as u64);
+        let handle = rt::spawn(axis, active, previous_active, ticks, prefix, daemon)?;
+        controls.push(AxisControl {
+            axis: axis.clone(),
+            handle,
+            next_id: store.next_id(),
+            store,
+            current,
+            previous,
+            retune: Retune::Idle,
+            installing: None,
+            last_stage: None,
+        });
+    }
+    supervise(&mut controls, prefix);
+    controls
+        .into_iter()
+        .map(|c| {
+            c.handle
+                .thread
+                .join()
+                .map_err(|_| anyhow::anyhow!("a loop thread panicked"))
+        })
+        .collect()
+}
+
+type IpcService = iceoryx2::prelude::ipc::Service;
+type Server =
+    iceoryx2::port::server::Server<IpcService, control::Request, (), control::Response, ()>;
+type ServerPorts = (
+    iceoryx2::node::Node<IpcService>,
+    iceoryx2::service::port_factory::request_response::PortFactory<
+        IpcService,
+        control::Request,
+        (),
+        control::Response,
+        (),
+    >,
+    Server,
+);
+type Notifier = (
+    iceoryx2::service::port_factory::event::PortFactory<IpcService>,
+    iceoryx2::port::notifier::Notifier<IpcService>,
+);
+
+fn control_server(prefix: &str) -> Option<ServerPorts> {
+    let made = (|| -> Result<ServerPorts> {
+        let node = ipc::node("fractune-daemon")?;
+        let svc = control::service(&node, prefix)?;
+        let server = svc
+            .server_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("control server: {e:?}"))?;
+        Ok((node, svc, server))
+    })();
+    made.map_err(|e| eprintln!("warning: no control service: {e:#}"))
+        .ok()
+}
+
+fn notifier(node: &iceoryx2::node::Node<IpcService>, prefix: &str, axis: &str) -> Option<Notifier> {
+    let made = (|| -> Result<Notifier> {
+        let svc = ipc::events(node, prefix, axis)?;
+        let n = svc
+            .notifier_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("notifier: {e:?}"))?;
+        Ok((svc, n))
+    })();
+    made.map_err(|e| eprintln!("warning: axis {axis}: no events: {e:#}"))
+        .ok()
+}
+
+/// Serves requests, handles loop events and design results, and tells
+/// systemd READY, WATCHDOG (while every loop ticks) and STOPPING.
+fn supervise(controls: &mut [AxisControl], prefix: &str) {
+    let server = control_server(prefix);
+    let notifiers: Vec<Option<Notifier>> = match &server {
+        Some((node, _, _)) => controls
+            .iter()
+            .map(|c| notifier(node, prefix, &c.axis.config.name))
+            .collect(),
+        None => controls.iter().map(|_| None).collect(),
+    };
+    let notify = |i: usize, id: usize| {
+        if let Some((_, n)) = &notifiers[i] {
+            let _ = n.notify_with_custom_event_id(iceoryx2::prelude::EventId::new(id));
+        }
+    };
+    let (done_tx, done_rx) = mpsc::channel::<DesignDone>();
+    systemd::notify("READY=1");
+    let ticks = |c: &[AxisControl]| -> Vec<u64> {
+        c.iter()
+            .map(|a| a.handle.shared.ticks.load(Ordering::Relaxed))
+            .collect()
+    };
+    let mut last = ticks(controls);
+    let mut last_beat = Instant::now();
+    while !controls.iter().all(|c| c.handle.thread.is_finished()) {
+        std::thread::sleep(Duration::from_millis(5));
+        if let Some((_, _, server)) = &server {
+            while let Ok(Some(active)) = server.receive() {
+                let req: control::Request = *active;
+                let _ = active.send_copy(answer(&req, controls));
+            }
+        }
+        for (i, c) in controls.iter_mut().enumerate() {
+            while let Ok(ev) = c.handle.events.try_recv() {
+                if let Some(id) = c.on_event(ev, i, &done_tx) {
+                    notify(i, id);
+                }
+            }
+        }
+        while let Ok(done) = done_rx.try_recv() {
+            let c = &mut controls[done.axis];
+            notify(done.axis, c.on_design(done.id, done.result));
+        }
+        if last_beat.elapsed() >= Duration::from_millis(200) {
+            last_beat = Instant::now();
+            let now = ticks(controls);
+            let all_alive = controls.iter().all(|c| !c.handle.thread.is_finished());
+            if all_alive && now.iter().zip(&last).all(|(n, l)| n > l) {
+                systemd::notify("WATCHDOG=1");
+            }
+            last = now;
+        }
+    }
+    systemd::notify("STOPPING=1");
+}
+
+impl AxisControl {
+    fn name(&self) -> &str {
+        &self.axis.config.name
+    }
+
+    /// Handles one loop event; returns the IPC event to notify, if any.
+    fn on_event(
+        &mut self,
+        ev: Event,
+        index: usize,
+        done: &mpsc::Sender<DesignDone>,
+    ) -> Option<usize> {
+        match ev {
+            Event::ExperimentDone {
+                id,
+                running,
+                result,
+            } => {
+                drop(running);
+                let Retune::Running { request, .. } =
+                    std::mem::replace(&mut self.retune, Retune::Designing { id })
+                else {
+                    eprintln!(
+                        "warning: axis {}: experiment #{id} finished unexpectedly",
+                        self.name()
+                    );
+                    return None;
+                };
+                let job = DesignJob {
+                    id,
+                    request,
+                    finished: result,
+                    plant: self.axis.plant.clone(),
+                    apply: self.axis.config.apply.clone(),
+                    u_limits: (self.axis.config.output_min, self.axis.config.output_max),
+                    dir: self.store.stage_dir(id),
+                };
+                let tx = done.clone();
+                let spawned = std::thread::Builder::new()
+                    .name(format!("design-{}", self.name()))
+                    .spawn(move || {
+                        let result = retune::run_design(job);
+                        let _ = tx.send(DesignDone {
+                            axis: index,
+                            id,
+                            result,
+                        });
+                    });
+                if let Err(e) = spawned {
+                    self.retune = Retune::Failed {
+                        id,
+                        message: format!("cannot start the design job: {e}"),
+                    };
+                    return Some(event::FAILED);
+                }
+                None
+            }
+            Event::ExperimentAborted { id, running, abort } => {
+                drop(running);
+                let dir = self.store.stage_dir(id);
+                let message = match &self.retune {
+                    Retune::Running { request, .. } => {
+                        retune::record_abort(id, request, abort.as_ref(), &dir)
+                    }
+                    _ => "experiment aborted".into(),
+                };
+                eprintln!("axis {}: retune #{id}: {message}", self.name());
+                self.last_stage = Some(dir);
+                self.retune = Retune::Failed { id, message };
+                Some(event::FAILED)
+            }
+            Event::Installed { id } => {
+                let staged = self.installing.take().filter(|s| s.id == id)?;
+                match self.store.save(staged.applied.clone(), "apply") {
+                    Ok(saved) => {
+                        self.previous = Some(std::mem::replace(&mut self.current, saved));
+                    }
+                    Err(e) => {
+                        eprintln!(
+                            "warning: axis {}: applied #{id} but cannot persist it: {e:#}",
+                            self.name()
+                        );
+                        self.previous =
+                            Some(std::mem::replace(&mut self.current, staged.applied.clone()));
+                    }
+                }
+                eprintln!("axis {}: applied #{id}", self.name());
+                Some(event::APPLIED)
+            }
+            Event::Validated { id } => {
+                eprintln!("axis {}: #{id} passed its validation window", self.name());
+                Some(event::VALIDATED)
+            }
+            Event::RolledBack { from, to, reason } => {
+                let back = self.previous.take()?;
+                let what = match reason {
+                    RollbackReason::Requested => "rollback".to_string(),
+                    RollbackReason::Error { error } => {
+                        format!("validation-rollback (error {error:.4} beyond apply.max_error)")
+                    }
+                    RollbackReason::Oscillation { crossings } => {
+                        format!("validation-rollback (error oscillated: {crossings} sign changes)")
+                    }
+                };
+                let event_name = if reason == RollbackReason::Requested {
+                    "rollback"
+                } else {
+                    "validation-rollback"
+                };
+                debug_assert_eq!(back.id, to);
+                match self.store.save(back.clone(), event_name) {
+                    Ok(saved) => self.current = saved,
+                    Err(e) => {
+                        eprintln!(
+                            "warning: axis {}: cannot persist the rollback: {e:#}",
+                            self.name()
+                        );
+                        self.current = back;
+                    }
+                }
+                eprintln!("axis {}: {what}: #{from} → #{to}", self.name());
+                Some(event::ROLLED_BACK)
+            }
+            Event::Retired(active) => {
+                drop(active);
+                None
+            }
+            Event::Refused { why, command } => {
+                eprintln!(
+                    "warning: axis {}: the loop refused a command: {why}",
+                    self.name()
+                );
+                match command {
+                    Command::Experiment { id, .. } => {
+                        self.retune = Retune::Failed {
+                            id,
+                            message: format!("refused by the loop: {why}"),
+                        };
+                        Some(event::FAILED)
+                    }
+                    Command::Install { .. } => {
+                        if let Some(staged) = self.installing.take() {
+                            self.retune = Retune::Staged(staged);
+                        }
+                        None
+                    }
+                    Command::Abort | Command::Rollback => None,
+                }
+            }
+        }
+    }
+
+    /// Handles a design job's answer; returns the IPC event to notify.
+    fn on_design(&mut self, id: u64, result: Result<Staged, String>) -> usize {
+        self.last_stage = Some(self.store.stage_dir(id));
+        match result {
+            Ok(staged) => {
+                eprintln!(
+                    "axis {}: retune #{id} staged (gate {}{})",
+                    self.name(),
+                    if staged.gate.passed {
+                        "passed"
+                    } else {
+                        "refused: "
+                    },
+                    staged.gate.reasons.join("; ")
+                );
+                self.retune = Retune::Staged(Box::new(staged));
+                event::STAGED
+            }
+            Err(message) => {
+                eprintln!("axis {}: retune #{id} failed: {message}", self.name());
+                self.retune = Retune::Failed { id, message };
+                event::FAILED
+            }
+        }
+    }
+
+    fn send(&self, command: Command) -> Result<(), Refusal> {
+        self.handle.commands.try_send(command).map_err(|_| {
+            fail(
+                control::code::FAILED,
+                format!("the loop of `{}` is not taking commands", self.name()),
+            )
+        })
+    }
+
+    fn tune(&mut self, p: &TuneParams) -> Result<String, Refusal> {
+        use control::code;
+        let sh = &self.handle.shared;
+        if let Retune::Running { id, .. } | Retune::Designing { id } = &self.retune {
+            return Err(fail(
+                code::BUSY,
+                format!("retune #{id} of `{}` is still in progress", self.name()),
+            ));
+        }
+        if sh.flags.load(Ordering::Relaxed) & flag::VALIDATING != 0 || self.installing.is_some() {
+            return Err(fail(
+                code::BUSY,
+                format!("`{}` is validating an apply", self.name()),
+            ));
+        }
+        if sh.mode.load(Ordering::Relaxed) != mode::CONTROLLER {
+            return Err(fail(
+                code::BUSY,
+                format!("`{}` is not running its controller", self.name()),
+            ));
+        }
+        let settle = self
+            .axis
+            .config
+            .tuning
+            .max_start_error
+            .unwrap_or(0.1 * self.axis.config.safety.max_deviation);
+        let (mean_e, mean_u) = (sh.mean_abs_error(), sh.mean_output());
+        if !self.settled() {
+            return Err(fail(
+                code::BUSY,
+                format!(
+                    "`{}` is not settled (mean |e| {mean_e:.4} over the last second, at most {settle}; output drifting): wait, or raise tuning.max_start_error",
+                    self.name()
+                ),
+            ));
+        }
+        // The operating point: the mean output and the setpoint (or measurement).
+        let (request, u0, y0) =
+            retune::request(&self.axis, p, mean_u, sh.measurement(), sh.setpoint())
+                .map_err(|m| fail(code::INVALID, m))?;
+        let mut running = crate::autotune::Running::start(&request, u0, y0)
+            .map_err(|e| fail(code::INVALID, format!("{e:#}")))?;
+        running.reserve((request.envelope.max_duration / request.ts).ceil() as usize + 16);
+        let id = self.next_id;
+        self.send(Command::Experiment {
+            id,
+            running: Box::new(running),
+        })?;
+        self.next_id += 1;
+        let message = format!(
+            "retune #{id} of `{}` started: {:?} at ωc {} rad/s, PM {}°, amplitude {} about u0 {:.4}",
+            self.name(),
+            request.method,
+            request.wc,
+            request.pm,
+            request.amplitude,
+            u0
+        );
+        eprintln!("axis {}: {message}", self.name());
+        self.retune = Retune::Running {
+            id,
+            request,
+            started: Instant::now(),
+        };
+        Ok(message)
+    }
+
+    /// Whether an experiment may start: see [`rt::AxisShared::settled`]; the
+    /// output may drift by 2 % of the experiment amplitude limit per second.
+    fn settled(&self) -> bool {
+        let c = &self.axis.config;
+        let settle = c
+            .tuning
+            .max_start_error
+            .unwrap_or(0.1 * c.safety.max_deviation);
+        self.handle
+            .shared
+            .settled(settle, 0.02 * c.safety.max_amplitude)
+    }
+
+    fn apply(&mut self) -> Result<String, Refusal> {
+        use control::code;
+        if self.installing.is_some() {
+            return Err(fail(code::BUSY, "an apply is already in progress".into()));
+        }
+        let staged = match std::mem::replace(&mut self.retune, Retune::Idle) {
+            Retune::Staged(s) => s,
+            other => {
+                self.retune = other;
+                return Err(fail(
+                    code::NOTHING,
+                    format!("nothing is staged on `{}`", self.name()),
+                ));
+            }
+        };
+        if !staged.gate.passed {
+            let m = format!(
+                "#{} refused by the gate: {}",
+                staged.id,
+                staged.gate.reasons.join("; ")
+            );
+            self.retune = Retune::Staged(staged);
+            return Err(fail(code::REFUSED, m));
+        }
+        let coefficients = match coefficients_of(&staged.applied, &self.axis) {
+            Ok((c, _)) => c,
+            Err(e) => {
+                self.retune = Retune::Staged(staged);
+                return Err(fail(code::FAILED, e));
+            }
+        };
+        let a = &self.axis.config.apply;
+        let validation = (a.validation_s > 0.0).then(|| {
+            let max_error = a.max_error.unwrap_or(f64::INFINITY);
+            Validation {
+                ticks: (a.validation_s * self.axis.config.rate_hz).ceil() as u64,
+                max_error,
+                max_oscillations: a.max_oscillations,
+                band: a.oscillation_band.unwrap_or(max_error / 4.0),
+            }
+        });
+        if let Err(e) = self.send(Command::Install {
+            active: Active::new(staged.id, coefficients),
+            validation,
+        }) {
+            self.retune = Retune::Staged(staged);
+            return Err(e);
+        }
+        let m = format!(
+            "applying #{} (PM {:.1}°, GM {} dB{})",
+            staged.id,
+            staged.gate.phase_margin_deg.unwrap_or(f64::NAN),
+            staged
+                .gate
+                .gain_margin_db
+                .map_or("∞".into(), |g| format!("{g:.1}")),
+            validation.map_or(String::new(), |v| format!(
+                ", validating for {} ticks",
+                v.ticks
+            ))
+        );
+        self.installing = Some(staged);
+        Ok(m)
+    }
+
+    fn status(&self, message: String) -> control::Response {
+        let sh = &self.handle.shared;
+        let (retune, stage_id, elapsed, pm, gm, gate_ok) = match &self.retune {
+            Retune::Idle => (control::retune::IDLE, 0, 0.0, f64::NAN, f64::NAN, false),
+            Retune::Running { id, started, .. } => (
+                control::retune::RUNNING,
+                *id,
+                started.elapsed().as_secs_f64(),
+                f64::NAN,
+                f64::NAN,
+                false,
+            ),
+            Retune::Designing { id } => (
+                control::retune::DESIGNING,
+                *id,
+                0.0,
+                f64::NAN,
+                f64::NAN,
+                false,
+            ),
+            Retune::Staged(s) => (
+                control::retune::STAGED,
+                s.id,
+                0.0,
+                s.gate.phase_margin_deg.unwrap_or(f64::NAN),
+                s.gate.gain_margin_db.unwrap_or(f64::INFINITY),
+                s.gate.passed,
+            ),
+            Retune::Failed { id, .. } => {
+                (control::retune::FAILED, *id, 0.0, f64::NAN, f64::NAN, false)
+            }
+        };
+        let message = if message.is_empty() {
+            match &self.retune {
+                Retune::Failed { message, .. } => message.clone(),
+                Retune::Staged(s) if !s.gate.passed => {
+                    format!("gate: {}", s.gate.reasons.join("; "))
+                }
+                _ => self.name().to_string(),
+            }
+        } else {
+            message
+        };
+        let mut flags = sh.flags.load(Ordering::Relaxed) & flag::VALIDATING;
+        if gate_ok {
+            flags |= control::flags::GATE_PASSED;
+        }
+        if self.previous.is_some() {
+            flags |= control::flags::CAN_ROLL_BACK;
+        }
+        if self.settled() {
+            flags |= control::flags::SETTLED;
+        }
+        control::Response {
+            code: control::code::OK,
+            mode: sh.mode.load(Ordering::Relaxed),
+            ticks: sh.ticks.load(Ordering::Relaxed),
+            setpoint: sh.setpoint(),
+            measurement: sh.measurement(),
+            output: sh.output(),
+            rate_hz: sh.rate_hz,
+            retune,
+            flags,
+            stage_id,
+            active_id: sh.active_id.load(Ordering::Relaxed),
+            elapsed_s: elapsed,
+            staged_pm_deg: pm,
+            staged_gm_db: gm,
+            message: control::pack(&message),
+        }
+    }
+}
+
+/// A refused request: its reply code and why.
+#[derive(Debug)]
+struct Refusal {
+    code: u32,
+    message: String,
+}
+
+fn fail(code: u32, message: String) -> Refusal {
+    Refusal { code, message }
+}
+
+impl Refusal {
+    fn reply(self) -> control::Response {
+        control::Response {
+            code: self.code,
+            message: control::pack(&self.message),
+            ..control::Response::default()
+        }
+    }
+}
+
+/// Answers one request: validated; every refusal is a typed code with a message.
+fn answer(req: &control::Request, controls: &mut [AxisControl]) -> control::Response {
+    use control::{code, kind, unpack};
+    let names: Vec<&str> = controls.iter().map(|c| c.name()).collect();
+    if req.kind == kind::LIST {
+        return control::Response {
+            message: control::pack(&names.join(",")),
+            ..control::Response::default()
+        };
+    }
+    let axis = unpack(&req.axis);
+    let Some(c) = controls.iter_mut().find(|c| c.axis.config.name == axis) else {
+        let names: Vec<&str> = controls.iter().map(|c| c.name()).collect();
+        return fail(
+            code::UNKNOWN_AXIS,
+            format!("unknown axis `{axis}` (axes: {})", names.join(", ")),
+        )
+        .reply();
+    };
+    let done = match req.kind {
+        kind::STATUS => Ok(String::new()),
+        kind::SETPOINT => {
+            if !req.value.is_finite() {
+                Err(fail(
+                    code::INVALID,
+                    format!("setpoint {} is not finite", req.value),
+                ))
+            } else if matches!(c.retune, Retune::Running { .. }) {
+                Err(fail(
+                    code::BUSY,
+                    format!("an experiment runs on `{axis}`: abort it first"),
+                ))
+            } else {
+                c.handle
+                    .shared
+                    .setpoint
+                    .store(req.value.to_bits(), Ordering::Relaxed);
+                Ok(String::new())
+            }
+        }
+        kind::TUNE => c.tune(&TuneParams {
+            method: req.method,
+            wc_rad_s: req.wc_rad_s,
+            pm_deg: req.pm_deg,
+            amplitude: req.amplitude,
+        }),
+        kind::ABORT => match &c.retune {
+            Retune::Running { id, .. } => {
+                let id = *id;
+                c.send(Command::Abort)
+                    .map(|()| format!("aborting retune #{id}"))
+            }
+            _ => Err(fail(
+                code::NOTHING,
+                format!("no experiment runs on `{axis}`"),
+            )),
+        },
+        kind::APPLY => c.apply(),
+        kind::ROLLBACK => match &c.previous {
+            Some(p) if c.installing.is_none() => {
+                let to = p.id;
+                c.send(Command::Rollback)
+                    .map(|()| format!("rolling back to #{to}"))
+            }
+            Some(_) => Err(fail(code::BUSY, "an apply is in progress".into())),
+            None => Err(fail(
+                code::NOTHING,
+                format!("`{axis}` has no previous controller"),
+            )),
+        },
+        kind::REPORT => match &c.last_stage {
+            Some(dir) => Ok(dir.display().to_string()),
+            None => Err(fail(
+                code::NOTHING,
+                format!("no retune of `{axis}` since the daemon started"),
+            )),
+        },
+        other => Err(fail(code::INVALID, format!("unknown request kind {other}"))),
+    };
+    match done {
+        Ok(m) => c.status(m),
+        Err(r) => r.reply(),
+    }
+}

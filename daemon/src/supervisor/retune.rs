@@ -1,0 +1,258 @@
+//! One retune, off the loop: the request built from the axis's defaults and
+//! the client's parameters (and refused if it leaves the envelope), and the
+//! design job that runs on a worker thread when the experiment finishes:
+//! design, check, discretise, judge the gate, write the stage's report.
+
+use super::gate::{Gate, SaturatedCheck, judge};
+use super::store::AppliedController;
+use crate::autotune::{self, Finished, Method, Request, report};
+use crate::config::ReadyAxis;
+use crate::ipc::control::method;
+use fractune_tuning::Plant;
+use fractune_tuning::experiment::{Abort, Envelope};
+use serde_json::{Value, json};
+use std::path::PathBuf;
+
+/// What a client may set in a tune request (NaN: the axis default).
+#[derive(Debug, Clone, Copy)]
+pub struct TuneParams {
+    /// One of [`method`].
+    pub method: u32,
+    /// Crossover (rad/s).
+    pub wc_rad_s: f64,
+    /// Phase margin (deg).
+    pub pm_deg: f64,
+    /// Excitation amplitude.
+    pub amplitude: f64,
+}
+
+/// The full experiment request for `axis`, or why it is refused.
+/// `(u0, y_measured, setpoint)` is the operating point now.
+pub fn request(
+    axis: &ReadyAxis,
+    p: &TuneParams,
+    u0: f64,
+    y_measured: f64,
+    setpoint: f64,
+) -> Result<(Request, f64, f64), String> {
+    let c = &axis.config;
+    let t = &c.tuning;
+    let method = match p.method {
+        method::DEFAULT => match t.method.as_str() {
+            "sine" => Method::Sine,
+            "step" => Method::Step,
+            _ => Method::Relay,
+        },
+        method::RELAY => Method::Relay,
+        method::SINE => Method::Sine,
+        method::STEP => Method::Step,
+        other => return Err(format!("unknown method {other} (1 relay, 2 sine, 3 step)")),
+    };
+    let or = |v: f64, d: Option<f64>| if v.is_nan() { d } else { Some(v) };
+    let wc = or(p.wc_rad_s, t.wc_rad_s)
+        .ok_or_else(|| format!("axis `{}` has no tuning.wc_rad_s: give --wc", c.name))?;
+    let ts = 1.0 / c.rate_hz;
+    if !(wc.is_finite() && wc > 0.0 && wc < 0.5 * std::f64::consts::PI / ts) {
+        return Err(format!(
+            "wc {wc} rad/s must be positive and below half the Nyquist frequency ({:.1} rad/s)",
+            0.5 * std::f64::consts::PI / ts
+        ));
+    }
+    let pm = or(p.pm_deg, Some(t.pm_deg)).unwrap_or(t.pm_deg);
+    if !(pm > 0.0 && pm < 90.0) {
+        return Err(format!("pm {pm}° must be in (0, 90)"));
+    }
+    let s = &c.safety;
+    let amplitude = or(p.amplitude, t.amplitude).unwrap_or(0.5 * s.max_amplitude);
+    if !(amplitude.is_finite() && amplitude != 0.0) {
+        return Err(format!("amplitude {amplitude} must be finite and non-zero"));
+    }
+    if amplitude.abs() > s.max_amplitude {
+        return Err(format!(
+            "amplitude {amplitude} is above the envelope of axis `{}` (safety.max_amplitude {})",
+            c.name, s.max_amplitude
+        ));
+    }
+    // The experiment may move the output by max_amplitude about u0, within the limits.
+    let envelope = Envelope {
+        u_min: (u0 - s.max_amplitude).max(c.output_min),
+        u_max: (u0 + s.max_amplitude).min(c.output_max),
+        max_deviation: s.max_deviation,
+        max_duration: s.max_duration_s,
+    };
+    if u0 + amplitude.abs() > envelope.u_max || u0 - amplitude.abs() < envelope.u_min {
+        return Err(format!(
+            "output {u0:.4} ± {} would leave the output limits [{}, {}]",
+            amplitude.abs(),
+            c.output_min,
+            c.output_max
+        ));
+    }
+    let crate::config::DriveConfig::Sim { noise_sigma, .. } = c.drive;
+    let sine_kp = t.sine_kp.or((axis.plant.integrators() > 0).then_some(1.0));
+    let req = Request {
+        method,
+        wc,
+        pm,
+        ts,
+        amplitude,
+        hysteresis: t.hysteresis.unwrap_or(3.0 * noise_sigma),
+        envelope,
+        sine_kp: if method == Method::Sine {
+            sine_kp
+        } else {
+            None
+        },
+        sine_periods: t.sine_periods,
+        settle_window: t.settle_window_s,
+    };
+    // Relay and closed-loop sine work about the setpoint; open-loop tests about where y is.
+    let closed = method == Method::Relay || req.sine_kp.is_some();
+    let y0 = if closed { setpoint } else { y_measured };
+    Ok((req, u0, y0))
+}
+
+/// A design ready for `apply`.
+#[derive(Debug, Clone)]
+pub struct Staged {
+    /// Stage id.
+    pub id: u64,
+    /// What will be stored when applied.
+    pub applied: AppliedController,
+    /// The gate's verdict.
+    pub gate: Gate,
+}
+
+/// A finished experiment to design from.
+pub struct DesignJob {
+    /// Stage id.
+    pub id: u64,
+    /// The request it ran.
+    pub request: Request,
+    /// What it found.
+    pub finished: Finished,
+    /// The simulated drive's plant (the check the gate may use).
+    pub plant: Plant,
+    /// The axis (gate settings).
+    pub apply: crate::config::ApplyConfig,
+    /// The axis's output limits.
+    pub u_limits: (f64, f64),
+    /// Stage directory.
+    pub dir: PathBuf,
+}
+
+/// Designs, verifies and writes the stage (`report.json`, `experiment.csv`,
+/// SVG plots); a failure leaves `failed.json` and the samples.
+pub fn run_design(job: DesignJob) -> Result<Staged, String> {
+    let DesignJob {
+        id,
+        request,
+        finished,
+        plant,
+        apply,
+        u_limits,
+        dir,
+    } = job;
+    // The samples first: whatever happens next, they are kept.
+    if let Err(e) = report::write_samples(&dir, finished.record()) {
+        return Err(format!("{e:#}"));
+    }
+    let fail = |what: String| {
+        let _ = super::store::write_atomic(
+            &dir.join("failed.json"),
+            json!({"id": id, "status": "failed", "error": what, "request": request_json(&request)})
+                .to_string()
+                .as_bytes(),
+        );
+        what
+    };
+    let outcome = autotune::design(&request, finished)
+        .and_then(|d| autotune::verify_design(&request, d, &plant))
+        .map_err(|e| fail(format!("{e:#}")))?;
+    let saturated = autotune::limited_step(
+        &plant,
+        &outcome.discrete,
+        request.wc,
+        apply.check_step,
+        u_limits,
+    )
+    .map(|metrics| SaturatedCheck {
+        step: apply.check_step,
+        u_limits,
+        metrics,
+    })
+    .map_err(|e| fail(format!("saturated check: {e:#}")))?;
+    let gate = judge(
+        &apply,
+        &outcome.predicted,
+        Some(&outcome.verified.margins),
+        Some(saturated),
+    );
+    let mut v = serde_json::to_value(&outcome).map_err(|e| fail(e.to_string()))?;
+    if let Value::Object(map) = &mut v {
+        map.insert("id".into(), json!(id));
+        map.insert("status".into(), json!("staged"));
+        map.insert("method".into(), json!(request.method));
+        map.insert("request".into(), request_json(&request));
+        map.insert("gate".into(), json!(gate));
+        match crate::cli::discretize::json_of(&outcome.discrete, request.wc) {
+            Ok(d) => {
+                map.insert("discrete".into(), Value::Object(d));
+            }
+            Err(e) => return Err(fail(format!("{e:#}"))),
+        }
+    }
+    report::write(&dir, &v, &outcome, &plant, request.pm).map_err(|e| fail(format!("{e:#}")))?;
+    Ok(Staged {
+        id,
+        applied: AppliedController {
+            id,
+            applied_unix_s: 0.0,
+            event: String::new(),
+            controller: outcome.controller.clone(),
+            wc_rad_s: request.wc,
+            ts: outcome.discrete.ts,
+            method: format!("{:?}", outcome.discrete.method),
+            sections: outcome.discrete.sections.clone(),
+            fir: outcome.discrete.fir.clone(),
+        },
+        gate,
+    })
+}
+
+/// Records an aborted experiment: `failed.json` (reason) and its samples.
+pub fn record_abort(
+    id: u64,
+    request: &Request,
+    abort: Option<&Abort>,
+    dir: &std::path::Path,
+) -> String {
+    let message = match abort {
+        Some(a) => {
+            let reason = serde_json::to_value(&a.reason).unwrap_or(Value::Null);
+            format!(
+                "experiment aborted at t = {:.3} s after {} samples: {reason}",
+                a.at,
+                a.record.len()
+            )
+        }
+        None => "experiment aborted on request".to_string(),
+    };
+    if let Some(a) = abort {
+        let _ = report::write_samples(dir, &a.record);
+    }
+    let _ = super::store::write_atomic(
+        &dir.join("failed.json"),
+        json!({"id": id, "status": "failed", "error": message, "request": request_json(request)})
+            .to_string()
+            .as_bytes(),
+    );
+    message
+}
+
+fn request_json(r: &Request) -> Value {
+    json!({"method": r.method, "wc_rad_s": r.wc, "pm_deg": r.pm, "ts": r.ts,
+           "amplitude": r.amplitude, "hysteresis": r.hysteresis, "envelope": r.envelope,
+           "sine_kp": r.sine_kp, "sine_periods": r.sine_periods,
+           "settle_window_s": r.settle_window})
+}
