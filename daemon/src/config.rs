@@ -127,6 +127,12 @@ pub enum DriveConfig {
         /// Noise seed.
         #[serde(default = "one")]
         seed: u64,
+        /// A simulated communication loss `[start_s, duration_s]` (tests, demos).
+        #[serde(default)]
+        dropout_s: Option<[f64; 2]>,
+        /// A simulated drive fault `[start_s, duration_s]`.
+        #[serde(default)]
+        fault_s: Option<[f64; 2]>,
     },
 }
 
@@ -157,6 +163,10 @@ pub struct SafetyConfig {
     pub max_deviation: f64,
     /// Longest experiment (s).
     pub max_duration_s: f64,
+    /// Leave the safe state by itself once the drive is healthy again
+    /// (default: wait for `fractune ctl rearm`).
+    #[serde(default)]
+    pub auto_rearm: bool,
 }
 
 /// `[axis.tuning]`.
@@ -486,7 +496,22 @@ pub fn load(text: &str, source: &str) -> Result<Loaded> {
                 bad(key, format!("{v} must be positive"));
             }
         }
-        let DriveConfig::Sim { plant, .. } = &a.drive;
+        let DriveConfig::Sim {
+            plant,
+            dropout_s,
+            fault_s,
+            ..
+        } = &a.drive;
+        for (key, w) in [("dropout_s", dropout_s), ("fault_s", fault_s)] {
+            if let Some([start, duration]) = w
+                && !(start.is_finite() && *start >= 0.0 && duration.is_finite() && *duration > 0.0)
+            {
+                bad(
+                    key,
+                    format!("[{start}, {duration}] must be [start ≥ 0, duration > 0] seconds"),
+                );
+            }
+        }
         let plant = match load_plant(plant) {
             Ok(p) => Some(p),
             Err(e) => {

@@ -862,7 +862,10 @@ fn optimize_robot2link_is_seeded_and_reports_table_5() {
 
 #[test]
 fn run_on_the_simulator_holds_its_rates_and_tracks() {
-    let v = run_json(&["run", "--duration", "6", "--json"]);
+    // configs/sim.toml under its own prefix and state dir (a developer's
+    // daemon on the default ones must not be disturbed).
+    let (cfg, _) = sim_config("run");
+    let v = run_json(&["run", "--config", &cfg, "--duration", "6", "--json"]);
     let axes = v["axes"].as_array().expect("axes");
     assert_eq!(axes.len(), 2);
     for a in axes {
@@ -886,10 +889,23 @@ fn run_on_the_simulator_holds_its_rates_and_tracks() {
 
 #[test]
 fn the_realtime_example_runs_with_or_without_privileges() {
+    let dir = tempdir();
+    let cfg = dir.join("rt.toml");
+    let text = std::fs::read_to_string(workspace_root().join("configs/sim-realtime.toml"))
+        .expect("sim-realtime.toml")
+        .replace(
+            "ipc_prefix = \"fractune-rt\"",
+            &format!("ipc_prefix = \"fractune-e2e-rt-{}\"", std::process::id()),
+        )
+        .replace(
+            "state_dir = \"/tmp/fractune-state\"",
+            &format!("state_dir = \"{}\"", dir.join("state").display()),
+        );
+    std::fs::write(&cfg, text).expect("write");
     let v = run_json(&[
         "run",
         "--config",
-        "configs/sim-realtime.toml",
+        cfg.to_str().expect("utf8"),
         "--duration",
         "1",
         "--json",
@@ -1273,6 +1289,10 @@ fn retune_step_stage_apply_validate_rollback_restart() {
     let daemon = spawn_daemon_logged(&cfg);
     let before = wait_status(&prefix, "fast", 10.0, settled);
     assert_eq!(before["retune"], "idle");
+    // A second daemon on the same state dir and prefix is refused.
+    let (code, err) = run_err(&["run", "--config", &cfg, "--duration", "1"]);
+    assert_eq!(code, 1);
+    assert!(err.contains("in use by another fractune daemon"), "{err}");
     assert_eq!(f(&before, "active_id"), 0.0);
     // Rejected requests get a clear error and change nothing.
     let (code, err) = run_err(&["ctl", "tune", "nosuch", "--prefix", &prefix]);
@@ -1474,4 +1494,200 @@ fn retune_relay_on_the_servo_abort_and_kill_9() {
     let (status, log) = stop(daemon, "-TERM");
     assert!(status.success());
     assert!(log.contains("removed the stale IPC resources of"), "{log}");
+}
+
+/// Whether `python3` can import the iceoryx2 package; without it the Python
+/// client test is skipped with a notice, unless `FRACTUNE_REQUIRE_PYTHON=1`
+/// (set by `.ci/run`, which installs `iceoryx2==0.10.0`) makes it fail.
+fn python_with_iceoryx2() -> bool {
+    let ok = std::process::Command::new("python3")
+        .args(["-c", "import iceoryx2"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !ok {
+        assert!(
+            std::env::var("FRACTUNE_REQUIRE_PYTHON").as_deref() != Ok("1"),
+            "python3 with iceoryx2 is required: pip install iceoryx2==0.10.0"
+        );
+        eprintln!("skipped: python3 cannot import iceoryx2 (pip install iceoryx2==0.10.0)");
+    }
+    ok
+}
+
+#[test]
+fn python_client_reads_telemetry_and_requests_a_retune() {
+    if !python_with_iceoryx2() {
+        return;
+    }
+    let (cfg, prefix, _) = retune_config("py");
+    let daemon = spawn_daemon_logged(&cfg);
+    wait_status(&prefix, "fast", 10.0, settled);
+    let client = workspace_root().join("tests/python/fractune_client.py");
+    let out = std::process::Command::new("python3")
+        .arg(&client)
+        .args(["--prefix", &prefix, "--axis", "fast", "--samples", "2000"])
+        .args(["--tune", "step", "--timeout", "60", "--json"])
+        .output()
+        .expect("python3");
+    let (status, _) = stop(daemon, "-TERM");
+    assert!(status.success());
+    assert!(
+        out.status.success(),
+        "client failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
+    let t = &v["telemetry"];
+    assert_eq!(f(t, "samples"), 2000.0);
+    assert_eq!(
+        f(t, "lost"),
+        0.0,
+        "a 1 kHz Python reader loses nothing: {t}"
+    );
+    assert!(f(t, "mean_abs_error") < 0.05, "{t}");
+    let tune = &v["tune"];
+    assert_eq!(tune["retune"], "staged", "{tune}");
+    assert_eq!(tune["gate_passed"], true, "{tune}");
+    assert!((f(tune, "staged_pm_deg") - 60.0).abs() < 1.0, "{tune}");
+    let woken: Vec<f64> = tune["events"]
+        .as_array()
+        .expect("events")
+        .iter()
+        .filter_map(Value::as_f64)
+        .collect();
+    assert!(woken.contains(&1.0), "woken by the STAGED event: {tune}");
+}
+
+#[test]
+fn safe_state_on_stale_feedback_and_drive_fault_then_rearm() {
+    let dir = tempdir();
+    let prefix = format!("fractune-e2e-safe-{}", std::process::id());
+    std::fs::write(
+        dir.join("fopdt.toml"),
+        "kind = \"tf\"\nnum = [1.0]\nden = [0.05, 1.0]\ndelay = 0.01\n",
+    )
+    .expect("plant");
+    let axis = |name: &str, drive_extra: &str, rearm: bool| {
+        format!(
+            r#"
+[[axis]]
+name = "{name}"
+rate_hz = 1000.0
+output_min = -5.0
+output_max = 5.0
+setpoint = 1.0
+
+[axis.drive]
+kind = "sim"
+plant = "{dir}/fopdt.toml"
+{drive_extra}
+
+[axis.controller]
+kind = "fo-pi"
+kp = 0.44
+ki = 43.7
+lambda = 0.906
+
+[axis.safety]
+comm_timeout_ms = 20.0
+safe_output = 0.25
+max_amplitude = 1.0
+max_deviation = 2.0
+max_duration_s = 10.0
+auto_rearm = {rearm}
+"#,
+            dir = dir.display()
+        )
+    };
+    let text = format!(
+        "[daemon]\nstate_dir = \"{}\"\nipc_prefix = \"{prefix}\"\n{}{}",
+        dir.join("state").display(),
+        axis("drop", "dropout_s = [2.0, 0.5]", false),
+        axis("flt", "fault_s = [4.5, 0.5]", true),
+    );
+    let cfg = dir.join("safe.toml");
+    std::fs::write(&cfg, text).expect("config");
+    let cfg = cfg.to_str().expect("utf8").to_string();
+    let daemon = spawn_daemon_ready(&cfg);
+    let watch = |axis: &str, count: u32| {
+        std::process::Command::new(fractune_e2e::fractune_bin())
+            .args(["ctl", "watch", axis, "--json", "--prefix", &prefix])
+            .args(["--count", &count.to_string()])
+            .stdout(std::process::Stdio::piped())
+            .spawn()
+            .expect("watch")
+    };
+    let drop_watch = watch("drop", 3500);
+    let rows = |child: std::process::Child| -> Vec<Value> {
+        let out = child.wait_with_output().expect("watch ends");
+        String::from_utf8_lossy(&out.stdout)
+            .lines()
+            .map(|l| serde_json::from_str(l).expect("sample"))
+            .collect()
+    };
+    let drop_rows = rows(drop_watch);
+    // One watcher at a time: two debug-built watchers and the daemon on two
+    // cores would not all keep up at 1 kHz.
+    let flt_rows = rows(watch("flt", 2000));
+    // Stale feedback from t = 2.0 s: the safe output within the 20 ms timeout.
+    let first_safe = drop_rows
+        .iter()
+        .find(|r| f(r, "mode") == 2.0)
+        .expect("the dropout puts the axis in its safe state");
+    let seq = f(first_safe, "seq");
+    assert!((2019.0..=2024.0).contains(&seq), "safe from tick {seq}");
+    assert!(
+        drop_rows
+            .iter()
+            .filter(|r| f(r, "mode") == 2.0)
+            .all(|r| f(r, "output") == 0.25),
+        "the safe output throughout"
+    );
+    // Without auto_rearm it stays safe after the dropout ends, until re-armed.
+    let still = axis_status(&prefix, "drop");
+    assert_eq!(still["mode"], "safe", "{still}");
+    assert!(
+        still["message"]
+            .as_str()
+            .expect("message")
+            .contains("no fresh feedback"),
+        "{still}"
+    );
+    let (_, err) = run_err(&["ctl", "tune", "drop", "--prefix", &prefix]);
+    assert!(err.contains("not running its controller"), "{err}");
+    run_json(&["ctl", "rearm", "drop", "--json", "--prefix", &prefix]);
+    let back = wait_status(&prefix, "drop", 3.0, |s| s["mode"] == "controller");
+    assert!(f(&back, "ticks") > 3500.0);
+    let (_, err) = run_err(&["ctl", "rearm", "drop", "--prefix", &prefix]);
+    assert!(err.contains("not in its safe state"), "{err}");
+    // A drive fault from 4.5 s to 5.0 s with auto_rearm: safe at once, then back.
+    let safe: Vec<f64> = flt_rows
+        .iter()
+        .filter(|r| f(r, "mode") == 2.0)
+        .map(|r| f(r, "seq"))
+        .collect();
+    assert!(
+        !safe.is_empty(),
+        "the fault is seen: {} rows, seq {:?}..{:?}",
+        flt_rows.len(),
+        flt_rows.first().map(|r| f(r, "seq")),
+        flt_rows.last().map(|r| f(r, "seq"))
+    );
+    assert!(
+        (4500.0..=4502.0).contains(&safe[0]),
+        "safe from tick {}",
+        safe[0]
+    );
+    assert!(
+        (4999.0..=5002.0).contains(safe.last().expect("last")),
+        "until {:?}",
+        safe.last()
+    );
+    assert!(
+        flt_rows
+            .iter()
+            .any(|r| f(r, "seq") > 5100.0 && f(r, "mode") == 0.0)
+    );
+    let (status, _) = stop(daemon, "-TERM");
+    assert!(status.success());
 }

@@ -71,8 +71,17 @@ pub struct LoopMargins {
     pub phase_margin_deg: Option<f64>,
     /// Gain crossover (rad/s).
     pub gain_crossover: Option<f64>,
-    /// Gain margin (dB).
+    /// Gain margin (dB): `min −20 log10 |L|` over the phase crossovers
+    /// (negative for a conditionally stable loop).
     pub gain_margin_db: Option<f64>,
+    /// How much the loop gain may rise before instability (dB): over the
+    /// phase crossovers where `|L| < 1`; none: no such crossover.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gain_increase_margin_db: Option<f64>,
+    /// How much it may fall (dB): over the phase crossovers where `|L| > 1`
+    /// (a conditionally stable loop, e.g. integration order above 1).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gain_reduction_margin_db: Option<f64>,
     /// Closed-loop stable (with a model only).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub stable: Option<bool>,
@@ -174,10 +183,20 @@ fn abort_error(a: &Abort) -> anyhow::Error {
 
 fn margins_on(plant: &Plant, c: &Controller, wc: f64) -> Result<LoopMargins> {
     let an = analyze(plant, c, &MarginOptions::around(wc, 3.0))?;
+    let pc = &an.margins.phase_crossovers;
+    let min = |it: &mut dyn Iterator<Item = f64>| it.reduce(f64::min);
     Ok(LoopMargins {
         phase_margin_deg: an.margins.phase_margin_deg,
         gain_crossover: an.margins.gain_crossover,
         gain_margin_db: an.margins.gain_margin_db,
+        gain_increase_margin_db: min(&mut pc
+            .iter()
+            .filter(|x| x.magnitude_db < 0.0)
+            .map(|x| -x.magnitude_db)),
+        gain_reduction_margin_db: min(&mut pc
+            .iter()
+            .filter(|x| x.magnitude_db > 0.0)
+            .map(|x| x.magnitude_db)),
         stable: Some(an.stable),
         loop_magnitude_at_wc: None,
     })
@@ -190,6 +209,8 @@ fn margins_at_point(c: &Controller, p: Complex64, wc: f64) -> LoopMargins {
         phase_margin_deg: Some(180.0 + l.arg().to_degrees()),
         gain_crossover: Some(wc),
         gain_margin_db: None,
+        gain_increase_margin_db: None,
+        gain_reduction_margin_db: None,
         stable: None,
         loop_magnitude_at_wc: Some(l.norm()),
     }

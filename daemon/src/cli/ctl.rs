@@ -39,6 +39,8 @@ pub enum CtlCommand {
     Rollback(AxisArgs),
     /// The latest retune's report (summary, or the JSON with --json).
     Report(AxisArgs),
+    /// Leave the safe state once the drive is healthy again.
+    Rearm(AxisArgs),
     /// Live telemetry of an axis: one line per sample.
     Watch(WatchArgs),
 }
@@ -93,7 +95,8 @@ pub struct TuneArgs {
     /// Excitation amplitude (default: the axis's tuning.amplitude).
     #[arg(long, value_parser = super::parse_finite, allow_negative_numbers = true)]
     pub amplitude: Option<f64>,
-    /// Wait until the design is staged (or the retune fails).
+    /// Wait for the loop to settle if needed, then until the design is staged
+    /// (or the retune fails).
     #[arg(long)]
     pub wait: bool,
     /// Longest wait (s).
@@ -272,6 +275,22 @@ fn tune(prefix: &str, t: &TuneArgs) -> Result<()> {
     } else {
         None
     };
+    if let Some(l) = &listener {
+        // An experiment starts from a settled loop: with --wait, wait for it.
+        let status = request(prefix, control::kind::STATUS, &t.axis, 0.0)?;
+        if status.flags & control::flags::SETTLED == 0 {
+            if !t.json {
+                eprintln!("waiting for {} to settle…", t.axis);
+            }
+            wait_for(
+                prefix,
+                &t.axis,
+                l,
+                Duration::from_secs_f64(t.timeout.max(0.1)),
+                |s| s.flags & control::flags::SETTLED != 0,
+            )?;
+        }
+    }
     let mut req = control::Request::new(control::kind::TUNE, &t.axis);
     req.method = match t.method {
         None => control::method::DEFAULT,
@@ -473,6 +492,15 @@ pub fn run(a: CtlArgs) -> Result<()> {
         CtlCommand::Apply(x) => swap(&prefix, &x, control::kind::APPLY),
         CtlCommand::Rollback(x) => swap(&prefix, &x, control::kind::ROLLBACK),
         CtlCommand::Report(x) => report(&prefix, &x),
+        CtlCommand::Rearm(x) => {
+            let r = request(&prefix, control::kind::REARM, &x.axis, 0.0)?;
+            if x.json {
+                println!("{}", status_value(&x.axis, &r));
+            } else {
+                println!("{}: {}", x.axis, control::unpack(&r.message));
+            }
+            Ok(())
+        }
         CtlCommand::Watch(w) => watch(&prefix, &w),
     }
 }

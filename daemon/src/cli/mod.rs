@@ -2,6 +2,7 @@
 
 pub mod analyze;
 pub mod autotune;
+pub mod bench;
 pub mod ctl;
 pub mod design;
 pub mod discretize;
@@ -28,7 +29,8 @@ pub struct Cli {
 pub enum Command {
     /// Run the daemon's control loops (default config: the embedded simulator).
     Run(run::RunArgs),
-    /// Talk to a running daemon: status, setpoint, live telemetry.
+    /// Talk to a running daemon: status, setpoint, retunes (tune, abort, apply,
+    /// rollback, report), live telemetry.
     Ctl(ctl::CtlArgs),
     /// Validate a daemon configuration, reporting every error with file:line:col and key.
     CheckConfig(run::CheckConfigArgs),
@@ -46,6 +48,8 @@ pub enum Command {
     Autotune(autotune::AutotuneArgs),
     /// Controller optimisation problems (the two-link arm FOPID of the multilink paper).
     Optimize(optimize::OptimizeArgs),
+    /// Benchmarks (`bench loop`: the loop thread's timing against a tokio interval).
+    Bench(bench::BenchArgs),
 }
 
 /// Runs a parsed command line.
@@ -68,6 +72,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Simulate(a) => simulate::run(a),
         Command::Autotune(a) => autotune::run(a),
         Command::Optimize(a) => optimize::run(a),
+        Command::Bench(a) => bench::run(a),
     }
 }
 

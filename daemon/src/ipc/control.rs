@@ -28,6 +28,8 @@ pub mod kind {
     pub const ROLLBACK: u32 = 7;
     /// Where the latest stage's report is (its directory, in the message).
     pub const REPORT: u32 = 8;
+    /// Leave the safe state (once the drive is healthy).
+    pub const REARM: u32 = 9;
 }
 
 /// Retune methods of a [`kind::TUNE`] request.
@@ -244,6 +246,12 @@ pub fn service(
         .request_response::<Request, Response>()
         .open_or_create()
         .map_err(|e| anyhow!("service `{name}`: {e:?}"))
+}
+
+/// How many servers (daemons) the control service of `prefix` has now.
+pub fn servers(prefix: &str) -> Result<usize> {
+    let node = super::node(&format!("fractune-probe-{}", std::process::id()))?;
+    Ok(service(&node, prefix)?.dynamic_config().number_of_servers())
 }
 
 /// Sends one request and waits for the reply (up to `timeout`).

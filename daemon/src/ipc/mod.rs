@@ -81,12 +81,16 @@ pub mod event {
     pub const STAGED: usize = 1;
     /// A retune failed (experiment aborted or design refused).
     pub const FAILED: usize = 2;
+    /// The axis went to its safe state (stale feedback or a drive fault).
+    pub const FAULT: usize = 3;
     /// A staged controller was applied.
     pub const APPLIED: usize = 4;
     /// The axis rolled back (on request or after a failed validation).
     pub const ROLLED_BACK: usize = 5;
     /// The validation window after an apply passed.
     pub const VALIDATED: usize = 6;
+    /// The axis left its safe state.
+    pub const REARMED: usize = 7;
 }
 
 /// The event service name of an axis.

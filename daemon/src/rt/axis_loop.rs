@@ -3,7 +3,7 @@
 //! supervisor are taken at the start of a tick; nothing here allocates,
 //! frees, locks or does I/O.
 
-use super::command::{Active, Command, Event, RollbackReason, Validation};
+use super::command::{Active, Command, Event, FaultReason, RollbackReason, Validation};
 use super::stats::TimingStats;
 use super::window::SlidingMean;
 use super::{AxisShared, mode};
@@ -85,6 +85,13 @@ pub(super) struct AxisLoop {
     pub(super) safe_output: f64,
     commands: Receiver<Command>,
     events: SyncSender<Event>,
+    /// Feedback older than this many ticks is stale.
+    comm_timeout_ticks: u64,
+    /// Tick of the last fresh feedback.
+    last_fresh: u64,
+    /// Why the axis is in its safe state, if it is.
+    safe: Option<FaultReason>,
+    auto_rearm: bool,
 }
 
 impl AxisLoop {
@@ -98,7 +105,11 @@ impl AxisLoop {
         let c = &axis.config;
         let ts = 1.0 / c.rate_hz;
         let crate::config::DriveConfig::Sim {
-            noise_sigma, seed, ..
+            noise_sigma,
+            seed,
+            dropout_s,
+            fault_s,
+            ..
         } = c.drive;
         let sim = SimulatedAxis::new(
             &axis.plant,
@@ -108,6 +119,8 @@ impl AxisLoop {
                 seed,
                 u_min: c.output_min,
                 u_max: c.output_max,
+                dropout: dropout_s.map(|[a, d]| (a, d)),
+                fault: fault_s.map(|[a, d]| (a, d)),
                 ..SimOptions::default()
             },
         )?;
@@ -147,6 +160,10 @@ impl AxisLoop {
             safe_output: c.safety.safe_output,
             commands,
             events,
+            comm_timeout_ticks: (c.safety.comm_timeout_ms * 1e-3 * c.rate_hz).ceil() as u64,
+            last_fresh: 0,
+            safe: None,
+            auto_rearm: c.safety.auto_rearm,
         })
     }
 
@@ -165,7 +182,42 @@ impl AxisLoop {
         a.coefficients.shift_to(&mut a.state, u, e);
     }
 
-    fn handle(&mut self, command: Command, k: u64, e: f64, shared: &AxisShared) {
+    /// Safe state: the safe output at once (no slew), any experiment aborted,
+    /// any apply in progress cancelled; the controller waits.
+    fn enter_safe(&mut self, reason: FaultReason, shared: &AxisShared) {
+        self.safe = Some(reason);
+        if let Some(x) = self.experiment.take() {
+            self.tell(
+                shared,
+                Event::ExperimentAborted {
+                    id: x.id,
+                    running: x.running,
+                    abort: None,
+                    fault: true,
+                },
+            );
+        }
+        if let Some(w) = self.warming.take() {
+            self.tell(shared, Event::Retired(w.active));
+        }
+        self.validating = None;
+        self.blend = None;
+        self.blend_from = None;
+        self.tell(shared, Event::Fault { reason });
+    }
+
+    /// Back from the safe state: the controller restarts from the safe output
+    /// as at start-up (its state from before the fault is stale).
+    fn leave_safe(&mut self, shared: &AxisShared) {
+        self.safe = None;
+        let a = &mut *self.active;
+        a.coefficients
+            .bumpless_into(&mut a.state, self.safe_output, 0.0);
+        self.output = self.safe_output;
+        self.tell(shared, Event::Rearmed);
+    }
+
+    fn handle(&mut self, command: Command, k: u64, e: f64, healthy: bool, shared: &AxisShared) {
         match command {
             Command::Experiment { id, running } => {
                 if self.experiment.is_some() || self.validating.is_some() || self.warming.is_some()
@@ -195,6 +247,7 @@ impl AxisLoop {
                             id: x.id,
                             running: x.running,
                             abort: None,
+                            fault: false,
                         },
                     );
                 }
@@ -220,6 +273,23 @@ impl AxisLoop {
                     ticks_left: self.warmup_ticks,
                 });
             }
+            Command::Rearm => match self.safe {
+                None => self.tell(
+                    shared,
+                    Event::Refused {
+                        why: "the axis is not in its safe state",
+                        command: Command::Rearm,
+                    },
+                ),
+                Some(_) if !healthy => self.tell(
+                    shared,
+                    Event::Refused {
+                        why: "the drive is not healthy yet",
+                        command: Command::Rearm,
+                    },
+                ),
+                Some(_) => self.leave_safe(shared),
+            },
             Command::Rollback if self.warming.is_some() => self.tell(
                 shared,
                 Event::Refused {
@@ -305,10 +375,42 @@ impl AxisLoop {
     /// slew-limit, clamp, apply.
     #[inline]
     pub(super) fn tick(&mut self, k: u64, shared: &AxisShared) {
-        let y = self.sim.measure();
+        let reading = self.sim.read();
+        if reading.fresh {
+            self.last_fresh = k;
+        }
+        let fault = if reading.fault {
+            Some(FaultReason::DriveFault)
+        } else if k - self.last_fresh > self.comm_timeout_ticks {
+            Some(FaultReason::StaleFeedback)
+        } else {
+            None
+        };
+        let y = reading.value;
         let e = self.setpoint - y;
         while let Ok(command) = self.commands.try_recv() {
-            self.handle(command, k, e, shared);
+            self.handle(command, k, e, fault.is_none(), shared);
+        }
+        if let Some(reason) = fault
+            && self.safe.is_none()
+        {
+            self.enter_safe(reason, shared);
+        }
+        if self.safe.is_some() && fault.is_none() && self.auto_rearm {
+            self.leave_safe(shared);
+        }
+        shared
+            .fault
+            .store(self.safe.map_or(0, FaultReason::code), Ordering::Relaxed);
+        if self.safe.is_some() {
+            self.mode = mode::SAFE;
+            self.clamped = false;
+            self.sim.apply(self.safe_output);
+            self.output = self.safe_output;
+            self.measurement = y;
+            self.abs_error.push(e.abs());
+            self.mean_output.push(self.safe_output);
+            return;
         }
         let mut experiment_output = None;
         if let Some(x) = self.experiment.as_mut() {
@@ -336,6 +438,7 @@ impl AxisLoop {
                             id: x.id,
                             running: x.running,
                             abort: Some(abort),
+                            fault: false,
                         },
                     );
                 }

@@ -89,6 +89,27 @@ pub enum Command {
     },
     /// Return to the previous controller bumplessly.
     Rollback,
+    /// Leave the safe state (refused while the drive is unhealthy).
+    Rearm,
+}
+
+/// Why an axis is in its safe state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FaultReason {
+    /// No fresh feedback for longer than `safety.comm_timeout_ms`.
+    StaleFeedback,
+    /// The drive reports a fault.
+    DriveFault,
+}
+
+impl FaultReason {
+    /// Its code in [`super::AxisShared::fault`] (0: none).
+    pub fn code(self) -> u32 {
+        match self {
+            FaultReason::StaleFeedback => 1,
+            FaultReason::DriveFault => 2,
+        }
+    }
 }
 
 /// Loop → supervisor (by value: sending never allocates).
@@ -110,9 +131,18 @@ pub enum Event {
         id: u64,
         /// The spent state machine.
         running: Box<Running>,
-        /// Reason and samples (`None` when aborted on request).
+        /// Reason and samples (`None` when aborted on request or by a fault).
         abort: Option<Abort>,
+        /// Aborted because the axis went to its safe state.
+        fault: bool,
     },
+    /// The axis went to its safe state.
+    Fault {
+        /// Why.
+        reason: FaultReason,
+    },
+    /// The axis left its safe state; the controller runs again.
+    Rearmed,
     /// The controller `id` now runs.
     Installed {
         /// Its id.

@@ -91,9 +91,12 @@ pub struct AxisShared {
     pub mean_abs_error: AtomicU64,
     /// Mean output over the last second (NaN until a second has passed).
     pub mean_output: AtomicU64,
-    /// Mean output over the last whole second before that window's start
-    /// (the latest complete second; NaN until then).
+    /// Why the axis is in its safe state (0: it is not; see `command::FaultReason::code`).
+    pub fault: AtomicU32,
+    /// Mean output over the latest whole second (NaN until then).
     pub settled_output: AtomicU64,
+    /// Mean output over the whole second before it (NaN until then).
+    pub previous_output: AtomicU64,
 }
 
 impl AxisShared {
@@ -110,7 +113,9 @@ impl AxisShared {
             lost_events: AtomicU64::new(0),
             mean_abs_error: AtomicU64::new(0f64.to_bits()),
             mean_output: AtomicU64::new(f64::NAN.to_bits()),
+            fault: AtomicU32::new(0),
             settled_output: AtomicU64::new(f64::NAN.to_bits()),
+            previous_output: AtomicU64::new(f64::NAN.to_bits()),
         }
     }
     fn load(v: &AtomicU64) -> f64 {
@@ -137,11 +142,18 @@ impl AxisShared {
         Self::load(&self.mean_output)
     }
     /// Whether the loop is settled enough to start an experiment: mean |e|
-    /// over the last second at most `max_error`, and the mean output of the
-    /// latest whole second within `max_drift` of the sliding one.
+    /// over the last second at most `max_error`, and the mean output steady
+    /// within `max_drift` over the last two whole seconds and the sliding one.
     pub fn settled(&self, max_error: f64, max_drift: f64) -> bool {
-        let (u, whole) = (self.mean_output(), Self::load(&self.settled_output));
-        self.mean_abs_error() <= max_error && (u - whole).abs() <= max_drift
+        let u = self.mean_output();
+        let (latest, previous) = (
+            Self::load(&self.settled_output),
+            Self::load(&self.previous_output),
+        );
+        self.fault.load(Ordering::Relaxed) == 0
+            && self.mean_abs_error() <= max_error
+            && (u - latest).abs() <= max_drift
+            && (latest - previous).abs() <= max_drift
     }
 }
 
@@ -172,9 +184,13 @@ fn run_loop(
         shared
             .mean_abs_error
             .store(lp.abs_error.mean().to_bits(), Ordering::Relaxed);
+        let (previous, latest) = lp.mean_output.wrap_means();
         shared
             .settled_output
-            .store(lp.mean_output.wrap_mean().to_bits(), Ordering::Relaxed);
+            .store(latest.to_bits(), Ordering::Relaxed);
+        shared
+            .previous_output
+            .store(previous.to_bits(), Ordering::Relaxed);
         shared.mean_output.store(
             if lp.mean_output.is_full() {
                 lp.mean_output.mean()

@@ -11,6 +11,8 @@ pub struct SlidingMean {
     filled: usize,
     /// Mean of the window as it was at its last wrap (NaN before the first).
     last_wrap: f64,
+    /// The same at the wrap before (NaN before the second).
+    prev_wrap: f64,
 }
 
 impl SlidingMean {
@@ -22,6 +24,7 @@ impl SlidingMean {
             next: 0,
             filled: 0,
             last_wrap: f64::NAN,
+            prev_wrap: f64::NAN,
         }
     }
 
@@ -37,14 +40,15 @@ impl SlidingMean {
         }
         self.filled = (self.filled + 1).min(self.ring.len());
         if self.next == 0 {
+            self.prev_wrap = self.last_wrap;
             self.last_wrap = self.mean();
         }
     }
 
-    /// The mean one window before the latest wrap's (NaN until two wraps):
-    /// with [`wrap_mean`](Self::wrap_mean), two disjoint windows to compare.
-    pub fn wrap_mean(&self) -> f64 {
-        self.last_wrap
+    /// The means of the last two whole windows `(previous, latest)`: two
+    /// disjoint consecutive windows to compare (NaN until there are two).
+    pub fn wrap_means(&self) -> (f64, f64) {
+        (self.prev_wrap, self.last_wrap)
     }
 
     /// Mean of the values in the window (0 before the first push).

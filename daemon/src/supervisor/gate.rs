@@ -51,18 +51,23 @@ pub fn judge(
     saturated: Option<SaturatedCheck>,
 ) -> Gate {
     let model_based = predicted.stable.is_some();
-    let (gm, stable, basis) = match (model_based, plant_check) {
-        (true, _) => (
-            predicted.gain_margin_db,
-            predicted.stable,
-            "identified model",
-        ),
+    let (source, basis) = match (model_based, plant_check) {
+        (true, _) => (Some(predicted), "identified model"),
         (false, Some(p)) => (
-            p.gain_margin_db,
-            p.stable,
+            Some(p),
             "measured point; gain margin and stability on the simulated drive's plant",
         ),
-        (false, None) => (None, None, "measured point only"),
+        (false, None) => (None, "measured point only"),
+    };
+    let stable = source.and_then(|m| m.stable);
+    // Both directions: the gain may rise (phase crossovers with |L| < 1) and,
+    // in a conditionally stable loop, fall (crossovers with |L| > 1).
+    let (up, down) = source.map_or((None, None), |m| {
+        (m.gain_increase_margin_db, m.gain_reduction_margin_db)
+    });
+    let gm = match (up, down) {
+        (Some(u), Some(d)) => Some(u.min(d)),
+        (u, d) => u.or(d),
     };
     let pm = predicted.phase_margin_deg;
     let mut reasons = Vec::new();
@@ -86,7 +91,12 @@ pub fn judge(
     match gm {
         Some(gm) if gm >= cfg.min_gm_db => {}
         Some(gm) => reasons.push(format!(
-            "gain margin {gm:.1} dB is below the minimum {} dB",
+            "gain margin {gm:.1} dB (the loop gain may {}) is below the minimum {} dB",
+            if down.is_some_and(|d| d <= gm) {
+                "fall"
+            } else {
+                "rise"
+            },
             cfg.min_gm_db
         )),
         // No phase crossover at all: the gain margin is infinite.
@@ -129,6 +139,8 @@ mod tests {
             phase_margin_deg: Some(pm),
             gain_crossover: Some(1.0),
             gain_margin_db: gm,
+            gain_increase_margin_db: gm,
+            gain_reduction_margin_db: None,
             stable,
             loop_magnitude_at_wc: None,
         }
@@ -156,5 +168,22 @@ mod tests {
             ..ApplyConfig::default()
         };
         assert!(judge(&allow, &point, None, None).passed);
+        // A conditionally stable loop (integration order above 1): the gain
+        // may fall 47 dB and rise 20 dB; its min −20 log|L| is −47 dB.
+        let conditional = LoopMargins {
+            gain_margin_db: Some(-47.0),
+            gain_increase_margin_db: Some(20.0),
+            gain_reduction_margin_db: Some(47.0),
+            ..margins(70.0, None, Some(true))
+        };
+        let g = judge(&cfg, &conditional, None, None);
+        assert!(g.passed, "{g:?}");
+        assert_eq!(g.gain_margin_db, Some(20.0));
+        let fragile = LoopMargins {
+            gain_reduction_margin_db: Some(3.0),
+            ..conditional
+        };
+        let g = judge(&cfg, &fragile, None, None);
+        assert!(!g.passed && g.reasons[0].contains("may fall"), "{g:?}");
     }
 }

@@ -169,6 +169,13 @@ pub fn run(
     if stale > 0 {
         eprintln!("removed the stale IPC resources of {stale} dead node(s)");
     }
+    // One daemon per state dir and per IPC prefix: two would drive the same axes.
+    let _lock = store::lock_state_dir(&daemon.state_dir)?;
+    if ipc::control::servers(prefix)? > 0 {
+        anyhow::bail!(
+            "another fractune daemon serves IPC prefix `{prefix}`: stop it, or give this one another [daemon] ipc_prefix"
+        );
+    }
     if daemon.lock_memory {
         rt::realtime::lock_memory();
     }
@@ -299,7 +306,11 @@ fn supervise(controls: &mut [AxisControl], prefix: &str) {
             last_beat = Instant::now();
             let now = ticks(controls);
             let all_alive = controls.iter().all(|c| !c.handle.thread.is_finished());
-            if all_alive && now.iter().zip(&last).all(|(n, l)| n > l) {
+            let healthy = controls
+                .iter()
+                .all(|c| c.handle.shared.fault.load(Ordering::Relaxed) == 0);
+            // WATCHDOG only while every loop ticks and every drive is healthy.
+            if all_alive && healthy && now.iter().zip(&last).all(|(n, l)| n > l) {
                 systemd::notify("WATCHDOG=1");
             }
             last = now;
@@ -365,12 +376,17 @@ impl AxisControl {
                 }
                 None
             }
-            Event::ExperimentAborted { id, running, abort } => {
+            Event::ExperimentAborted {
+                id,
+                running,
+                abort,
+                fault,
+            } => {
                 drop(running);
                 let dir = self.store.stage_dir(id);
                 let message = match &self.retune {
                     Retune::Running { request, .. } => {
-                        retune::record_abort(id, request, abort.as_ref(), &dir)
+                        retune::record_abort(id, request, abort.as_ref(), fault, &dir)
                     }
                     _ => "experiment aborted".into(),
                 };
@@ -435,6 +451,25 @@ impl AxisControl {
                 drop(active);
                 None
             }
+            Event::Fault { reason } => {
+                eprintln!(
+                    "warning: axis {}: safe state ({}): output {}",
+                    self.name(),
+                    fault_text(reason.code()),
+                    self.axis.config.safety.safe_output
+                );
+                if self.installing.take().is_some() {
+                    eprintln!(
+                        "warning: axis {}: the apply in progress is cancelled",
+                        self.name()
+                    );
+                }
+                Some(event::FAULT)
+            }
+            Event::Rearmed => {
+                eprintln!("axis {}: re-armed, the controller runs again", self.name());
+                Some(event::REARMED)
+            }
             Event::Refused { why, command } => {
                 eprintln!(
                     "warning: axis {}: the loop refused a command: {why}",
@@ -454,7 +489,7 @@ impl AxisControl {
                         }
                         None
                     }
-                    Command::Abort | Command::Rollback => None,
+                    Command::Abort | Command::Rollback | Command::Rearm => None,
                 }
             }
         }
@@ -564,7 +599,7 @@ impl AxisControl {
     }
 
     /// Whether an experiment may start: see [`rt::AxisShared::settled`]; the
-    /// output may drift by 2 % of the experiment amplitude limit per second.
+    /// output may drift by 1 % of the experiment amplitude limit per second.
     fn settled(&self) -> bool {
         let c = &self.axis.config;
         let settle = c
@@ -573,7 +608,7 @@ impl AxisControl {
             .unwrap_or(0.1 * c.safety.max_deviation);
         self.handle
             .shared
-            .settled(settle, 0.02 * c.safety.max_amplitude)
+            .settled(settle, 0.01 * c.safety.max_amplitude)
     }
 
     fn apply(&mut self) -> Result<String, Refusal> {
@@ -673,7 +708,14 @@ impl AxisControl {
                 (control::retune::FAILED, *id, 0.0, f64::NAN, f64::NAN, false)
             }
         };
-        let message = if message.is_empty() {
+        let fault = sh.fault.load(Ordering::Relaxed);
+        let message = if message.is_empty() && fault != 0 {
+            format!(
+                "safe state: {} (`fractune ctl rearm {}` once healthy)",
+                fault_text(fault),
+                self.name()
+            )
+        } else if message.is_empty() {
             match &self.retune {
                 Retune::Failed { message, .. } => message.clone(),
                 Retune::Staged(s) if !s.gate.passed => {
@@ -711,6 +753,15 @@ impl AxisControl {
             staged_gm_db: gm,
             message: control::pack(&message),
         }
+    }
+}
+
+/// What a fault code means.
+fn fault_text(code: u32) -> &'static str {
+    match code {
+        1 => "no fresh feedback within safety.comm_timeout_ms",
+        2 => "the drive reports a fault",
+        _ => "unknown fault",
     }
 }
 
@@ -805,6 +856,17 @@ fn answer(req: &control::Request, controls: &mut [AxisControl]) -> control::Resp
                 format!("`{axis}` has no previous controller"),
             )),
         },
+        kind::REARM => {
+            if c.handle.shared.fault.load(Ordering::Relaxed) == 0 {
+                Err(fail(
+                    code::NOTHING,
+                    format!("`{axis}` is not in its safe state"),
+                ))
+            } else {
+                c.send(Command::Rearm)
+                    .map(|()| format!("re-arming `{axis}`"))
+            }
+        }
         kind::REPORT => match &c.last_stage {
             Some(dir) => Ok(dir.display().to_string()),
             None => Err(fail(

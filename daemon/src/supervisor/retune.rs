@@ -80,12 +80,21 @@ pub fn request(
         max_deviation: s.max_deviation,
         max_duration: s.max_duration_s,
     };
-    if u0 + amplitude.abs() > envelope.u_max || u0 - amplitude.abs() < envelope.u_min {
+    // A step moves the output one way; a relay or a sine both ways.
+    let (lo, hi, shown) = if method == Method::Step {
+        let to = u0 + amplitude;
+        (to.min(u0), to.max(u0), format!("{u0:.4} + {amplitude}"))
+    } else {
+        (
+            u0 - amplitude.abs(),
+            u0 + amplitude.abs(),
+            format!("{u0:.4} ± {}", amplitude.abs()),
+        )
+    };
+    if hi > envelope.u_max || lo < envelope.u_min {
         return Err(format!(
-            "output {u0:.4} ± {} would leave the output limits [{}, {}]",
-            amplitude.abs(),
-            c.output_min,
-            c.output_max
+            "output {shown} would leave the output limits [{}, {}]",
+            c.output_min, c.output_max
         ));
     }
     let crate::config::DriveConfig::Sim { noise_sigma, .. } = c.drive;
@@ -225,9 +234,11 @@ pub fn record_abort(
     id: u64,
     request: &Request,
     abort: Option<&Abort>,
+    fault: bool,
     dir: &std::path::Path,
 ) -> String {
     let message = match abort {
+        _ if fault => "experiment aborted: the axis went to its safe state".to_string(),
         Some(a) => {
             let reason = serde_json::to_value(&a.reason).unwrap_or(Value::Null);
             format!(

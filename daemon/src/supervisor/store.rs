@@ -72,6 +72,32 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     Ok(())
 }
 
+/// An exclusive lock on `{state_dir}/daemon.lock`, held while the returned
+/// file lives (released by the kernel when the process ends, even on kill -9).
+pub fn lock_state_dir(state_dir: &Path) -> Result<std::fs::File> {
+    use std::os::fd::AsRawFd;
+    std::fs::create_dir_all(state_dir)
+        .with_context(|| format!("cannot create the state dir {}", state_dir.display()))?;
+    let path = state_dir.join("daemon.lock");
+    let f = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&path)
+        .with_context(|| format!("cannot open {}", path.display()))?;
+    // SAFETY: `f` is an open file for the duration of the call; flock only
+    // changes the lock state of that descriptor and touches no memory.
+    let rc = unsafe { libc::flock(f.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) };
+    if rc != 0 {
+        return Err(anyhow!(
+            "the state dir {} is in use by another fractune daemon ({} is locked)",
+            state_dir.display(),
+            path.display()
+        ));
+    }
+    Ok(f)
+}
+
 fn unix_now() -> f64 {
     std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)

@@ -29,6 +29,22 @@ pub struct SimOptions {
     pub gain_scale: f64,
     /// Seed of the noise generator.
     pub seed: u64,
+    /// A communication loss `(start, duration)` in seconds: [`SimulatedAxis::read`]
+    /// delivers no fresh measurement then (the plant runs on).
+    pub dropout: Option<(f64, f64)>,
+    /// A drive fault `(start, duration)` in seconds: [`SimulatedAxis::read`] flags it.
+    pub fault: Option<(f64, f64)>,
+}
+
+/// What the drive's process image holds after a period.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Reading {
+    /// The latest measurement delivered.
+    pub value: f64,
+    /// Whether it arrived this period (false during a communication loss).
+    pub fresh: bool,
+    /// Whether the drive reports a fault.
+    pub fault: bool,
 }
 
 impl Default for SimOptions {
@@ -42,6 +58,8 @@ impl Default for SimOptions {
             disturbance_time: f64::INFINITY,
             gain_scale: 1.0,
             seed: 1,
+            dropout: None,
+            fault: None,
         }
     }
 }
@@ -55,6 +73,7 @@ pub struct SimulatedAxis {
     t: f64,
     ts: f64,
     last_u: f64,
+    last_reading: f64,
 }
 
 impl SimulatedAxis {
@@ -84,6 +103,7 @@ impl SimulatedAxis {
             t: 0.0,
             ts,
             last_u: 0.0,
+            last_reading: 0.0,
         })
     }
 
@@ -112,6 +132,27 @@ impl SimulatedAxis {
             y = (y / self.options.quantum).round() * self.options.quantum;
         }
         y
+    }
+
+    /// The process image now: a fresh measurement, or during a configured
+    /// dropout the last one delivered; the fault flag during a configured fault.
+    pub fn read(&mut self) -> Reading {
+        let t = self.t;
+        let within = |w: Option<(f64, f64)>| w.is_some_and(|(a, d)| t >= a && t < a + d);
+        let fault = within(self.options.fault);
+        if within(self.options.dropout) {
+            return Reading {
+                value: self.last_reading,
+                fresh: false,
+                fault,
+            };
+        }
+        self.last_reading = self.measure();
+        Reading {
+            value: self.last_reading,
+            fresh: true,
+            fault,
+        }
     }
 
     /// Applies `u` (saturated, disturbed, gain-scaled) for one period.

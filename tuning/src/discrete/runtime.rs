@@ -19,6 +19,12 @@ pub struct DiscreteCoefficients {
     u_max: f64,
     /// Sign of the instantaneous gain: the direction `e` drives `u`.
     gain_sign: f64,
+    /// The direct (instantaneous) gain `∂u/∂e`: product of the sections' b0
+    /// plus the FIR's h0.
+    direct: f64,
+    /// The section that holds the output (integrates): the first pure
+    /// integrator, else the one with the largest DC gain.
+    holder: Option<usize>,
 }
 
 /// Transposed direct form II states (two per section) and the FIR's past inputs.
@@ -72,7 +78,18 @@ impl DiscreteCoefficients {
             sections.iter().map(|s| s.b[0]).product()
         };
         let direct = b0 + fir.first().copied().unwrap_or(0.0);
+        let holder = sections
+            .iter()
+            .position(|sec| !sec.dc_gain().is_finite())
+            .or_else(|| {
+                (0..sections.len()).max_by(|&a, &b| {
+                    let g = |i: usize| sections[i].dc_gain().abs();
+                    g(a).total_cmp(&g(b))
+                })
+            });
         Ok(Self {
+            holder,
+            direct: if direct.is_finite() { direct } else { 0.0 },
             gain_sign: if direct < 0.0 { -1.0 } else { 1.0 },
             sections,
             fir,
@@ -106,18 +123,29 @@ impl DiscreteCoefficients {
 
     /// Output for error `e`, updating `state`. No allocation, no scratch.
     ///
-    /// Anti-windup by conditional integration: when the clamped output is
-    /// saturated and `e` would drive it further out, the states are held.
+    /// Anti-windup by conditioning (Hanus): when the output saturates, the
+    /// states are updated with the error that would have produced exactly
+    /// the limit, `e' = e + (u_sat − u)/g0` (`g0` the direct gain), so every
+    /// section stays consistent with what the drive really received: no
+    /// windup of the integrating part, and no lead memory frozen by a short
+    /// derivative kick into the limits (which would distort the step after
+    /// it). A strictly proper controller (`g0 = 0`) holds its states instead.
     #[inline]
     pub fn process(&self, state: &mut DiscreteState, e: f64) -> f64 {
         let y = self.output(state, e);
-        let push = e * self.gain_sign;
-        let winding = (y > self.u_max && push > 0.0) || (y < self.u_min && push < 0.0);
-        if !winding {
-            // TDF-II update, section by section (each y is what `output` saw).
+        let u = y.clamp(self.u_min, self.u_max);
+        if u == y {
             self.process_linear(state, e);
+        } else if self.direct != 0.0 {
+            self.process_linear(state, e + (u - y) / self.direct);
+        } else {
+            let push = e * self.gain_sign;
+            let winding = (y > self.u_max && push > 0.0) || (y < self.u_min && push < 0.0);
+            if !winding {
+                self.process_linear(state, e);
+            }
         }
-        y.clamp(self.u_min, self.u_max)
+        u
     }
 
     /// Output for error `e` with no clamp and no anti-windup, updating
@@ -247,15 +275,7 @@ impl DiscreteCoefficients {
     /// The section that holds the output: the first pure integrator, else
     /// the one with the largest DC gain.
     fn holder(&self) -> Option<usize> {
-        self.sections
-            .iter()
-            .position(|sec| !sec.dc_gain().is_finite())
-            .or_else(|| {
-                (0..self.sections.len()).max_by(|&a, &b| {
-                    let g = |i: usize| self.sections[i].dc_gain().abs();
-                    g(a).total_cmp(&g(b))
-                })
-            })
+        self.holder
     }
 
     /// Whether `state` has the shape these coefficients need.

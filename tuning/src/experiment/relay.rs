@@ -499,6 +499,14 @@ impl RelaySearch {
                     // First guess: the phase rises by up to 90° from ω0 down to 0.
                     return Ok(Some((1.0 - wc / r.omega) * 0.5 * PI / wc));
                 }
+                // A sampled relay delays by whole samples: once the bracket is
+                // narrower than a sample, the nearest test is as close as the
+                // target can be reached (G(jωc) is interpolated to ωc anyway).
+                if let Some(k) = self.resolution_limited() {
+                    self.at_target = k;
+                    self.phase = Phase::SlopeLow;
+                    return Ok(Some(self.slope_theta(-1.0)));
+                }
                 if n >= self.s.max_tests {
                     return Err(AbortReason::Unreachable {
                         detail: format!(
@@ -519,6 +527,33 @@ impl RelaySearch {
                 Ok(None)
             }
         }
+    }
+
+    /// The test nearest the target when the tightest bracket of it is
+    /// narrower than 1.5 samples in θ and that test is within 4 % of ωc.
+    fn resolution_limited(&self) -> Option<usize> {
+        let wc = self.s.target;
+        let r = self.test.record();
+        let dt = r.duration() / (r.len().max(2) - 1) as f64;
+        let above = self
+            .tests
+            .iter()
+            .filter(|t| t.omega > wc)
+            .min_by(|a, b| a.omega.total_cmp(&b.omega))?;
+        let below = self
+            .tests
+            .iter()
+            .filter(|t| t.omega < wc)
+            .max_by(|a, b| a.omega.total_cmp(&b.omega))?;
+        if (above.theta - below.theta).abs() > 1.5 * dt {
+            return None;
+        }
+        let (k, best) = self
+            .tests
+            .iter()
+            .enumerate()
+            .min_by(|a, b| (a.1.omega - wc).abs().total_cmp(&(b.1.omega - wc).abs()))?;
+        ((best.omega - wc).abs() <= 0.04 * wc).then_some(k)
     }
 
     /// The next delay of the search: the secant through the last two tests;

@@ -188,3 +188,45 @@ fn shift_to_keeps_the_dynamics_and_moves_the_output() {
         );
     }
 }
+
+/// Anti-windup by conditioning: the relay paper's servo design (a lead with
+/// x = 0.001 kicks every step into the limits) with its output limited to
+/// ±10 overshoots a 0.2 step by ~12 %, as without limits, where holding every
+/// section's state during the kick froze the lead's memory and gave ~200 %.
+#[test]
+fn saturated_servo_step_keeps_its_shape() {
+    let c = Controller::PiLambdaDMu {
+        k_prime: 1.0,
+        x: 0.0010368,
+        lambda1: 0.434783,
+        lambda: 1.1648,
+        lambda2: 3.946786,
+        mu: 1.144,
+    };
+    let ts = 0.001;
+    let plant = Plant::tf(&[0.55], &[0.6, 1.0, 0.0], 0.05).expect("servo");
+    let d = fractune_tuning::discrete::auto::select(&c, ts, 2.3, None)
+        .expect("discretises")
+        .chosen;
+    let limited =
+        DiscreteCoefficients::with_fir(d.sections, d.fir, ts, -10.0, 10.0).expect("valid");
+    let run = closed_loop(
+        &plant,
+        &limited,
+        &SimulationSpec {
+            step: 0.2,
+            duration: 20.0,
+            noise_sigma: 0.0,
+            seed: 1,
+        },
+    )
+    .expect("runs");
+    let m = run.metrics;
+    assert!(m.overshoot_pct < 15.0, "overshoot {} %", m.overshoot_pct);
+    assert!(
+        (m.final_output - 0.2).abs() < 0.002,
+        "final {}",
+        m.final_output
+    );
+    assert_eq!(m.peak_control, 10.0, "the kick does reach the limit");
+}
