@@ -1485,15 +1485,23 @@ fn retune_relay_on_the_servo_abort_and_kill_9() {
             .exists()
     );
 
-    // kill -9: the restart cleans the dead nodes' IPC, serves, and reloads.
+    // kill -9, twice: each restart finds the dead daemon's IPC gone (it
+    // refuses to start while another server holds the prefix), serves control
+    // and telemetry, and reloads the applied controller.
+    let (status, _) = stop(daemon, "-KILL");
+    assert!(!status.success());
+    let daemon = spawn_daemon_ready(&cfg);
     let (status, _) = stop(daemon, "-KILL");
     assert!(!status.success());
     let daemon = spawn_daemon_ready(&cfg);
     let back = wait_status(&prefix, "servo", 5.0, |s| f(s, "ticks") > 100.0);
     assert_eq!(f(&back, "active_id"), id);
-    let (status, log) = stop(daemon, "-TERM");
+    let out = fractune_e2e::run(&[
+        "ctl", "watch", "servo", "--json", "--count", "50", "--prefix", &prefix,
+    ]);
+    assert!(out.status.success(), "telemetry after kill -9: {out:?}");
+    let (status, _) = stop(daemon, "-TERM");
     assert!(status.success());
-    assert!(log.contains("removed the stale IPC resources of"), "{log}");
 }
 
 /// Whether `python3` can import the iceoryx2 package; without it the Python

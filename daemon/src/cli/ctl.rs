@@ -421,15 +421,29 @@ fn report(prefix: &str, a: &AxisArgs) -> Result<()> {
         );
         let g = &v["gate"];
         println!(
-            "  gate: {} ({}) {}",
+            "  gate: {} on the {}: PM {} deg, GM {} dB, stable {}{}",
             if g["passed"].as_bool() == Some(true) {
                 "passed"
             } else {
                 "refused"
             },
-            g["basis"].as_str().unwrap_or(""),
-            g["reasons"]
+            g["basis"].as_str().unwrap_or("?"),
+            g["phase_margin_deg"],
+            g["gain_margin_db"],
+            g["stable"],
+            match g["reasons"].as_array() {
+                Some(r) if !r.is_empty() => format!("; {}", g["reasons"]),
+                _ => String::new(),
+            }
         );
+        if let Some(s) = g["saturated"].as_object() {
+            println!(
+                "  with the output limited to {}: a step of {} overshoots {:.2} %",
+                s["u_limits"],
+                s["step"],
+                s["metrics"]["overshoot_pct"].as_f64().unwrap_or(f64::NAN)
+            );
+        }
     }
     println!("  files: {}", dir.display());
     Ok(())

@@ -56,6 +56,20 @@ pub fn check(a: CheckConfigArgs) -> Result<()> {
     Ok(())
 }
 
+/// Logs to stderr (journald takes stderr under systemd) as text or JSON lines.
+fn init_logging(format: crate::config::LogFormat) {
+    use std::io::IsTerminal;
+    let builder = tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .with_ansi(std::io::stderr().is_terminal());
+    // A second initialisation (tests calling run twice) keeps the first.
+    let _ = match format {
+        crate::config::LogFormat::Text => builder.try_init(),
+        crate::config::LogFormat::Json => builder.json().try_init(),
+    };
+}
+
 /// Runs `fractune run`.
 pub fn run(a: RunArgs) -> Result<()> {
     let (text, source) = read(a.config.as_deref())?;
@@ -83,6 +97,7 @@ pub fn run(a: RunArgs) -> Result<()> {
     if a.duration.is_none() && !a.json {
         println!("running; stop with Ctrl-C (or pass --duration S for a timed run with a report)");
     }
+    init_logging(loaded.daemon.log_format);
     crate::rt::systemd::install_signal_handlers();
     let reports =
         crate::supervisor::run(&axes, a.duration, &loaded.daemon.ipc_prefix, &loaded.daemon)?;

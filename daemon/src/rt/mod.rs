@@ -93,6 +93,8 @@ pub struct AxisShared {
     pub mean_output: AtomicU64,
     /// Why the axis is in its safe state (0: it is not; see `command::FaultReason::code`).
     pub fault: AtomicU32,
+    /// Ticks that overran their deadline so far.
+    pub overruns: AtomicU64,
     /// Mean output over the latest whole second (NaN until then).
     pub settled_output: AtomicU64,
     /// Mean output over the whole second before it (NaN until then).
@@ -114,6 +116,7 @@ impl AxisShared {
             mean_abs_error: AtomicU64::new(0f64.to_bits()),
             mean_output: AtomicU64::new(f64::NAN.to_bits()),
             fault: AtomicU32::new(0),
+            overruns: AtomicU64::new(0),
             settled_output: AtomicU64::new(f64::NAN.to_bits()),
             previous_output: AtomicU64::new(f64::NAN.to_bits()),
         }
@@ -205,6 +208,7 @@ fn run_loop(
         let late = done > deadline;
         if late {
             lp.stats.record_overrun(k);
+            shared.overruns.fetch_add(1, Ordering::Relaxed);
         }
         let flags = if late { flag::OVERRUN } else { 0 }
             | if lp.clamped { flag::CLAMPED } else { 0 }
@@ -270,7 +274,7 @@ fn telemetry_publisher(prefix: &str, axis: &str) -> Option<TelemetryPorts> {
     match made {
         Ok(p) => Some(p),
         Err(e) => {
-            eprintln!("warning: axis {axis}: no telemetry: {e:#}");
+            tracing::warn!("axis {axis}: no telemetry: {e:#}");
             None
         }
     }

@@ -21,8 +21,8 @@ pub fn apply_to_current_thread(axis: &str, s: ThreadSettings) {
         // pid 0 names the calling thread; the call only changes its policy.
         let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
         if rc != 0 {
-            eprintln!(
-                "warning: axis {axis}: SCHED_FIFO priority {priority} refused ({}); running with normal scheduling",
+            tracing::warn!(
+                "axis {axis}: SCHED_FIFO priority {priority} refused ({}); running with normal scheduling",
                 std::io::Error::last_os_error()
             );
         }
@@ -41,8 +41,8 @@ pub fn apply_to_current_thread(axis: &str, s: ThreadSettings) {
             }
         };
         if rc != 0 {
-            eprintln!(
-                "warning: axis {axis}: pinning to CPU {cpu} refused ({}); running unpinned",
+            tracing::warn!(
+                "axis {axis}: pinning to CPU {cpu} refused ({}); running unpinned",
                 std::io::Error::last_os_error()
             );
         }
@@ -54,8 +54,8 @@ pub fn lock_memory() {
     // SAFETY: mlockall takes flags only and has no memory-safety preconditions.
     let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
     if rc != 0 {
-        eprintln!(
-            "warning: locking memory refused ({}); pages may be swapped",
+        tracing::warn!(
+            "locking memory refused ({}); pages may be swapped",
             std::io::Error::last_os_error()
         );
     }

@@ -46,7 +46,11 @@ pub fn notify(message: &str) {
     } else {
         socket.send_to(message.as_bytes(), &path)
     };
-    if let Err(e) = sent {
-        eprintln!("warning: sd_notify to {path}: {e}");
+    // One warning, not one per watchdog beat.
+    static WARNED: AtomicBool = AtomicBool::new(false);
+    if let Err(e) = sent
+        && !WARNED.swap(true, Ordering::Relaxed)
+    {
+        tracing::warn!("sd_notify to {path}: {e} (further failures are not logged)");
     }
 }

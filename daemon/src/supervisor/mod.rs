@@ -121,7 +121,7 @@ fn restore(axis: &ReadyAxis, store: &Store) -> (AppliedController, Option<Applie
     let name = &axis.config.name;
     let restored = store.restore();
     for w in &restored.warnings {
-        eprintln!("warning: axis {name}: {w}");
+        tracing::warn!("axis {name}: {w}");
     }
     let Some(current) = restored.applied else {
         return (configured(axis), None);
@@ -129,11 +129,12 @@ fn restore(axis: &ReadyAxis, store: &Store) -> (AppliedController, Option<Applie
     match coefficients_of(&current, axis) {
         Ok((_, note)) => {
             if let Some(n) = note {
-                eprintln!("warning: axis {name}: {n}");
+                tracing::warn!("axis {name}: {n}");
             }
-            eprintln!(
+            tracing::info!(
                 "axis {name}: running the applied controller #{} ({})",
-                current.id, current.event
+                current.id,
+                current.event
             );
             let previous = store
                 .rollback_target()
@@ -142,8 +143,8 @@ fn restore(axis: &ReadyAxis, store: &Store) -> (AppliedController, Option<Applie
             (current, previous)
         }
         Err(e) => {
-            eprintln!(
-                "warning: axis {name}: the applied controller #{} is unusable ({e}); running the configured one",
+            tracing::warn!(
+                "axis {name}: the applied controller #{} is unusable ({e}); running the configured one",
                 current.id
             );
             (configured(axis), None)
@@ -167,7 +168,7 @@ pub fn run(
 ) -> Result<Vec<LoopReport>> {
     let stale = ipc::cleanup_dead_nodes();
     if stale > 0 {
-        eprintln!("removed the stale IPC resources of {stale} dead node(s)");
+        tracing::info!("removed the stale IPC resources of {stale} dead node(s)");
     }
     // One daemon per state dir and per IPC prefix: two would drive the same axes.
     let _lock = store::lock_state_dir(&daemon.state_dir)?;
@@ -241,7 +242,7 @@ fn control_server(prefix: &str) -> Option<ServerPorts> {
             .map_err(|e| anyhow::anyhow!("control server: {e:?}"))?;
         Ok((node, svc, server))
     })();
-    made.map_err(|e| eprintln!("warning: no control service: {e:#}"))
+    made.map_err(|e| tracing::warn!("no control service: {e:#}"))
         .ok()
 }
 
@@ -254,7 +255,7 @@ fn notifier(node: &iceoryx2::node::Node<IpcService>, prefix: &str, axis: &str) -
             .map_err(|e| anyhow::anyhow!("notifier: {e:?}"))?;
         Ok((svc, n))
     })();
-    made.map_err(|e| eprintln!("warning: axis {axis}: no events: {e:#}"))
+    made.map_err(|e| tracing::warn!("axis {axis}: no events: {e:#}"))
         .ok()
 }
 
@@ -282,6 +283,15 @@ fn supervise(controls: &mut [AxisControl], prefix: &str) {
             .collect()
     };
     let mut last = ticks(controls);
+    let overruns = |c: &[AxisControl]| -> Vec<u64> {
+        c.iter()
+            .map(|a| a.handle.shared.overruns.load(Ordering::Relaxed))
+            .collect()
+    };
+    let mut last_overruns = overruns(controls);
+    // Overrun warnings: at most one per axis per 10 s, never one per tick.
+    let mut warned_overruns = overruns(controls);
+    let mut last_warning = Instant::now();
     let mut last_beat = Instant::now();
     while !controls.iter().all(|c| c.handle.thread.is_finished()) {
         std::thread::sleep(Duration::from_millis(5));
@@ -309,11 +319,33 @@ fn supervise(controls: &mut [AxisControl], prefix: &str) {
             let healthy = controls
                 .iter()
                 .all(|c| c.handle.shared.fault.load(Ordering::Relaxed) == 0);
-            // WATCHDOG only while every loop ticks and every drive is healthy.
-            if all_alive && healthy && now.iter().zip(&last).all(|(n, l)| n > l) {
+            let late = overruns(controls);
+            // Deadlines met: at most 10 % of this window's ticks overran.
+            let on_time = now
+                .iter()
+                .zip(&last)
+                .zip(late.iter().zip(&last_overruns))
+                .all(|((n, l), (o, lo))| n > l && 10 * (o - lo) <= n - l);
+            // WATCHDOG only while every loop ticks on time and every drive is healthy.
+            if all_alive && healthy && on_time {
                 systemd::notify("WATCHDOG=1");
             }
+            if last_warning.elapsed() >= Duration::from_secs(10) {
+                for (i, c) in controls.iter().enumerate() {
+                    let new = late[i] - warned_overruns[i];
+                    if new > 0 {
+                        tracing::warn!(
+                            "axis {}: {new} tick(s) overran their deadline in the last {:.0} s",
+                            c.name(),
+                            last_warning.elapsed().as_secs_f64()
+                        );
+                    }
+                }
+                warned_overruns = late.clone();
+                last_warning = Instant::now();
+            }
             last = now;
+            last_overruns = late;
         }
     }
     systemd::notify("STOPPING=1");
@@ -341,8 +373,8 @@ impl AxisControl {
                 let Retune::Running { request, .. } =
                     std::mem::replace(&mut self.retune, Retune::Designing { id })
                 else {
-                    eprintln!(
-                        "warning: axis {}: experiment #{id} finished unexpectedly",
+                    tracing::warn!(
+                        "axis {}: experiment #{id} finished unexpectedly",
                         self.name()
                     );
                     return None;
@@ -390,7 +422,7 @@ impl AxisControl {
                     }
                     _ => "experiment aborted".into(),
                 };
-                eprintln!("axis {}: retune #{id}: {message}", self.name());
+                tracing::info!("axis {}: retune #{id}: {message}", self.name());
                 self.last_stage = Some(dir);
                 self.retune = Retune::Failed { id, message };
                 Some(event::FAILED)
@@ -402,19 +434,19 @@ impl AxisControl {
                         self.previous = Some(std::mem::replace(&mut self.current, saved));
                     }
                     Err(e) => {
-                        eprintln!(
-                            "warning: axis {}: applied #{id} but cannot persist it: {e:#}",
+                        tracing::warn!(
+                            "axis {}: applied #{id} but cannot persist it: {e:#}",
                             self.name()
                         );
                         self.previous =
                             Some(std::mem::replace(&mut self.current, staged.applied.clone()));
                     }
                 }
-                eprintln!("axis {}: applied #{id}", self.name());
+                tracing::info!("axis {}: applied #{id}", self.name());
                 Some(event::APPLIED)
             }
             Event::Validated { id } => {
-                eprintln!("axis {}: #{id} passed its validation window", self.name());
+                tracing::info!("axis {}: #{id} passed its validation window", self.name());
                 Some(event::VALIDATED)
             }
             Event::RolledBack { from, to, reason } => {
@@ -437,14 +469,11 @@ impl AxisControl {
                 match self.store.save(back.clone(), event_name) {
                     Ok(saved) => self.current = saved,
                     Err(e) => {
-                        eprintln!(
-                            "warning: axis {}: cannot persist the rollback: {e:#}",
-                            self.name()
-                        );
+                        tracing::warn!("axis {}: cannot persist the rollback: {e:#}", self.name());
                         self.current = back;
                     }
                 }
-                eprintln!("axis {}: {what}: #{from} → #{to}", self.name());
+                tracing::info!("axis {}: {what}: #{from} → #{to}", self.name());
                 Some(event::ROLLED_BACK)
             }
             Event::Retired(active) => {
@@ -452,29 +481,23 @@ impl AxisControl {
                 None
             }
             Event::Fault { reason } => {
-                eprintln!(
-                    "warning: axis {}: safe state ({}): output {}",
+                tracing::warn!(
+                    "axis {}: safe state ({}): output {}",
                     self.name(),
                     fault_text(reason.code()),
                     self.axis.config.safety.safe_output
                 );
                 if self.installing.take().is_some() {
-                    eprintln!(
-                        "warning: axis {}: the apply in progress is cancelled",
-                        self.name()
-                    );
+                    tracing::warn!("axis {}: the apply in progress is cancelled", self.name());
                 }
                 Some(event::FAULT)
             }
             Event::Rearmed => {
-                eprintln!("axis {}: re-armed, the controller runs again", self.name());
+                tracing::info!("axis {}: re-armed, the controller runs again", self.name());
                 Some(event::REARMED)
             }
             Event::Refused { why, command } => {
-                eprintln!(
-                    "warning: axis {}: the loop refused a command: {why}",
-                    self.name()
-                );
+                tracing::warn!("axis {}: the loop refused a command: {why}", self.name());
                 match command {
                     Command::Experiment { id, .. } => {
                         self.retune = Retune::Failed {
@@ -500,7 +523,7 @@ impl AxisControl {
         self.last_stage = Some(self.store.stage_dir(id));
         match result {
             Ok(staged) => {
-                eprintln!(
+                tracing::info!(
                     "axis {}: retune #{id} staged (gate {}{})",
                     self.name(),
                     if staged.gate.passed {
@@ -514,7 +537,7 @@ impl AxisControl {
                 event::STAGED
             }
             Err(message) => {
-                eprintln!("axis {}: retune #{id} failed: {message}", self.name());
+                tracing::info!("axis {}: retune #{id} failed: {message}", self.name());
                 self.retune = Retune::Failed { id, message };
                 event::FAILED
             }
@@ -589,7 +612,7 @@ impl AxisControl {
             request.amplitude,
             u0
         );
-        eprintln!("axis {}: {message}", self.name());
+        tracing::info!("axis {}: {message}", self.name());
         self.retune = Retune::Running {
             id,
             request,
