@@ -663,6 +663,40 @@ mod tests {
     }
 
     #[test]
+    fn retune_and_apply_keys_are_checked() {
+        let text = DEFAULT_CONFIG
+            .replace("amplitude = 1.0", "amplitude = 5.0")
+            .replace("max_error = 1.5", "max_error = -1.0")
+            .replace("warmup_s = 0.5", "warmup_s = 100.0")
+            .replace(
+                "plant = \"vtol\"",
+                "plant = \"vtol\"\ndropout_s = [-1.0, 0.0]",
+            );
+        let e = load(&text, "bad.toml").expect_err("invalid").to_string();
+        assert!(e.starts_with("4 error(s)"), "{e}");
+        assert!(
+            e.contains("axis[0].amplitude: 5 must be non-zero and within safety.max_amplitude 2"),
+            "{e}"
+        );
+        assert!(e.contains("axis[0].max_error: -1 must be positive"), "{e}");
+        assert!(
+            e.contains("axis[0].warmup_s: 100 must be in [0, 60]"),
+            "{e}"
+        );
+        assert!(e.contains("axis[1].dropout_s"), "{e}");
+        let e = load(
+            &DEFAULT_CONFIG.replace("max_error = 1.5\n", ""),
+            "novalidation.toml",
+        )
+        .expect_err("a validation window needs a bound")
+        .to_string();
+        assert!(
+            e.contains("validation_s: a validation window needs apply.max_error"),
+            "{e}"
+        );
+    }
+
+    #[test]
     fn every_semantic_error_is_reported_with_line_and_key() {
         let text = DEFAULT_CONFIG
             .replace("output_max = 10.0", "output_max = -20.0")

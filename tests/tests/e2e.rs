@@ -1213,18 +1213,39 @@ max_error = 0.3
 }
 
 /// `fractune run --config CFG` with stdout and stderr captured.
-fn spawn_daemon_logged(cfg: &str) -> std::process::Child {
-    std::process::Command::new(fractune_e2e::fractune_bin())
-        .args(["run", "--config", cfg, "--json"])
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .expect("start the daemon")
+fn spawn_daemon_logged(cfg: &str) -> Daemon {
+    Daemon(Some(
+        std::process::Command::new(fractune_e2e::fractune_bin())
+            .args(["run", "--config", cfg, "--json"])
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .expect("start the daemon"),
+    ))
+}
+
+/// A running daemon, killed if the test fails before it stops it (a failed
+/// test must not leave loops running on the machine).
+struct Daemon(Option<std::process::Child>);
+
+impl Daemon {
+    fn id(&self) -> u32 {
+        self.0.as_ref().map_or(0, std::process::Child::id)
+    }
+}
+
+impl Drop for Daemon {
+    fn drop(&mut self) {
+        if let Some(mut child) = self.0.take() {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
 }
 
 /// [`spawn_daemon_logged`], returning once the daemon told systemd READY
 /// (its loops run; nothing else touched the IPC before its start-up cleanup).
-fn spawn_daemon_ready(cfg: &str) -> std::process::Child {
+fn spawn_daemon_ready(cfg: &str) -> Daemon {
     use std::os::unix::net::UnixDatagram;
     let socket_path = tempdir().join("notify.sock");
     let socket = UnixDatagram::bind(&socket_path).expect("bind notify socket");
@@ -1238,6 +1259,7 @@ fn spawn_daemon_ready(cfg: &str) -> std::process::Child {
         .stderr(std::process::Stdio::piped())
         .spawn()
         .expect("start the daemon");
+    let child = Daemon(Some(child));
     let mut buf = [0u8; 256];
     let n = socket.recv(&mut buf).expect("READY within 30 s");
     assert_eq!(&buf[..n], b"READY=1");
@@ -1248,13 +1270,18 @@ fn axis_status(prefix: &str, axis: &str) -> Value {
     run_json(&["ctl", "status", axis, "--prefix", prefix, "--json"])["axes"][0].clone()
 }
 
-fn stop(daemon: std::process::Child, signal: &str) -> (std::process::ExitStatus, String) {
+fn stop(mut daemon: Daemon, signal: &str) -> (std::process::ExitStatus, String) {
     let status = std::process::Command::new("kill")
         .args([signal, &daemon.id().to_string()])
         .status()
         .expect("kill");
     assert!(status.success());
-    let out = daemon.wait_with_output().expect("exit");
+    let out = daemon
+        .0
+        .take()
+        .expect("running")
+        .wait_with_output()
+        .expect("exit");
     (
         out.status,
         String::from_utf8_lossy(&out.stderr).into_owned(),
@@ -1698,4 +1725,27 @@ auto_rearm = {rearm}
     );
     let (status, _) = stop(daemon, "-TERM");
     assert!(status.success());
+}
+
+#[test]
+fn bench_loop_reports_both_loops() {
+    let v = run_json(&[
+        "bench",
+        "loop",
+        "--rate",
+        "1000",
+        "--seconds",
+        "1",
+        "--json",
+    ]);
+    let d = &v["daemon_loop"];
+    let t = &v["tokio_interval"];
+    assert!(f(d, "periods") >= 999.0 && f(t, "periods") >= 999.0, "{v}");
+    // The absolute-deadline thread beats tokio's 1 ms timer at the median
+    // even on a busy machine (typically 3-5 µs against 80-100 µs).
+    assert!(f(d, "p50_us") < f(t, "p50_us"), "{v}");
+    assert!(f(&v["tokio_over_daemon"], "p50") > 1.0, "{v}");
+    let (code, err) = run_err(&["bench", "loop", "--rate", "0"]);
+    assert_eq!(code, 1);
+    assert!(err.contains("--rate 0 must be in (0, 20000]"), "{err}");
 }

@@ -9,6 +9,7 @@ use super::window::SlidingMean;
 use super::{AxisShared, mode};
 use crate::autotune::Running;
 use crate::config::ReadyAxis;
+use fractune_drivers::Drive;
 use fractune_drivers::sim::{SimOptions, SimulatedAxis};
 use fractune_tuning::experiment::{Experiment, Step};
 use std::sync::atomic::Ordering;
@@ -66,7 +67,7 @@ pub(super) struct AxisLoop {
     blend: Option<Blend>,
     /// Ticks the offset takes to fade out.
     transfer_ticks: u64,
-    sim: SimulatedAxis,
+    drive: Box<dyn Drive>,
     pub(super) setpoint: f64,
     slew_per_tick: f64,
     output_min: f64,
@@ -145,7 +146,7 @@ impl AxisLoop {
             blend_from: None,
             blend: None,
             transfer_ticks: ((c.apply.transfer_s * c.rate_hz).round() as u64).max(1),
-            sim,
+            drive: Box::new(sim),
             setpoint: c.setpoint,
             slew_per_tick: c.slew_per_s.map_or(f64::INFINITY, |s| s * ts),
             output_min: c.output_min,
@@ -186,6 +187,7 @@ impl AxisLoop {
     /// any apply in progress cancelled; the controller waits.
     fn enter_safe(&mut self, reason: FaultReason, shared: &AxisShared) {
         self.safe = Some(reason);
+        self.drive.disable();
         if let Some(x) = self.experiment.take() {
             self.tell(
                 shared,
@@ -210,6 +212,7 @@ impl AxisLoop {
     /// as at start-up (its state from before the fault is stale).
     fn leave_safe(&mut self, shared: &AxisShared) {
         self.safe = None;
+        self.drive.enable();
         let a = &mut *self.active;
         a.coefficients
             .bumpless_into(&mut a.state, self.safe_output, 0.0);
@@ -375,7 +378,7 @@ impl AxisLoop {
     /// slew-limit, clamp, apply.
     #[inline]
     pub(super) fn tick(&mut self, k: u64, shared: &AxisShared) {
-        let reading = self.sim.read();
+        let reading = self.drive.read();
         if reading.fresh {
             self.last_fresh = k;
         }
@@ -405,7 +408,7 @@ impl AxisLoop {
         if self.safe.is_some() {
             self.mode = mode::SAFE;
             self.clamped = false;
-            self.sim.apply(self.safe_output);
+            self.drive.write(self.safe_output);
             self.output = self.safe_output;
             self.measurement = y;
             self.abs_error.push(e.abs());
@@ -483,7 +486,7 @@ impl AxisLoop {
         // by the slew limit or of an experiment's output.
         self.clamped = limited != u;
         let u = limited;
-        self.sim.apply(u);
+        self.drive.write(u);
         self.output = u;
         self.measurement = y;
         self.abs_error.push(e.abs());
@@ -521,8 +524,10 @@ impl AxisLoop {
     }
 
     /// Puts the drive in its safe output (on stop).
+    /// Stopping: the safe output, then the power stage off.
     pub(super) fn safe_stop(&mut self) {
-        self.sim.apply(self.safe_output);
+        self.drive.write(self.safe_output);
+        self.drive.disable();
         self.output = self.safe_output;
     }
 }

@@ -1,9 +1,10 @@
 //! The fixed-rate control loops: one OS thread per axis, absolute deadlines,
 //! no allocation, locking or I/O on the tick path.
 //!
-//! Today the drive is the embedded simulator, stepped in lock-step with the
-//! tick (it *is* the plant); the drivers issue puts real drives behind a
-//! process image served by I/O tasks. The supervisor ([`crate::supervisor`])
+//! Each loop talks to its drive through `fractune_drivers::Drive`: today the
+//! embedded simulator, stepped in lock-step with the tick (it *is* the
+//! plant); real drives meet the loop in a `ProcessImage` served by their
+//! own I/O tasks (the drivers issue). The supervisor ([`crate::supervisor`])
 //! talks to each loop through [`command`] channels and [`AxisShared`] atomics.
 
 mod axis_loop;

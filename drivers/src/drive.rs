@@ -1,0 +1,216 @@
+//! The drive interface the loop uses, process-image style: each tick the loop
+//! reads the latest feedback and writes one command, without waiting on any
+//! bus. A backend that does I/O (Modbus, CAN) owns it on its own tasks and
+//! meets the loop in a [`ProcessImage`] of atomics; the simulator is stepped
+//! in place, in lock-step with the tick (it *is* the plant).
+
+use crate::sim::{Reading, SimulatedAxis};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
+
+/// Link health counters of a drive.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Health {
+    /// The backend talks to its drive.
+    pub connected: bool,
+    /// Feedback samples delivered.
+    pub samples: u64,
+    /// Failed exchanges (timeouts, exceptions, malformed replies).
+    pub errors: u64,
+}
+
+/// What the loop needs of a drive; called on the loop thread every tick, so
+/// no implementation may block, allocate or do I/O.
+pub trait Drive: Send {
+    /// The latest feedback: value, whether it is new since the last read,
+    /// whether the drive reports a fault.
+    fn read(&mut self) -> Reading;
+    /// The command for the coming period.
+    fn write(&mut self, u: f64);
+    /// Power stage off (the safe state), where the drive supports it.
+    fn disable(&mut self) {}
+    /// Power stage on again (after a re-arm).
+    fn enable(&mut self) {}
+    /// Link health.
+    fn health(&self) -> Health;
+}
+
+impl Drive for SimulatedAxis {
+    fn read(&mut self) -> Reading {
+        SimulatedAxis::read(self)
+    }
+    fn write(&mut self, u: f64) {
+        self.apply(u);
+    }
+    fn health(&self) -> Health {
+        Health {
+            connected: true,
+            samples: (self.time() / self.period()).round() as u64,
+            errors: 0,
+        }
+    }
+}
+
+/// The meeting point of the loop and an I/O backend: the backend's tasks
+/// publish feedback and take commands, the loop never waits for them.
+/// Values are f64 bits in atomics; a sequence number tells a new sample from
+/// a repeated one.
+#[derive(Debug, Default)]
+pub struct ProcessImage {
+    feedback: AtomicU64,
+    feedback_seq: AtomicU64,
+    fault: AtomicBool,
+    command: AtomicU64,
+    command_seq: AtomicU64,
+    enabled: AtomicBool,
+    connected: AtomicBool,
+    errors: AtomicU64,
+    /// Backend-specific drive state (e.g. a CiA 402 statusword).
+    state: AtomicU32,
+}
+
+impl ProcessImage {
+    /// A fresh image (disabled, not connected), shared by both sides.
+    pub fn new() -> Arc<Self> {
+        Arc::new(ProcessImage::default())
+    }
+
+    /// Backend side: a new feedback sample.
+    pub fn publish_feedback(&self, value: f64, fault: bool) {
+        self.feedback.store(value.to_bits(), Ordering::Relaxed);
+        self.fault.store(fault, Ordering::Relaxed);
+        // Release: a reader that sees the new sequence sees the value too.
+        self.feedback_seq.fetch_add(1, Ordering::Release);
+    }
+
+    /// Backend side: the latest command and its sequence number.
+    pub fn take_command(&self) -> (f64, u64) {
+        let seq = self.command_seq.load(Ordering::Acquire);
+        (f64::from_bits(self.command.load(Ordering::Relaxed)), seq)
+    }
+
+    /// Backend side: whether the loop wants the power stage on.
+    pub fn enabled(&self) -> bool {
+        self.enabled.load(Ordering::Relaxed)
+    }
+
+    /// Backend side: the link state.
+    pub fn set_connected(&self, connected: bool) {
+        self.connected.store(connected, Ordering::Relaxed);
+    }
+
+    /// Backend side: one failed exchange.
+    pub fn count_error(&self) {
+        self.errors.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// Backend side: the drive's own state word.
+    pub fn set_state(&self, state: u32) {
+        self.state.store(state, Ordering::Relaxed);
+    }
+
+    /// The drive's own state word.
+    pub fn state(&self) -> u32 {
+        self.state.load(Ordering::Relaxed)
+    }
+}
+
+/// The loop's end of a [`ProcessImage`].
+#[derive(Debug)]
+pub struct ImageDrive {
+    image: Arc<ProcessImage>,
+    last_seq: u64,
+}
+
+impl ImageDrive {
+    /// The loop side of `image`; enables the drive.
+    pub fn new(image: Arc<ProcessImage>) -> Self {
+        image.enabled.store(true, Ordering::Relaxed);
+        ImageDrive { image, last_seq: 0 }
+    }
+}
+
+impl Drive for ImageDrive {
+    fn read(&mut self) -> Reading {
+        let seq = self.image.feedback_seq.load(Ordering::Acquire);
+        let fresh = seq != self.last_seq;
+        self.last_seq = seq;
+        Reading {
+            value: f64::from_bits(self.image.feedback.load(Ordering::Relaxed)),
+            fresh,
+            fault: self.image.fault.load(Ordering::Relaxed),
+        }
+    }
+    fn write(&mut self, u: f64) {
+        self.image.command.store(u.to_bits(), Ordering::Relaxed);
+        self.image.command_seq.fetch_add(1, Ordering::Release);
+    }
+    fn disable(&mut self) {
+        self.image.enabled.store(false, Ordering::Relaxed);
+    }
+    fn enable(&mut self) {
+        self.image.enabled.store(true, Ordering::Relaxed);
+    }
+    fn health(&self) -> Health {
+        Health {
+            connected: self.image.connected.load(Ordering::Relaxed),
+            samples: self.image.feedback_seq.load(Ordering::Relaxed),
+            errors: self.image.errors.load(Ordering::Relaxed),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_image_tells_new_feedback_from_stale_and_carries_commands() {
+        let image = ProcessImage::new();
+        let mut drive = ImageDrive::new(Arc::clone(&image));
+        assert!(image.enabled());
+        // Nothing published yet: stale.
+        assert!(!drive.read().fresh);
+        image.publish_feedback(1.5, false);
+        let r = drive.read();
+        assert!(r.fresh && r.value == 1.5 && !r.fault);
+        // The same sample again is not fresh.
+        assert!(!drive.read().fresh);
+        image.publish_feedback(2.0, true);
+        let r = drive.read();
+        assert!(r.fresh && r.fault);
+        drive.write(0.25);
+        let (u, seq) = image.take_command();
+        assert_eq!((u, seq), (0.25, 1));
+        drive.disable();
+        assert!(!image.enabled());
+        image.set_connected(true);
+        image.count_error();
+        assert_eq!(
+            drive.health(),
+            Health {
+                connected: true,
+                samples: 2,
+                errors: 1
+            }
+        );
+    }
+
+    #[test]
+    fn a_backend_thread_feeds_the_loop_without_locks() {
+        let image = ProcessImage::new();
+        let mut drive = ImageDrive::new(Arc::clone(&image));
+        let backend = {
+            let image = Arc::clone(&image);
+            std::thread::spawn(move || {
+                for k in 1..=1000u32 {
+                    image.publish_feedback(f64::from(k), false);
+                }
+            })
+        };
+        backend.join().expect("backend");
+        let r = drive.read();
+        assert!(r.fresh);
+        assert_eq!(r.value, 1000.0);
+    }
+}
