@@ -13,6 +13,25 @@ pub enum DriverError {
         /// Why it is rejected.
         reason: String,
     },
+    /// A peer sent something the protocol does not allow (a reply of the
+    /// wrong length, a non-finite value).
+    #[error("bad {what}: {reason}")]
+    Protocol {
+        /// What was received.
+        what: String,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// A value cannot be represented on the wire.
+    #[error("{what}: {value} cannot be sent ({reason})")]
+    Range {
+        /// Where it was going.
+        what: String,
+        /// The value.
+        value: f64,
+        /// Why.
+        reason: String,
+    },
 }
 
 /// Result alias for this crate.

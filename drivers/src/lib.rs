@@ -11,6 +11,7 @@
 
 pub mod drive;
 pub mod error;
+pub mod modbus;
 pub mod sim;
 
 pub use drive::{Drive, Health, ImageDrive, ProcessImage};
