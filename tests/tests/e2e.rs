@@ -1526,8 +1526,12 @@ fn retune_relay_on_the_servo_abort_and_kill_9() {
     let out = fractune_e2e::run(&[
         "ctl", "watch", "servo", "--json", "--count", "50", "--prefix", &prefix,
     ]);
-    assert!(out.status.success(), "telemetry after kill -9: {out:?}");
-    let (status, _) = stop(daemon, "-TERM");
+    let (status, log) = stop(daemon, "-TERM");
+    assert!(
+        out.status.success(),
+        "telemetry after kill -9: {}\ndaemon: {log}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     assert!(status.success());
 }
 

@@ -115,6 +115,26 @@ pub fn events(
         .map_err(|e| anyhow!("service `{name}`: {e:?}"))
 }
 
+/// Runs `make` until it succeeds, up to 10 times 50 ms apart, cleaning up
+/// dead nodes between attempts: right after a kill -9 the dead process's
+/// ports may still hold a service's port slots until someone removes them
+/// (another process's cleanup can race ours).
+pub fn with_retry<T>(what: &str, mut make: impl FnMut() -> Result<T>) -> Result<T> {
+    let mut last = None;
+    for attempt in 0..10 {
+        match make() {
+            Ok(v) => return Ok(v),
+            Err(e) => last = Some(e),
+        }
+        if attempt < 9 {
+            cleanup_dead_nodes();
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        }
+    }
+    Err(last.unwrap_or_else(|| anyhow!("{what}: no attempt made")))
+        .map_err(|e| e.context(format!("{what} (10 attempts)")))
+}
+
 /// Removes the resources of dead nodes (a previous kill -9); returns how
 /// many dead nodes were cleaned up.
 pub fn cleanup_dead_nodes() -> usize {

@@ -263,7 +263,7 @@ type TelemetryPorts = (
 
 /// The axis's telemetry publisher, or `None` (with a warning) if IPC is unavailable.
 fn telemetry_publisher(prefix: &str, axis: &str) -> Option<TelemetryPorts> {
-    let made = (|| -> anyhow::Result<TelemetryPorts> {
+    let made = ipc::with_retry("telemetry", || -> anyhow::Result<TelemetryPorts> {
         let node = ipc::node(&format!("fractune-loop-{axis}"))?;
         let service = ipc::telemetry(&node, prefix, axis)?;
         let publisher = service
@@ -271,7 +271,7 @@ fn telemetry_publisher(prefix: &str, axis: &str) -> Option<TelemetryPorts> {
             .create()
             .map_err(|e| anyhow::anyhow!("telemetry publisher: {e:?}"))?;
         Ok((node, service, publisher))
-    })();
+    });
     match made {
         Ok(p) => Some(p),
         Err(e) => {

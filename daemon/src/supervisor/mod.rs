@@ -233,7 +233,7 @@ type Notifier = (
 );
 
 fn control_server(prefix: &str) -> Option<ServerPorts> {
-    let made = (|| -> Result<ServerPorts> {
+    let made = ipc::with_retry("control service", || -> Result<ServerPorts> {
         let node = ipc::node("fractune-daemon")?;
         let svc = control::service(&node, prefix)?;
         let server = svc
@@ -241,7 +241,7 @@ fn control_server(prefix: &str) -> Option<ServerPorts> {
             .create()
             .map_err(|e| anyhow::anyhow!("control server: {e:?}"))?;
         Ok((node, svc, server))
-    })();
+    });
     made.map_err(|e| tracing::warn!("no control service: {e:#}"))
         .ok()
 }
