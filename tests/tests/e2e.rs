@@ -1433,6 +1433,31 @@ fn retune_step_stage_apply_validate_rollback_restart() {
     assert_eq!(applied_file["event"], "validation-rollback");
     let (_, err) = run_err(&["ctl", "rollback", "fast", "--prefix", &prefix]);
     assert!(err.contains("no previous controller"), "{err}");
+    // The sine test → FO-KC path in the daemon too (one point: the gate
+    // completes it on the simulated drive's plant).
+    run_json(&[
+        "ctl", "setpoint", "fast", "1", "--json", "--prefix", &prefix,
+    ]);
+    let sine = run_json(&[
+        "ctl",
+        "tune",
+        "fast",
+        "--method",
+        "sine",
+        "--wc",
+        "20",
+        "--pm",
+        "60",
+        "--amplitude",
+        "0.3",
+        "--wait",
+        "--json",
+        "--prefix",
+        &prefix,
+    ]);
+    assert_eq!(sine["retune"], "staged", "{sine}");
+    assert!((f(&sine, "staged_pm_deg") - 60.0).abs() < 0.5, "{sine}");
+    assert_eq!(sine["gate_passed"], true, "{sine}");
 
     // SIGTERM: a clean exit; the restart loads the applied controller.
     let (status, _) = stop(daemon, "-TERM");

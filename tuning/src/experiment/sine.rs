@@ -250,5 +250,8 @@ impl Experiment for SineTest {
     }
     fn reserve(&mut self, samples: usize) {
         self.record.reserve(samples);
+        if matches!(self.s.mode, SineMode::Closed { .. }) {
+            self.excitation.reserve(samples);
+        }
     }
 }
