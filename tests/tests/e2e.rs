@@ -1694,12 +1694,25 @@ auto_rearm = {rearm}
     // cores would not all keep up at 1 kHz.
     let flt_rows = rows(watch("flt", 2000));
     // Stale feedback from t = 2.0 s: the safe output within the 20 ms timeout.
-    let first_safe = drop_rows
-        .iter()
-        .find(|r| f(r, "mode") == 2.0)
-        .expect("the dropout puts the axis in its safe state");
-    let seq = f(first_safe, "seq");
-    assert!((2019.0..=2024.0).contains(&seq), "safe from tick {seq}");
+    // Every sample seen (a busy watcher may miss some) agrees: controller up
+    // to tick 2018, safe from tick 2025 on (the timeout ends at 2020-2021).
+    let mode_of = |rows: &[Value], lo: f64, hi: f64| -> Vec<f64> {
+        rows.iter()
+            .filter(|r| (lo..=hi).contains(&f(r, "seq")))
+            .map(|r| f(r, "mode"))
+            .collect()
+    };
+    let before = mode_of(&drop_rows, 0.0, 2018.0);
+    let during = mode_of(&drop_rows, 2025.0, 3500.0);
+    assert!(
+        !before.is_empty() && !during.is_empty(),
+        "samples on both sides"
+    );
+    assert!(
+        before.iter().all(|&m| m == 0.0),
+        "controller before the timeout"
+    );
+    assert!(during.iter().all(|&m| m == 2.0), "safe from the timeout on");
     assert!(
         drop_rows
             .iter()
@@ -1725,32 +1738,24 @@ auto_rearm = {rearm}
     let (_, err) = run_err(&["ctl", "rearm", "drop", "--prefix", &prefix]);
     assert!(err.contains("not in its safe state"), "{err}");
     // A drive fault from 4.5 s to 5.0 s with auto_rearm: safe at once, then back.
-    let safe: Vec<f64> = flt_rows
-        .iter()
-        .filter(|r| f(r, "mode") == 2.0)
-        .map(|r| f(r, "seq"))
-        .collect();
+    let ahead = mode_of(&flt_rows, 0.0, 4499.0);
+    let faulted = mode_of(&flt_rows, 4503.0, 4998.0);
+    let after = mode_of(&flt_rows, 5004.0, 9000.0);
     assert!(
-        !safe.is_empty(),
+        !faulted.is_empty() && !after.is_empty(),
         "the fault is seen: {} rows, seq {:?}..{:?}",
         flt_rows.len(),
         flt_rows.first().map(|r| f(r, "seq")),
         flt_rows.last().map(|r| f(r, "seq"))
     );
     assert!(
-        (4500.0..=4502.0).contains(&safe[0]),
-        "safe from tick {}",
-        safe[0]
+        ahead.iter().all(|&m| m == 0.0),
+        "controller before the fault"
     );
+    assert!(faulted.iter().all(|&m| m == 2.0), "safe during the fault");
     assert!(
-        (4999.0..=5002.0).contains(safe.last().expect("last")),
-        "until {:?}",
-        safe.last()
-    );
-    assert!(
-        flt_rows
-            .iter()
-            .any(|r| f(r, "seq") > 5100.0 && f(r, "mode") == 0.0)
+        after.iter().all(|&m| m == 0.0),
+        "re-armed by itself after it"
     );
     let (status, _) = stop(daemon, "-TERM");
     assert!(status.success());
