@@ -1120,11 +1120,7 @@ fn retune_config(tag: &str) -> (String, String, std::path::PathBuf) {
         "kind = \"tf\"\nnum = [0.55]\nden = [0.06, 1.0, 0.0]\ndelay = 0.005\n",
     )
     .expect("plant");
-    std::fs::write(
-        dir.join("fopdt.toml"),
-        "kind = \"tf\"\nnum = [1.0]\nden = [0.05, 1.0]\ndelay = 0.01\n",
-    )
-    .expect("plant");
+    write_fopdt(&dir);
     let text = format!(
         r#"[daemon]
 state_dir = "{state}"
@@ -1210,6 +1206,15 @@ max_error = 0.3
     let config = dir.join("retune.toml");
     std::fs::write(&config, text).expect("write");
     (config.to_str().expect("utf8").to_string(), prefix, state)
+}
+
+/// `dir/fopdt.toml`: 1/(0.05 s + 1) e^{-0.01 s}.
+fn write_fopdt(dir: &std::path::Path) {
+    std::fs::write(
+        dir.join("fopdt.toml"),
+        "kind = \"tf\"\nnum = [1.0]\nden = [0.05, 1.0]\ndelay = 0.01\n",
+    )
+    .expect("plant");
 }
 
 /// `fractune run --config CFG` with stdout and stderr captured.
@@ -1626,11 +1631,7 @@ fn python_client_reads_telemetry_and_requests_a_retune() {
 fn safe_state_on_stale_feedback_and_drive_fault_then_rearm() {
     let dir = tempdir();
     let prefix = format!("fractune-e2e-safe-{}", std::process::id());
-    std::fs::write(
-        dir.join("fopdt.toml"),
-        "kind = \"tf\"\nnum = [1.0]\nden = [0.05, 1.0]\ndelay = 0.01\n",
-    )
-    .expect("plant");
+    write_fopdt(&dir);
     let axis = |name: &str, drive_extra: &str, rearm: bool| {
         format!(
             r#"

@@ -176,6 +176,21 @@ impl AxisLoop {
         }
     }
 
+    /// Ends the running experiment: the controller resumes at once at the
+    /// experiment's operating point, and `event` (given the stage id and the
+    /// spent state machine) goes to the supervisor.
+    fn end_experiment(
+        &mut self,
+        e: f64,
+        shared: &AxisShared,
+        event: impl FnOnce(u64, Box<Running>) -> Event,
+    ) {
+        if let Some(x) = self.experiment.take() {
+            self.resume_at(x.running.safe_output(), e);
+            self.tell(shared, event(x.id, x.running));
+        }
+    }
+
     /// The controller resumes at output `u` for error `e`, keeping the
     /// dynamics its state carries.
     fn resume_at(&mut self, u: f64, e: f64) {
@@ -241,19 +256,12 @@ impl AxisLoop {
                 }
             }
             Command::Abort => {
-                if let Some(x) = self.experiment.take() {
-                    // Back at the operating point the experiment started from.
-                    self.resume_at(x.running.safe_output(), e);
-                    self.tell(
-                        shared,
-                        Event::ExperimentAborted {
-                            id: x.id,
-                            running: x.running,
-                            abort: None,
-                            fault: false,
-                        },
-                    );
-                }
+                self.end_experiment(e, shared, |id, running| Event::ExperimentAborted {
+                    id,
+                    running,
+                    abort: None,
+                    fault: false,
+                })
             }
             Command::Install { active, validation } => {
                 if self.experiment.is_some() || self.warming.is_some() {
@@ -421,29 +429,19 @@ impl AxisLoop {
             match x.running.step(t, y) {
                 Step::Output(u) => experiment_output = Some(u),
                 Step::Done(result) => {
-                    let x = self.experiment.take().expect("checked above");
-                    self.resume_at(x.running.safe_output(), e);
-                    self.tell(
-                        shared,
-                        Event::ExperimentDone {
-                            id: x.id,
-                            running: x.running,
-                            result,
-                        },
-                    );
+                    self.end_experiment(e, shared, |id, running| Event::ExperimentDone {
+                        id,
+                        running,
+                        result,
+                    })
                 }
                 Step::Aborted(abort) => {
-                    let x = self.experiment.take().expect("checked above");
-                    self.resume_at(x.running.safe_output(), e);
-                    self.tell(
-                        shared,
-                        Event::ExperimentAborted {
-                            id: x.id,
-                            running: x.running,
-                            abort: Some(abort),
-                            fault: false,
-                        },
-                    );
+                    self.end_experiment(e, shared, |id, running| Event::ExperimentAborted {
+                        id,
+                        running,
+                        abort: Some(abort),
+                        fault: false,
+                    })
                 }
             }
         }

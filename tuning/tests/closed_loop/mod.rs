@@ -114,20 +114,25 @@ fn fo_kc_ur10_discrete_loop_at_0_1_s() {
     assert!(d_os < 10.0, "overshoot differs by {d_os} points");
 }
 
-/// A swap in mid-run is bumpless: the relay paper's PI^λD^μ for the servo
-/// (eq. 1; a lead with x = 0.001 makes its high-frequency gain ~10³), started
-/// with `bumpless_state(u0, e0)` and fed the same error, stays at `u0` up to
-/// its integral action instead of kicking by that gain.
-#[test]
-fn bumpless_swap_does_not_kick_a_high_gain_lead() {
-    let c = Controller::PiLambdaDMu {
+/// The relay paper's PI^λD^μ for the servo (eq. 1, the published design).
+fn servo_relay_design() -> Controller {
+    Controller::PiLambdaDMu {
         k_prime: 1.0,
         x: 0.0010368,
         lambda1: 0.434783,
         lambda: 1.1648,
         lambda2: 3.946786,
         mu: 1.144,
-    };
+    }
+}
+
+/// A swap in mid-run is bumpless: the relay paper's PI^λD^μ for the servo
+/// (eq. 1; a lead with x = 0.001 makes its high-frequency gain ~10³), started
+/// with `bumpless_state(u0, e0)` and fed the same error, stays at `u0` up to
+/// its integral action instead of kicking by that gain.
+#[test]
+fn bumpless_swap_does_not_kick_a_high_gain_lead() {
+    let c = servo_relay_design();
     let ts = 0.001;
     let d = fractune_tuning::discrete::auto::select(&c, ts, 2.3, None)
         .expect("discretises")
@@ -150,14 +155,7 @@ fn bumpless_swap_does_not_kick_a_high_gain_lead() {
 /// outputs continue from there without a kick and keep its own dynamics.
 #[test]
 fn shift_to_keeps_the_dynamics_and_moves_the_output() {
-    let c = Controller::PiLambdaDMu {
-        k_prime: 1.0,
-        x: 0.0010368,
-        lambda1: 0.434783,
-        lambda: 1.1648,
-        lambda2: 3.946786,
-        mu: 1.144,
-    };
+    let c = servo_relay_design();
     let ts = 0.001;
     let d = fractune_tuning::discrete::auto::select(&c, ts, 2.3, None)
         .expect("discretises")
@@ -195,14 +193,7 @@ fn shift_to_keeps_the_dynamics_and_moves_the_output() {
 /// section's state during the kick froze the lead's memory and gave ~200 %.
 #[test]
 fn saturated_servo_step_keeps_its_shape() {
-    let c = Controller::PiLambdaDMu {
-        k_prime: 1.0,
-        x: 0.0010368,
-        lambda1: 0.434783,
-        lambda: 1.1648,
-        lambda2: 3.946786,
-        mu: 1.144,
-    };
+    let c = servo_relay_design();
     let ts = 0.001;
     let plant = Plant::tf(&[0.55], &[0.6, 1.0, 0.0], 0.05).expect("servo");
     let d = fractune_tuning::discrete::auto::select(&c, ts, 2.3, None)
