@@ -1512,8 +1512,11 @@ fn retune_relay_on_the_servo_abort_and_kill_9() {
     // On the simulated drive's plant the design meets its spec.
     let pm = f(&report["verified"], "phase_margin_deg");
     assert!((pm - 72.0).abs() < 3.0, "verified PM {pm}");
+    // The relay delays by whole samples (a 273-sample cycle here): the search
+    // ends within 0.5 % of ωc or, once its bracket is below a sample, at the
+    // nearest test within 4 % (G(jωc) is then interpolated to ωc).
     let omega = f(&report["experiment"]["estimates"], "omega");
-    assert!((omega - 23.0).abs() < 0.01 * 23.0, "relay hit ω = {omega}");
+    assert!((omega - 23.0).abs() < 0.04 * 23.0, "relay hit ω = {omega}");
     let applied = run_json(&["ctl", "apply", "servo", "--json", "--prefix", &prefix]);
     assert_eq!(f(&applied, "active_id"), id);
 

@@ -1,7 +1,8 @@
-//! Modbus drives. Today: the register map ([`map`]) every Modbus backend and
-//! the simulator's Modbus server share; the TCP/RTU clients on tokio tasks
-//! feeding a [`crate::ProcessImage`] arrive next.
+//! Modbus drives: the register map ([`map`]) and the TCP client backend
+//! ([`tcp`]) on its own tokio runtime thread, feeding a [`crate::ProcessImage`].
+//! The RTU client and the daemon's configuration of Modbus axes come next.
 
 pub mod map;
+pub mod tcp;
 
 pub use map::{Register, Table, ValueType, WordOrder};
