@@ -1521,8 +1521,23 @@ fn retune_relay_on_the_servo_abort_and_kill_9() {
     assert_eq!(f(&applied, "active_id"), id);
 
     // Abort: the controller is back at once, the retune is failed and recorded.
-    wait_status(&prefix, "servo", 10.0, settled);
-    let started = run_json(&["ctl", "tune", "servo", "--json", "--prefix", &prefix]);
+    // The settled flag can drop between a status and the request (the loop
+    // is still absorbing the apply): ask again until the daemon takes it.
+    let started = {
+        let start = std::time::Instant::now();
+        loop {
+            wait_status(&prefix, "servo", 10.0, settled);
+            let out = fractune_e2e::run(&["ctl", "tune", "servo", "--json", "--prefix", &prefix]);
+            let err = String::from_utf8_lossy(&out.stderr).into_owned();
+            if out.status.success() {
+                break serde_json::from_slice::<Value>(&out.stdout).expect("JSON");
+            }
+            assert!(
+                err.contains("not settled") && start.elapsed().as_secs() < 20,
+                "{err}"
+            );
+        }
+    };
     assert_eq!(started["retune"], "running", "{started}");
     let id2 = f(&started, "stage_id");
     wait_status(&prefix, "servo", 3.0, |s| s["mode"] == "experiment");

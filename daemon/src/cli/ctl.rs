@@ -301,7 +301,27 @@ fn tune(prefix: &str, t: &TuneArgs) -> Result<()> {
     req.wc_rad_s = t.wc.unwrap_or(f64::NAN);
     req.pm_deg = t.pm.unwrap_or(f64::NAN);
     req.amplitude = t.amplitude.unwrap_or(f64::NAN);
-    let started = call(prefix, req)?;
+    // With --wait, a loop that stopped being settled between our status and
+    // the daemon's check is waited for again rather than reported.
+    let deadline = Instant::now() + Duration::from_secs_f64(t.timeout.max(0.1));
+    let started = loop {
+        let reply = control::call(prefix, req, CALL_TIMEOUT)?;
+        let message = control::unpack(&reply.message);
+        let unsettled = reply.code == control::code::BUSY && message.contains("not settled");
+        match &listener {
+            Some(l) if unsettled && Instant::now() < deadline => {
+                wait_for(prefix, &t.axis, l, deadline - Instant::now(), |s| {
+                    s.flags & control::flags::SETTLED != 0
+                })?;
+            }
+            _ if reply.code != control::code::OK => bail!(
+                "{message} ({}, axis {})",
+                control::code::name(reply.code),
+                t.axis
+            ),
+            _ => break reply,
+        }
+    };
     let id = started.stage_id;
     let Some(listener) = listener else {
         if t.json {
