@@ -499,6 +499,17 @@ fn prefix(a: &CtlArgs) -> Result<String> {
     Ok(load(&text, &source)?.daemon.ipc_prefix)
 }
 
+/// A request that only acts (abort, rearm): prints the daemon's message or the status JSON.
+fn act(prefix: &str, kind: u32, x: &AxisArgs) -> Result<()> {
+    let r = request(prefix, kind, &x.axis, 0.0)?;
+    if x.json {
+        println!("{}", status_value(&x.axis, &r));
+    } else {
+        println!("{}: {}", x.axis, control::unpack(&r.message));
+    }
+    Ok(())
+}
+
 /// Runs `fractune ctl`.
 pub fn run(a: CtlArgs) -> Result<()> {
     let prefix = prefix(&a)?;
@@ -514,27 +525,11 @@ pub fn run(a: CtlArgs) -> Result<()> {
             Ok(())
         }
         CtlCommand::Tune(t) => tune(&prefix, &t),
-        CtlCommand::Abort(x) => {
-            let r = request(&prefix, control::kind::ABORT, &x.axis, 0.0)?;
-            if x.json {
-                println!("{}", status_value(&x.axis, &r));
-            } else {
-                println!("{}: {}", x.axis, control::unpack(&r.message));
-            }
-            Ok(())
-        }
+        CtlCommand::Abort(x) => act(&prefix, control::kind::ABORT, &x),
         CtlCommand::Apply(x) => swap(&prefix, &x, control::kind::APPLY),
         CtlCommand::Rollback(x) => swap(&prefix, &x, control::kind::ROLLBACK),
         CtlCommand::Report(x) => report(&prefix, &x),
-        CtlCommand::Rearm(x) => {
-            let r = request(&prefix, control::kind::REARM, &x.axis, 0.0)?;
-            if x.json {
-                println!("{}", status_value(&x.axis, &r));
-            } else {
-                println!("{}: {}", x.axis, control::unpack(&r.message));
-            }
-            Ok(())
-        }
+        CtlCommand::Rearm(x) => act(&prefix, control::kind::REARM, &x),
         CtlCommand::Watch(w) => watch(&prefix, &w),
     }
 }
