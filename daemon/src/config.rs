@@ -4,6 +4,7 @@
 
 use crate::files::{line_col, load_plant, parse_toml};
 use anyhow::{Result, anyhow};
+use fractune_drivers::modbus::{LinkSettings, Register, StatusWord, Table, Transport, ValueType};
 use fractune_tuning::discrete::auto::{self};
 use fractune_tuning::discrete::{DiscreteCoefficients, Discretization};
 use fractune_tuning::{Controller, Plant};
@@ -134,6 +135,77 @@ pub enum DriveConfig {
         #[serde(default)]
         fault_s: Option<[f64; 2]>,
     },
+    /// A drive on Modbus TCP (`address` is `host:port`).
+    ModbusTcp(ModbusConfig),
+    /// A drive on Modbus RTU (`port` and `baud`).
+    ModbusRtu(ModbusConfig),
+}
+
+/// `[axis.drive]` of a Modbus drive and its register map.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModbusConfig {
+    /// TCP: `host:port` of the drive.
+    #[serde(default)]
+    pub address: Option<String>,
+    /// RTU: the serial device.
+    #[serde(default)]
+    pub port: Option<PathBuf>,
+    /// RTU: baud rate (8N1).
+    #[serde(default)]
+    pub baud: Option<u32>,
+    /// Modbus unit id.
+    #[serde(default = "one_u8")]
+    pub unit_id: u8,
+    /// Per-request timeout (ms).
+    #[serde(default = "twenty_f")]
+    pub timeout_ms: f64,
+    /// Read the feedback every this many ticks.
+    #[serde(default = "one_u32")]
+    pub feedback_every: u32,
+    /// Where the measurement is.
+    pub feedback: Register,
+    /// Where the command goes.
+    pub command: Register,
+    /// The drive's status word and its fault bits.
+    #[serde(default)]
+    pub status: Option<StatusConfig>,
+    /// Coil that switches the power stage.
+    #[serde(default)]
+    pub enable_coil: Option<u16>,
+    /// A model of the plant behind the drive (built-in name or plant file):
+    /// the gate checks designs on it. None: only what the experiment itself
+    /// shows (a one-point design then needs `apply.allow_unknown_gm`).
+    #[serde(default)]
+    pub model: Option<String>,
+}
+
+/// `[axis.drive.status]`.
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StatusConfig {
+    /// Table (`input` or `holding`).
+    pub table: Table,
+    /// Address.
+    pub address: u16,
+    /// `u16` or `u32` (word order high first).
+    #[serde(rename = "type", default = "u16_type")]
+    pub kind: ValueType,
+    /// Bits that mean "fault".
+    pub fault_mask: u32,
+}
+
+fn one_u8() -> u8 {
+    1
+}
+fn one_u32() -> u32 {
+    1
+}
+fn twenty_f() -> f64 {
+    20.0
+}
+fn u16_type() -> ValueType {
+    ValueType::U16
 }
 
 fn one() -> u64 {
@@ -320,8 +392,11 @@ fn sixty() -> f64 {
 pub struct ReadyAxis {
     /// Its configuration.
     pub config: AxisConfig,
-    /// The simulated plant.
-    pub plant: Plant,
+    /// The plant the gate checks designs on: the simulated drive's own, or
+    /// the configured model of a real drive (none: not known).
+    pub plant: Option<Plant>,
+    /// The Modbus link of a Modbus drive.
+    pub link: Option<LinkSettings>,
     /// The discrete controller at the loop rate.
     pub discrete: Discretization,
     /// Band centre it was discretised about (rad/s).
@@ -335,6 +410,8 @@ pub struct Loaded {
     pub daemon: DaemonConfig,
     /// The axes, ready to run.
     pub axes: Vec<ReadyAxis>,
+    /// What is allowed but close to a limit (e.g. an RTU line near full).
+    pub warnings: Vec<String>,
 }
 
 /// Parses and validates; every semantic problem is reported, each as
@@ -342,6 +419,7 @@ pub struct Loaded {
 pub fn load(text: &str, source: &str) -> Result<Loaded> {
     let config: Config = parse_toml(text, source)?;
     let mut errors = Vec::new();
+    let mut warnings = Vec::new();
     let mut ready = Vec::new();
     if config.axis.is_empty() {
         errors.push(format!("{source}: no [[axis]] entries"));
@@ -496,27 +574,48 @@ pub fn load(text: &str, source: &str) -> Result<Loaded> {
                 bad(key, format!("{v} must be positive"));
             }
         }
-        let DriveConfig::Sim {
-            plant,
-            dropout_s,
-            fault_s,
-            ..
-        } = &a.drive;
-        for (key, w) in [("dropout_s", dropout_s), ("fault_s", fault_s)] {
-            if let Some([start, duration]) = w
-                && !(start.is_finite() && *start >= 0.0 && duration.is_finite() && *duration > 0.0)
-            {
-                bad(
-                    key,
-                    format!("[{start}, {duration}] must be [start ≥ 0, duration > 0] seconds"),
-                );
+        let (plant, link) = match &a.drive {
+            DriveConfig::Sim {
+                plant,
+                dropout_s,
+                fault_s,
+                ..
+            } => {
+                for (key, w) in [("dropout_s", dropout_s), ("fault_s", fault_s)] {
+                    if let Some([start, duration]) = w
+                        && !(start.is_finite()
+                            && *start >= 0.0
+                            && duration.is_finite()
+                            && *duration > 0.0)
+                    {
+                        bad(
+                            key,
+                            format!(
+                                "[{start}, {duration}] must be [start ≥ 0, duration > 0] seconds"
+                            ),
+                        );
+                    }
+                }
+                match load_plant(plant) {
+                    Ok(p) => (Some(Some(p)), None),
+                    Err(e) => {
+                        bad("plant", e.to_string());
+                        (None, None)
+                    }
+                }
             }
-        }
-        let plant = match load_plant(plant) {
-            Ok(p) => Some(p),
-            Err(e) => {
-                bad("plant", e.to_string());
-                None
+            DriveConfig::ModbusTcp(m) | DriveConfig::ModbusRtu(m) => {
+                let tcp = matches!(a.drive, DriveConfig::ModbusTcp(_));
+                let model = match m.model.as_deref().map(load_plant) {
+                    None => Some(None),
+                    Some(Ok(p)) => Some(Some(p)),
+                    Some(Err(e)) => {
+                        bad("model", e.to_string());
+                        None
+                    }
+                };
+                let link = modbus_link(m, tcp, a, &mut bad, &mut warnings);
+                (model, link)
             }
         };
         if fatal {
@@ -566,10 +665,17 @@ pub fn load(text: &str, source: &str) -> Result<Loaded> {
             bad("controller", e.to_string());
             continue;
         }
-        if let Some(plant) = plant {
+        let modbus = matches!(
+            a.drive,
+            DriveConfig::ModbusTcp(_) | DriveConfig::ModbusRtu(_)
+        );
+        if let Some(plant) = plant
+            && (link.is_some() || !modbus)
+        {
             ready.push(ReadyAxis {
                 config: a.clone(),
                 plant,
+                link,
                 discrete,
                 wc_rad_s: wc,
             });
@@ -600,10 +706,125 @@ pub fn load(text: &str, source: &str) -> Result<Loaded> {
         Ok(Loaded {
             daemon: config.daemon,
             axes: ready,
+            warnings,
         })
     } else {
         Err(anyhow!("{} error(s):\n{}", errors.len(), errors.join("\n")))
     }
+}
+
+/// The link settings of a Modbus drive, every problem reported through
+/// `bad`; an RTU line that cannot carry one period's exchanges in the period
+/// is an error with the figures, one above 60 % a warning.
+fn modbus_link(
+    m: &ModbusConfig,
+    tcp: bool,
+    a: &AxisConfig,
+    bad: &mut dyn FnMut(&str, String),
+    warnings: &mut Vec<String>,
+) -> Option<LinkSettings> {
+    let transport = if tcp {
+        if m.port.is_some() || m.baud.is_some() {
+            bad(
+                "port",
+                "port and baud belong to kind = \"modbus-rtu\"".into(),
+            );
+        }
+        let Some(address) = &m.address else {
+            bad(
+                "address",
+                "a modbus-tcp drive needs address = \"host:port\"".into(),
+            );
+            return None;
+        };
+        match std::net::ToSocketAddrs::to_socket_addrs(address.as_str()).map(|mut it| it.next()) {
+            Ok(Some(sa)) => Transport::Tcp(sa),
+            Ok(None) | Err(_) => {
+                bad("address", format!("`{address}` is not a host:port"));
+                return None;
+            }
+        }
+    } else {
+        if m.address.is_some() {
+            bad("address", "address belongs to kind = \"modbus-tcp\"".into());
+        }
+        let (Some(port), Some(baud)) = (&m.port, m.baud) else {
+            bad("port", "a modbus-rtu drive needs port and baud".into());
+            return None;
+        };
+        Transport::Rtu {
+            path: port.clone(),
+            baud,
+        }
+    };
+    if !(m.timeout_ms.is_finite() && m.timeout_ms > 0.0) {
+        bad("timeout_ms", format!("{} must be positive", m.timeout_ms));
+        return None;
+    }
+    let period_ms = 1e3 / a.rate_hz;
+    let feedback_period_ms = period_ms * f64::from(m.feedback_every.max(1));
+    if feedback_period_ms >= a.safety.comm_timeout_ms {
+        bad(
+            "feedback_every",
+            format!(
+                "feedback every {} ticks ({feedback_period_ms:.1} ms) is not faster than \
+                 safety.comm_timeout_ms {}",
+                m.feedback_every, a.safety.comm_timeout_ms
+            ),
+        );
+    }
+    let settings = LinkSettings {
+        transport,
+        unit_id: m.unit_id,
+        period: std::time::Duration::from_secs_f64(1.0 / a.rate_hz),
+        timeout: std::time::Duration::from_secs_f64(m.timeout_ms * 1e-3),
+        feedback_every: m.feedback_every,
+        feedback: m.feedback,
+        command: m.command,
+        status: m.status.map(|st| StatusWord {
+            register: Register {
+                table: st.table,
+                address: st.address,
+                kind: st.kind,
+                word_order: Default::default(),
+                scale: 1.0,
+                offset: 0.0,
+            },
+            fault_mask: st.fault_mask,
+        }),
+        enable_coil: m.enable_coil,
+    };
+    if let Err(e) = settings.validate() {
+        bad("drive", e.to_string());
+        return None;
+    }
+    if let Transport::Rtu { baud, .. } = settings.transport {
+        let need = fractune_drivers::modbus::rtu::period_line_time(&settings, baud).as_secs_f64();
+        let share = need * a.rate_hz;
+        let max_hz = 1.0 / need;
+        if share > 1.0 {
+            bad(
+                "rate_hz",
+                format!(
+                    "{} Hz needs {:.2} ms of RTU line time per tick at {baud} baud but a tick \
+                     is {period_ms:.2} ms: at most {max_hz:.0} Hz at this baud (or raise baud, \
+                     or read the feedback less often with feedback_every)",
+                    a.rate_hz,
+                    need * 1e3
+                ),
+            );
+        } else if share > 0.6 {
+            warnings.push(format!(
+                "axis `{}`: the RTU line at {baud} baud is {:.0} % busy at {} Hz ({:.2} of \
+                 {period_ms:.2} ms per tick, drive turnaround not counted)",
+                a.name,
+                share * 100.0,
+                a.rate_hz,
+                need * 1e3
+            ));
+        }
+    }
+    Some(settings)
 }
 
 fn find_daemon_key(text: &str, key: &str) -> String {

@@ -5,8 +5,9 @@
 //! in place, in lock-step with the tick (it *is* the plant).
 
 use crate::sim::{Reading, SimulatedAxis};
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
+use std::sync::{Arc, OnceLock};
+use std::time::{Duration, Instant};
 
 /// Link health counters of a drive.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -17,6 +18,74 @@ pub struct Health {
     pub samples: u64,
     /// Failed exchanges (timeouts, exceptions, malformed replies).
     pub errors: u64,
+    /// Of those, answered by the drive with a protocol exception or a
+    /// malformed reply: the link itself was up.
+    pub exceptions: u64,
+    /// Times the link was (re-)established.
+    pub connects: u64,
+    /// The latest failure.
+    pub last_error: LinkError,
+}
+
+/// The latest failure of a link, kept as a small code in the process image.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum LinkError {
+    /// None yet.
+    #[default]
+    None,
+    /// A request got no reply within its timeout.
+    Timeout,
+    /// Connecting failed or the transport broke.
+    Disconnected,
+    /// The drive answered with this Modbus exception code.
+    Exception(u8),
+    /// A reply or frame that does not decode (wrong length, non-finite).
+    Malformed,
+    /// A value that cannot be encoded for the wire (out of range).
+    Unencodable,
+    /// A bus-level error (CAN error frame, error-passive, bus-off).
+    Bus,
+}
+
+impl LinkError {
+    /// The code stored in the process image.
+    pub fn code(self) -> u32 {
+        match self {
+            LinkError::None => 0,
+            LinkError::Timeout => 1,
+            LinkError::Disconnected => 2,
+            LinkError::Exception(c) => 0x100 | u32::from(c),
+            LinkError::Malformed => 4,
+            LinkError::Unencodable => 5,
+            LinkError::Bus => 6,
+        }
+    }
+
+    /// The error of a stored code.
+    pub fn from_code(code: u32) -> Self {
+        match code {
+            1 => LinkError::Timeout,
+            2 => LinkError::Disconnected,
+            4 => LinkError::Malformed,
+            5 => LinkError::Unencodable,
+            6 => LinkError::Bus,
+            c if c & 0x100 != 0 => LinkError::Exception(c as u8),
+            _ => LinkError::None,
+        }
+    }
+
+    /// A short name for status output (`exception 2` for an exception).
+    pub fn describe(self) -> String {
+        match self {
+            LinkError::None => "none".into(),
+            LinkError::Timeout => "timeout".into(),
+            LinkError::Disconnected => "disconnected".into(),
+            LinkError::Exception(c) => format!("exception {c}"),
+            LinkError::Malformed => "malformed reply".into(),
+            LinkError::Unencodable => "value out of range".into(),
+            LinkError::Bus => "bus error".into(),
+        }
+    }
 }
 
 /// What the loop needs of a drive; called on the loop thread every tick, so
@@ -46,7 +115,7 @@ impl Drive for SimulatedAxis {
         Health {
             connected: true,
             samples: (self.time() / self.period()).round() as u64,
-            errors: 0,
+            ..Health::default()
         }
     }
 }
@@ -65,8 +134,14 @@ pub struct ProcessImage {
     enabled: AtomicBool,
     connected: AtomicBool,
     errors: AtomicU64,
+    exceptions: AtomicU64,
+    connects: AtomicU64,
+    last_error: AtomicU32,
     /// Backend-specific drive state (e.g. a CiA 402 statusword).
     state: AtomicU32,
+    /// The backend thread, woken by each command (its exchange cycle follows
+    /// the loop's tick instead of a free-running timer of its own).
+    waker: OnceLock<std::thread::Thread>,
 }
 
 impl ProcessImage {
@@ -83,6 +158,28 @@ impl ProcessImage {
         self.feedback_seq.fetch_add(1, Ordering::Release);
     }
 
+    /// Backend side: wake the calling thread on every command from now on.
+    pub fn register_waker(&self) {
+        let _ = self.waker.set(std::thread::current());
+    }
+
+    /// Backend side: waits (parked, woken by the loop's write) until a
+    /// command newer than `seen` arrives or `timeout` passes; returns
+    /// whether one did. Call from the thread that registered as the waker.
+    pub fn wait_command(&self, seen: u64, timeout: Duration) -> bool {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if self.command_seq.load(Ordering::Acquire) != seen {
+                return true;
+            }
+            let now = Instant::now();
+            if now >= deadline {
+                return false;
+            }
+            std::thread::park_timeout(deadline - now);
+        }
+    }
+
     /// Backend side: the latest command and its sequence number.
     pub fn take_command(&self) -> (f64, u64) {
         let seq = self.command_seq.load(Ordering::Acquire);
@@ -94,14 +191,34 @@ impl ProcessImage {
         self.enabled.load(Ordering::Relaxed)
     }
 
-    /// Backend side: the link state.
+    /// Backend side: the link state (a change to connected counts a connect).
     pub fn set_connected(&self, connected: bool) {
-        self.connected.store(connected, Ordering::Relaxed);
+        if connected && !self.connected.swap(true, Ordering::Relaxed) {
+            self.connects.fetch_add(1, Ordering::Relaxed);
+        } else if !connected {
+            self.connected.store(false, Ordering::Relaxed);
+        }
     }
 
-    /// Backend side: one failed exchange.
-    pub fn count_error(&self) {
+    /// Backend side: one failed exchange and why.
+    pub fn count_error(&self, why: LinkError) {
         self.errors.fetch_add(1, Ordering::Relaxed);
+        if matches!(why, LinkError::Exception(_) | LinkError::Malformed) {
+            self.exceptions.fetch_add(1, Ordering::Relaxed);
+        }
+        self.last_error.store(why.code(), Ordering::Relaxed);
+    }
+
+    /// Link health as the backend sees it.
+    pub fn health(&self) -> Health {
+        Health {
+            connected: self.connected.load(Ordering::Relaxed),
+            samples: self.feedback_seq.load(Ordering::Relaxed),
+            errors: self.errors.load(Ordering::Relaxed),
+            exceptions: self.exceptions.load(Ordering::Relaxed),
+            connects: self.connects.load(Ordering::Relaxed),
+            last_error: LinkError::from_code(self.last_error.load(Ordering::Relaxed)),
+        }
     }
 
     /// Backend side: the drive's own state word.
@@ -144,6 +261,10 @@ impl Drive for ImageDrive {
     fn write(&mut self, u: f64) {
         self.image.command.store(u.to_bits(), Ordering::Relaxed);
         self.image.command_seq.fetch_add(1, Ordering::Release);
+        // A futex wake: no lock, no allocation.
+        if let Some(t) = self.image.waker.get() {
+            t.unpark();
+        }
     }
     fn disable(&mut self) {
         self.image.enabled.store(false, Ordering::Relaxed);
@@ -152,11 +273,7 @@ impl Drive for ImageDrive {
         self.image.enabled.store(true, Ordering::Relaxed);
     }
     fn health(&self) -> Health {
-        Health {
-            connected: self.image.connected.load(Ordering::Relaxed),
-            samples: self.image.feedback_seq.load(Ordering::Relaxed),
-            errors: self.image.errors.load(Ordering::Relaxed),
-        }
+        self.image.health()
     }
 }
 
@@ -185,15 +302,31 @@ mod tests {
         drive.disable();
         assert!(!image.enabled());
         image.set_connected(true);
-        image.count_error();
+        image.set_connected(true);
+        image.count_error(LinkError::Exception(2));
+        image.count_error(LinkError::Timeout);
         assert_eq!(
             drive.health(),
             Health {
                 connected: true,
                 samples: 2,
-                errors: 1
+                errors: 2,
+                exceptions: 1,
+                connects: 1,
+                last_error: LinkError::Timeout,
             }
         );
+        for e in [
+            LinkError::None,
+            LinkError::Timeout,
+            LinkError::Disconnected,
+            LinkError::Exception(4),
+            LinkError::Malformed,
+            LinkError::Unencodable,
+            LinkError::Bus,
+        ] {
+            assert_eq!(LinkError::from_code(e.code()), e);
+        }
     }
 
     #[test]

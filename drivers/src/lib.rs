@@ -4,8 +4,8 @@
 //! (SocketCAN CiA 402 and raw frames, Modbus TCP/RTU, the simulated drive).
 //! The loop sees every drive through [`drive::Drive`]: the simulator is
 //! stepped in place; I/O backends meet the loop in a [`drive::ProcessImage`].
-//! Today: the simulated drive ([`sim`]); the Modbus and CAN backends arrive
-//! with the drivers issue. It holds no tuning logic (the plant integration it borrows
+//! Backends: Modbus TCP and RTU ([`modbus`]), the simulated drive ([`sim`]),
+//! in process or as a real peer ([`sim::peer`]). It holds no tuning logic (the plant integration it borrows
 //! from `fractune-tuning` is the exact ZOH sampler).
 #![forbid(unsafe_code)]
 
@@ -14,5 +14,5 @@ pub mod error;
 pub mod modbus;
 pub mod sim;
 
-pub use drive::{Drive, Health, ImageDrive, ProcessImage};
+pub use drive::{Drive, Health, ImageDrive, LinkError, ProcessImage};
 pub use error::{DriverError, Result};

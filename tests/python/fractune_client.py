@@ -82,6 +82,12 @@ class Response(ctypes.Structure):
         ("elapsed_s", ctypes.c_double),
         ("staged_pm_deg", ctypes.c_double),
         ("staged_gm_db", ctypes.c_double),
+        ("drive_samples", ctypes.c_uint64),
+        ("drive_errors", ctypes.c_uint64),
+        ("drive_exceptions", ctypes.c_uint64),
+        ("drive_connects", ctypes.c_uint64),
+        ("drive_connected", ctypes.c_uint32),
+        ("drive_last_error", ctypes.c_uint32),
         ("message", ctypes.c_uint8 * MESSAGE_LEN),
     ]
 

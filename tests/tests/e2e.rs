@@ -3,6 +3,9 @@
 use fractune_e2e::{run, run_err, run_json, workspace_root};
 use serde_json::Value;
 
+#[path = "e2e/drives.rs"]
+mod drives;
+
 fn f(v: &Value, key: &str) -> f64 {
     v[key]
         .as_f64()

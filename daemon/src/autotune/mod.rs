@@ -420,6 +420,8 @@ pub struct Design {
     pub discrete: Discretization,
     /// The integer baseline rule and controller from the same experiment.
     pub baseline: Option<(&'static str, Controller)>,
+    /// The model the experiment identified (step test), if any.
+    pub model: Option<Plant>,
     /// Plain-language warnings.
     pub warnings: Vec<String>,
     /// The experiment's samples.
@@ -519,6 +521,7 @@ pub fn design(req: &Request, finished: Finished) -> Result<Design> {
         predicted,
         discrete,
         baseline,
+        model,
         warnings,
         record,
     })

@@ -122,7 +122,13 @@ fn coefficients(
 fn tokio_loop(axis: &crate::config::ReadyAxis, rate: f64, ticks: u64) -> Result<TimingSummary> {
     let coeffs = coefficients(axis)?;
     let mut state = coeffs.zero_state();
-    let mut sim = SimulatedAxis::new(&axis.plant, 1.0 / rate, SimOptions::default())?;
+    let plant = axis.plant.as_ref().ok_or_else(|| {
+        anyhow::anyhow!(
+            "axis `{}` has no plant to simulate: `bench loop` runs on simulated axes",
+            axis.config.name
+        )
+    })?;
+    let mut sim = SimulatedAxis::new(plant, 1.0 / rate, SimOptions::default())?;
     let period_ns = (1e9 / rate).round() as u64;
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_time()

@@ -175,6 +175,10 @@ fn status_value(axis: &str, r: &control::Response) -> serde_json::Value {
            "validating": r.flags & control::flags::VALIDATING != 0,
            "can_roll_back": r.flags & control::flags::CAN_ROLL_BACK != 0,
            "settled": r.flags & control::flags::SETTLED != 0,
+           "drive": {"connected": r.drive_connected != 0, "samples": r.drive_samples,
+                     "errors": r.drive_errors, "exceptions": r.drive_exceptions,
+                     "connects": r.drive_connects,
+                     "last_error": fractune_drivers::LinkError::from_code(r.drive_last_error).describe()},
            "message": control::unpack(&r.message)})
 }
 

@@ -10,6 +10,7 @@ pub mod identify;
 pub mod optimize;
 mod output;
 pub mod run;
+pub mod sim_drive;
 pub mod simulate;
 
 use clap::{Parser, Subcommand};
@@ -50,6 +51,8 @@ pub enum Command {
     Optimize(optimize::OptimizeArgs),
     /// Benchmarks (`bench loop`: the loop thread's timing against a tokio interval).
     Bench(bench::BenchArgs),
+    /// Serve a simulated drive as a real peer (Modbus TCP / RTU), with fault injection.
+    SimDrive(sim_drive::SimDriveArgs),
 }
 
 /// Runs a parsed command line.
@@ -73,6 +76,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Autotune(a) => autotune::run(a),
         Command::Optimize(a) => optimize::run(a),
         Command::Bench(a) => bench::run(a),
+        Command::SimDrive(a) => sim_drive::run(a),
     }
 }
 

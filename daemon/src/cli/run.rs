@@ -53,6 +53,9 @@ pub fn check(a: CheckConfigArgs) -> Result<()> {
             .collect::<Vec<_>>()
             .join(", ")
     );
+    for w in &loaded.warnings {
+        println!("warning: {w}");
+    }
     Ok(())
 }
 
@@ -98,6 +101,9 @@ pub fn run(a: RunArgs) -> Result<()> {
         println!("running; stop with Ctrl-C (or pass --duration S for a timed run with a report)");
     }
     init_logging(loaded.daemon.log_format);
+    for w in &loaded.warnings {
+        tracing::warn!("{w}");
+    }
     crate::rt::systemd::install_signal_handlers();
     let reports =
         crate::supervisor::run(&axes, a.duration, &loaded.daemon.ipc_prefix, &loaded.daemon)?;

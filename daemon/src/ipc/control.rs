@@ -181,6 +181,18 @@ pub struct Response {
     pub staged_pm_deg: f64,
     /// Predicted (or simulator-checked) gain margin of the staged design (dB); NaN: unknown.
     pub staged_gm_db: f64,
+    /// Drive link: feedback samples delivered.
+    pub drive_samples: u64,
+    /// Drive link: failed exchanges.
+    pub drive_errors: u64,
+    /// Drive link: of those, protocol exceptions and malformed replies.
+    pub drive_exceptions: u64,
+    /// Drive link: times it was established.
+    pub drive_connects: u64,
+    /// Drive link: 1 when connected.
+    pub drive_connected: u32,
+    /// Drive link: code of the latest failure (`fractune_drivers::LinkError::code`).
+    pub drive_last_error: u32,
     /// Human-readable message (NUL-padded UTF-8).
     pub message: [u8; MESSAGE_LEN],
 }
@@ -202,6 +214,12 @@ impl Default for Response {
             elapsed_s: 0.0,
             staged_pm_deg: f64::NAN,
             staged_gm_db: f64::NAN,
+            drive_samples: 0,
+            drive_errors: 0,
+            drive_exceptions: 0,
+            drive_connects: 0,
+            drive_connected: 0,
+            drive_last_error: 0,
             message: [0; MESSAGE_LEN],
         }
     }

@@ -80,6 +80,9 @@ pub(super) struct AxisLoop {
     pub(super) stats: TimingStats,
     /// |e| over the last second.
     pub(super) abs_error: SlidingMean,
+    /// |y(k) − y(k−1)| over the last second (the measurement noise of a
+    /// settled loop: σ ≈ 0.886 · mean |Δy| for white Gaussian noise).
+    pub(super) abs_dy: SlidingMean,
     /// Output over the last second (the operating point an experiment starts from).
     pub(super) mean_output: SlidingMean,
     /// Output applied when the loop stops.
@@ -105,26 +108,33 @@ impl AxisLoop {
     ) -> anyhow::Result<Self> {
         let c = &axis.config;
         let ts = 1.0 / c.rate_hz;
-        let crate::config::DriveConfig::Sim {
-            noise_sigma,
-            seed,
-            dropout_s,
-            fault_s,
-            ..
-        } = c.drive;
-        let sim = SimulatedAxis::new(
-            &axis.plant,
-            ts,
-            SimOptions {
-                noise_sigma,
-                seed,
-                u_min: c.output_min,
-                u_max: c.output_max,
-                dropout: dropout_s.map(|[a, d]| (a, d)),
-                fault: fault_s.map(|[a, d]| (a, d)),
-                ..SimOptions::default()
-            },
-        )?;
+        let drive: Box<dyn Drive> = match (&c.drive, &axis.plant, &axis.link) {
+            (
+                &crate::config::DriveConfig::Sim {
+                    noise_sigma,
+                    seed,
+                    dropout_s,
+                    fault_s,
+                    ..
+                },
+                Some(plant),
+                _,
+            ) => Box::new(SimulatedAxis::new(
+                plant,
+                ts,
+                SimOptions {
+                    noise_sigma,
+                    seed,
+                    u_min: c.output_min,
+                    u_max: c.output_max,
+                    dropout: dropout_s.map(|[a, d]| (a, d)),
+                    fault: fault_s.map(|[a, d]| (a, d)),
+                    ..SimOptions::default()
+                },
+            )?),
+            (_, _, Some(link)) => Box::new(fractune_drivers::modbus::start(link.clone())?),
+            _ => anyhow::bail!("axis `{}`: its drive is not set up", c.name),
+        };
         let output = c.safety.safe_output;
         let mut active = active;
         // From rest: the state that holds the safe output with zero error (a
@@ -146,7 +156,7 @@ impl AxisLoop {
             blend_from: None,
             blend: None,
             transfer_ticks: ((c.apply.transfer_s * c.rate_hz).round() as u64).max(1),
-            drive: Box::new(sim),
+            drive,
             setpoint: c.setpoint,
             slew_per_tick: c.slew_per_s.map_or(f64::INFINITY, |s| s * ts),
             output_min: c.output_min,
@@ -157,6 +167,7 @@ impl AxisLoop {
             clamped: false,
             stats: TimingStats::default(),
             abs_error: SlidingMean::new(c.rate_hz.round() as usize),
+            abs_dy: SlidingMean::new(c.rate_hz.round() as usize),
             mean_output: SlidingMean::new(c.rate_hz.round() as usize),
             safe_output: c.safety.safe_output,
             commands,
@@ -399,6 +410,9 @@ impl AxisLoop {
         };
         let y = reading.value;
         let e = self.setpoint - y;
+        if reading.fresh {
+            self.abs_dy.push((y - self.measurement).abs());
+        }
         while let Ok(command) = self.commands.try_recv() {
             self.handle(command, k, e, fault.is_none(), shared);
         }
@@ -514,6 +528,11 @@ impl AxisLoop {
     /// Whether an apply (warm-up or validation window) runs.
     pub(super) fn validating(&self) -> bool {
         self.validating.is_some() || self.warming.is_some()
+    }
+
+    /// The drive's link health.
+    pub(super) fn drive_health(&self) -> fractune_drivers::Health {
+        self.drive.health()
     }
 
     /// Id of the controller running.

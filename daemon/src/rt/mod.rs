@@ -22,7 +22,7 @@ use command::{Active, CHANNEL_DEPTH, Command, Event};
 use serde::Serialize;
 use stats::TimingSummary;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 
 /// What an axis is doing (telemetry `mode`).
@@ -100,6 +100,39 @@ pub struct AxisShared {
     pub settled_output: AtomicU64,
     /// Mean output over the whole second before it (NaN until then).
     pub previous_output: AtomicU64,
+    /// Mean |Δy| between fresh samples over the last second.
+    pub mean_abs_dy: AtomicU64,
+    /// The drive's link health, as of the last tick.
+    pub drive: DriveHealth,
+}
+
+/// A drive's link health in atomics (see `fractune_drivers::Health`).
+#[derive(Debug, Default)]
+pub struct DriveHealth {
+    /// The backend talks to its drive.
+    pub connected: AtomicBool,
+    /// Feedback samples delivered.
+    pub samples: AtomicU64,
+    /// Failed exchanges.
+    pub errors: AtomicU64,
+    /// Of those, protocol exceptions and malformed replies.
+    pub exceptions: AtomicU64,
+    /// Times the link was established.
+    pub connects: AtomicU64,
+    /// Code of the latest failure (`LinkError::code`).
+    pub last_error: AtomicU32,
+}
+
+impl DriveHealth {
+    fn store(&self, h: &fractune_drivers::Health) {
+        self.connected.store(h.connected, Ordering::Relaxed);
+        self.samples.store(h.samples, Ordering::Relaxed);
+        self.errors.store(h.errors, Ordering::Relaxed);
+        self.exceptions.store(h.exceptions, Ordering::Relaxed);
+        self.connects.store(h.connects, Ordering::Relaxed);
+        self.last_error
+            .store(h.last_error.code(), Ordering::Relaxed);
+    }
 }
 
 impl AxisShared {
@@ -120,6 +153,8 @@ impl AxisShared {
             overruns: AtomicU64::new(0),
             settled_output: AtomicU64::new(f64::NAN.to_bits()),
             previous_output: AtomicU64::new(f64::NAN.to_bits()),
+            mean_abs_dy: AtomicU64::new(0f64.to_bits()),
+            drive: DriveHealth::default(),
         }
     }
     fn load(v: &AtomicU64) -> f64 {
@@ -140,6 +175,12 @@ impl AxisShared {
     /// Mean |e| over the last second.
     pub fn mean_abs_error(&self) -> f64 {
         Self::load(&self.mean_abs_error)
+    }
+    /// The measurement noise σ of a settled loop, from the mean |Δy| over
+    /// the last second (σ = mean |Δy| · √π / 2 for white Gaussian noise; a
+    /// slow transient adds almost nothing, unlike mean |e|).
+    pub fn noise_sigma(&self) -> f64 {
+        Self::load(&self.mean_abs_dy) * std::f64::consts::PI.sqrt() / 2.0
     }
     /// Mean output over the last second (NaN during the first second).
     pub fn mean_output(&self) -> f64 {
@@ -185,6 +226,10 @@ fn run_loop(
         shared.output.store(lp.output.to_bits(), Ordering::Relaxed);
         shared.mode.store(lp.mode, Ordering::Relaxed);
         shared.active_id.store(lp.active_id(), Ordering::Relaxed);
+        shared.drive.store(&lp.drive_health());
+        shared
+            .mean_abs_dy
+            .store(lp.abs_dy.mean().to_bits(), Ordering::Relaxed);
         shared
             .mean_abs_error
             .store(lp.abs_error.mean().to_bits(), Ordering::Relaxed);

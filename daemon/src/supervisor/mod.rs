@@ -384,6 +384,10 @@ impl AxisControl {
                     request,
                     finished: result,
                     plant: self.axis.plant.clone(),
+                    plant_source: match self.axis.config.drive {
+                        crate::config::DriveConfig::Sim { .. } => "simulated plant",
+                        _ => "configured model",
+                    },
                     apply: self.axis.config.apply.clone(),
                     u_limits: (self.axis.config.output_min, self.axis.config.output_max),
                     dir: self.store.stage_dir(id),
@@ -591,9 +595,15 @@ impl AxisControl {
             ));
         }
         // The operating point: the mean output and the setpoint (or measurement).
-        let (request, u0, y0) =
-            retune::request(&self.axis, p, mean_u, sh.measurement(), sh.setpoint())
-                .map_err(|m| fail(code::INVALID, m))?;
+        let (request, u0, y0) = retune::request(
+            &self.axis,
+            p,
+            mean_u,
+            sh.measurement(),
+            sh.setpoint(),
+            sh.noise_sigma(),
+        )
+        .map_err(|m| fail(code::INVALID, m))?;
         let mut running = crate::autotune::Running::start(&request, u0, y0)
             .map_err(|e| fail(code::INVALID, format!("{e:#}")))?;
         running.reserve((request.envelope.max_duration / request.ts).ceil() as usize + 16);
@@ -774,6 +784,12 @@ impl AxisControl {
             elapsed_s: elapsed,
             staged_pm_deg: pm,
             staged_gm_db: gm,
+            drive_samples: sh.drive.samples.load(Ordering::Relaxed),
+            drive_errors: sh.drive.errors.load(Ordering::Relaxed),
+            drive_exceptions: sh.drive.exceptions.load(Ordering::Relaxed),
+            drive_connects: sh.drive.connects.load(Ordering::Relaxed),
+            drive_connected: u32::from(sh.drive.connected.load(Ordering::Relaxed)),
+            drive_last_error: sh.drive.last_error.load(Ordering::Relaxed),
             message: control::pack(&message),
         }
     }
@@ -880,10 +896,22 @@ fn answer(req: &control::Request, controls: &mut [AxisControl]) -> control::Resp
             )),
         },
         kind::REARM => {
+            let drive = &c.handle.shared.drive;
             if c.handle.shared.fault.load(Ordering::Relaxed) == 0 {
                 Err(fail(
                     code::NOTHING,
                     format!("`{axis}` is not in its safe state"),
+                ))
+            } else if !drive.connected.load(Ordering::Relaxed) {
+                let last = fractune_drivers::LinkError::from_code(
+                    drive.last_error.load(Ordering::Relaxed),
+                );
+                Err(fail(
+                    code::BUSY,
+                    format!(
+                        "`{axis}`: the drive is not healthy (not connected, last error: {}): re-arm once it is back",
+                        last.describe()
+                    ),
                 ))
             } else {
                 c.send(Command::Rearm)

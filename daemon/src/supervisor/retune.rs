@@ -27,13 +27,16 @@ pub struct TuneParams {
 }
 
 /// The full experiment request for `axis`, or why it is refused.
-/// `(u0, y_measured, setpoint)` is the operating point now.
+/// `(u0, y_measured, setpoint)` is the operating point now; `noise_sigma`
+/// is the measurement noise the loop sees (a real drive's sets the relay
+/// hysteresis, 3σ, unless configured).
 pub fn request(
     axis: &ReadyAxis,
     p: &TuneParams,
     u0: f64,
     y_measured: f64,
     setpoint: f64,
+    noise_sigma: f64,
 ) -> Result<(Request, f64, f64), String> {
     let c = &axis.config;
     let t = &c.tuning;
@@ -97,8 +100,15 @@ pub fn request(
             c.output_min, c.output_max
         ));
     }
-    let crate::config::DriveConfig::Sim { noise_sigma, .. } = c.drive;
-    let sine_kp = t.sine_kp.or((axis.plant.integrators() > 0).then_some(1.0));
+    let noise_sigma = match c.drive {
+        crate::config::DriveConfig::Sim { noise_sigma, .. } => noise_sigma,
+        _ if noise_sigma.is_finite() => noise_sigma,
+        _ => 0.0,
+    };
+    let sine_kp = t.sine_kp.or(axis
+        .plant
+        .as_ref()
+        .and_then(|p| (p.integrators() > 0).then_some(1.0)));
     let req = Request {
         method,
         wc,
@@ -140,8 +150,11 @@ pub struct DesignJob {
     pub request: Request,
     /// What it found.
     pub finished: Finished,
-    /// The simulated drive's plant (the check the gate may use).
-    pub plant: Plant,
+    /// The plant the gate checks on (the simulated drive's, or a real
+    /// drive's configured model); none: the identified model, if any.
+    pub plant: Option<Plant>,
+    /// What `plant` is, for the report (`simulated plant`, `configured model`).
+    pub plant_source: &'static str,
     /// The axis (gate settings).
     pub apply: crate::config::ApplyConfig,
     /// The axis's output limits.
@@ -158,6 +171,7 @@ pub fn run_design(job: DesignJob) -> Result<Staged, String> {
         request,
         finished,
         plant,
+        plant_source,
         apply,
         u_limits,
         dir,
@@ -175,9 +189,14 @@ pub fn run_design(job: DesignJob) -> Result<Staged, String> {
         );
         what
     };
-    let outcome = autotune::design(&request, finished)
-        .and_then(|d| autotune::verify_design(&request, d, &plant))
-        .map_err(|e| fail(format!("{e:#}")))?;
+    let design = autotune::design(&request, finished).map_err(|e| fail(format!("{e:#}")))?;
+    let (plant, checked_on) = match (plant, &design.model) {
+        (Some(p), _) => (p, plant_source),
+        (None, Some(m)) => (m.clone(), "identified model"),
+        (None, None) => return stage_unchecked(id, &request, design, &apply, &dir, fail),
+    };
+    let outcome =
+        autotune::verify_design(&request, design, &plant).map_err(|e| fail(format!("{e:#}")))?;
     let saturated = autotune::limited_step(
         &plant,
         &outcome.discrete,
@@ -204,6 +223,7 @@ pub fn run_design(job: DesignJob) -> Result<Staged, String> {
         map.insert("method".into(), json!(request.method));
         map.insert("request".into(), request_json(&request));
         map.insert("gate".into(), json!(gate));
+        map.insert("checked_on".into(), json!(checked_on));
         match crate::cli::discretize::json_of(&outcome.discrete, request.wc) {
             Ok(d) => {
                 map.insert("discrete".into(), Value::Object(d));
@@ -214,17 +234,63 @@ pub fn run_design(job: DesignJob) -> Result<Staged, String> {
     report::write(&dir, &v, &outcome, &plant, request.pm).map_err(|e| fail(format!("{e:#}")))?;
     Ok(Staged {
         id,
-        applied: AppliedController {
-            id,
-            applied_unix_s: 0.0,
-            event: String::new(),
-            controller: outcome.controller.clone(),
-            wc_rad_s: request.wc,
-            ts: outcome.discrete.ts,
-            method: format!("{:?}", outcome.discrete.method),
-            sections: outcome.discrete.sections.clone(),
-            fir: outcome.discrete.fir.clone(),
-        },
+        applied: applied_of(id, &request, &outcome.controller, &outcome.discrete),
+        gate,
+    })
+}
+
+fn applied_of(
+    id: u64,
+    request: &Request,
+    controller: &fractune_tuning::Controller,
+    d: &fractune_tuning::discrete::Discretization,
+) -> AppliedController {
+    AppliedController {
+        id,
+        applied_unix_s: 0.0,
+        event: String::new(),
+        controller: controller.clone(),
+        wc_rad_s: request.wc,
+        ts: d.ts,
+        method: format!("{:?}", d.method),
+        sections: d.sections.clone(),
+        fir: d.fir.clone(),
+    }
+}
+
+/// A design with no plant or model to check it on (a real drive without a
+/// configured model, a one-point experiment): staged with what the data
+/// predict, and the gate refuses an unknown gain margin unless allowed.
+fn stage_unchecked(
+    id: u64,
+    request: &Request,
+    design: autotune::Design,
+    apply: &crate::config::ApplyConfig,
+    dir: &std::path::Path,
+    fail: impl Fn(String) -> String,
+) -> Result<Staged, String> {
+    let gate = judge(apply, &design.predicted, None, None);
+    let discrete = crate::cli::discretize::json_of(&design.discrete, request.wc)
+        .map_err(|e| fail(format!("{e:#}")))?;
+    let v = json!({
+        "id": id,
+        "status": "staged",
+        "method": request.method,
+        "request": request_json(request),
+        "experiment": design.experiment,
+        "controller": design.controller,
+        "predicted": design.predicted,
+        "warnings": design.warnings,
+        "gate": gate,
+        "checked_on": Value::Null,
+        "discrete": Value::Object(discrete),
+    });
+    let text = serde_json::to_string_pretty(&v).map_err(|e| fail(e.to_string()))?;
+    super::store::write_atomic(&dir.join("report.json"), text.as_bytes())
+        .map_err(|e| fail(format!("{e:#}")))?;
+    Ok(Staged {
+        id,
+        applied: applied_of(id, request, &design.controller, &design.discrete),
         gate,
     })
 }

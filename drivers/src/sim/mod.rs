@@ -4,6 +4,7 @@
 //! a gain error, all seeded and reproducible.
 
 pub mod arm;
+pub mod peer;
 
 use crate::error::{DriverError, Result};
 use fractune_tuning::Plant;

@@ -107,10 +107,11 @@ impl RelayResult {
     }
 }
 
-/// Running mean, minimum and maximum.
+/// Running mean, spread, minimum and maximum.
 #[derive(Debug, Clone, Copy)]
 struct Spread {
     sum: f64,
+    sum_sq: f64,
     n: usize,
     lo: f64,
     hi: f64,
@@ -120,6 +121,7 @@ impl Default for Spread {
     fn default() -> Self {
         Spread {
             sum: 0.0,
+            sum_sq: 0.0,
             n: 0,
             lo: f64::INFINITY,
             hi: f64::NEG_INFINITY,
@@ -130,12 +132,26 @@ impl Default for Spread {
 impl Spread {
     fn add(&mut self, x: f64) {
         self.sum += x;
+        self.sum_sq += x * x;
         self.n += 1;
         self.lo = self.lo.min(x);
         self.hi = self.hi.max(x);
     }
     fn mean(&self) -> f64 {
         self.sum / self.n.max(1) as f64
+    }
+    /// Variance of the mean (sample variance / n).
+    fn mean_variance(&self) -> f64 {
+        if self.n < 2 {
+            return 0.0;
+        }
+        let n = self.n as f64;
+        let var = ((self.sum_sq - self.sum * self.sum / n) / (n - 1.0)).max(0.0);
+        var / n
+    }
+    /// Twice the standard error of the difference of two windows' means.
+    fn agreement(&self, other: &Spread) -> f64 {
+        2.0 * (self.mean_variance() + other.mean_variance()).sqrt()
     }
     /// (max − min) / |mean|.
     fn relative(&self) -> f64 {
@@ -236,8 +252,10 @@ impl RelayTest {
     /// Converged means: the periods and amplitudes of the last
     /// `check_periods` agree within the tolerance (plus a sample or two of
     /// period jitter: the relay switches on samples); or, when a biased
-    /// operating point makes the sampled cycle beat, the means of the last two
-    /// disjoint windows agree and no period is off by more than 5 %.
+    /// operating point makes the sampled cycle beat, or a real link's timing
+    /// jitter makes it wander, the means of the last two disjoint windows
+    /// agree (within the tolerance plus twice the standard error of their
+    /// difference) and no period is off by more than 5 % (plus two samples).
     fn converged(&self, t: f64) -> Option<RelayResult> {
         let n = self.ups.len();
         let m = self.s.check_periods;
@@ -259,11 +277,15 @@ impl RelayTest {
         let tol = self.s.tolerance;
         let steady =
             now.period.relative() <= tol + 2.0 * dt / mean && now.amplitude.relative() <= 2.0 * tol;
-        let beating = n > self.s.min_periods + 2 * m && {
+        // Two windows that agree show convergence by themselves: the earlier
+        // one may reach into the settling periods.
+        let beating = n > (2 * m).max(self.s.min_periods) + 1 && {
             let before = self.window_stats(n - 2 * m - 1, n - m - 1);
-            (before.period.mean() - mean).abs() <= 0.5 * tol * mean + dt / m as f64
-                && (before.amplitude.mean() - amp).abs() <= tol * amp
-                && now.period.relative() <= 0.05
+            (before.period.mean() - mean).abs()
+                <= 0.5 * tol * mean + dt / m as f64 + before.period.agreement(&now.period)
+                && (before.amplitude.mean() - amp).abs()
+                    <= tol * amp + before.amplitude.agreement(&now.amplitude)
+                && now.period.relative() <= 0.05 + 4.0 * dt / mean
                 && now.amplitude.relative() <= 0.1
         };
         if !(steady || beating) {
@@ -616,24 +638,64 @@ impl RelaySearch {
         (target.theta + dtheta_dw * dw).max(0.0)
     }
 
+    /// The result: `G(jωc)` interpolated from the test at the target and the
+    /// two slope tests, in `(ln |G|, arg G)`, quadratically through three
+    /// distinct frequencies. A sampled relay's cycle moves in steps, so two
+    /// tests can land on one frequency: then the nearest other tests of
+    /// distinct frequency stand in, and with only two (one) distinct
+    /// frequencies the interpolation is linear (the point itself).
     fn finish(&self) -> RelaySearchResult {
         let k = self.at_target;
         let n = self.tests.len();
-        let (lo, hi) = (self.tests[n - 2], self.tests[n - 1]);
         let mid = self.tests[k];
         let g = |r: &RelayResult| r.plant_response();
-        let slope = wrap_pi(g(&hi).arg() - g(&lo).arg()) / (hi.omega - lo.omega);
-        // G at exactly ωc: quadratic through the three points in (ln|G|, arg G).
-        let pts = [lo, mid, hi];
-        let ln_mag: Vec<f64> = pts.iter().map(|r| g(r).norm().ln()).collect();
-        let phase: Vec<f64> = pts
-            .iter()
-            .map(|r| g(&mid).arg() + wrap_pi(g(r).arg() - g(&mid).arg()))
-            .collect();
-        let w: Vec<f64> = pts.iter().map(|r| r.omega).collect();
-        let at = lagrange(&w, &ln_mag, self.s.target);
-        let ph = lagrange(&w, &phase, self.s.target);
-        let p = Complex64::from_polar(at.exp(), ph);
+        let distinct = |a: f64, b: f64| (a - b).abs() > 1e-6 * self.s.target;
+        // The slope tests first, then every other test nearest the target.
+        let mut order: Vec<RelayResult> = vec![self.tests[n - 2], self.tests[n - 1]];
+        let mut rest: Vec<RelayResult> = self.tests.clone();
+        rest.sort_by(|a, b| {
+            (a.omega - self.s.target)
+                .abs()
+                .total_cmp(&(b.omega - self.s.target).abs())
+        });
+        order.extend(rest);
+        let mut pts = vec![mid];
+        for r in order {
+            if pts.len() == 3 {
+                break;
+            }
+            if pts.iter().all(|p| distinct(p.omega, r.omega)) {
+                pts.push(r);
+            }
+        }
+        let phase_of = |r: &RelayResult| g(&mid).arg() + wrap_pi(g(r).arg() - g(&mid).arg());
+        let (p, slope) = match pts.as_slice() {
+            [a, b, c] => {
+                let w = [a.omega, b.omega, c.omega];
+                let ln_mag = [g(a).norm().ln(), g(b).norm().ln(), g(c).norm().ln()];
+                let phase = [phase_of(a), phase_of(b), phase_of(c)];
+                let at = lagrange(&w, &ln_mag, self.s.target);
+                let ph = lagrange(&w, &phase, self.s.target);
+                // The slope across the widest pair of the three.
+                let (lo, hi) = (
+                    pts.iter().min_by(|x, y| x.omega.total_cmp(&y.omega)),
+                    pts.iter().max_by(|x, y| x.omega.total_cmp(&y.omega)),
+                );
+                let slope = match (lo, hi) {
+                    (Some(lo), Some(hi)) => (phase_of(hi) - phase_of(lo)) / (hi.omega - lo.omega),
+                    _ => 0.0,
+                };
+                (Complex64::from_polar(at.exp(), ph), slope)
+            }
+            [a, b] => {
+                let f = (self.s.target - a.omega) / (b.omega - a.omega);
+                let ln = g(a).norm().ln() + f * (g(b).norm().ln() - g(a).norm().ln());
+                let ph = phase_of(a) + f * (phase_of(b) - phase_of(a));
+                let slope = (phase_of(b) - phase_of(a)) / (b.omega - a.omega);
+                (Complex64::from_polar(ln.exp(), ph), slope)
+            }
+            _ => (g(&mid), 0.0),
+        };
         let first = self.tests[0];
         RelaySearchResult {
             target: self.s.target,

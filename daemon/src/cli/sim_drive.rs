@@ -1,0 +1,175 @@
+//! `fractune sim-drive`: a simulated drive (a plant of the library, stepped
+//! on its own clock) served as a real peer: a Modbus TCP server, a Modbus RTU
+//! server on a serial port or a fresh pty. Fault injection flags make it
+//! misbehave on cue for tests and demos. Prints one JSON line when it
+//! serves (the bound addresses, the pty path), then runs until SIGTERM/SIGINT
+//! or `--duration`.
+
+use crate::files::load_plant;
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use fractune_drivers::modbus::server;
+use fractune_drivers::sim::SimOptions;
+use fractune_drivers::sim::peer::{Faults, ModbusPeer, PeerState, PlantThread};
+use std::io::Write as _;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+/// `fractune sim-drive`.
+#[derive(Debug, Args)]
+pub struct SimDriveArgs {
+    /// Plant: a built-in name (servo, vtol, ur10-joint) or a plant file.
+    #[arg(long)]
+    pub plant: String,
+    /// Serve Modbus TCP on this address (port 0: any free port, printed).
+    #[arg(long, value_name = "HOST:PORT")]
+    pub modbus_tcp: Option<String>,
+    /// Serve Modbus RTU on this serial port, or on a new pty (`pty`, or
+    /// `pty:LINK` to also make the symlink LINK to it).
+    #[arg(long, value_name = "PATH|pty[:LINK]")]
+    pub modbus_rtu: Option<String>,
+    /// Baud rate of `--modbus-rtu` on a real port.
+    #[arg(long, default_value_t = 115_200)]
+    pub baud: u32,
+    /// Modbus unit id it answers to.
+    #[arg(long, default_value_t = 1)]
+    pub unit_id: u8,
+    /// Plant integration period (ms).
+    #[arg(long, default_value_t = 1.0, value_parser = super::parse_finite)]
+    pub period_ms: f64,
+    /// Measurement noise σ.
+    #[arg(long, default_value_t = 0.0, value_parser = super::parse_finite)]
+    pub noise_sigma: f64,
+    /// Noise seed.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Answer nothing from START for DURATION seconds (`START:DURATION`).
+    #[arg(long, value_name = "START:DURATION", value_parser = parse_window)]
+    pub silent: Option<(f64, f64)>,
+    /// Be in fault from START for DURATION seconds (status bit; plant input zero).
+    #[arg(long, value_name = "START:DURATION", value_parser = parse_window)]
+    pub fault: Option<(f64, f64)>,
+    /// Drop every N-th request unanswered.
+    #[arg(long, default_value_t = 0)]
+    pub drop_every: u32,
+    /// Delay every reply (ms).
+    #[arg(long, default_value_t = 0.0, value_parser = super::parse_finite)]
+    pub delay_ms: f64,
+    /// Stop after this many seconds (default: until SIGTERM/SIGINT).
+    #[arg(long, value_parser = super::parse_finite)]
+    pub duration: Option<f64>,
+}
+
+/// Parses `START:DURATION` (seconds, start ≥ 0, duration > 0).
+fn parse_window(s: &str) -> Result<(f64, f64), String> {
+    let (a, d) = s
+        .split_once(':')
+        .ok_or_else(|| format!("`{s}` is not START:DURATION"))?;
+    let a = super::parse_finite(a)?;
+    let d = super::parse_finite(d)?;
+    if a < 0.0 || d <= 0.0 {
+        return Err(format!("`{s}`: need start ≥ 0 and duration > 0"));
+    }
+    Ok((a, d))
+}
+
+/// Runs `fractune sim-drive`.
+pub fn run(a: SimDriveArgs) -> Result<()> {
+    if a.modbus_tcp.is_none() && a.modbus_rtu.is_none() {
+        bail!("sim-drive serves nothing: give --modbus-tcp HOST:PORT and/or --modbus-rtu PATH|pty");
+    }
+    if !(a.period_ms > 0.0 && a.period_ms <= 100.0) {
+        bail!("--period-ms {} must be in (0, 100]", a.period_ms);
+    }
+    if a.delay_ms < 0.0 {
+        bail!("--delay-ms {} must be non-negative", a.delay_ms);
+    }
+    let plant = load_plant(&a.plant)?;
+    let state = PeerState::new(Faults {
+        silent: a.silent,
+        fault: a.fault,
+        drop_every: a.drop_every,
+        delay: Duration::from_secs_f64(a.delay_ms * 1e-3),
+        heartbeat_stop: None,
+    });
+    let _plant = PlantThread::spawn(
+        &plant,
+        Duration::from_secs_f64(a.period_ms * 1e-3),
+        SimOptions {
+            noise_sigma: a.noise_sigma,
+            seed: a.seed,
+            ..SimOptions::default()
+        },
+        Arc::clone(&state),
+    )?;
+    crate::rt::systemd::install_signal_handlers();
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("cannot start the runtime")?;
+    runtime.block_on(serve(&a, state))
+}
+
+async fn serve(a: &SimDriveArgs, state: Arc<PeerState>) -> Result<()> {
+    let mut ready = serde_json::Map::new();
+    ready.insert("plant".into(), a.plant.clone().into());
+    ready.insert("unit_id".into(), a.unit_id.into());
+    let mut tasks = Vec::new();
+    if let Some(address) = &a.modbus_tcp {
+        let listener = std::net::TcpListener::bind(address)
+            .with_context(|| format!("--modbus-tcp {address}: cannot listen"))?;
+        let bound = listener.local_addr()?;
+        ready.insert("modbus_tcp".into(), bound.to_string().into());
+        let peer = ModbusPeer::new(Arc::clone(&state), a.unit_id);
+        tasks.push((
+            "modbus-tcp",
+            tokio::spawn(server::serve_tcp(listener, peer)),
+        ));
+    }
+    // Held while serving: the pty's slave end (so the master never hangs up).
+    let mut _slave = None;
+    if let Some(spec) = &a.modbus_rtu {
+        let peer = ModbusPeer::new(Arc::clone(&state), a.unit_id);
+        let port = if let Some(link) = spec.strip_prefix("pty") {
+            let (master, slave, path) = server::pty_pair()?;
+            _slave = Some(slave);
+            if let Some(link) = link.strip_prefix(':') {
+                let _ = std::fs::remove_file(link);
+                std::os::unix::fs::symlink(&path, link).with_context(|| {
+                    format!("--modbus-rtu {spec}: cannot link {link} to {path}")
+                })?;
+            }
+            ready.insert("modbus_rtu".into(), path.into());
+            master
+        } else {
+            let port = server::open_port(spec, a.baud).context("--modbus-rtu")?;
+            ready.insert("modbus_rtu".into(), spec.clone().into());
+            port
+        };
+        tasks.push(("modbus-rtu", tokio::spawn(server::serve_rtu(port, peer))));
+    }
+    {
+        let mut out = std::io::stdout().lock();
+        writeln!(out, "{}", serde_json::Value::Object(ready))?;
+        out.flush()?;
+    }
+    let start = Instant::now();
+    let until = a.duration.map(Duration::from_secs_f64);
+    loop {
+        tokio::time::sleep(Duration::from_millis(20)).await;
+        if crate::rt::systemd::SHUTDOWN.load(std::sync::atomic::Ordering::Relaxed)
+            || until.is_some_and(|d| start.elapsed() >= d)
+        {
+            return Ok(());
+        }
+        for (name, task) in &mut tasks {
+            if task.is_finished() {
+                return match task.await {
+                    Ok(Ok(())) => Err(anyhow::anyhow!("the {name} server stopped")),
+                    Ok(Err(e)) => Err(anyhow::anyhow!("the {name} server failed: {e}")),
+                    Err(e) => Err(anyhow::anyhow!("the {name} server panicked: {e}")),
+                };
+            }
+        }
+    }
+}

@@ -1,0 +1,580 @@
+//! The exchange loop of a Modbus drive, the same over TCP and RTU: its own
+//! thread runs a tokio current-thread runtime whose one task, woken by each
+//! command the loop writes (or after a period without one), writes the
+//! command and the enable coil, then reads the status word and the feedback
+//! (every `feedback_every`-th cycle), meeting the loop in a [`ProcessImage`].
+//! The cycle follows the loop's tick, so the feedback the loop reads is one
+//! tick old with little jitter (a free-running timer would beat against the
+//! tick and make the delay wander over a period). While it waits the thread
+//! is parked: nothing else runs on its runtime, and replies wait in the
+//! socket. A dead link (connect failure, timeout, transport error)
+//! reconnects with a doubling backoff (10 ms to 1 s); a Modbus exception or a
+//! malformed reply is counted and reported as such, and the link is kept.
+
+use super::map::{Register, Table, ValueType};
+use super::{rtu, tcp};
+use crate::drive::{Drive, Health, ImageDrive, LinkError, ProcessImage};
+use crate::error::{DriverError, Result};
+use crate::sim::Reading;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+use tokio_modbus::client::{Context, Reader, Writer};
+
+/// How the drive is reached.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Transport {
+    /// Modbus TCP at this address.
+    Tcp(SocketAddr),
+    /// Modbus RTU on a serial port (8 data bits, no parity, 1 stop bit).
+    Rtu {
+        /// The serial device (`/dev/ttyUSB0`, a pty).
+        path: PathBuf,
+        /// Baud rate.
+        baud: u32,
+    },
+}
+
+impl std::fmt::Display for Transport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Transport::Tcp(a) => write!(f, "modbus-tcp {a}"),
+            Transport::Rtu { path, baud } => write!(f, "modbus-rtu {} @ {baud}", path.display()),
+        }
+    }
+}
+
+/// A status register whose bits flag a drive fault.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StatusWord {
+    /// Where it is (read raw: scale and offset are ignored).
+    pub register: Register,
+    /// Bits that mean "fault" when any is set.
+    pub fault_mask: u32,
+}
+
+/// Settings of one Modbus drive.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LinkSettings {
+    /// TCP or RTU.
+    pub transport: Transport,
+    /// Modbus unit (slave) id.
+    pub unit_id: u8,
+    /// Exchange period (the loop's).
+    pub period: Duration,
+    /// Per-request timeout.
+    pub timeout: Duration,
+    /// Read the feedback every this many periods (1: each).
+    pub feedback_every: u32,
+    /// Where the feedback is.
+    pub feedback: Register,
+    /// Where the command goes (holding registers).
+    pub command: Register,
+    /// The drive's status word, if it has one.
+    pub status: Option<StatusWord>,
+    /// Coil that switches the power stage (written on enable / disable).
+    pub enable_coil: Option<u16>,
+}
+
+impl LinkSettings {
+    /// Checks the map and the timing.
+    pub fn validate(&self) -> Result<()> {
+        self.feedback.validate("feedback", false)?;
+        self.command.validate("command", true)?;
+        let bad = |reason: String| DriverError::Config {
+            what: format!("Modbus drive {}", self.transport),
+            reason,
+        };
+        if let Some(s) = &self.status {
+            s.register.validate("status", false)?;
+            if matches!(s.register.kind, ValueType::F32) {
+                return Err(bad("the status word must be an integer register".into()));
+            }
+        }
+        if self.period.is_zero() || self.timeout.is_zero() {
+            return Err(bad("period and timeout must be positive".into()));
+        }
+        if self.feedback_every == 0 {
+            return Err(bad("feedback_every must be at least 1".into()));
+        }
+        if self.unit_id == 0 || self.unit_id > 247 {
+            return Err(bad(format!(
+                "unit id {} must be in 1..=247 (0 is broadcast: no replies)",
+                self.unit_id
+            )));
+        }
+        if let Transport::Rtu { baud, .. } = &self.transport
+            && *baud == 0
+        {
+            return Err(bad("baud must be positive".into()));
+        }
+        Ok(())
+    }
+}
+
+/// A running Modbus drive: the loop's end of the process image, and the
+/// backend thread, stopped and joined when dropped (after a last write of
+/// the command and the enable coil, so a stop leaves the drive safe).
+#[derive(Debug)]
+pub struct ModbusDrive {
+    drive: ImageDrive,
+    image: Arc<ProcessImage>,
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl ModbusDrive {
+    /// The shared image (diagnostics, tests).
+    pub fn image(&self) -> &Arc<ProcessImage> {
+        &self.image
+    }
+}
+
+impl Drive for ModbusDrive {
+    fn read(&mut self) -> Reading {
+        self.drive.read()
+    }
+    fn write(&mut self, u: f64) {
+        self.drive.write(u);
+    }
+    fn disable(&mut self) {
+        self.drive.disable();
+    }
+    fn enable(&mut self) {
+        self.drive.enable();
+    }
+    fn health(&self) -> Health {
+        self.drive.health()
+    }
+}
+
+impl Drop for ModbusDrive {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            t.thread().unpark();
+            let _ = t.join();
+        }
+    }
+}
+
+/// Starts the backend for `settings` (checked first).
+pub fn start(settings: LinkSettings) -> Result<ModbusDrive> {
+    settings.validate()?;
+    let image = ProcessImage::new();
+    let stop = Arc::new(AtomicBool::new(false));
+    let what = format!("Modbus drive {}", settings.transport);
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| DriverError::Config {
+            what: what.clone(),
+            reason: format!("cannot start its runtime: {e}"),
+        })?;
+    let (img, halt) = (Arc::clone(&image), Arc::clone(&stop));
+    let name = match &settings.transport {
+        Transport::Tcp(a) => format!("modbus-{a}"),
+        Transport::Rtu { path, .. } => format!("modbus-{}", path.display()),
+    };
+    let thread = std::thread::Builder::new()
+        .name(name)
+        .spawn(move || runtime.block_on(run(settings, &img, &halt)))
+        .map_err(|e| DriverError::Config {
+            what,
+            reason: format!("cannot start its thread: {e}"),
+        })?;
+    Ok(ModbusDrive {
+        drive: ImageDrive::new(Arc::clone(&image)),
+        image,
+        stop,
+        thread: Some(thread),
+    })
+}
+
+async fn connect(s: &LinkSettings) -> std::io::Result<Context> {
+    match &s.transport {
+        Transport::Tcp(address) => tcp::connect(*address, s.unit_id).await,
+        Transport::Rtu { path, baud } => rtu::connect(path, *baud, s.unit_id),
+    }
+}
+
+/// What one exchange found.
+enum Outcome {
+    Ok,
+    /// Counted; the link is kept.
+    Failed(LinkError),
+    /// Timeout or transport error: reconnect.
+    LinkDown(LinkError),
+}
+
+async fn run(s: LinkSettings, image: &ProcessImage, stop: &AtomicBool) {
+    image.register_waker();
+    let mut backoff = Duration::from_millis(10);
+    while !stop.load(Ordering::Relaxed) {
+        let connected = tokio::time::timeout(s.timeout * 10, connect(&s)).await;
+        let Ok(Ok(mut ctx)) = connected else {
+            image.set_connected(false);
+            image.count_error(LinkError::Disconnected);
+            tokio::time::sleep(backoff).await;
+            backoff = (backoff * 2).min(Duration::from_secs(1));
+            continue;
+        };
+        image.set_connected(true);
+        backoff = Duration::from_millis(10);
+        if exchange(&s, &mut ctx, image, stop).await {
+            return;
+        }
+        image.set_connected(false);
+    }
+    image.set_connected(false);
+}
+
+/// Exchanges until the link drops (false) or a stop was asked and the last
+/// command and coil state were written (true).
+async fn exchange(
+    s: &LinkSettings,
+    ctx: &mut Context,
+    image: &ProcessImage,
+    stop: &AtomicBool,
+) -> bool {
+    let mut last_command = image.take_command().1;
+    // The coil state the drive has (unknown after a connect).
+    let mut coil: Option<bool> = None;
+    let mut fault = false;
+    let mut k: u64 = 0;
+    loop {
+        let mut stopping = stop.load(Ordering::Relaxed);
+        if !stopping {
+            image.wait_command(last_command, s.period);
+            stopping = stop.load(Ordering::Relaxed);
+        }
+        let mut outcomes = [Outcome::Ok, Outcome::Ok, Outcome::Ok, Outcome::Ok];
+        let (u, seq) = image.take_command();
+        if seq != last_command || stopping {
+            last_command = seq;
+            outcomes[2] = write_command(s, ctx, u).await;
+        }
+        if let Some(address) = s.enable_coil {
+            let want = image.enabled() && !stopping;
+            if coil != Some(want) {
+                outcomes[3] = write_coil(s, ctx, address, want).await;
+                if matches!(outcomes[3], Outcome::Ok) {
+                    coil = Some(want);
+                }
+            }
+        }
+        if let Some(status) = &s.status {
+            match read(s, ctx, &status.register).await {
+                Ok(words) => match raw(&status.register, &words) {
+                    Some(bits) => fault = bits & status.fault_mask != 0,
+                    None => outcomes[0] = Outcome::Failed(LinkError::Malformed),
+                },
+                Err(o) => outcomes[0] = o,
+            }
+        }
+        if k.is_multiple_of(u64::from(s.feedback_every)) {
+            outcomes[1] = match read(s, ctx, &s.feedback).await {
+                Ok(words) => match s.feedback.decode(&words) {
+                    Ok(v) => {
+                        image.publish_feedback(v, fault);
+                        Outcome::Ok
+                    }
+                    Err(_) => Outcome::Failed(LinkError::Malformed),
+                },
+                Err(o) => o,
+            };
+        }
+        k += 1;
+        let mut down = false;
+        for o in &outcomes {
+            match o {
+                Outcome::Ok => {}
+                Outcome::Failed(e) => image.count_error(*e),
+                Outcome::LinkDown(e) => {
+                    image.count_error(*e);
+                    down = true;
+                }
+            }
+        }
+        if stopping {
+            return true;
+        }
+        if down {
+            return false;
+        }
+    }
+}
+
+/// The raw integer of a status register (its scale and offset ignored).
+fn raw(r: &Register, words: &[u16]) -> Option<u32> {
+    let kind = match r.kind {
+        ValueType::U16 | ValueType::I16 => ValueType::U16,
+        _ => ValueType::U32,
+    };
+    let unit = Register {
+        scale: 1.0,
+        offset: 0.0,
+        kind,
+        ..*r
+    };
+    unit.decode(words).ok().map(|v| v as u32)
+}
+
+fn classify<T>(
+    reply: std::result::Result<tokio_modbus::Result<T>, tokio::time::error::Elapsed>,
+) -> std::result::Result<T, Outcome> {
+    match reply {
+        Ok(Ok(Ok(v))) => Ok(v),
+        Ok(Ok(Err(exception))) => Err(Outcome::Failed(LinkError::Exception(exception.into()))),
+        Ok(Err(_)) => Err(Outcome::LinkDown(LinkError::Disconnected)),
+        Err(_) => Err(Outcome::LinkDown(LinkError::Timeout)),
+    }
+}
+
+async fn read(
+    s: &LinkSettings,
+    ctx: &mut Context,
+    r: &Register,
+) -> std::result::Result<Vec<u16>, Outcome> {
+    let reply = match r.table {
+        Table::Input => {
+            tokio::time::timeout(s.timeout, ctx.read_input_registers(r.address, r.words())).await
+        }
+        Table::Holding => {
+            tokio::time::timeout(s.timeout, ctx.read_holding_registers(r.address, r.words())).await
+        }
+    };
+    classify(reply)
+}
+
+async fn write_command(s: &LinkSettings, ctx: &mut Context, u: f64) -> Outcome {
+    let Ok(words) = s.command.encode(u) else {
+        return Outcome::Failed(LinkError::Unencodable);
+    };
+    let reply = tokio::time::timeout(
+        s.timeout,
+        ctx.write_multiple_registers(s.command.address, &words),
+    )
+    .await;
+    classify(reply).map_or_else(|o| o, |()| Outcome::Ok)
+}
+
+async fn write_coil(s: &LinkSettings, ctx: &mut Context, address: u16, on: bool) -> Outcome {
+    let reply = tokio::time::timeout(s.timeout, ctx.write_single_coil(address, on)).await;
+    classify(reply).map_or_else(|o| o, |()| Outcome::Ok)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::modbus::map::WordOrder;
+    use crate::modbus::server;
+    use crate::sim::peer::{Faults, ModbusPeer, PeerState, address, status};
+
+    fn f32_reg(table: Table, address: u16) -> Register {
+        Register {
+            table,
+            address,
+            kind: ValueType::F32,
+            word_order: WordOrder::HighFirst,
+            scale: 1.0,
+            offset: 0.0,
+        }
+    }
+
+    fn settings(transport: Transport) -> LinkSettings {
+        LinkSettings {
+            transport,
+            unit_id: 1,
+            period: Duration::from_millis(2),
+            timeout: Duration::from_millis(100),
+            feedback_every: 1,
+            feedback: f32_reg(Table::Input, address::FEEDBACK_F32),
+            command: f32_reg(Table::Holding, address::COMMAND_F32),
+            status: Some(StatusWord {
+                register: Register {
+                    kind: ValueType::U16,
+                    ..f32_reg(Table::Input, address::STATUS)
+                },
+                fault_mask: u32::from(status::FAULT),
+            }),
+            enable_coil: Some(address::ENABLE_COIL),
+        }
+    }
+
+    /// Runs `serve` on its own runtime thread.
+    fn on_thread<F: Future<Output = std::io::Result<()>> + Send + 'static>(
+        serve: impl FnOnce() -> F + Send + 'static,
+    ) {
+        std::thread::spawn(move || {
+            let rt = tokio::runtime::Builder::new_current_thread()
+                .enable_all()
+                .build()
+                .expect("runtime");
+            let _ = rt.block_on(serve());
+        });
+    }
+
+    /// Serves a peer over TCP on an ephemeral loopback port.
+    fn serve_tcp(state: &Arc<PeerState>) -> SocketAddr {
+        let listener = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
+        let address = listener.local_addr().expect("address");
+        let peer = ModbusPeer::new(Arc::clone(state), 1);
+        on_thread(move || server::serve_tcp(listener, peer));
+        address
+    }
+
+    fn wait(mut cond: impl FnMut() -> bool) -> bool {
+        for _ in 0..600 {
+            if cond() {
+                return true;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        false
+    }
+
+    /// Feedback, fault bit, command and enable coil both ways on `drive`.
+    fn exercise(mut drive: ModbusDrive, state: &Arc<PeerState>) {
+        state.set_y(1.25);
+        assert!(wait(|| drive.read().value == 1.25), "feedback arrives");
+        assert!(drive.health().connected);
+        assert!(wait(|| state.enabled()), "the enable coil is written");
+        state.set_y(-3.5);
+        assert!(wait(|| {
+            let r = drive.read();
+            r.fresh && r.value == -3.5 && !r.fault
+        }));
+        drive.write(0.75);
+        assert!(wait(|| state.command() == 0.75), "command arrives");
+        state.set_fault(true);
+        assert!(wait(|| drive.read().fault), "the status word's fault bit");
+        state.set_fault(false);
+        assert!(wait(|| !drive.read().fault));
+        drive.disable();
+        assert!(wait(|| !state.enabled()), "disable clears the coil");
+        drive.enable();
+        assert!(wait(|| state.enabled()));
+        let h = drive.health();
+        assert_eq!((h.errors, h.connects), (0, 1), "{h:?}");
+        // A stop writes the last command and switches the power stage off.
+        drive.write(-0.5);
+        drop(drive);
+        assert_eq!(state.command(), -0.5);
+        assert!(!state.enabled());
+    }
+
+    #[test]
+    fn feedback_status_command_and_coil_cross_a_real_tcp_link() {
+        let state = PeerState::new(Faults::default());
+        let address = serve_tcp(&state);
+        let drive = start(settings(Transport::Tcp(address))).expect("starts");
+        exercise(drive, &state);
+    }
+
+    #[test]
+    fn feedback_status_command_and_coil_cross_a_real_rtu_line() {
+        let state = PeerState::new(Faults::default());
+        let peer = ModbusPeer::new(Arc::clone(&state), 1);
+        let (tx, rx) = std::sync::mpsc::channel();
+        on_thread(move || async move {
+            let (master, _slave, path) = server::pty_pair().expect("pty");
+            tx.send(path).expect("path");
+            server::serve_rtu(master, peer).await
+        });
+        let path = rx.recv().expect("the pty's path");
+        let drive = start(settings(Transport::Rtu {
+            path: path.into(),
+            baud: 115_200,
+        }))
+        .expect("starts");
+        exercise(drive, &state);
+    }
+
+    #[test]
+    fn exceptions_are_counted_as_such_and_keep_the_link() {
+        let state = PeerState::new(Faults::default());
+        let address = serve_tcp(&state);
+        let drive = start(LinkSettings {
+            feedback: f32_reg(Table::Input, 40),
+            ..settings(Transport::Tcp(address))
+        })
+        .expect("starts");
+        assert!(wait(|| drive.health().errors >= 5));
+        let h = drive.health();
+        assert!(h.connected, "an exception is not a dead link");
+        assert_eq!(h.last_error, LinkError::Exception(2), "{h:?}");
+        assert_eq!(h.exceptions, h.errors);
+        assert_eq!(h.connects, 1);
+    }
+
+    #[test]
+    fn dropped_replies_time_out_and_the_link_reconnects() {
+        let state = PeerState::new(Faults {
+            drop_every: 7,
+            ..Faults::default()
+        });
+        let address = serve_tcp(&state);
+        let mut drive = start(LinkSettings {
+            timeout: Duration::from_millis(20),
+            ..settings(Transport::Tcp(address))
+        })
+        .expect("starts");
+        assert!(
+            wait(|| drive.health().connects >= 3),
+            "{:?}",
+            drive.health()
+        );
+        let h = drive.health();
+        assert_eq!(h.last_error, LinkError::Timeout, "{h:?}");
+        assert_eq!(h.exceptions, 0);
+        state.set_y(2.0);
+        assert!(wait(|| drive.read().value == 2.0), "samples still flow");
+    }
+
+    #[test]
+    fn a_dead_peer_is_retried_and_reported_disconnected() {
+        let closed = {
+            let l = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
+            l.local_addr().expect("addr")
+        };
+        let mut drive = start(LinkSettings {
+            timeout: Duration::from_millis(20),
+            ..settings(Transport::Tcp(closed))
+        })
+        .expect("starts");
+        assert!(wait(|| drive.health().errors >= 2));
+        let h = drive.health();
+        assert!(!h.connected);
+        assert_eq!(h.last_error, LinkError::Disconnected);
+        assert!(!drive.read().fresh);
+    }
+
+    #[test]
+    fn bad_settings_are_refused_up_front() {
+        let base = settings(Transport::Tcp("127.0.0.1:1".parse().expect("addr")));
+        let e = start(LinkSettings {
+            command: f32_reg(Table::Input, 0),
+            ..base.clone()
+        })
+        .expect_err("a command in the input registers")
+        .to_string();
+        assert!(e.contains("holding registers"), "{e}");
+        let e = start(LinkSettings {
+            unit_id: 0,
+            ..base.clone()
+        })
+        .expect_err("broadcast")
+        .to_string();
+        assert!(e.contains("unit id 0"), "{e}");
+        let e = start(LinkSettings {
+            feedback_every: 0,
+            ..base
+        })
+        .expect_err("never read")
+        .to_string();
+        assert!(e.contains("feedback_every"), "{e}");
+    }
+}

@@ -1,0 +1,321 @@
+//! The daemon against real drive protocols: `fractune sim-drive` served on
+//! Modbus TCP (loopback) and Modbus RTU (a pty), third-party peers, faults.
+
+use super::*;
+use std::io::BufRead as _;
+
+/// `dir/servo4.toml`: the relay paper's servo four times faster,
+/// 0.55 e^{-0.0125 s}/(s(0.15 s + 1)).
+fn write_servo4(dir: &std::path::Path) -> String {
+    let path = dir.join("servo4.toml");
+    std::fs::write(
+        &path,
+        "kind = \"tf\"\nnum = [0.55]\nden = [0.15, 1.0, 0.0]\ndelay = 0.0125\n",
+    )
+    .expect("plant");
+    path.display().to_string()
+}
+
+/// A running `fractune sim-drive` and what it printed when it started serving.
+fn spawn_sim_drive(args: &[&str]) -> (Daemon, Value) {
+    let mut child = std::process::Command::new(fractune_e2e::fractune_bin())
+        .arg("sim-drive")
+        .args(args)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::inherit())
+        .spawn()
+        .expect("start sim-drive");
+    let stdout = child.stdout.take().expect("stdout");
+    let guard = Daemon(Some(child));
+    let mut line = String::new();
+    std::io::BufReader::new(stdout)
+        .read_line(&mut line)
+        .expect("sim-drive's ready line");
+    let ready: Value = serde_json::from_str(line.trim()).expect("ready JSON");
+    (guard, ready)
+}
+
+/// A one-axis config for the servo4 plant behind a Modbus drive (`drive`:
+/// the transport keys; `tables`: more `[axis.drive.*]` tables).
+fn modbus_config(
+    dir: &std::path::Path,
+    prefix: &str,
+    rate_hz: f64,
+    drive: &str,
+    tables: &str,
+    max_duration_s: f64,
+) -> String {
+    let model = write_servo4(dir);
+    let text = format!(
+        r#"[daemon]
+state_dir = "{state}"
+ipc_prefix = "{prefix}"
+
+[[axis]]
+name = "servo"
+rate_hz = {rate_hz}
+output_min = -10.0
+output_max = 10.0
+setpoint = 1.0
+
+[axis.drive]
+{drive}
+timeout_ms = 20.0
+model = "{model}"
+enable_coil = 0
+
+[axis.drive.feedback]
+table = "input"
+address = 0
+type = "f32"
+
+[axis.drive.command]
+table = "holding"
+address = 2
+type = "i32"
+scale = 0.0001
+
+{tables}
+# The relay paper's servo design, time-scaled for the 4x faster plant.
+[axis.controller]
+kind = "pi-lambda-d-mu"
+k_prime = 5.0236
+x = 0.0010368
+lambda1 = 0.1086957
+lambda = 1.1648
+lambda2 = 0.9866965
+mu = 1.144
+
+[axis.discretization]
+wc_rad_s = 9.2
+
+[axis.safety]
+comm_timeout_ms = 100.0
+safe_output = 0.0
+max_amplitude = 2.0
+max_deviation = 1.0
+max_duration_s = {max_duration_s}
+
+[axis.tuning]
+method = "relay"
+wc_rad_s = 9.2
+pm_deg = 72.0
+amplitude = 1.0
+
+[axis.apply]
+min_pm_deg = 45.0
+min_gm_db = 6.0
+"#,
+        state = dir.join("state").display(),
+    );
+    let cfg = dir.join("modbus.toml");
+    std::fs::write(&cfg, text).expect("config");
+    cfg.display().to_string()
+}
+
+/// The whole story over one transport: the loop tracks through the drive,
+/// a relay autotune completes, passes the gate on the model and applies; the
+/// drive dies → the safe state within the comm timeout; it comes back → the
+/// link reconnects, a re-arm resumes control.
+fn relay_tune_and_drive_loss(prefix: &str, cfg: &str, restart: impl Fn() -> Daemon) {
+    let sim = restart();
+    let daemon = spawn_daemon_ready(cfg);
+    let s = wait_status(prefix, "servo", 20.0, settled);
+    assert_eq!(s["drive"]["connected"], true, "{s}");
+    assert_eq!(s["drive"]["errors"], 0, "{s}");
+    let staged = run_json(&[
+        "ctl", "tune", "servo", "--method", "relay", "--wait", "--json", "--prefix", prefix,
+    ]);
+    assert_eq!(staged["retune"], "staged", "{staged}");
+    assert!((f(&staged, "staged_pm_deg") - 72.0).abs() < 1.0, "{staged}");
+    assert_eq!(staged["gate_passed"], true, "{staged}");
+    let report = run_json(&["ctl", "report", "servo", "--json", "--prefix", prefix]);
+    assert_eq!(report["checked_on"], "configured model", "{report}");
+    // The relay saw the plant through the link: its frequency is ωc within
+    // the sample resolution, and the design checks out on the model.
+    let omega = f(&report["experiment"]["estimates"], "omega");
+    assert!((omega - 9.2).abs() < 0.06 * 9.2, "relay hit ω = {omega}");
+    // The relay measured the loop through the link, a tick or so of extra
+    // delay (≤ 20 ms: ≤ 10.5° at 9.2 rad/s) that the delay-free model lacks:
+    // on the model the design has that much more phase margin.
+    let pm = f(&report["verified"], "phase_margin_deg");
+    assert!(pm > 70.0 && pm < 72.0 + 12.0, "PM on the model {pm}");
+    let id = f(&staged, "stage_id");
+    let applied = run_json(&["ctl", "apply", "servo", "--json", "--prefix", prefix]);
+    assert_eq!(f(&applied, "active_id"), id);
+    wait_status(prefix, "servo", 20.0, settled);
+
+    // The drive dies: safe state (the link reports it), no panic.
+    drop(sim);
+    let t0 = std::time::Instant::now();
+    let safe = wait_status(prefix, "servo", 2.0, |s| s["mode"] == "safe");
+    assert!(
+        t0.elapsed().as_secs_f64() < 1.0,
+        "safe after {:?}",
+        t0.elapsed()
+    );
+    assert!(
+        safe["message"]
+            .as_str()
+            .expect("message")
+            .contains("no fresh feedback"),
+        "{safe}"
+    );
+    let down = wait_status(prefix, "servo", 2.0, |s| s["drive"]["connected"] == false);
+    assert!(f(&down["drive"], "errors") > 0.0, "{down}");
+    let (_, err) = run_err(&["ctl", "rearm", "servo", "--prefix", prefix]);
+    assert!(err.contains("not healthy"), "{err}");
+
+    // It comes back: the link reconnects by itself, a re-arm resumes control.
+    let _sim = restart();
+    let up = wait_status(prefix, "servo", 10.0, |s| {
+        s["drive"]["connected"] == true && f(&s["drive"], "connects") >= 2.0
+    });
+    assert_eq!(up["mode"], "safe", "no re-arm by itself: {up}");
+    run_json(&["ctl", "rearm", "servo", "--json", "--prefix", prefix]);
+    let back = wait_status(prefix, "servo", 20.0, settled);
+    assert_eq!(back["mode"], "controller");
+    assert_eq!(
+        f(&back, "active_id"),
+        id,
+        "the applied controller runs again"
+    );
+    let (status, log) = stop(daemon, "-TERM");
+    assert!(status.success(), "{log}");
+}
+
+#[test]
+fn modbus_tcp_drive_relay_tune_and_drive_loss() {
+    let dir = tempdir();
+    let prefix = format!("fractune-e2e-mbtcp-{}", std::process::id());
+    let plant = write_servo4(&dir);
+    // An ephemeral port, then the same one for the restarted drive.
+    let port = {
+        let l = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
+        l.local_addr().expect("addr").port()
+    };
+    let address = format!("127.0.0.1:{port}");
+    let cfg = modbus_config(
+        &dir,
+        &prefix,
+        200.0,
+        &format!("kind = \"modbus-tcp\"\naddress = \"{address}\""),
+        "[axis.drive.status]\ntable = \"input\"\naddress = 2\nfault_mask = 8\n",
+        60.0,
+    );
+    relay_tune_and_drive_loss(&prefix, &cfg, || {
+        let (sim, ready) = spawn_sim_drive(&["--plant", &plant, "--modbus-tcp", &address]);
+        assert_eq!(ready["modbus_tcp"], address.as_str(), "{ready}");
+        sim
+    });
+}
+
+#[test]
+fn modbus_rtu_drive_relay_tune_and_drive_loss() {
+    let dir = tempdir();
+    let prefix = format!("fractune-e2e-mbrtu-{}", std::process::id());
+    let plant = write_servo4(&dir);
+    let link = dir.join("tty");
+    let link = link.to_str().expect("utf8").to_string();
+    let cfg = modbus_config(
+        &dir,
+        &prefix,
+        100.0,
+        &format!("kind = \"modbus-rtu\"\nport = \"{link}\"\nbaud = 921600"),
+        "",
+        // Ten samples a relay period fewer than over TCP: more tests.
+        150.0,
+    );
+    // 100 Hz is allowed at 921 600 baud but close to the line's limit.
+    let out = run(&["check-config", &cfg]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{text}");
+    assert!(
+        text.contains("warning: axis `servo`: the RTU line"),
+        "{text}"
+    );
+    relay_tune_and_drive_loss(&prefix, &cfg, || {
+        let (sim, ready) =
+            spawn_sim_drive(&["--plant", &plant, "--modbus-rtu", &format!("pty:{link}")]);
+        assert!(
+            ready["modbus_rtu"]
+                .as_str()
+                .expect("path")
+                .starts_with("/dev/pts/"),
+            "{ready}"
+        );
+        sim
+    });
+    // 200 Hz is more than an RTU line carries (1.75 ms of silence after each
+    // of the four frames of a tick): refused with the figure.
+    let text = std::fs::read_to_string(&cfg).expect("config");
+    std::fs::write(&cfg, text.replace("rate_hz = 100", "rate_hz = 200")).expect("write");
+    let (_, err) = run_err(&["check-config", &cfg]);
+    assert!(
+        err.contains("axis[0].rate_hz: 200 Hz needs") && err.contains("at most 134 Hz"),
+        "{err}"
+    );
+}
+
+/// Whether `python3` has pymodbus; without it the interop test is skipped
+/// with a notice unless `FRACTUNE_REQUIRE_PYTHON=1` (set by `.ci/run`,
+/// which installs it) makes it fail.
+fn python_with(module: &str) -> bool {
+    let ok = std::process::Command::new("python3")
+        .args(["-c", &format!("import {module}")])
+        .status()
+        .is_ok_and(|s| s.success());
+    if !ok {
+        assert!(
+            std::env::var("FRACTUNE_REQUIRE_PYTHON").is_err(),
+            "FRACTUNE_REQUIRE_PYTHON is set but python3 cannot import {module}"
+        );
+        eprintln!("skipped: python3 cannot import {module}");
+    }
+    ok
+}
+
+#[test]
+fn pymodbus_reads_and_writes_the_sim_drive_over_tcp_and_rtu() {
+    if !python_with("pymodbus") {
+        return;
+    }
+    let (_sim, ready) = spawn_sim_drive(&[
+        "--plant",
+        "servo",
+        "--modbus-tcp",
+        "127.0.0.1:0",
+        "--modbus-rtu",
+        "pty",
+    ]);
+    let script = workspace_root().join("tests/python/modbus_peer_check.py");
+    for (flag, at) in [
+        ("--tcp", ready["modbus_tcp"].as_str().expect("tcp")),
+        ("--rtu", ready["modbus_rtu"].as_str().expect("rtu")),
+    ] {
+        let out = std::process::Command::new("python3")
+            .arg(&script)
+            .args([flag, at])
+            .output()
+            .expect("python3");
+        assert!(
+            out.status.success(),
+            "{flag}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let v: Value = serde_json::from_slice(&out.stdout).expect("JSON");
+        // At rest (or back at rest after the previous transport's check):
+        // disabled, no fault; the plant clock runs.
+        assert_eq!(v["status0"], 0, "{flag}: {v}");
+        assert_eq!(v["command"], 0.5, "{flag}: {v}");
+        assert_eq!(v["coil"], true, "{flag}: {v}");
+        assert_eq!(v["status1"], 1, "{flag}: enabled, {v}");
+        let dt = (f(&v, "time1_ms") - f(&v, "time0_ms")) * 1e-3;
+        assert!(dt > 0.25 && dt < 1.0, "{flag}: plant time moved {dt} s");
+        // The servo integrates: 0.5 in for ~0.3 s moves y by about 0.55·0.5·(dt − 0.6·(1 − e^{−dt/0.6})).
+        let dy = f(&v, "y1") - f(&v, "y0");
+        assert!(dy > 0.005 && dy < 0.1, "{flag}: y moved {dy}");
+        assert!((f(&v, "y1_i32") - f(&v, "y1")).abs() < 2e-4, "{flag}: {v}");
+        assert_eq!(v["exception"], 2, "{flag}: illegal data address, {v}");
+    }
+}
