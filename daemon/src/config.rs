@@ -139,6 +139,89 @@ pub enum DriveConfig {
     ModbusTcp(ModbusConfig),
     /// A drive on Modbus RTU (`port` and `baud`).
     ModbusRtu(ModbusConfig),
+    /// A CiA 402 drive on CANopen over SocketCAN.
+    Canopen(CanopenConfig),
+    /// A drive spoken to in raw CAN frames.
+    CanRaw(CanRawConfig),
+}
+
+/// `[axis.drive]` of a CiA 402 drive.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CanopenConfig {
+    /// CAN interface (`can0`, `vcan0`).
+    pub interface: String,
+    /// The drive's node id (1-127).
+    pub node_id: u8,
+    /// `position`, `velocity` or `torque` (cyclic synchronous modes 8, 9, 10).
+    pub mode: fractune_drivers::can::cia402::Mode,
+    /// Produce SYNC after each RPDO (off: another master produces it).
+    #[serde(default = "yes")]
+    pub sync: bool,
+    /// The node's heartbeat period (ms); a loss is three periods without one.
+    #[serde(default = "hundred_u16")]
+    pub heartbeat_ms: u16,
+    /// Our heartbeat period (ms; 0: none); the node faults when it stops.
+    #[serde(default = "hundred_u16")]
+    pub master_heartbeat_ms: u16,
+    /// Our node id for that heartbeat.
+    #[serde(default = "master_node")]
+    pub master_node_id: u8,
+    /// SDO response timeout (ms).
+    #[serde(default = "five_hundred")]
+    pub sdo_timeout_ms: f64,
+    /// Target = round(output / command_scale).
+    pub command_scale: f64,
+    /// Measurement = actual · feedback_scale.
+    pub feedback_scale: f64,
+    /// Bus bit rate, for the bus budget check (none: not checked, e.g. vcan).
+    #[serde(default)]
+    pub bitrate: Option<u32>,
+    /// A model of the plant for the gate (as for Modbus drives).
+    #[serde(default)]
+    pub model: Option<String>,
+}
+
+/// `[axis.drive]` of a raw-frame CAN drive.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CanRawConfig {
+    /// CAN interface.
+    pub interface: String,
+    /// Where the command goes.
+    pub command: fractune_drivers::can::raw::Field,
+    /// Where the measurement comes from.
+    pub feedback: fractune_drivers::can::raw::Field,
+    /// Value sent while the drive is disabled (default: `safety.safe_output`).
+    #[serde(default)]
+    pub disabled_command: Option<f64>,
+    /// A model of the plant for the gate.
+    #[serde(default)]
+    pub model: Option<String>,
+}
+
+fn yes() -> bool {
+    true
+}
+fn hundred_u16() -> u16 {
+    100
+}
+fn master_node() -> u8 {
+    127
+}
+fn five_hundred() -> f64 {
+    500.0
+}
+
+/// The I/O backend of a real drive, resolved from its config.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Backend {
+    /// Modbus TCP or RTU.
+    Modbus(LinkSettings),
+    /// CiA 402 over CANopen.
+    Cia402(fractune_drivers::can::master::Cia402Settings),
+    /// Raw CAN frames.
+    CanRaw(fractune_drivers::can::raw_drive::RawSettings),
 }
 
 /// `[axis.drive]` of a Modbus drive and its register map.
@@ -395,8 +478,8 @@ pub struct ReadyAxis {
     /// The plant the gate checks designs on: the simulated drive's own, or
     /// the configured model of a real drive (none: not known).
     pub plant: Option<Plant>,
-    /// The Modbus link of a Modbus drive.
-    pub link: Option<LinkSettings>,
+    /// The I/O backend of a real drive (none: the simulator).
+    pub link: Option<Backend>,
     /// The discrete controller at the loop rate.
     pub discrete: Discretization,
     /// Band centre it was discretised about (rad/s).
@@ -421,6 +504,8 @@ pub fn load(text: &str, source: &str) -> Result<Loaded> {
     let mut errors = Vec::new();
     let mut warnings = Vec::new();
     let mut ready = Vec::new();
+    // (interface, bit rate, loop rate, axis) of CiA 402 axes with a bit rate.
+    let mut bus_loads: Vec<(String, u32, f64, String)> = Vec::new();
     if config.axis.is_empty() {
         errors.push(format!("{source}: no [[axis]] entries"));
     }
@@ -606,15 +691,34 @@ pub fn load(text: &str, source: &str) -> Result<Loaded> {
             }
             DriveConfig::ModbusTcp(m) | DriveConfig::ModbusRtu(m) => {
                 let tcp = matches!(a.drive, DriveConfig::ModbusTcp(_));
-                let model = match m.model.as_deref().map(load_plant) {
-                    None => Some(None),
-                    Some(Ok(p)) => Some(Some(p)),
-                    Some(Err(e)) => {
-                        bad("model", e.to_string());
+                let model = load_model(m.model.as_deref(), &mut bad);
+                let link = modbus_link(m, tcp, a, &mut bad, &mut warnings);
+                (model, link.map(Backend::Modbus))
+            }
+            DriveConfig::Canopen(c) => {
+                let model = load_model(c.model.as_deref(), &mut bad);
+                let link = canopen_link(c, a, &mut bad);
+                if let (Some(rate), Some(_)) = (c.bitrate, &link) {
+                    bus_loads.push((c.interface.clone(), rate, a.rate_hz, a.name.clone()));
+                }
+                (model, link.map(Backend::Cia402))
+            }
+            DriveConfig::CanRaw(c) => {
+                let model = load_model(c.model.as_deref(), &mut bad);
+                let settings = fractune_drivers::can::raw_drive::RawSettings {
+                    interface: c.interface.clone(),
+                    command: c.command,
+                    feedback: c.feedback,
+                    disabled_command: c.disabled_command.unwrap_or(a.safety.safe_output),
+                    period: std::time::Duration::from_secs_f64(1.0 / a.rate_hz),
+                };
+                let link = match settings.validate() {
+                    Ok(()) => Some(Backend::CanRaw(settings)),
+                    Err(e) => {
+                        bad("drive", e.to_string());
                         None
                     }
                 };
-                let link = modbus_link(m, tcp, a, &mut bad, &mut warnings);
                 (model, link)
             }
         };
@@ -665,12 +769,9 @@ pub fn load(text: &str, source: &str) -> Result<Loaded> {
             bad("controller", e.to_string());
             continue;
         }
-        let modbus = matches!(
-            a.drive,
-            DriveConfig::ModbusTcp(_) | DriveConfig::ModbusRtu(_)
-        );
+        let real = !matches!(a.drive, DriveConfig::Sim { .. });
         if let Some(plant) = plant
-            && (link.is_some() || !modbus)
+            && (link.is_some() || !real)
         {
             ready.push(ReadyAxis {
                 config: a.clone(),
@@ -681,6 +782,7 @@ pub fn load(text: &str, source: &str) -> Result<Loaded> {
             });
         }
     }
+    check_bus_loads(&bus_loads, source, &mut errors, &mut warnings);
     if config.daemon.ipc_prefix.is_empty()
         || !config
             .daemon
@@ -710,6 +812,108 @@ pub fn load(text: &str, source: &str) -> Result<Loaded> {
         })
     } else {
         Err(anyhow!("{} error(s):\n{}", errors.len(), errors.join("\n")))
+    }
+}
+
+/// A real drive's optional model: `Some(model)` or `None` on an error.
+fn load_model(name: Option<&str>, bad: &mut dyn FnMut(&str, String)) -> Option<Option<Plant>> {
+    match name.map(load_plant) {
+        None => Some(None),
+        Some(Ok(p)) => Some(Some(p)),
+        Some(Err(e)) => {
+            bad("model", e.to_string());
+            None
+        }
+    }
+}
+
+/// The master settings of a CiA 402 drive.
+fn canopen_link(
+    c: &CanopenConfig,
+    a: &AxisConfig,
+    bad: &mut dyn FnMut(&str, String),
+) -> Option<fractune_drivers::can::master::Cia402Settings> {
+    if !(c.sdo_timeout_ms.is_finite() && c.sdo_timeout_ms > 0.0) {
+        bad(
+            "sdo_timeout_ms",
+            format!("{} must be positive", c.sdo_timeout_ms),
+        );
+        return None;
+    }
+    if f64::from(c.heartbeat_ms) * 3.0 > 10.0 * a.safety.comm_timeout_ms {
+        bad(
+            "heartbeat_ms",
+            format!(
+                "a heartbeat every {} ms is noticed lost only after {} ms, far beyond \
+                 safety.comm_timeout_ms {}",
+                c.heartbeat_ms,
+                3 * u32::from(c.heartbeat_ms),
+                a.safety.comm_timeout_ms
+            ),
+        );
+    }
+    let s = fractune_drivers::can::master::Cia402Settings {
+        interface: c.interface.clone(),
+        node: c.node_id,
+        mode: c.mode,
+        sync: c.sync,
+        period: std::time::Duration::from_secs_f64(1.0 / a.rate_hz),
+        heartbeat_ms: c.heartbeat_ms,
+        master_heartbeat_ms: c.master_heartbeat_ms,
+        master_node: c.master_node_id,
+        sdo_timeout: std::time::Duration::from_secs_f64(c.sdo_timeout_ms * 1e-3),
+        command_scale: c.command_scale,
+        feedback_scale: c.feedback_scale,
+    };
+    match s.validate() {
+        Ok(()) => Some(s),
+        Err(e) => {
+            bad("drive", e.to_string());
+            None
+        }
+    }
+}
+
+/// Bits on the wire of a classic data frame with `bytes` of data: 47 of
+/// frame overhead (11-bit id) and the data, plus ~20 % worst-case stuffing.
+fn frame_bits(bytes: u32) -> f64 {
+    f64::from(47 + 8 * bytes) * 1.2
+}
+
+/// The bus budget of the CiA 402 axes sharing an interface: per tick an
+/// RPDO (6 bytes), SYNC (0) and a TPDO (6). Above the bit rate is an error,
+/// above 70 % a warning (heartbeats, EMCY and SDO need the rest).
+fn check_bus_loads(
+    loads: &[(String, u32, f64, String)],
+    source: &str,
+    errors: &mut Vec<String>,
+    warnings: &mut Vec<String>,
+) {
+    let mut interfaces: Vec<&str> = loads.iter().map(|l| l.0.as_str()).collect();
+    interfaces.sort_unstable();
+    interfaces.dedup();
+    for iface in interfaces {
+        let on: Vec<_> = loads.iter().filter(|l| l.0 == iface).collect();
+        let bitrate = on.iter().map(|l| l.1).min().unwrap_or(1).max(1);
+        let bits_per_s: f64 = on
+            .iter()
+            .map(|l| l.2 * (2.0 * frame_bits(6) + frame_bits(0)))
+            .sum();
+        let share = bits_per_s / f64::from(bitrate);
+        let names: Vec<&str> = on.iter().map(|l| l.3.as_str()).collect();
+        let text = format!(
+            "CAN {iface} at {bitrate} bit/s: axes {} need {:.0} kbit/s of cyclic frames ({:.0} %)",
+            names.join(", "),
+            bits_per_s / 1e3,
+            share * 100.0
+        );
+        if share > 1.0 {
+            errors.push(format!(
+                "{source}: {text}: lower rate_hz or spread the axes over buses"
+            ));
+        } else if share > 0.7 {
+            warnings.push(text);
+        }
     }
 }
 

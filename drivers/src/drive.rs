@@ -25,6 +25,10 @@ pub struct Health {
     pub connects: u64,
     /// The latest failure.
     pub last_error: LinkError,
+    /// The drive's own state word (a CiA 402 statusword; 0 where none).
+    pub status: u32,
+    /// The last EMCY error code (0: none).
+    pub emcy: u16,
 }
 
 /// The latest failure of a link, kept as a small code in the process image.
@@ -139,9 +143,20 @@ pub struct ProcessImage {
     last_error: AtomicU32,
     /// Backend-specific drive state (e.g. a CiA 402 statusword).
     state: AtomicU32,
-    /// The backend thread, woken by each command (its exchange cycle follows
-    /// the loop's tick instead of a free-running timer of its own).
-    waker: OnceLock<std::thread::Thread>,
+    /// The backend, woken by each command (its exchange cycle follows the
+    /// loop's tick instead of a free-running timer of its own).
+    waker: OnceLock<Waker>,
+    /// The last EMCY error code (0: none, or reset).
+    emcy: AtomicU32,
+}
+
+/// How a command wakes a backend: unparking its thread (a blocking cycle),
+/// or a byte on a datagram socket its async task awaits. Either is one
+/// syscall: no lock, no allocation on the loop thread.
+#[derive(Debug)]
+enum Waker {
+    Thread(std::thread::Thread),
+    Datagram(std::os::unix::net::UnixDatagram),
 }
 
 impl ProcessImage {
@@ -160,7 +175,22 @@ impl ProcessImage {
 
     /// Backend side: wake the calling thread on every command from now on.
     pub fn register_waker(&self) {
-        let _ = self.waker.set(std::thread::current());
+        let _ = self.waker.set(Waker::Thread(std::thread::current()));
+    }
+
+    /// Backend side: a byte on the returned (non-blocking) socket for every
+    /// command from now on; an async task awaits it.
+    pub fn register_datagram_waker(&self) -> std::io::Result<std::os::unix::net::UnixDatagram> {
+        let (tx, rx) = std::os::unix::net::UnixDatagram::pair()?;
+        tx.set_nonblocking(true)?;
+        rx.set_nonblocking(true)?;
+        let _ = self.waker.set(Waker::Datagram(tx));
+        Ok(rx)
+    }
+
+    /// Backend side: the last EMCY error code (0: none).
+    pub fn set_emcy(&self, code: u16) {
+        self.emcy.store(u32::from(code), Ordering::Relaxed);
     }
 
     /// Backend side: waits (parked, woken by the loop's write) until a
@@ -178,6 +208,11 @@ impl ProcessImage {
             }
             std::thread::park_timeout(deadline - now);
         }
+    }
+
+    /// The latest feedback value published.
+    pub fn last_value(&self) -> f64 {
+        f64::from_bits(self.feedback.load(Ordering::Relaxed))
     }
 
     /// Backend side: the latest command and its sequence number.
@@ -218,6 +253,8 @@ impl ProcessImage {
             exceptions: self.exceptions.load(Ordering::Relaxed),
             connects: self.connects.load(Ordering::Relaxed),
             last_error: LinkError::from_code(self.last_error.load(Ordering::Relaxed)),
+            status: self.state.load(Ordering::Relaxed),
+            emcy: self.emcy.load(Ordering::Relaxed) as u16,
         }
     }
 
@@ -261,9 +298,14 @@ impl Drive for ImageDrive {
     fn write(&mut self, u: f64) {
         self.image.command.store(u.to_bits(), Ordering::Relaxed);
         self.image.command_seq.fetch_add(1, Ordering::Release);
-        // A futex wake: no lock, no allocation.
-        if let Some(t) = self.image.waker.get() {
-            t.unpark();
+        // A futex wake or one datagram: no lock, no allocation. A full
+        // socket means a wake is pending already.
+        match self.image.waker.get() {
+            Some(Waker::Thread(t)) => t.unpark(),
+            Some(Waker::Datagram(s)) => {
+                let _ = s.send(&[1]);
+            }
+            None => {}
         }
     }
     fn disable(&mut self) {
@@ -274,6 +316,88 @@ impl Drive for ImageDrive {
     }
     fn health(&self) -> Health {
         self.image.health()
+    }
+}
+
+/// A drive whose backend runs on its own thread (a tokio current-thread
+/// runtime driving one future): the loop's end of the process image, and
+/// the thread, stopped and joined when dropped (the backend sees `stop` and
+/// leaves the drive safe before it returns).
+#[derive(Debug)]
+pub struct BackendDrive {
+    drive: ImageDrive,
+    image: Arc<ProcessImage>,
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl BackendDrive {
+    /// Runs `backend(image, stop)` on a new thread `name` (`what` names the
+    /// drive in errors).
+    pub fn spawn<F, Fut>(name: &str, what: &str, backend: F) -> crate::Result<Self>
+    where
+        F: FnOnce(Arc<ProcessImage>, Arc<AtomicBool>) -> Fut + Send + 'static,
+        Fut: std::future::Future<Output = ()>,
+    {
+        let image = ProcessImage::new();
+        let stop = Arc::new(AtomicBool::new(false));
+        let runtime = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .map_err(|e| crate::DriverError::Config {
+                what: what.into(),
+                reason: format!("cannot start its runtime: {e}"),
+            })?;
+        let (img, halt) = (Arc::clone(&image), Arc::clone(&stop));
+        let thread = std::thread::Builder::new()
+            .name(name.into())
+            .spawn(move || runtime.block_on(backend(img, halt)))
+            .map_err(|e| crate::DriverError::Config {
+                what: what.into(),
+                reason: format!("cannot start its thread: {e}"),
+            })?;
+        Ok(BackendDrive {
+            drive: ImageDrive::new(Arc::clone(&image)),
+            image,
+            stop,
+            thread: Some(thread),
+        })
+    }
+
+    /// The shared image (diagnostics, tests).
+    pub fn image(&self) -> &Arc<ProcessImage> {
+        &self.image
+    }
+}
+
+impl Drive for BackendDrive {
+    fn read(&mut self) -> Reading {
+        self.drive.read()
+    }
+    fn write(&mut self, u: f64) {
+        self.drive.write(u);
+    }
+    fn disable(&mut self) {
+        self.drive.disable();
+    }
+    fn enable(&mut self) {
+        self.drive.enable();
+    }
+    fn health(&self) -> Health {
+        self.drive.health()
+    }
+}
+
+impl Drop for BackendDrive {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        // Wake the backend however it waits.
+        self.drive
+            .write(f64::from_bits(self.image.command.load(Ordering::Relaxed)));
+        if let Some(t) = self.thread.take() {
+            t.thread().unpark();
+            let _ = t.join();
+        }
     }
 }
 
@@ -314,6 +438,8 @@ mod tests {
                 exceptions: 1,
                 connects: 1,
                 last_error: LinkError::Timeout,
+                status: 0,
+                emcy: 0,
             }
         );
         for e in [

@@ -9,10 +9,11 @@
 //! from `fractune-tuning` is the exact ZOH sampler).
 #![forbid(unsafe_code)]
 
+pub mod can;
 pub mod drive;
 pub mod error;
 pub mod modbus;
 pub mod sim;
 
-pub use drive::{Drive, Health, ImageDrive, LinkError, ProcessImage};
+pub use drive::{BackendDrive, Drive, Health, ImageDrive, LinkError, ProcessImage};
 pub use error::{DriverError, Result};

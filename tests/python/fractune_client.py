@@ -88,6 +88,8 @@ class Response(ctypes.Structure):
         ("drive_connects", ctypes.c_uint64),
         ("drive_connected", ctypes.c_uint32),
         ("drive_last_error", ctypes.c_uint32),
+        ("drive_status", ctypes.c_uint32),
+        ("drive_emcy", ctypes.c_uint32),
         ("message", ctypes.c_uint8 * MESSAGE_LEN),
     ]
 

@@ -18,6 +18,11 @@ pub fn workspace_root() -> PathBuf {
 pub fn fractune_bin() -> &'static Path {
     static BIN: OnceLock<PathBuf> = OnceLock::new();
     BIN.get_or_init(|| {
+        // Set by tests/vcan/run: the binary built on the host, used as is in
+        // the vcan guest (where a cargo build would be slow).
+        if let Some(bin) = std::env::var_os("FRACTUNE_BIN") {
+            return PathBuf::from(bin);
+        }
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let root = workspace_root();
         let status = Command::new(cargo)

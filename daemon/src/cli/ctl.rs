@@ -178,6 +178,8 @@ fn status_value(axis: &str, r: &control::Response) -> serde_json::Value {
            "drive": {"connected": r.drive_connected != 0, "samples": r.drive_samples,
                      "errors": r.drive_errors, "exceptions": r.drive_exceptions,
                      "connects": r.drive_connects,
+                     "status": r.drive_status,
+                     "emcy": r.drive_emcy,
                      "last_error": fractune_drivers::LinkError::from_code(r.drive_last_error).describe()},
            "message": control::unpack(&r.message)})
 }

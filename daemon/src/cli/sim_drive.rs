@@ -1,6 +1,7 @@
 //! `fractune sim-drive`: a simulated drive (a plant of the library, stepped
 //! on its own clock) served as a real peer: a Modbus TCP server, a Modbus RTU
-//! server on a serial port or a fresh pty. Fault injection flags make it
+//! server on a serial port or a fresh pty, a CiA 402 node or a raw-frame
+//! peer on a CAN interface. Fault injection flags make it
 //! misbehave on cue for tests and demos. Prints one JSON line when it
 //! serves (the bound addresses, the pty path), then runs until SIGTERM/SIGINT
 //! or `--duration`.
@@ -28,6 +29,19 @@ pub struct SimDriveArgs {
     /// `pty:LINK` to also make the symlink LINK to it).
     #[arg(long, value_name = "PATH|pty[:LINK]")]
     pub modbus_rtu: Option<String>,
+    /// Be a CiA 402 node on this CAN interface.
+    #[arg(long, value_name = "IFACE")]
+    pub can: Option<String>,
+    /// Its CANopen node id.
+    #[arg(long, default_value_t = 1)]
+    pub node_id: u8,
+    /// Be a raw-frame drive on this CAN interface (command 0x201, feedback
+    /// 0x181: i32 little-endian × 10⁻⁴ at byte 0).
+    #[arg(long, value_name = "IFACE")]
+    pub can_raw: Option<String>,
+    /// Stop the CANopen heartbeat from this time on (s).
+    #[arg(long, value_parser = super::parse_finite)]
+    pub stop_heartbeat: Option<f64>,
     /// Baud rate of `--modbus-rtu` on a real port.
     #[arg(long, default_value_t = 115_200)]
     pub baud: u32,
@@ -75,8 +89,10 @@ fn parse_window(s: &str) -> Result<(f64, f64), String> {
 
 /// Runs `fractune sim-drive`.
 pub fn run(a: SimDriveArgs) -> Result<()> {
-    if a.modbus_tcp.is_none() && a.modbus_rtu.is_none() {
-        bail!("sim-drive serves nothing: give --modbus-tcp HOST:PORT and/or --modbus-rtu PATH|pty");
+    if a.modbus_tcp.is_none() && a.modbus_rtu.is_none() && a.can.is_none() && a.can_raw.is_none() {
+        bail!(
+            "sim-drive serves nothing: give --modbus-tcp HOST:PORT, --modbus-rtu PATH|pty, --can IFACE or --can-raw IFACE"
+        );
     }
     if !(a.period_ms > 0.0 && a.period_ms <= 100.0) {
         bail!("--period-ms {} must be in (0, 100]", a.period_ms);
@@ -90,7 +106,7 @@ pub fn run(a: SimDriveArgs) -> Result<()> {
         fault: a.fault,
         drop_every: a.drop_every,
         delay: Duration::from_secs_f64(a.delay_ms * 1e-3),
-        heartbeat_stop: None,
+        heartbeat_stop: a.stop_heartbeat,
     });
     let _plant = PlantThread::spawn(
         &plant,
@@ -147,6 +163,33 @@ async fn serve(a: &SimDriveArgs, state: Arc<PeerState>) -> Result<()> {
             port
         };
         tasks.push(("modbus-rtu", tokio::spawn(server::serve_rtu(port, peer))));
+    }
+    if let Some(iface) = &a.can {
+        let sock = fractune_drivers::can::open(iface).context("--can")?;
+        ready.insert("can".into(), iface.clone().into());
+        ready.insert("node_id".into(), a.node_id.into());
+        let (state, node) = (Arc::clone(&state), a.node_id);
+        tasks.push((
+            "CiA 402 node",
+            tokio::spawn(async move {
+                fractune_drivers::sim::can_peer::serve_cia402(sock, state, node)
+                    .await
+                    .map_err(std::io::Error::other)
+            }),
+        ));
+    }
+    if let Some(iface) = &a.can_raw {
+        let sock = fractune_drivers::can::open(iface).context("--can-raw")?;
+        ready.insert("can_raw".into(), iface.clone().into());
+        let state = Arc::clone(&state);
+        tasks.push((
+            "raw CAN peer",
+            tokio::spawn(async move {
+                fractune_drivers::sim::can_peer::serve_raw(sock, state)
+                    .await
+                    .map_err(std::io::Error::other)
+            }),
+        ));
     }
     {
         let mut out = std::io::stdout().lock();

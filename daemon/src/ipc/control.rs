@@ -193,6 +193,10 @@ pub struct Response {
     pub drive_connected: u32,
     /// Drive link: code of the latest failure (`fractune_drivers::LinkError::code`).
     pub drive_last_error: u32,
+    /// The drive's state word (a CiA 402 statusword; 0: none).
+    pub drive_status: u32,
+    /// The drive's last EMCY code (0: none).
+    pub drive_emcy: u32,
     /// Human-readable message (NUL-padded UTF-8).
     pub message: [u8; MESSAGE_LEN],
 }
@@ -220,6 +224,8 @@ impl Default for Response {
             drive_connects: 0,
             drive_connected: 0,
             drive_last_error: 0,
+            drive_status: 0,
+            drive_emcy: 0,
             message: [0; MESSAGE_LEN],
         }
     }

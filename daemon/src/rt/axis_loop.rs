@@ -93,6 +93,10 @@ pub(super) struct AxisLoop {
     comm_timeout_ticks: u64,
     /// Tick of the last fresh feedback.
     last_fresh: u64,
+    /// A drive's first fresh feedback has arrived (until then the loop holds
+    /// the safe output and waits: a drive still being configured at start-up
+    /// is not a fault to latch).
+    started: bool,
     /// Why the axis is in its safe state, if it is.
     safe: Option<FaultReason>,
     auto_rearm: bool,
@@ -132,7 +136,15 @@ impl AxisLoop {
                     ..SimOptions::default()
                 },
             )?),
-            (_, _, Some(link)) => Box::new(fractune_drivers::modbus::start(link.clone())?),
+            (_, _, Some(crate::config::Backend::Modbus(link))) => {
+                Box::new(fractune_drivers::modbus::start(link.clone())?)
+            }
+            (_, _, Some(crate::config::Backend::Cia402(link))) => {
+                Box::new(fractune_drivers::can::master::start(link.clone())?)
+            }
+            (_, _, Some(crate::config::Backend::CanRaw(link))) => {
+                Box::new(fractune_drivers::can::raw_drive::start(link.clone())?)
+            }
             _ => anyhow::bail!("axis `{}`: its drive is not set up", c.name),
         };
         let output = c.safety.safe_output;
@@ -174,6 +186,7 @@ impl AxisLoop {
             events,
             comm_timeout_ticks: (c.safety.comm_timeout_ms * 1e-3 * c.rate_hz).ceil() as u64,
             last_fresh: 0,
+            started: false,
             safe: None,
             auto_rearm: c.safety.auto_rearm,
         })
@@ -401,6 +414,19 @@ impl AxisLoop {
         if reading.fresh {
             self.last_fresh = k;
         }
+        if !self.started {
+            if !reading.fresh {
+                // Waiting for the drive: the safe output, nothing latched.
+                shared
+                    .fault
+                    .store(super::WAITING_FOR_DRIVE, Ordering::Relaxed);
+                self.mode = mode::SAFE;
+                self.drive.write(self.safe_output);
+                self.output = self.safe_output;
+                return;
+            }
+            self.started = true;
+        }
         let fault = if reading.fault {
             Some(FaultReason::DriveFault)
         } else if k - self.last_fresh > self.comm_timeout_ticks {
@@ -408,6 +434,7 @@ impl AxisLoop {
         } else {
             None
         };
+        shared.healthy.store(fault.is_none(), Ordering::Relaxed);
         let y = reading.value;
         let e = self.setpoint - y;
         if reading.fresh {

@@ -102,9 +102,16 @@ pub struct AxisShared {
     pub previous_output: AtomicU64,
     /// Mean |Δy| between fresh samples over the last second.
     pub mean_abs_dy: AtomicU64,
+    /// The drive was healthy on the last tick (fresh enough feedback, no
+    /// fault reported): what a re-arm needs.
+    pub healthy: AtomicBool,
     /// The drive's link health, as of the last tick.
     pub drive: DriveHealth,
 }
+
+/// `AxisShared::fault` while the loop waits for a drive's first feedback
+/// (not a latched safe state: the loop starts by itself when it arrives).
+pub const WAITING_FOR_DRIVE: u32 = 3;
 
 /// A drive's link health in atomics (see `fractune_drivers::Health`).
 #[derive(Debug, Default)]
@@ -121,6 +128,10 @@ pub struct DriveHealth {
     pub connects: AtomicU64,
     /// Code of the latest failure (`LinkError::code`).
     pub last_error: AtomicU32,
+    /// The drive's state word (a CiA 402 statusword).
+    pub status: AtomicU32,
+    /// The last EMCY code (0: none).
+    pub emcy: AtomicU32,
 }
 
 impl DriveHealth {
@@ -132,6 +143,8 @@ impl DriveHealth {
         self.connects.store(h.connects, Ordering::Relaxed);
         self.last_error
             .store(h.last_error.code(), Ordering::Relaxed);
+        self.status.store(h.status, Ordering::Relaxed);
+        self.emcy.store(u32::from(h.emcy), Ordering::Relaxed);
     }
 }
 
@@ -154,6 +167,7 @@ impl AxisShared {
             settled_output: AtomicU64::new(f64::NAN.to_bits()),
             previous_output: AtomicU64::new(f64::NAN.to_bits()),
             mean_abs_dy: AtomicU64::new(0f64.to_bits()),
+            healthy: AtomicBool::new(false),
             drive: DriveHealth::default(),
         }
     }

@@ -488,7 +488,7 @@ impl AxisControl {
                 tracing::warn!(
                     "axis {}: safe state ({}): output {}",
                     self.name(),
-                    fault_text(reason.code()),
+                    fault_text(reason.code(), &self.handle.shared.drive),
                     self.axis.config.safety.safe_output
                 );
                 if self.installing.take().is_some() {
@@ -745,7 +745,7 @@ impl AxisControl {
         let message = if message.is_empty() && fault != 0 {
             format!(
                 "safe state: {} (`fractune ctl rearm {}` once healthy)",
-                fault_text(fault),
+                fault_text(fault, &sh.drive),
                 self.name()
             )
         } else if message.is_empty() {
@@ -790,17 +790,37 @@ impl AxisControl {
             drive_connects: sh.drive.connects.load(Ordering::Relaxed),
             drive_connected: u32::from(sh.drive.connected.load(Ordering::Relaxed)),
             drive_last_error: sh.drive.last_error.load(Ordering::Relaxed),
+            drive_status: sh.drive.status.load(Ordering::Relaxed),
+            drive_emcy: sh.drive.emcy.load(Ordering::Relaxed),
             message: control::pack(&message),
         }
     }
 }
 
-/// What a fault code means.
-fn fault_text(code: u32) -> &'static str {
+/// What a fault code means, with the drive's EMCY code where it sent one.
+fn fault_text(code: u32, drive: &crate::rt::DriveHealth) -> String {
+    let emcy = drive.emcy.load(Ordering::Relaxed) as u16;
     match code {
-        1 => "no fresh feedback within safety.comm_timeout_ms",
-        2 => "the drive reports a fault",
-        _ => "unknown fault",
+        1 if !drive.connected.load(Ordering::Relaxed) => {
+            "no fresh feedback within safety.comm_timeout_ms (the drive link is down)".into()
+        }
+        1 => "no fresh feedback within safety.comm_timeout_ms".into(),
+        2 if emcy != 0 => {
+            let e = fractune_drivers::can::cia402::Emcy {
+                code: emcy,
+                register: 0,
+                vendor: [0; 5],
+            };
+            format!(
+                "the drive reports a fault (EMCY {emcy:#06x}: {})",
+                e.class()
+            )
+        }
+        2 => "the drive reports a fault".into(),
+        crate::rt::WAITING_FOR_DRIVE => {
+            "waiting for the drive's first feedback (it starts by itself)".into()
+        }
+        _ => "unknown fault".into(),
     }
 }
 
@@ -897,10 +917,29 @@ fn answer(req: &control::Request, controls: &mut [AxisControl]) -> control::Resp
         },
         kind::REARM => {
             let drive = &c.handle.shared.drive;
-            if c.handle.shared.fault.load(Ordering::Relaxed) == 0 {
+            if matches!(
+                c.handle.shared.fault.load(Ordering::Relaxed),
+                0 | crate::rt::WAITING_FOR_DRIVE
+            ) {
                 Err(fail(
                     code::NOTHING,
                     format!("`{axis}` is not in its safe state"),
+                ))
+            } else if !c.handle.shared.healthy.load(Ordering::Relaxed) {
+                let why = if drive.connected.load(Ordering::Relaxed) {
+                    "it reports a fault or its feedback is stale".to_string()
+                } else {
+                    format!(
+                        "not connected, last error: {}",
+                        fractune_drivers::LinkError::from_code(
+                            drive.last_error.load(Ordering::Relaxed)
+                        )
+                        .describe()
+                    )
+                };
+                Err(fail(
+                    code::BUSY,
+                    format!("`{axis}`: the drive is not healthy ({why}): re-arm once it is back"),
                 ))
             } else if !drive.connected.load(Ordering::Relaxed) {
                 let last = fractune_drivers::LinkError::from_code(

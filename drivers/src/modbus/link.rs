@@ -13,12 +13,10 @@
 
 use super::map::{Register, Table, ValueType};
 use super::{rtu, tcp};
-use crate::drive::{Drive, Health, ImageDrive, LinkError, ProcessImage};
+use crate::drive::{BackendDrive, LinkError, ProcessImage};
 use crate::error::{DriverError, Result};
-use crate::sim::Reading;
 use std::net::SocketAddr;
 use std::path::PathBuf;
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 use tokio_modbus::client::{Context, Reader, Writer};
@@ -114,84 +112,22 @@ impl LinkSettings {
     }
 }
 
-/// A running Modbus drive: the loop's end of the process image, and the
-/// backend thread, stopped and joined when dropped (after a last write of
-/// the command and the enable coil, so a stop leaves the drive safe).
-#[derive(Debug)]
-pub struct ModbusDrive {
-    drive: ImageDrive,
-    image: Arc<ProcessImage>,
-    stop: Arc<AtomicBool>,
-    thread: Option<std::thread::JoinHandle<()>>,
-}
-
-impl ModbusDrive {
-    /// The shared image (diagnostics, tests).
-    pub fn image(&self) -> &Arc<ProcessImage> {
-        &self.image
-    }
-}
-
-impl Drive for ModbusDrive {
-    fn read(&mut self) -> Reading {
-        self.drive.read()
-    }
-    fn write(&mut self, u: f64) {
-        self.drive.write(u);
-    }
-    fn disable(&mut self) {
-        self.drive.disable();
-    }
-    fn enable(&mut self) {
-        self.drive.enable();
-    }
-    fn health(&self) -> Health {
-        self.drive.health()
-    }
-}
-
-impl Drop for ModbusDrive {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::Relaxed);
-        if let Some(t) = self.thread.take() {
-            t.thread().unpark();
-            let _ = t.join();
-        }
-    }
-}
-
 /// Starts the backend for `settings` (checked first).
 pub fn start(settings: LinkSettings) -> Result<ModbusDrive> {
     settings.validate()?;
-    let image = ProcessImage::new();
-    let stop = Arc::new(AtomicBool::new(false));
-    let what = format!("Modbus drive {}", settings.transport);
-    let runtime = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .map_err(|e| DriverError::Config {
-            what: what.clone(),
-            reason: format!("cannot start its runtime: {e}"),
-        })?;
-    let (img, halt) = (Arc::clone(&image), Arc::clone(&stop));
     let name = match &settings.transport {
         Transport::Tcp(a) => format!("modbus-{a}"),
         Transport::Rtu { path, .. } => format!("modbus-{}", path.display()),
     };
-    let thread = std::thread::Builder::new()
-        .name(name)
-        .spawn(move || runtime.block_on(run(settings, &img, &halt)))
-        .map_err(|e| DriverError::Config {
-            what,
-            reason: format!("cannot start its thread: {e}"),
-        })?;
-    Ok(ModbusDrive {
-        drive: ImageDrive::new(Arc::clone(&image)),
-        image,
-        stop,
-        thread: Some(thread),
+    let what = format!("Modbus drive {}", settings.transport);
+    BackendDrive::spawn(&name, &what, move |image, stop| async move {
+        run(settings, &image, &stop).await;
     })
 }
+
+/// A running Modbus drive (see [`BackendDrive`]: a stop writes the last
+/// command and clears the enable coil).
+pub type ModbusDrive = BackendDrive;
 
 async fn connect(s: &LinkSettings) -> std::io::Result<Context> {
     match &s.transport {
@@ -369,9 +305,11 @@ async fn write_coil(s: &LinkSettings, ctx: &mut Context, address: u16, on: bool)
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::drive::Drive;
     use crate::modbus::map::WordOrder;
     use crate::modbus::server;
     use crate::sim::peer::{Faults, ModbusPeer, PeerState, address, status};
+    use std::sync::Arc;
 
     fn f32_reg(table: Table, address: u16) -> Register {
         Register {

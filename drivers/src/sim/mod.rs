@@ -4,6 +4,7 @@
 //! a gain error, all seeded and reproducible.
 
 pub mod arm;
+pub mod can_peer;
 pub mod peer;
 
 use crate::error::{DriverError, Result};

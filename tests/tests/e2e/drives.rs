@@ -60,7 +60,8 @@ setpoint = 1.0
 
 [axis.drive]
 {drive}
-timeout_ms = 20.0
+# Generous for a loaded 2-core CI machine running every test at once.
+timeout_ms = 50.0
 model = "{model}"
 enable_coil = 0
 
@@ -90,7 +91,7 @@ mu = 1.144
 wc_rad_s = 9.2
 
 [axis.safety]
-comm_timeout_ms = 100.0
+comm_timeout_ms = 300.0
 safe_output = 0.0
 max_amplitude = 2.0
 max_deviation = 1.0
@@ -150,15 +151,14 @@ fn relay_tune_and_drive_loss(prefix: &str, cfg: &str, restart: impl Fn() -> Daem
     let t0 = std::time::Instant::now();
     let safe = wait_status(prefix, "servo", 2.0, |s| s["mode"] == "safe");
     assert!(
-        t0.elapsed().as_secs_f64() < 1.0,
+        t0.elapsed().as_secs_f64() < 1.5,
         "safe after {:?}",
         t0.elapsed()
     );
+    // Stale feedback, or (CAN) the node's heartbeat lost first.
+    let message = safe["message"].as_str().expect("message");
     assert!(
-        safe["message"]
-            .as_str()
-            .expect("message")
-            .contains("no fresh feedback"),
+        message.contains("no fresh feedback") || message.contains("reports a fault"),
         "{safe}"
     );
     let down = wait_status(prefix, "servo", 2.0, |s| s["drive"]["connected"] == false);
@@ -168,9 +168,20 @@ fn relay_tune_and_drive_loss(prefix: &str, cfg: &str, restart: impl Fn() -> Daem
 
     // It comes back: the link reconnects by itself, a re-arm resumes control.
     let _sim = restart();
-    let up = wait_status(prefix, "servo", 10.0, |s| {
-        s["drive"]["connected"] == true && f(&s["drive"], "connects") >= 2.0
-    });
+    let reconnected =
+        |s: &Value| s["drive"]["connected"] == true && f(&s["drive"], "connects") >= 2.0;
+    let t0 = std::time::Instant::now();
+    let up = loop {
+        let s = axis_status(prefix, "servo");
+        if reconnected(&s) {
+            break s;
+        }
+        if t0.elapsed().as_secs() > 10 {
+            let (_, log) = stop(daemon, "-TERM");
+            panic!("no reconnect within 10 s: {s}\ndaemon log:\n{log}");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    };
     assert_eq!(up["mode"], "safe", "no re-arm by itself: {up}");
     run_json(&["ctl", "rearm", "servo", "--json", "--prefix", prefix]);
     let back = wait_status(prefix, "servo", 20.0, settled);
@@ -318,4 +329,148 @@ fn pymodbus_reads_and_writes_the_sim_drive_over_tcp_and_rtu() {
         assert!((f(&v, "y1_i32") - f(&v, "y1")).abs() < 2e-4, "{flag}: {v}");
         assert_eq!(v["exception"], 2, "{flag}: illegal data address, {v}");
     }
+}
+
+/// The CAN interface of the vcan suite (`tests/vcan/run`), or `None`:
+/// skipped outside it.
+fn vcan() -> Option<String> {
+    let iface = std::env::var("FRACTUNE_CAN_IFACE").ok();
+    if iface.is_none() {
+        eprintln!("skipped: FRACTUNE_CAN_IFACE is not set (tests/vcan/run sets it)");
+    }
+    iface
+}
+
+/// A CiA 402 axis for the servo4 plant behind node `node` on `iface`.
+fn canopen_config(dir: &std::path::Path, prefix: &str, iface: &str, node: u8) -> String {
+    let cfg = modbus_config(dir, prefix, 100.0, "", "", 150.0);
+    let text = std::fs::read_to_string(&cfg).expect("config");
+    // The same axis, its drive swapped for the CANopen one.
+    let start = text.find("[axis.drive]").expect("drive");
+    let end = text.find("# The relay paper's servo").expect("controller");
+    let model = dir.join("servo4.toml");
+    let drive = format!(
+        "[axis.drive]\nkind = \"canopen\"\ninterface = \"{iface}\"\nnode_id = {node}\n\
+         mode = \"torque\"\nheartbeat_ms = 100\nmaster_heartbeat_ms = 100\n\
+         command_scale = 0.0001\nfeedback_scale = 0.0001\nmodel = \"{}\"\n\n",
+        model.display()
+    );
+    let text = format!("{}{drive}{}", &text[..start], &text[end..]);
+    std::fs::write(&cfg, text).expect("write");
+    cfg
+}
+
+#[test]
+fn vcan_cia402_drive_relay_tune_drive_loss_and_emcy() {
+    let Some(iface) = vcan() else { return };
+    let dir = tempdir();
+    let prefix = format!("fractune-e2e-can-{}", std::process::id());
+    let plant = write_servo4(&dir);
+    let cfg = canopen_config(&dir, &prefix, &iface, 7);
+    let node = |extra: &[&str]| {
+        let mut args = vec![
+            "--plant",
+            plant.as_str(),
+            "--can",
+            iface.as_str(),
+            "--node-id",
+            "7",
+        ];
+        args.extend_from_slice(extra);
+        let (sim, ready) = spawn_sim_drive(&args);
+        assert_eq!(ready["can"], iface.as_str(), "{ready}");
+        sim
+    };
+    // Tune, apply, lose the drive, get it back (as over Modbus).
+    relay_tune_and_drive_loss(&prefix, &cfg, || node(&[]));
+
+    // A drive fault 3 s after the node starts: EMCY 0x2310 in the report,
+    // the safe state; once it clears the master resets it and a re-arm works.
+    let daemon = spawn_daemon_ready(&cfg);
+    let _sim = node(&["--fault", "3:1"]);
+    wait_status(&prefix, "servo", 20.0, |s| s["drive"]["connected"] == true);
+    let safe = wait_status(&prefix, "servo", 20.0, |s| s["mode"] == "safe");
+    let message = safe["message"].as_str().expect("message");
+    assert!(message.contains("EMCY 0x2310: current"), "{safe}");
+    assert_eq!(f(&safe["drive"], "emcy"), f64::from(0x2310));
+    let start = std::time::Instant::now();
+    loop {
+        let out = run(&["ctl", "rearm", "servo", "--json", "--prefix", &prefix]);
+        if out.status.success() {
+            let s = wait_status(&prefix, "servo", 5.0, |s| s["mode"] == "controller");
+            // Fault reset: statusword back to operation enabled (0x27 in bits 0-6).
+            wait_status(&prefix, "servo", 10.0, |s| {
+                (f(&s["drive"], "status") as u32) & 0x6F == 0x27
+            });
+            assert_eq!(f(&s["drive"], "emcy"), 0.0, "EMCY reset: {s}");
+            break;
+        }
+        assert!(
+            start.elapsed().as_secs() < 20,
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        std::thread::sleep(std::time::Duration::from_millis(200));
+    }
+    let (status, log) = stop(daemon, "-TERM");
+    assert!(status.success(), "{log}");
+}
+
+#[test]
+fn vcan_python_can_sees_the_daemons_sync_and_rpdo() {
+    let Some(iface) = vcan() else { return };
+    if !python_with("can") {
+        return;
+    }
+    let dir = tempdir();
+    let prefix = format!("fractune-e2e-cansee-{}", std::process::id());
+    let plant = write_servo4(&dir);
+    let cfg = canopen_config(&dir, &prefix, &iface, 9);
+    let (_sim, _) = spawn_sim_drive(&["--plant", &plant, "--can", &iface, "--node-id", "9"]);
+    let daemon = spawn_daemon_ready(&cfg);
+    wait_status(&prefix, "servo", 30.0, settled);
+    let script = workspace_root().join("tests/python/can_observe.py");
+    let out = std::process::Command::new("python3")
+        .arg(&script)
+        .args([iface.as_str(), "9", "2"])
+        .output()
+        .expect("python3");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    let s = axis_status(&prefix, "servo");
+    // 100 Hz: ~200 SYNC and RPDO in 2 s (a slow guest may lose some), each
+    // RPDO answered by a TPDO, one heartbeat per 50 ms.
+    for key in ["sync", "rpdo", "tpdo"] {
+        let n = f(&v, key);
+        assert!(n > 120.0 && n < 230.0, "{key}: {n} in 2 s: {v}");
+    }
+    assert!(f(&v, "heartbeat") >= 20.0, "{v}");
+    assert_eq!(f(&v, "bad_length"), 0.0, "{v}");
+    assert_eq!(
+        f(&v, "controlword"),
+        f64::from(0x000F),
+        "enable operation: {v}"
+    );
+    assert_eq!(
+        (f(&v, "statusword") as u32) & 0x6F,
+        0x27,
+        "operation enabled: {v}"
+    );
+    // The target is the loop's output in 10⁻⁴ units; the actual value its measurement.
+    let target = f(&v, "target") * 1e-4;
+    assert!(
+        (target - f(&s, "output")).abs() < 0.05,
+        "target {target}: {s}"
+    );
+    let actual = f(&v, "actual") * 1e-4;
+    assert!(
+        (actual - 1.0).abs() < 0.02,
+        "actual {actual} at setpoint 1: {v}"
+    );
+    let (status, _) = stop(daemon, "-TERM");
+    assert!(status.success());
 }

@@ -1,0 +1,255 @@
+//! Tests on a real CAN interface: the CiA 402 master against the simulated
+//! node, the raw-frame drive against the raw peer, malformed frames. They
+//! run where `FRACTUNE_CAN_IFACE` names a vcan interface (`tests/vcan/run`
+//! sets it, in the qemu guest when the host has no CAN); there a missing
+//! interface fails them. Without it they say they skipped.
+
+use super::cia402::{Mode, PowerState};
+use super::master::{Cia402Settings, start};
+use super::raw_drive::{self, RawSettings};
+use crate::drive::{Drive, LinkError};
+use crate::sim::SimOptions;
+use crate::sim::can_peer::{self, FAULT_EMCY, NODE_SCALE, RAW_COMMAND, RAW_FEEDBACK};
+use crate::sim::peer::{Faults, PeerState, PlantThread};
+use fractune_tuning::Plant;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+/// The interface to test on, or `None` (skipped) outside the harness.
+fn iface() -> Option<String> {
+    match std::env::var("FRACTUNE_CAN_IFACE") {
+        Ok(i) => Some(i),
+        Err(_) => {
+            eprintln!("skipped: FRACTUNE_CAN_IFACE is not set (tests/vcan/run sets it)");
+            None
+        }
+    }
+}
+
+fn wait(secs: f64, mut cond: impl FnMut() -> bool) -> bool {
+    let start = Instant::now();
+    while start.elapsed().as_secs_f64() < secs {
+        if cond() {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    false
+}
+
+/// Runs `serve` on its own runtime thread.
+fn on_thread<F>(serve: impl FnOnce() -> F + Send + 'static)
+where
+    F: Future<Output = crate::Result<()>>,
+{
+    std::thread::spawn(move || {
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .expect("runtime");
+        let _ = rt.block_on(serve());
+    });
+}
+
+fn node(iface: &str, state: &Arc<PeerState>, id: u8) {
+    let (iface, state) = (iface.to_string(), Arc::clone(state));
+    on_thread(move || async move {
+        let sock = super::open(&iface).expect("the vcan interface opens");
+        can_peer::serve_cia402(sock, state, id).await
+    });
+}
+
+fn settings(iface: &str, node: u8) -> Cia402Settings {
+    Cia402Settings {
+        interface: iface.into(),
+        node,
+        mode: Mode::Torque,
+        sync: true,
+        period: Duration::from_millis(5),
+        heartbeat_ms: 50,
+        master_heartbeat_ms: 50,
+        master_node: 127,
+        sdo_timeout: Duration::from_millis(500),
+        command_scale: NODE_SCALE,
+        feedback_scale: NODE_SCALE,
+    }
+}
+
+#[test]
+fn vcan_cia402_master_drives_the_simulated_node_through_its_states_and_faults() {
+    let Some(iface) = iface() else { return };
+    let plant = Plant::fopdt(2.0, 0.05, 0.0).expect("plant");
+    let state = PeerState::new(Faults {
+        fault: Some((2.0, 0.3)),
+        ..Faults::default()
+    });
+    let _plant = PlantThread::spawn(
+        &plant,
+        Duration::from_millis(1),
+        SimOptions::default(),
+        Arc::clone(&state),
+    )
+    .expect("plant");
+    node(&iface, &state, 5);
+    let mut drive = start(settings(&iface, 5)).expect("master starts");
+    // Configured, started, walked to operation enabled by the controlword.
+    let pump = |drive: &mut dyn Drive, u: f64| {
+        drive.write(u);
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    assert!(
+        wait(5.0, || {
+            pump(&mut drive, 0.5);
+            PowerState::of(drive.health().status as u16) == PowerState::OperationEnabled
+        }),
+        "operation enabled: {:?}",
+        drive.health()
+    );
+    assert!(state.enabled(), "the node's power stage is on");
+    assert!(wait(2.0, || {
+        pump(&mut drive, 0.5);
+        (state.command() - 0.5).abs() < 1e-9
+    }));
+    // The plant follows (gain 2): feedback through TPDO1.
+    assert!(
+        wait(3.0, || {
+            pump(&mut drive, 0.5);
+            let r = drive.read();
+            (r.value - 1.0).abs() < 0.01 && !r.fault
+        }),
+        "feedback {:?}",
+        drive.read()
+    );
+    assert!(drive.health().connected);
+    // The injected fault at t = 2 s: the statusword's fault, EMCY 0x2310.
+    assert!(
+        wait(5.0, || {
+            pump(&mut drive, 0.5);
+            drive.read().fault
+        }),
+        "fault seen"
+    );
+    assert_eq!(drive.health().emcy, FAULT_EMCY);
+    assert!(!state.enabled(), "the node switched its power stage off");
+    // It clears at 2.3 s; the master's reset edge brings the node back and
+    // the controlword walks it to operation enabled again.
+    assert!(
+        wait(5.0, || {
+            pump(&mut drive, 0.5);
+            let r = drive.read();
+            !r.fault && state.enabled()
+        }),
+        "recovered: {:?}",
+        drive.health()
+    );
+    assert_eq!(drive.health().emcy, 0, "EMCY reset received");
+    // Disable: the node leaves operation enabled.
+    drive.disable();
+    assert!(wait(2.0, || {
+        pump(&mut drive, 0.0);
+        !state.enabled()
+    }));
+    drive.enable();
+    assert!(wait(2.0, || {
+        pump(&mut drive, 0.0);
+        state.enabled()
+    }));
+}
+
+#[test]
+fn vcan_a_lost_heartbeat_is_a_fault_and_the_link_goes_down() {
+    let Some(iface) = iface() else { return };
+    let plant = Plant::fopdt(1.0, 0.05, 0.0).expect("plant");
+    let state = PeerState::new(Faults {
+        heartbeat_stop: Some(1.5),
+        ..Faults::default()
+    });
+    let _plant = PlantThread::spawn(
+        &plant,
+        Duration::from_millis(1),
+        SimOptions::default(),
+        Arc::clone(&state),
+    )
+    .expect("plant");
+    node(&iface, &state, 6);
+    let mut drive = start(settings(&iface, 6)).expect("master starts");
+    assert!(wait(5.0, || {
+        drive.write(0.1);
+        std::thread::sleep(Duration::from_millis(5));
+        drive.health().connected && drive.read().fresh
+    }));
+    // From 1.5 s on no heartbeat: within 3 × 50 ms (plus scheduling) the
+    // master flags a fault, though PDOs still flow.
+    assert!(
+        wait(5.0, || {
+            drive.write(0.1);
+            std::thread::sleep(Duration::from_millis(5));
+            !drive.health().connected && drive.read().fault
+        }),
+        "{:?}",
+        drive.health()
+    );
+    assert_eq!(drive.health().last_error, LinkError::Timeout);
+}
+
+#[test]
+fn vcan_raw_frames_carry_command_and_feedback_and_malformed_ones_are_counted() {
+    let Some(iface) = iface() else { return };
+    let plant = Plant::fopdt(2.0, 0.05, 0.0).expect("plant");
+    let state = PeerState::new(Faults::default());
+    let _plant = PlantThread::spawn(
+        &plant,
+        Duration::from_millis(1),
+        SimOptions::default(),
+        Arc::clone(&state),
+    )
+    .expect("plant");
+    {
+        let (iface, state) = (iface.clone(), Arc::clone(&state));
+        on_thread(move || async move {
+            let sock = super::open(&iface).expect("the vcan interface opens");
+            can_peer::serve_raw(sock, state).await
+        });
+    }
+    let mut drive = raw_drive::start(RawSettings {
+        interface: iface.clone(),
+        command: RAW_COMMAND,
+        feedback: RAW_FEEDBACK,
+        disabled_command: 0.0,
+        period: Duration::from_millis(5),
+    })
+    .expect("starts");
+    assert!(
+        wait(5.0, || {
+            drive.write(0.25);
+            std::thread::sleep(Duration::from_millis(5));
+            (drive.read().value - 0.5).abs() < 0.01
+        }),
+        "feedback {:?}",
+        drive.read()
+    );
+    assert!((state.command() - 0.25).abs() < 1e-9);
+    // A short frame with the feedback id from a third party: counted, no panic.
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .expect("runtime");
+    rt.block_on(async {
+        let sock = super::open(&iface).expect("opens");
+        let f = super::frame(RAW_FEEDBACK.id as u16, &[1, 2]).expect("frame");
+        sock.write_frame(f).await.expect("sent");
+    });
+    assert!(
+        wait(2.0, || drive.health().exceptions >= 1),
+        "{:?}",
+        drive.health()
+    );
+    assert_eq!(drive.health().last_error, LinkError::Malformed);
+    // Disabled: the safe command goes out instead.
+    drive.disable();
+    assert!(wait(2.0, || {
+        drive.write(0.25);
+        std::thread::sleep(Duration::from_millis(5));
+        state.command() == 0.0
+    }));
+}
