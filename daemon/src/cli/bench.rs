@@ -26,6 +26,9 @@ pub struct BenchArgs {
 pub enum BenchCommand {
     /// Period error of the daemon's loop thread against a tokio interval loop.
     Loop(LoopArgs),
+    /// A loop against real transports (CAN, Modbus TCP) with simulated peers:
+    /// period error and round trip per axis.
+    Drive(super::bench_drive::DriveArgs),
 }
 
 /// `fractune bench loop`.
@@ -46,6 +49,7 @@ pub struct LoopArgs {
 pub fn run(a: BenchArgs) -> Result<()> {
     match a.what {
         BenchCommand::Loop(l) => bench_loop(&l),
+        BenchCommand::Drive(d) => super::bench_drive::run(&d),
     }
 }
 

@@ -266,7 +266,10 @@ async fn session(
     let mut power = PowerState::SwitchOnDisabled;
     let mut reset_phase = false;
     let mut last_target = 0i32;
-    let mut cycle_due = Instant::now() + s.period;
+    // Without a command for two periods (the loop stopped writing) the
+    // cycle runs anyway: a keep-alive, never an extra one between ticks.
+    let idle = 2 * s.period;
+    let mut cycle_due = Instant::now() + idle;
     let mut buf = [0u8; 16];
     image.set_connected(true);
     loop {
@@ -328,7 +331,7 @@ async fn session(
             cycle = true;
         }
         if cycle {
-            cycle_due = now + s.period;
+            cycle_due = now + idle;
             reset_phase = !reset_phase;
             let enable = image.enabled() && !stopping;
             let cw = power.next_controlword(enable, reset_phase);

@@ -106,7 +106,8 @@ async fn run(s: RawSettings, image: &ProcessImage, stop: &AtomicBool) {
                     }
                 },
                 r = wake.recv(&mut buf) => send_now = r.is_ok(),
-                () = tokio::time::sleep(s.period) => send_now = true,
+                // A keep-alive when the loop stops writing (never between ticks).
+                () = tokio::time::sleep(2 * s.period) => send_now = true,
             }
             if send_now {
                 let (u, _) = image.take_command();

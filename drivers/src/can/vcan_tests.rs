@@ -253,3 +253,74 @@ fn vcan_raw_frames_carry_command_and_feedback_and_malformed_ones_are_counted() {
         state.command() == 0.0
     }));
 }
+
+#[test]
+fn vcan_the_master_survives_its_interface_going_down_and_up() {
+    let Some(iface) = iface() else { return };
+    // A second interface of the harness, so the others' tests keep theirs.
+    let iface = if iface == "vcan0" {
+        "vcan1".to_string()
+    } else {
+        iface
+    };
+    let ip = |args: &[&str]| {
+        std::process::Command::new("ip")
+            .args(args)
+            .status()
+            .is_ok_and(|s| s.success())
+    };
+    let plant = Plant::fopdt(1.0, 0.05, 0.0).expect("plant");
+    let state = PeerState::new(Faults::default());
+    let _plant = PlantThread::spawn(
+        &plant,
+        Duration::from_millis(1),
+        SimOptions::default(),
+        Arc::clone(&state),
+    )
+    .expect("plant");
+    // The node reopens its socket when the interface comes back.
+    {
+        let (iface, state) = (iface.clone(), Arc::clone(&state));
+        std::thread::spawn(move || {
+            let rt = tokio::runtime::Builder::new_current_thread()
+                .enable_all()
+                .build()
+                .expect("runtime");
+            rt.block_on(async move {
+                loop {
+                    if let Ok(sock) = super::open(&iface) {
+                        let _ = can_peer::serve_cia402(sock, Arc::clone(&state), 8).await;
+                    }
+                    tokio::time::sleep(Duration::from_millis(20)).await;
+                }
+            });
+        });
+    }
+    let mut drive = start(settings(&iface, 8)).expect("master starts");
+    let mut pump_until = |secs: f64, cond: &dyn Fn(&dyn Drive) -> bool| {
+        wait(secs, || {
+            drive.write(0.1);
+            std::thread::sleep(Duration::from_millis(5));
+            cond(&drive)
+        })
+    };
+    assert!(pump_until(5.0, &|d| d.health().connected));
+    assert!(
+        ip(&["link", "set", "dev", &iface, "down"]),
+        "ip link set down (root in the guest)"
+    );
+    assert!(
+        pump_until(5.0, &|d| !d.health().connected),
+        "the link is reported down"
+    );
+    assert!(ip(&["link", "set", "dev", &iface, "up"]));
+    assert!(
+        pump_until(10.0, &|d| d.health().connected && d.health().connects >= 2),
+        "reconnected: {:?}",
+        drive.health()
+    );
+    assert!(
+        pump_until(5.0, &|_| state.enabled()),
+        "operation enabled again"
+    );
+}

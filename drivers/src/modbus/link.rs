@@ -183,7 +183,9 @@ async fn exchange(
     loop {
         let mut stopping = stop.load(Ordering::Relaxed);
         if !stopping {
-            image.wait_command(last_command, s.period);
+            // Two periods: a keep-alive when the loop stops writing, never an
+            // extra exchange between two of its ticks.
+            image.wait_command(last_command, 2 * s.period);
             stopping = stop.load(Ordering::Relaxed);
         }
         let mut outcomes = [Outcome::Ok, Outcome::Ok, Outcome::Ok, Outcome::Ok];
@@ -306,20 +308,12 @@ async fn write_coil(s: &LinkSettings, ctx: &mut Context, address: u16, on: bool)
 mod tests {
     use super::*;
     use crate::drive::Drive;
-    use crate::modbus::map::WordOrder;
     use crate::modbus::server;
     use crate::sim::peer::{Faults, ModbusPeer, PeerState, address, status};
     use std::sync::Arc;
 
     fn f32_reg(table: Table, address: u16) -> Register {
-        Register {
-            table,
-            address,
-            kind: ValueType::F32,
-            word_order: WordOrder::HighFirst,
-            scale: 1.0,
-            offset: 0.0,
-        }
+        Register::f32(table, address)
     }
 
     fn settings(transport: Transport) -> LinkSettings {

@@ -69,6 +69,18 @@ fn one() -> f64 {
 }
 
 impl Register {
+    /// An unscaled f32 at `address` of `table`, high word first.
+    pub fn f32(table: Table, address: u16) -> Self {
+        Register {
+            table,
+            address,
+            kind: ValueType::F32,
+            word_order: WordOrder::HighFirst,
+            scale: 1.0,
+            offset: 0.0,
+        }
+    }
+
     /// Registers the value occupies.
     pub fn words(&self) -> u16 {
         match self.kind {

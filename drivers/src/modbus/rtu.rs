@@ -57,17 +57,10 @@ pub fn period_line_time(s: &LinkSettings, baud: u32) -> Duration {
 mod tests {
     use super::*;
     use crate::modbus::link::{StatusWord, Transport};
-    use crate::modbus::map::{Register, Table, ValueType, WordOrder};
+    use crate::modbus::map::{Register, Table, ValueType};
 
     fn f32_reg(table: Table, address: u16) -> Register {
-        Register {
-            table,
-            address,
-            kind: ValueType::F32,
-            word_order: WordOrder::HighFirst,
-            scale: 1.0,
-            offset: 0.0,
-        }
+        Register::f32(table, address)
     }
 
     #[test]

@@ -212,7 +212,8 @@ fn modbus_tcp_drive_relay_tune_and_drive_loss() {
         200.0,
         &format!("kind = \"modbus-tcp\"\naddress = \"{address}\""),
         "[axis.drive.status]\ntable = \"input\"\naddress = 2\nfault_mask = 8\n",
-        60.0,
+        // Room for a slow search when every test runs at once on 2 cores.
+        150.0,
     );
     relay_tune_and_drive_loss(&prefix, &cfg, || {
         let (sim, ready) = spawn_sim_drive(&["--plant", &plant, "--modbus-tcp", &address]);
@@ -471,6 +472,96 @@ fn vcan_python_can_sees_the_daemons_sync_and_rpdo() {
         (actual - 1.0).abs() < 0.02,
         "actual {actual} at setpoint 1: {v}"
     );
+    let (status, _) = stop(daemon, "-TERM");
+    assert!(status.success());
+}
+
+#[test]
+fn bench_drive_measures_a_modbus_tcp_loop() {
+    let v = run_json(&[
+        "bench",
+        "drive",
+        "--transport",
+        "modbus-tcp",
+        "--rate",
+        "200",
+        "--seconds",
+        "1",
+        "--json",
+    ]);
+    let a = &v["axes"][0];
+    assert_eq!(f(a, "ticks"), 200.0, "{v}");
+    // Each tick's exchange lands well inside the 5 ms period (loopback TCP:
+    // tens of µs; a loaded CI machine: still milliseconds at worst).
+    assert!(f(a, "missed") <= 10.0, "{v}");
+    let (p50, p99) = (f(a, "round_trip_p50_us"), f(a, "round_trip_p99_us"));
+    assert!(p50 > 0.0 && p50 < 4000.0 && p99 >= p50, "{v}");
+    assert!(f(&a["period_error"], "p50_us") < 1000.0, "{v}");
+    let (code, err) = run_err(&["bench", "drive", "--transport", "modbus-tcp", "--axes", "0"]);
+    assert_eq!(code, 1);
+    assert!(err.contains("--axes 0 must be in 1..=8"), "{err}");
+}
+
+#[test]
+fn vcan_bench_drive_measures_two_cia402_axes() {
+    let Some(iface) = vcan() else { return };
+    let v = run_json(&[
+        "bench",
+        "drive",
+        "--transport",
+        "can",
+        "--interface",
+        &iface,
+        "--rate",
+        "200",
+        "--axes",
+        "2",
+        "--seconds",
+        "2",
+        "--json",
+    ]);
+    for a in v["axes"].as_array().expect("axes") {
+        assert_eq!(f(a, "ticks"), 400.0, "{v}");
+        // RPDO + SYNC → TPDO inside the 5 ms period, even in an emulated guest.
+        assert!(f(a, "missed") <= 40.0, "{v}");
+        assert!(f(a, "round_trip_p50_us") < 4000.0, "{v}");
+    }
+}
+
+#[test]
+fn vcan_raw_frame_drive_runs_the_loop() {
+    let Some(iface) = vcan() else { return };
+    let dir = tempdir();
+    let prefix = format!("fractune-e2e-canraw-{}", std::process::id());
+    let plant = write_servo4(&dir);
+    let cfg = modbus_config(&dir, &prefix, 100.0, "", "", 60.0);
+    let text = std::fs::read_to_string(&cfg).expect("config");
+    let start = text.find("[axis.drive]").expect("drive");
+    let end = text.find("# The relay paper's servo").expect("controller");
+    let field = |id: u32| {
+        format!(
+            "id = {id}\noffset = 0\nlength = 4\nendian = \"little\"\nsigned = true\nscale = 0.0001\n"
+        )
+    };
+    let drive = format!(
+        "[axis.drive]\nkind = \"can-raw\"\ninterface = \"{iface}\"\n\n[axis.drive.command]\n{}\n[axis.drive.feedback]\n{}\n",
+        field(0x201),
+        field(0x181)
+    );
+    std::fs::write(&cfg, format!("{}{drive}{}", &text[..start], &text[end..])).expect("write");
+    let (_sim, ready) = spawn_sim_drive(&["--plant", &plant, "--can-raw", &iface]);
+    assert_eq!(ready["can_raw"], iface.as_str());
+    let daemon = spawn_daemon_ready(&cfg);
+    let s = wait_status(&prefix, "servo", 30.0, settled);
+    assert_eq!(s["drive"]["connected"], true, "{s}");
+    // A setpoint step is followed through the raw frames.
+    run_json(&[
+        "ctl", "setpoint", "servo", "1.5", "--json", "--prefix", &prefix,
+    ]);
+    let s = wait_status(&prefix, "servo", 30.0, |s| {
+        (f(s, "measurement") - 1.5).abs() < 0.02
+    });
+    assert_eq!(s["mode"], "controller");
     let (status, _) = stop(daemon, "-TERM");
     assert!(status.success());
 }
