@@ -351,7 +351,18 @@ impl BackendDrive {
         let (img, halt) = (Arc::clone(&image), Arc::clone(&stop));
         let thread = std::thread::Builder::new()
             .name(name.into())
-            .spawn(move || runtime.block_on(backend(img, halt)))
+            .spawn(move || {
+                let ran = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                    runtime.block_on(backend(Arc::clone(&img), halt))
+                }));
+                // A backend that panicked (a library's assertion on a peer's
+                // reply) leaves a link that says so: the loop's feedback goes
+                // stale and the axis to its safe state.
+                if ran.is_err() {
+                    img.set_connected(false);
+                    img.count_error(LinkError::Disconnected);
+                }
+            })
             .map_err(|e| crate::DriverError::Config {
                 what: what.into(),
                 reason: format!("cannot start its thread: {e}"),

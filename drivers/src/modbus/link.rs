@@ -19,7 +19,8 @@ use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
-use tokio_modbus::client::{Context, Reader, Writer};
+use tokio_modbus::client::{Client, Context};
+use tokio_modbus::prelude::{Request, Response};
 
 /// How the drive is reached.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -271,37 +272,63 @@ fn classify<T>(
     }
 }
 
+/// Reads `r`'s registers. Through `Client::call`, not the `Reader`
+/// helpers: those assert the reply's register count (a panic in a debug
+/// build on a drive's short reply); here any count comes back, and a wrong
+/// one is a malformed reply when decoded.
 async fn read(
     s: &LinkSettings,
     ctx: &mut Context,
     r: &Register,
 ) -> std::result::Result<Vec<u16>, Outcome> {
-    let reply = match r.table {
-        Table::Input => {
-            tokio::time::timeout(s.timeout, ctx.read_input_registers(r.address, r.words())).await
-        }
-        Table::Holding => {
-            tokio::time::timeout(s.timeout, ctx.read_holding_registers(r.address, r.words())).await
-        }
+    let request = match r.table {
+        Table::Input => Request::ReadInputRegisters(r.address, r.words()),
+        Table::Holding => Request::ReadHoldingRegisters(r.address, r.words()),
     };
-    classify(reply)
+    match classify(tokio::time::timeout(s.timeout, ctx.call(request)).await)? {
+        Response::ReadInputRegisters(words) | Response::ReadHoldingRegisters(words) => Ok(words),
+        _ => Err(Outcome::Failed(LinkError::Malformed)),
+    }
 }
 
 async fn write_command(s: &LinkSettings, ctx: &mut Context, u: f64) -> Outcome {
     let Ok(words) = s.command.encode(u) else {
         return Outcome::Failed(LinkError::Unencodable);
     };
-    let reply = tokio::time::timeout(
-        s.timeout,
-        ctx.write_multiple_registers(s.command.address, &words),
+    let (at, n) = (s.command.address, words.len() as u16);
+    let request = Request::WriteMultipleRegisters(at, words.into());
+    echoed(
+        s,
+        ctx,
+        request,
+        |r| matches!(r, Response::WriteMultipleRegisters(a, c) if *a == at && *c == n),
     )
-    .await;
-    classify(reply).map_or_else(|o| o, |()| Outcome::Ok)
+    .await
 }
 
 async fn write_coil(s: &LinkSettings, ctx: &mut Context, address: u16, on: bool) -> Outcome {
-    let reply = tokio::time::timeout(s.timeout, ctx.write_single_coil(address, on)).await;
-    classify(reply).map_or_else(|o| o, |()| Outcome::Ok)
+    echoed(
+        s,
+        ctx,
+        Request::WriteSingleCoil(address, on),
+        |r| matches!(r, Response::WriteSingleCoil(a, v) if *a == address && *v == on),
+    )
+    .await
+}
+
+/// A write whose reply must echo it (checked here: the `Writer` helpers
+/// assert the echo, a panic in a debug build on a drive's wrong one).
+async fn echoed(
+    s: &LinkSettings,
+    ctx: &mut Context,
+    request: Request<'static>,
+    matches: impl Fn(&Response) -> bool,
+) -> Outcome {
+    match classify(tokio::time::timeout(s.timeout, ctx.call(request)).await) {
+        Ok(r) if matches(&r) => Outcome::Ok,
+        Ok(_) => Outcome::Failed(LinkError::Malformed),
+        Err(o) => o,
+    }
 }
 
 #[cfg(test)]
@@ -440,6 +467,71 @@ mod tests {
         assert_eq!(h.last_error, LinkError::Exception(2), "{h:?}");
         assert_eq!(h.exceptions, h.errors);
         assert_eq!(h.connects, 1);
+    }
+
+    /// A peer whose input-register replies are one register short and whose
+    /// write echoes name the wrong address.
+    #[derive(Clone)]
+    struct ShortReplies;
+
+    impl tokio_modbus::server::Service for ShortReplies {
+        type Request = tokio_modbus::prelude::SlaveRequest<'static>;
+        type Response = tokio_modbus::prelude::Response;
+        type Exception = tokio_modbus::prelude::ExceptionCode;
+        type Future = std::future::Ready<std::result::Result<Self::Response, Self::Exception>>;
+        fn call(&self, req: Self::Request) -> Self::Future {
+            use tokio_modbus::prelude::{Request, Response};
+            std::future::ready(Ok(match req.request {
+                Request::ReadInputRegisters(_, n) => {
+                    Response::ReadInputRegisters(vec![0x3F80; usize::from(n.saturating_sub(1))])
+                }
+                // A wrong echo of the write, too.
+                Request::WriteMultipleRegisters(a, w) => {
+                    Response::WriteMultipleRegisters(a.wrapping_add(1), w.len() as u16)
+                }
+                Request::WriteSingleCoil(a, on) => Response::WriteSingleCoil(a, on),
+                _ => {
+                    return std::future::ready(Err(
+                        tokio_modbus::prelude::ExceptionCode::IllegalFunction,
+                    ));
+                }
+            }))
+        }
+    }
+
+    #[test]
+    fn malformed_replies_are_counted_and_never_published() {
+        let listener = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
+        let address = listener.local_addr().expect("address");
+        on_thread(move || async move {
+            listener.set_nonblocking(true)?;
+            let server = tokio_modbus::server::tcp::Server::new(tokio::net::TcpListener::from_std(
+                listener,
+            )?);
+            let new_service = |_| Ok(Some(ShortReplies));
+            let on_connected = move |stream, addr| async move {
+                tokio_modbus::server::tcp::accept_tcp_connection(stream, addr, new_service)
+            };
+            server.serve(&on_connected, |_| {}).await
+        });
+        let mut drive = start(LinkSettings {
+            status: None,
+            ..settings(Transport::Tcp(address))
+        })
+        .expect("starts");
+        assert!(
+            wait(|| {
+                drive.write(0.5);
+                drive.health().errors >= 10
+            }),
+            "{:?}",
+            drive.health()
+        );
+        let h = drive.health();
+        // Counted as what it is, the link kept; no sample ever published.
+        assert_eq!(h.last_error, LinkError::Malformed, "{h:?}");
+        assert_eq!((h.exceptions, h.connects), (h.errors, 1), "{h:?}");
+        assert!(!drive.read().fresh, "a short reply is never published");
     }
 
     #[test]

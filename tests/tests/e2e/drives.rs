@@ -235,8 +235,9 @@ fn modbus_rtu_drive_relay_tune_and_drive_loss() {
         100.0,
         &format!("kind = \"modbus-rtu\"\nport = \"{link}\"\nbaud = 921600"),
         "",
-        // Ten samples a relay period fewer than over TCP: more tests.
-        150.0,
+        // Half the samples a relay period of TCP's, and a loaded CI machine:
+        // the search may need many tests.
+        250.0,
     );
     // 100 Hz is allowed at 921 600 baud but close to the line's limit.
     let out = run(&["check-config", &cfg]);
