@@ -16,7 +16,7 @@
 use super::cia402::{
     self, CobIds, Emcy, Mode, NmtCommand, NmtState, Object, PowerState, Sdo, objects,
 };
-use super::{bus_condition, frame, id_of, open};
+use super::{bus_condition, frame, id_of};
 use crate::drive::{BackendDrive, LinkError, ProcessImage};
 use crate::error::{DriverError, Result};
 use socketcan::{CanFrame, EmbeddedFrame};
@@ -118,35 +118,19 @@ enum End {
 }
 
 async fn run(s: Cia402Settings, image: &ProcessImage, stop: &AtomicBool) {
-    let wake = match image
-        .register_datagram_waker()
-        .and_then(tokio::net::UnixDatagram::from_std)
-    {
-        Ok(w) => w,
-        Err(e) => {
-            tracing::error!("CiA 402 drive {}: no wake-up socket: {e}", s.interface);
-            return;
-        }
+    let Some(wake) = super::wake_socket(image, &format!("CiA 402 drive {}", s.interface)) else {
+        return;
     };
     let mut backoff = Duration::from_millis(10);
     while !stop.load(Ordering::Relaxed) {
-        let sock = match open(&s.interface) {
-            Ok(sock) => sock,
-            Err(e) => {
-                image.set_connected(false);
-                image.count_error(LinkError::Disconnected);
-                tracing::warn!("{e}");
-                tokio::time::sleep(backoff).await;
-                backoff = (backoff * 2).min(Duration::from_secs(1));
-                continue;
-            }
+        let Some(sock) = super::open_or_back_off(&s.interface, image, &mut backoff).await else {
+            continue;
         };
         match session(&s, &sock, image, stop, &wake).await {
             End::Stop => break,
             End::Restart => {
                 image.set_connected(false);
-                tokio::time::sleep(backoff).await;
-                backoff = (backoff * 2).min(Duration::from_secs(1));
+                super::back_off(&mut backoff).await;
             }
         }
         if image.health().connected {

@@ -26,6 +26,49 @@ pub fn open(interface: &str) -> Result<socketcan::tokio::CanSocket> {
     Ok(sock)
 }
 
+/// The socket a backend's task awaits its wake-ups on (one datagram per
+/// command the loop writes); `None` (logged) if it cannot be made.
+pub(crate) fn wake_socket(
+    image: &crate::ProcessImage,
+    what: &str,
+) -> Option<tokio::net::UnixDatagram> {
+    match image
+        .register_datagram_waker()
+        .and_then(tokio::net::UnixDatagram::from_std)
+    {
+        Ok(w) => Some(w),
+        Err(e) => {
+            tracing::error!("{what}: no wake-up socket: {e}");
+            None
+        }
+    }
+}
+
+/// Opens `interface`; on failure reports the link down, logs why and sleeps
+/// `backoff`, doubling it (up to 1 s) for the next attempt.
+pub(crate) async fn open_or_back_off(
+    interface: &str,
+    image: &crate::ProcessImage,
+    backoff: &mut std::time::Duration,
+) -> Option<socketcan::tokio::CanSocket> {
+    match open(interface) {
+        Ok(sock) => Some(sock),
+        Err(e) => {
+            image.set_connected(false);
+            image.count_error(crate::LinkError::Disconnected);
+            tracing::warn!("{e}");
+            back_off(backoff).await;
+            None
+        }
+    }
+}
+
+/// Sleeps `backoff`, then doubles it (up to 1 s).
+pub(crate) async fn back_off(backoff: &mut std::time::Duration) {
+    tokio::time::sleep(*backoff).await;
+    *backoff = (*backoff * 2).min(std::time::Duration::from_secs(1));
+}
+
 /// What went wrong opening `interface`, and what to do about it.
 pub fn open_error(interface: &str, e: &std::io::Error) -> DriverError {
     let reason = match e.raw_os_error() {

@@ -5,7 +5,7 @@
 //! decode is counted as malformed; error frames as bus errors.
 
 use super::raw::Field;
-use super::{bus_condition, extended_frame, frame, id_of, open};
+use super::{bus_condition, extended_frame, frame, id_of};
 use crate::drive::{BackendDrive, LinkError, ProcessImage};
 use crate::error::{DriverError, Result};
 use socketcan::{CanFrame, EmbeddedFrame};
@@ -68,29 +68,14 @@ pub fn command_frame(f: &Field, value: f64) -> Result<CanFrame> {
 }
 
 async fn run(s: RawSettings, image: &ProcessImage, stop: &AtomicBool) {
-    let wake = match image
-        .register_datagram_waker()
-        .and_then(tokio::net::UnixDatagram::from_std)
-    {
-        Ok(w) => w,
-        Err(e) => {
-            tracing::error!("raw CAN drive {}: no wake-up socket: {e}", s.interface);
-            return;
-        }
+    let Some(wake) = super::wake_socket(image, &format!("raw CAN drive {}", s.interface)) else {
+        return;
     };
     let mut backoff = Duration::from_millis(10);
     let mut buf = [0u8; 16];
     while !stop.load(Ordering::Relaxed) {
-        let sock = match open(&s.interface) {
-            Ok(sock) => sock,
-            Err(e) => {
-                image.set_connected(false);
-                image.count_error(LinkError::Disconnected);
-                tracing::warn!("{e}");
-                tokio::time::sleep(backoff).await;
-                backoff = (backoff * 2).min(Duration::from_secs(1));
-                continue;
-            }
+        let Some(sock) = super::open_or_back_off(&s.interface, image, &mut backoff).await else {
+            continue;
         };
         backoff = Duration::from_millis(10);
         image.set_connected(true);

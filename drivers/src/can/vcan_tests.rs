@@ -51,6 +51,17 @@ where
     });
 }
 
+/// Steps `plant` into `state` every millisecond (until dropped).
+fn plant_thread(plant: &Plant, state: &Arc<PeerState>) -> PlantThread {
+    PlantThread::spawn(
+        plant,
+        Duration::from_millis(1),
+        SimOptions::default(),
+        Arc::clone(state),
+    )
+    .expect("plant")
+}
+
 fn node(iface: &str, state: &Arc<PeerState>, id: u8) {
     let (iface, state) = (iface.to_string(), Arc::clone(state));
     on_thread(move || async move {
@@ -83,13 +94,7 @@ fn vcan_cia402_master_drives_the_simulated_node_through_its_states_and_faults() 
         fault: Some((2.0, 0.3)),
         ..Faults::default()
     });
-    let _plant = PlantThread::spawn(
-        &plant,
-        Duration::from_millis(1),
-        SimOptions::default(),
-        Arc::clone(&state),
-    )
-    .expect("plant");
+    let _plant = plant_thread(&plant, &state);
     node(&iface, &state, 5);
     let mut drive = start(settings(&iface, 5)).expect("master starts");
     // Configured, started, walked to operation enabled by the controlword.
@@ -164,13 +169,7 @@ fn vcan_a_lost_heartbeat_is_a_fault_and_the_link_goes_down() {
         heartbeat_stop: Some(1.5),
         ..Faults::default()
     });
-    let _plant = PlantThread::spawn(
-        &plant,
-        Duration::from_millis(1),
-        SimOptions::default(),
-        Arc::clone(&state),
-    )
-    .expect("plant");
+    let _plant = plant_thread(&plant, &state);
     node(&iface, &state, 6);
     let mut drive = start(settings(&iface, 6)).expect("master starts");
     assert!(wait(5.0, || {
@@ -197,13 +196,7 @@ fn vcan_raw_frames_carry_command_and_feedback_and_malformed_ones_are_counted() {
     let Some(iface) = iface() else { return };
     let plant = Plant::fopdt(2.0, 0.05, 0.0).expect("plant");
     let state = PeerState::new(Faults::default());
-    let _plant = PlantThread::spawn(
-        &plant,
-        Duration::from_millis(1),
-        SimOptions::default(),
-        Arc::clone(&state),
-    )
-    .expect("plant");
+    let _plant = plant_thread(&plant, &state);
     {
         let (iface, state) = (iface.clone(), Arc::clone(&state));
         on_thread(move || async move {
@@ -271,13 +264,7 @@ fn vcan_the_master_survives_its_interface_going_down_and_up() {
     };
     let plant = Plant::fopdt(1.0, 0.05, 0.0).expect("plant");
     let state = PeerState::new(Faults::default());
-    let _plant = PlantThread::spawn(
-        &plant,
-        Duration::from_millis(1),
-        SimOptions::default(),
-        Arc::clone(&state),
-    )
-    .expect("plant");
+    let _plant = plant_thread(&plant, &state);
     // The node reopens its socket when the interface comes back.
     {
         let (iface, state) = (iface.clone(), Arc::clone(&state));
