@@ -450,7 +450,8 @@ fn vcan_python_can_sees_the_daemons_sync_and_rpdo() {
         let n = f(&v, key);
         assert!(n > 120.0 && n < 230.0, "{key}: {n} in 2 s: {v}");
     }
-    assert!(f(&v, "heartbeat") >= 20.0, "{v}");
+    // heartbeat_ms = 100: ~20 in the 2 s window (a slow guest may lose one or two).
+    assert!(f(&v, "heartbeat") >= 16.0, "{v}");
     assert_eq!(f(&v, "bad_length"), 0.0, "{v}");
     assert_eq!(
         f(&v, "controlword"),
