@@ -445,7 +445,7 @@ fn vcan_python_can_sees_the_daemons_sync_and_rpdo() {
     let v: Value = serde_json::from_slice(&out.stdout).expect("JSON");
     let s = axis_status(&prefix, "servo");
     // 100 Hz: ~200 SYNC and RPDO in 2 s (a slow guest may lose some), each
-    // RPDO answered by a TPDO, one heartbeat per 50 ms.
+    // RPDO answered by a TPDO, one heartbeat per 100 ms.
     for key in ["sync", "rpdo", "tpdo"] {
         let n = f(&v, key);
         assert!(n > 120.0 && n < 230.0, "{key}: {n} in 2 s: {v}");
