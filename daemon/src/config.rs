@@ -101,6 +101,16 @@ pub struct AxisConfig {
     /// Setpoint at start.
     #[serde(default)]
     pub setpoint: f64,
+    /// Lowest setpoint `ctl setpoint` accepts (default: what the plant and
+    /// the output limits allow; required for a real drive without a model).
+    #[serde(default)]
+    pub setpoint_min: Option<f64>,
+    /// Highest setpoint `ctl setpoint` accepts (see `setpoint_min`).
+    #[serde(default)]
+    pub setpoint_max: Option<f64>,
+    /// The loop ramps a new setpoint at this rate (units per second; none: a step).
+    #[serde(default)]
+    pub setpoint_rate_per_s: Option<f64>,
     /// Safety settings.
     pub safety: SafetyConfig,
     /// Defaults for retunes.
@@ -402,8 +412,9 @@ pub struct ApplyConfig {
     /// (its output unused), so the switch keeps its dynamics (s).
     #[serde(default = "half")]
     pub warmup_s: f64,
-    /// Time the output offset at a controller change takes to fade out (s):
-    /// the output stays continuous and becomes the new controller's own.
+    /// Kept so that older configurations load; unused: the handover is exact
+    /// (the incoming controller's state is put at the operating point), so
+    /// there is no output offset left to fade out (s).
     #[serde(default = "half")]
     pub transfer_s: f64,
     /// Validation window after apply (s); 0: none.
@@ -426,6 +437,14 @@ pub struct ApplyConfig {
     /// Largest overshoot of that check (%).
     #[serde(default = "thirty")]
     pub max_overshoot_pct: f64,
+    /// Largest peak output of the check step's linear loop, as a multiple of
+    /// the largest |output limit| (a derivative kick beyond it is refused).
+    #[serde(default = "twenty_overdrive")]
+    pub max_overdrive: f64,
+}
+
+fn twenty_overdrive() -> f64 {
+    20.0
 }
 
 fn one_f() -> f64 {
@@ -446,6 +465,7 @@ impl Default for ApplyConfig {
             oscillation_band: None,
             check_step: one_f(),
             max_overshoot_pct: thirty(),
+            max_overdrive: twenty_overdrive(),
         }
     }
 }
@@ -484,6 +504,8 @@ pub struct ReadyAxis {
     pub discrete: Discretization,
     /// Band centre it was discretised about (rad/s).
     pub wc_rad_s: f64,
+    /// The setpoints `ctl setpoint` accepts, `[min, max]`.
+    pub setpoint_range: [f64; 2],
 }
 
 /// A validated configuration.
@@ -643,6 +665,12 @@ pub fn load(text: &str, source: &str) -> Result<Loaded> {
                 format!("{} must be finite and non-zero", ap.check_step),
             );
         }
+        if !(ap.max_overdrive.is_finite() && ap.max_overdrive > 0.0) {
+            bad(
+                "max_overdrive",
+                format!("{} must be positive", ap.max_overdrive),
+            );
+        }
         if !(ap.max_overshoot_pct.is_finite() && ap.max_overshoot_pct >= 0.0) {
             bad(
                 "max_overshoot_pct",
@@ -770,6 +798,9 @@ pub fn load(text: &str, source: &str) -> Result<Loaded> {
             continue;
         }
         let real = !matches!(a.drive, DriveConfig::Sim { .. });
+        let Some(setpoint_range) = setpoint_range(a, plant.as_ref().and_then(Option::as_ref), &mut bad, &mut warnings) else {
+            continue;
+        };
         if let Some(plant) = plant
             && (link.is_some() || !real)
         {
@@ -779,6 +810,7 @@ pub fn load(text: &str, source: &str) -> Result<Loaded> {
                 link,
                 discrete,
                 wc_rad_s: wc,
+                setpoint_range,
             });
         }
     }
@@ -813,6 +845,87 @@ pub fn load(text: &str, source: &str) -> Result<Loaded> {
     } else {
         Err(anyhow!("{} error(s):\n{}", errors.len(), errors.join("\n")))
     }
+}
+
+/// The setpoints an axis accepts: `setpoint_min/max` where given, else what
+/// a stable plant reaches inside the output limits (`K·[u_min, u_max]`, the
+/// DC gain `K` of the simulated plant or the real drive's model). A plant
+/// whose output the limits do not bound (an integrator) needs the keys on a
+/// real drive; on the simulator it gets the setpoint ± 10 × max_deviation,
+/// with a warning. The initial setpoint must lie inside.
+fn setpoint_range(
+    a: &AxisConfig,
+    plant: Option<&Plant>,
+    bad: &mut dyn FnMut(&str, String),
+    warnings: &mut Vec<String>,
+) -> Option<[f64; 2]> {
+    let sim = matches!(a.drive, DriveConfig::Sim { .. });
+    let reach = plant.map(Plant::dc_gain).filter(|k| k.is_finite()).map(|k| {
+        let (p, q) = (k * a.output_min, k * a.output_max);
+        [p.min(q), p.max(q)]
+    });
+    let mut ok = true;
+    for (key, v) in [("setpoint_min", a.setpoint_min), ("setpoint_max", a.setpoint_max)] {
+        if let Some(v) = v
+            && !v.is_finite()
+        {
+            bad(key, format!("{v} must be finite"));
+            ok = false;
+        }
+    }
+    if let Some(r) = a.setpoint_rate_per_s
+        && !(r.is_finite() && r > 0.0)
+    {
+        bad("setpoint_rate_per_s", format!("{r} must be positive"));
+        ok = false;
+    }
+    let fallback = || {
+        let d = 10.0 * a.safety.max_deviation;
+        [a.setpoint - d, a.setpoint + d]
+    };
+    let range = match (a.setpoint_min, a.setpoint_max, reach) {
+        (Some(lo), Some(hi), _) => [lo, hi],
+        (lo, hi, Some(r)) => [lo.unwrap_or(r[0]), hi.unwrap_or(r[1])],
+        (lo, hi, None) if sim => {
+            let f = fallback();
+            warnings.push(format!(
+                "axis `{}`: its plant integrates, so the output limits do not bound the setpoint; ctl setpoint accepts [{}, {}] (set setpoint_min / setpoint_max)",
+                a.name,
+                lo.unwrap_or(f[0]),
+                hi.unwrap_or(f[1])
+            ));
+            [lo.unwrap_or(f[0]), hi.unwrap_or(f[1])]
+        }
+        (lo, _, None) => {
+            let key = if lo.is_none() { "setpoint_min" } else { "setpoint_max" };
+            bad(
+                key,
+                "required for a real drive whose model does not bound its output (set setpoint_min and setpoint_max)".into(),
+            );
+            return None;
+        }
+    };
+    if !ok {
+        return None;
+    }
+    if !(range[0] < range[1]) {
+        bad(
+            "setpoint_max",
+            format!("{} must exceed setpoint_min {}", range[1], range[0]),
+        );
+        return None;
+    }
+    if a.setpoint.is_finite() && !(range[0]..=range[1]).contains(&a.setpoint) {
+        bad(
+            "setpoint",
+            format!(
+                "{} is outside the accepted setpoints [{}, {}]",
+                a.setpoint, range[0], range[1]
+            ),
+        );
+        return None;
+    }
+    Some(range)
 }
 
 /// A real drive's optional model: `Some(model)` or `None` on an error.

@@ -100,6 +100,13 @@ pub trait Drive: Send {
     fn read(&mut self) -> Reading;
     /// The command for the coming period.
     fn write(&mut self, u: f64);
+    /// The loop missed `periods` deadlines (an overrun): the command in force
+    /// was held that long. A real drive needs nothing (it held it); the
+    /// simulator advances its plant over those periods with the held output,
+    /// so that simulated time stays wall-clock time.
+    fn hold(&mut self, periods: u64) {
+        let _ = periods;
+    }
     /// Power stage off (the safe state), where the drive supports it.
     fn disable(&mut self) {}
     /// Power stage on again (after a re-arm).
@@ -114,6 +121,12 @@ impl Drive for SimulatedAxis {
     }
     fn write(&mut self, u: f64) {
         self.apply(u);
+    }
+    fn hold(&mut self, periods: u64) {
+        let u = self.applied();
+        for _ in 0..periods {
+            self.apply(u);
+        }
     }
     fn health(&self) -> Health {
         Health {

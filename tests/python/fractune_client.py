@@ -90,6 +90,10 @@ class Response(ctypes.Structure):
         ("drive_last_error", ctypes.c_uint32),
         ("drive_status", ctypes.c_uint32),
         ("drive_emcy", ctypes.c_uint32),
+        ("outcome", ctypes.c_uint32),
+        ("persisted", ctypes.c_uint32),
+        ("outcome_id", ctypes.c_uint64),
+        ("overruns", ctypes.c_uint64),
         ("message", ctypes.c_uint8 * MESSAGE_LEN),
     ]
 

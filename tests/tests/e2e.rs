@@ -989,6 +989,14 @@ fn ctl_watch_receives_every_tick_over_iceoryx2() {
 
 #[test]
 fn sd_notify_ready_watchdog_and_a_clean_sigterm() {
+    // SIGTERM, and SIGHUP / SIGQUIT (which killed the daemon with rc 129 /
+    // 131 before): every one is the same orderly stop with safe outputs.
+    for signal in ["-TERM", "-HUP", "-QUIT"] {
+        clean_stop_on(signal);
+    }
+}
+
+fn clean_stop_on(signal: &str) {
     use std::os::unix::net::UnixDatagram;
     let dir = tempdir();
     let socket_path = dir.join("notify.sock");
@@ -1001,8 +1009,10 @@ fn sd_notify_ready_watchdog_and_a_clean_sigterm() {
         .args(["run", "--config", &cfg])
         .env("NOTIFY_SOCKET", &socket_path)
         .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
         .spawn()
         .expect("start");
+    let daemon = Daemon(Some(daemon));
     let mut buf = [0u8; 256];
     let mut recv = || {
         let n = socket.recv(&mut buf).expect("a notify message");
@@ -1015,7 +1025,7 @@ fn sd_notify_ready_watchdog_and_a_clean_sigterm() {
         "the loops tick, so the watchdog is fed"
     );
     let status = std::process::Command::new("kill")
-        .args(["-TERM", &daemon.id().to_string()])
+        .args([signal, &daemon.id().to_string()])
         .status()
         .expect("kill");
     assert!(status.success());
@@ -1023,9 +1033,21 @@ fn sd_notify_ready_watchdog_and_a_clean_sigterm() {
     while last == "WATCHDOG=1" {
         last = recv();
     }
-    assert_eq!(last, "STOPPING=1");
-    let out = daemon.wait_with_output().expect("exit");
-    assert!(out.status.success(), "SIGTERM exits 0");
+    assert_eq!(last, "STOPPING=1", "{signal}");
+    let mut daemon = daemon;
+    let out = daemon
+        .0
+        .take()
+        .expect("running")
+        .wait_with_output()
+        .expect("exit");
+    let log = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{signal} exits 0: {:?}\n{log}", out.status);
+    let name = &signal[1..];
+    assert!(
+        log.contains(&format!("stopped on SIG{name} at its safe output 0")),
+        "a shutdown line per axis: {log}"
+    );
     let report: Value = serde_json::from_str(
         String::from_utf8_lossy(&out.stdout)
             .lines()
@@ -1037,7 +1059,7 @@ fn sd_notify_ready_watchdog_and_a_clean_sigterm() {
         assert_eq!(
             axis["output"].as_f64(),
             Some(0.0),
-            "safe output on stop: {axis}"
+            "safe output on stop ({signal}): {axis}"
         );
     }
 }
@@ -1144,11 +1166,11 @@ plant = "{dir}/servo10.toml"
 [axis.controller]
 kind = "pi-lambda-d-mu"
 k_prime = 14.61
-x = 0.0010368
+x = 0.0069646
 lambda1 = 0.0434783
 lambda = 1.1648
-lambda2 = 0.3946786
-mu = 1.144
+lambda2 = 0.3612145
+mu = 1.192
 
 [axis.discretization]
 wc_rad_s = 23.0

@@ -62,6 +62,32 @@ pub struct Request {
     pub sine_periods: usize,
     /// Trailing flat window that ends a step test (s).
     pub settle_window: f64,
+    /// Measurement noise σ the loop sees (0: none measured).
+    pub noise_sigma: f64,
+    /// The output range `u_max − u_min` of the axis.
+    pub output_span: f64,
+}
+
+/// A practical controller's noise gain: measurement noise σ times the
+/// controller's high-frequency gain may move the output by at most this share
+/// of the output span.
+pub const NOISE_SHARE: f64 = 0.05;
+/// … and its high-frequency gain is at most this many times its gain at ωc
+/// (a derivative filter N of 20, the top of the usual 2-20), whatever the noise.
+pub const HF_RATIO: f64 = 20.0;
+
+impl Request {
+    /// The largest high-frequency gain a design may have (see
+    /// [`NOISE_SHARE`], [`HF_RATIO`]) where the controller's gain at ωc is
+    /// `gain_at_wc` (`1/|G(jωc)|` for a design that puts |L(jωc)| = 1).
+    pub fn max_hf_gain(&self, gain_at_wc: f64) -> f64 {
+        let by_noise = if self.noise_sigma > 0.0 {
+            NOISE_SHARE * self.output_span / self.noise_sigma
+        } else {
+            f64::INFINITY
+        };
+        by_noise.min(HF_RATIO * gain_at_wc)
+    }
 }
 
 /// Margins of a loop.
@@ -354,6 +380,9 @@ impl Running {
                 min_duration: req.settle_window,
                 settle_timeout: req.envelope.max_duration,
                 envelope: req.envelope,
+                // A controller takes over at the end (live): hand the plant
+                // back at its operating point, not one step away.
+                return_to_start: true,
             })?),
         })
     }
@@ -433,12 +462,17 @@ pub fn design(req: &Request, finished: Finished) -> Result<Design> {
     let mut warnings = Vec::new();
     let (estimates, controller, predicted, baseline, model, record) = match finished {
         Finished::Relay(r) => {
-            let design = relay_fopid(&RelayFopidSpec::new(
-                req.wc,
-                req.pm,
-                r.plant_point(),
-                r.phase_slope,
-            ))?;
+            let spec = RelayFopidSpec {
+                max_hf_gain: req.max_hf_gain(1.0 / r.plant_point().norm()),
+                ..RelayFopidSpec::new(req.wc, req.pm, r.plant_point(), r.phase_slope)
+            };
+            let design = relay_fopid(&spec)?;
+            if !design.hf_bound_met {
+                warnings.push(format!(
+                    "relaxed: no lead order meets the noise bound |C(j∞)| ≤ {:.1}; the smallest found is {:.1}",
+                    spec.max_hf_gain, design.hf_gain
+                ));
+            }
             let predicted = margins_at_point(&design.controller, r.plant_point(), req.wc);
             let zn = ziegler_nichols(r.ultimate[0], r.ultimate[1], PidType::Pid, 10.0)?;
             let estimates = serde_json::json!({

@@ -116,6 +116,8 @@ pub fn run(a: AutotuneArgs) -> Result<()> {
         sine_kp,
         sine_periods: a.sine_periods,
         settle_window: a.settle_window,
+        noise_sigma: a.noise,
+        output_span: 2.0 * u_limit,
     };
     let mut axis = SimulatedAxis::new(
         &truth,

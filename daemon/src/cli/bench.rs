@@ -149,7 +149,7 @@ fn tokio_loop(axis: &crate::config::ReadyAxis, rate: f64, ticks: u64) -> Result<
             sim.apply(u);
             let deadline = last + period_ns;
             if clock::now_ns() > deadline {
-                stats.record_overrun(k);
+                stats.record_overrun(k, 0);
             }
             interval.tick().await;
             let now = clock::now_ns();

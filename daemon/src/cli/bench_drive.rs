@@ -255,7 +255,7 @@ fn measure(mut drive: Box<dyn Drive>, rate: f64, ticks: u64) -> AxisFigures {
         }
         let deadline = start + (k + 1) * period_ns;
         if clock::now_ns() > deadline {
-            stats.record_overrun(k);
+            stats.record_overrun(k, 0);
         }
         clock::sleep_until(deadline);
         let now = clock::now_ns();

@@ -34,9 +34,9 @@ pub enum CtlCommand {
     /// Abort the running experiment (the controller resumes at once).
     Abort(AxisArgs),
     /// Install the staged design, if it passes the gate (bumpless).
-    Apply(AxisArgs),
+    Apply(SwapArgs),
     /// Return to the previous controller (bumpless).
-    Rollback(AxisArgs),
+    Rollback(SwapArgs),
     /// The latest retune's report (summary, or the JSON with --json).
     Report(AxisArgs),
     /// Leave the safe state once the drive is healthy again.
@@ -73,6 +73,23 @@ pub struct SetpointArgs {
 pub struct AxisArgs {
     /// Axis name.
     pub axis: String,
+    /// Print one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `ctl apply` / `ctl rollback`.
+#[derive(Debug, Args)]
+pub struct SwapArgs {
+    /// Axis name.
+    pub axis: String,
+    /// Apply: also wait for the validation window's verdict (validated, or
+    /// rolled back: a non-zero exit with the figure and the limit).
+    #[arg(long)]
+    pub wait: bool,
+    /// Longest wait (s) for the loop to settle, the switch and, with --wait, the validation.
+    #[arg(long, default_value_t = 120.0, value_parser = super::parse_finite)]
+    pub timeout: f64,
     /// Print one JSON object.
     #[arg(long)]
     pub json: bool,
@@ -175,6 +192,8 @@ fn status_value(axis: &str, r: &control::Response) -> serde_json::Value {
            "validating": r.flags & control::flags::VALIDATING != 0,
            "can_roll_back": r.flags & control::flags::CAN_ROLL_BACK != 0,
            "settled": r.flags & control::flags::SETTLED != 0,
+           "outcome": control::outcome::name(r.outcome), "outcome_id": r.outcome_id,
+           "persisted": r.persisted != 0, "overruns": r.overruns,
            "drive": {"connected": r.drive_connected != 0, "samples": r.drive_samples,
                      "errors": r.drive_errors, "exceptions": r.drive_exceptions,
                      "connects": r.drive_connects,
@@ -206,16 +225,25 @@ fn status(prefix: &str, s: &StatusArgs) -> Result<()> {
     }
     for a in &axes {
         println!(
-            "{:<12} {:>10} ticks at {} Hz  setpoint {:>10.5}  y {:>10.5}  u {:>10.5}  {} #{}  retune {}{}",
+            "{:<12} {:>10} ticks at {} Hz  setpoint {:>10.5}  y {:>10.5}  u {:>10.5}  {}  retune {}{}",
             a["axis"].as_str().unwrap_or("?"),
             a["ticks"],
             a["rate_hz"],
             a["setpoint"].as_f64().unwrap_or(f64::NAN),
             a["measurement"].as_f64().unwrap_or(f64::NAN),
             a["output"].as_f64().unwrap_or(f64::NAN),
-            a["mode"].as_str().unwrap_or("?"),
-            a["active_id"],
-            a["retune"].as_str().unwrap_or("?"),
+            match a["mode"].as_str().unwrap_or("?") {
+                "experiment" => format!(
+                    "experiment of retune #{} (controller #{} waits)",
+                    a["stage_id"], a["active_id"]
+                ),
+                "safe" => format!("safe (controller #{})", a["active_id"]),
+                m => format!("{m} #{}", a["active_id"]),
+            },
+            match (a["retune"].as_str().unwrap_or("?"), a["stage_id"].as_u64()) {
+                ("idle", _) | (_, Some(0) | None) => a["retune"].as_str().unwrap_or("?").to_string(),
+                (r, Some(id)) => format!("#{id} {r}"),
+            },
             if a["validating"].as_bool() == Some(true) {
                 "  validating"
             } else {
@@ -391,24 +419,57 @@ fn tune(prefix: &str, t: &TuneArgs) -> Result<()> {
     Ok(())
 }
 
-/// Sends an apply or rollback and waits for the loop to run the new controller.
-fn swap(prefix: &str, a: &AxisArgs, kind: u32) -> Result<()> {
+/// Sends an apply or rollback and reports what happened: the loop runs the
+/// new controller (and, for `apply --wait`, its validation window passed),
+/// or why not. Anything but a persisted, running controller is an error.
+fn swap(prefix: &str, a: &SwapArgs, kind: u32) -> Result<()> {
+    use control::outcome;
     check_name(&a.axis)?;
-    let before = request(prefix, control::kind::STATUS, &a.axis, 0.0)?;
+    let timeout = Duration::from_secs_f64(a.timeout.max(0.1));
     let listener = listen(prefix, &a.axis)?;
+    let before = request(prefix, control::kind::STATUS, &a.axis, 0.0)?;
+    if kind == control::kind::APPLY && before.flags & control::flags::SETTLED == 0 {
+        // A switch during a transient is bumpless but the validation window
+        // would judge the transient: wait for the loop to settle.
+        if !a.json {
+            eprintln!("waiting for {} to settle…", a.axis);
+        }
+        wait_for(prefix, &a.axis, &listener, timeout, |s| {
+            s.flags & control::flags::SETTLED != 0
+        })?;
+    }
+    let before = request(prefix, control::kind::STATUS, &a.axis, 0.0)?;
     let sent = call(prefix, control::Request::new(kind, &a.axis))?;
     let message = control::unpack(&sent.message);
-    let end = wait_for(prefix, &a.axis, &listener, Duration::from_secs(5), |s| {
+    let end = wait_for(prefix, &a.axis, &listener, timeout, |s| {
         s.active_id != before.active_id
+            || matches!(s.outcome, outcome::REFUSED | outcome::NOT_PERSISTED)
+                && s.outcome_id != before.outcome_id
     })?;
+    let end = if a.wait && kind == control::kind::APPLY && end.outcome == outcome::APPLIED {
+        let id = end.outcome_id;
+        wait_for(prefix, &a.axis, &listener, timeout, |s| {
+            s.outcome_id != id || s.outcome != outcome::APPLIED
+        })?
+    } else {
+        end
+    };
+    let what = control::unpack(&end.message);
     if a.json {
         let mut v = status_value(&a.axis, &end);
-        v["message"] = json!(message);
+        v["request"] = json!(message);
         println!("{v}");
     } else {
-        println!("{}: {message}; now running #{}", a.axis, end.active_id);
+        println!("{}: {message}; now running #{}: {what}", a.axis, end.active_id);
     }
-    Ok(())
+    match end.outcome {
+        outcome::NOT_PERSISTED => bail!("{} ({}, axis {})", what, outcome::name(end.outcome), a.axis),
+        outcome::REFUSED => bail!("{} (refused, axis {})", what, a.axis),
+        outcome::VALIDATION_ROLLBACK if kind == control::kind::APPLY => {
+            bail!("{} (validation-rollback, axis {})", what, a.axis)
+        }
+        _ => Ok(()),
+    }
 }
 
 fn report(prefix: &str, a: &AxisArgs) -> Result<()> {

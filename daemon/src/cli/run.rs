@@ -107,6 +107,15 @@ pub fn run(a: RunArgs) -> Result<()> {
     crate::rt::systemd::install_signal_handlers();
     let reports =
         crate::supervisor::run(&axes, a.duration, &loaded.daemon.ipc_prefix, &loaded.daemon)?;
+    let why = crate::rt::systemd::stop_signal().unwrap_or("the end of --duration");
+    for r in &reports {
+        tracing::info!(
+            "axis {}: stopped on {why} at its safe output {} after {} ticks",
+            r.name,
+            r.output,
+            r.ticks
+        );
+    }
     if a.json || a.duration.is_none() {
         let mut obj = Map::new();
         obj.insert("config".into(), json!(source));

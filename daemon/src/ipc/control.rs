@@ -1,6 +1,6 @@
 //! The control service `{prefix}/control` (iceoryx2 request-response):
 //! fixed-size `#[repr(C)]` requests and typed replies with a message.
-//! `examples/python/fractune_client.py` mirrors these layouts field for field.
+//! `tests/python/fractune_client.py` mirrors these layouts field for field.
 
 use anyhow::{Result, anyhow};
 use iceoryx2::prelude::*;
@@ -79,6 +79,41 @@ pub mod flags {
     pub const CAN_ROLL_BACK: u32 = 1 << 9;
     /// The loop is settled: an experiment may start.
     pub const SETTLED: u32 = 1 << 10;
+}
+
+/// What last happened to an axis's controller ([`Response::outcome`]).
+pub mod outcome {
+    /// Nothing since the daemon started.
+    pub const NONE: u32 = 0;
+    /// An apply was sent to the loop (warming up).
+    pub const APPLYING: u32 = 1;
+    /// The loop runs the applied controller (its validation window, if any, runs).
+    pub const APPLIED: u32 = 2;
+    /// The applied controller passed its validation window.
+    pub const VALIDATED: u32 = 3;
+    /// The gate refused the staged design (the message names each check).
+    pub const REFUSED: u32 = 4;
+    /// Rolled back on request.
+    pub const ROLLED_BACK: u32 = 5;
+    /// Rolled back by the validation window (the message has the figure and the limit).
+    pub const VALIDATION_ROLLBACK: u32 = 6;
+    /// The loop runs a controller that could not be persisted (a restart
+    /// would run an older one); the message says why.
+    pub const NOT_PERSISTED: u32 = 7;
+    /// The name of an outcome.
+    pub fn name(o: u32) -> &'static str {
+        match o {
+            NONE => "none",
+            APPLYING => "applying",
+            APPLIED => "applied",
+            VALIDATED => "validated",
+            REFUSED => "refused",
+            ROLLED_BACK => "rolled-back",
+            VALIDATION_ROLLBACK => "validation-rollback",
+            NOT_PERSISTED => "not-persisted",
+            _ => "unknown",
+        }
+    }
 }
 
 /// Reply codes.
@@ -197,6 +232,14 @@ pub struct Response {
     pub drive_status: u32,
     /// The drive's last EMCY code (0: none).
     pub drive_emcy: u32,
+    /// What last happened to the axis's controller: one of [`outcome`].
+    pub outcome: u32,
+    /// 1 when the controller running is persisted (a restart runs it).
+    pub persisted: u32,
+    /// The controller (retune) id the outcome is about.
+    pub outcome_id: u64,
+    /// Ticks that overran their deadline since the start.
+    pub overruns: u64,
     /// Human-readable message (NUL-padded UTF-8).
     pub message: [u8; MESSAGE_LEN],
 }
@@ -226,6 +269,10 @@ impl Default for Response {
             drive_last_error: 0,
             drive_status: 0,
             drive_emcy: 0,
+            outcome: outcome::NONE,
+            persisted: 1,
+            outcome_id: 0,
+            overruns: 0,
             message: [0; MESSAGE_LEN],
         }
     }

@@ -2,6 +2,41 @@
 //! experiment, validate, slew-limit and clamp, apply. Commands from the
 //! supervisor are taken at the start of a tick; nothing here allocates,
 //! frees, locks or does I/O.
+//!
+//! # Phases
+//!
+//! What the loop does is one [`Phase`]; every transition is one method:
+//!
+//! | from | event | to | method |
+//! |---|---|---|---|
+//! | `WaitingForDrive` | first fresh feedback | `Controlling(Steady)` | [`AxisLoop::start_controlling`] |
+//! | any but `Safe` | stale feedback / drive fault | `Safe` | [`AxisLoop::enter_safe`] |
+//! | `Safe` | re-arm (or `auto_rearm`) while healthy | `Controlling(Steady)` | [`AxisLoop::leave_safe`] |
+//! | `Controlling(Steady)` | `Command::Experiment` | `Experimenting` | [`AxisLoop::handle`] |
+//! | `Experimenting` | done, aborted, `Command::Abort` | `Controlling(Steady)` | [`AxisLoop::end_experiment`] |
+//! | `Controlling(Steady)` | `Command::Install` | `Controlling(WarmingUp)` | [`AxisLoop::handle`] |
+//! | `Controlling(WarmingUp)` | warm-up over | `Controlling(Validating)` or `Steady` | [`AxisLoop::switch`] |
+//! | `Controlling(Validating)` | window passed | `Controlling(Steady)` | [`AxisLoop::control`] |
+//! | `Controlling(Validating / Steady)` | bound exceeded / `Command::Rollback` | `Controlling(Steady)` | [`AxisLoop::roll_back`] |
+//!
+//! # Invariants
+//!
+//! - **Bumpless.** Whenever a controller (re)starts driving the output — the
+//!   switch of an apply, a rollback, the end of an experiment, a re-arm — its
+//!   state is put at the steady state of the operating point: every section
+//!   at its DC steady state for the current error (the fast modes carry `e`)
+//!   and the integrating / slowest mode shifted so that the output equals the
+//!   output in use (`bumpless_into`, `shift_to`). The output is continuous
+//!   and the controller's own dynamics start from rest.
+//! - **Safe first.** A fault is handled before any command or control: the
+//!   safe output is written in the tick that sees it.
+//! - **Late ticks.** A tick that ends past the next deadline does not cause
+//!   back-to-back catch-up ticks: the loop sleeps to the next deadline still
+//!   ahead, the drive is told how many periods its command was held
+//!   ([`Drive::hold`]), and the controller integrates over the elapsed
+//!   periods with the error it last saw (a held input: no derivative kick,
+//!   the integral correct for the time that passed). Experiments see the
+//!   true elapsed time.
 
 use super::command::{Active, Command, Event, FaultReason, RollbackReason, Validation};
 use super::stats::TimingStats;
@@ -14,6 +49,32 @@ use fractune_drivers::sim::{SimOptions, SimulatedAxis};
 use fractune_tuning::experiment::{Experiment, Step};
 use std::sync::atomic::Ordering;
 use std::sync::mpsc::{Receiver, SyncSender};
+
+/// What the loop does.
+#[derive(Debug)]
+enum Phase {
+    /// Until a drive's first fresh feedback: the safe output, nothing latched
+    /// (a drive still being configured at start-up is not a fault).
+    WaitingForDrive,
+    /// The safe output until re-armed.
+    Safe(FaultReason),
+    /// An experiment drives the output in place of the controller.
+    Experimenting(Experimenting),
+    /// The controller drives the output.
+    Controlling(Handover),
+}
+
+/// Where an apply stands while the controller drives the output.
+#[derive(Debug)]
+enum Handover {
+    /// Nothing in progress.
+    Steady,
+    /// The incoming controller tracks the loop from the operating point (its
+    /// output unused) before it takes over.
+    WarmingUp(Warming),
+    /// The controller installed last runs inside its validation window.
+    Validating(Validating),
+}
 
 /// A validation window in progress.
 #[derive(Debug, Clone, Copy)]
@@ -33,14 +94,6 @@ struct Warming {
     ticks_left: u64,
 }
 
-/// The offset that fades out after a controller change: the output stays
-/// continuous and reaches the new controller's own within the transfer time.
-#[derive(Debug, Clone, Copy)]
-struct Blend {
-    offset: f64,
-    ticks_left: u64,
-}
-
 /// An experiment in progress.
 #[derive(Debug)]
 struct Experimenting {
@@ -55,25 +108,24 @@ pub(super) struct AxisLoop {
     pub(super) period_ns: u64,
     pub(super) rate_hz: f64,
     ts: f64,
+    phase: Phase,
     active: Box<Active>,
     previous: Option<Box<Active>>,
-    experiment: Option<Experimenting>,
-    validating: Option<Validating>,
-    warming: Option<Warming>,
     /// Ticks a new controller tracks the error before the switch.
     warmup_ticks: u64,
-    /// Output to continue from at the next controller tick (after a switch).
-    blend_from: Option<f64>,
-    blend: Option<Blend>,
-    /// Ticks the offset takes to fade out.
-    transfer_ticks: u64,
+    /// The memory of a bumpless handover (5 / ωc in ticks, see `settle_into`).
+    memory_ticks: usize,
     drive: Box<dyn Drive>,
     pub(super) setpoint: f64,
+    /// Largest setpoint change per tick (`setpoint_rate_per_s`; infinite: a step).
+    setpoint_step: f64,
     slew_per_tick: f64,
     output_min: f64,
     output_max: f64,
     pub(super) output: f64,
     pub(super) measurement: f64,
+    /// The last error the controller saw (held over skipped periods).
+    last_error: f64,
     pub(super) mode: u32,
     /// The slew or output limit cut the output on the last tick.
     pub(super) clamped: bool,
@@ -93,12 +145,6 @@ pub(super) struct AxisLoop {
     comm_timeout_ticks: u64,
     /// Tick of the last fresh feedback.
     last_fresh: u64,
-    /// A drive's first fresh feedback has arrived (until then the loop holds
-    /// the safe output and waits: a drive still being configured at start-up
-    /// is not a fault to latch).
-    started: bool,
-    /// Why the axis is in its safe state, if it is.
-    safe: Option<FaultReason>,
     auto_rearm: bool,
 }
 
@@ -148,34 +194,26 @@ impl AxisLoop {
             _ => anyhow::bail!("axis `{}`: its drive is not set up", c.name),
         };
         let output = c.safety.safe_output;
-        let mut active = active;
-        // From rest: the state that holds the safe output with zero error (a
-        // bumpless state for the current error would hide a large offset).
-        active
-            .coefficients
-            .bumpless_into(&mut active.state, output, 0.0);
         Ok(AxisLoop {
             name: c.name.clone(),
             period_ns: (1e9 / c.rate_hz).round() as u64,
             rate_hz: c.rate_hz,
             ts,
+            phase: Phase::WaitingForDrive,
             active,
             previous,
-            experiment: None,
-            validating: None,
-            warming: None,
             warmup_ticks: (c.apply.warmup_s * c.rate_hz).round() as u64,
-            blend_from: None,
-            blend: None,
-            transfer_ticks: ((c.apply.transfer_s * c.rate_hz).round() as u64).max(1),
+            memory_ticks: ((5.0 / axis.wc_rad_s) * c.rate_hz).clamp(10.0, 20_000.0) as usize,
             drive,
             setpoint: c.setpoint,
+            setpoint_step: c.setpoint_rate_per_s.map_or(f64::INFINITY, |r| r * ts),
             slew_per_tick: c.slew_per_s.map_or(f64::INFINITY, |s| s * ts),
             output_min: c.output_min,
             output_max: c.output_max,
             output,
             measurement: 0.0,
-            mode: mode::CONTROLLER,
+            last_error: 0.0,
+            mode: mode::SAFE,
             clamped: false,
             stats: TimingStats::default(),
             abs_error: SlidingMean::new(c.rate_hz.round() as usize),
@@ -186,10 +224,19 @@ impl AxisLoop {
             events,
             comm_timeout_ticks: (c.safety.comm_timeout_ms * 1e-3 * c.rate_hz).ceil() as u64,
             last_fresh: 0,
-            started: false,
-            safe: None,
             auto_rearm: c.safety.auto_rearm,
         })
+    }
+
+    /// Moves the setpoint towards `target`, at most `setpoint_rate_per_s` per second.
+    #[inline]
+    pub(super) fn follow_setpoint(&mut self, target: f64) {
+        let d = (target - self.setpoint).clamp(-self.setpoint_step, self.setpoint_step);
+        self.setpoint = if d.abs() < self.setpoint_step {
+            target
+        } else {
+            self.setpoint + d
+        };
     }
 
     /// Sends an event; the channel is sized so that it is never full, and if
@@ -200,35 +247,53 @@ impl AxisLoop {
         }
     }
 
-    /// Ends the running experiment: the controller resumes at once at the
-    /// experiment's operating point, and `event` (given the stage id and the
-    /// spent state machine) goes to the supervisor.
+    /// Puts `a` at the steady state of the operating point: output `u` for
+    /// error `e` (see the module's bumpless invariant).
+    fn settle_at(&self, a: &mut Active, u: f64, e: f64) {
+        a.coefficients
+            .settle_into(&mut a.state, u, e, self.memory_ticks);
+    }
+
+    /// `WaitingForDrive → Controlling`: the controller starts from rest at
+    /// the safe output with zero error (a bumpless state for the current
+    /// error would hide a large offset).
+    fn start_controlling(&mut self) {
+        let (u, memory) = (self.safe_output, self.memory_ticks);
+        self.active
+            .coefficients
+            .settle_into(&mut self.active.state, u, 0.0, memory);
+        self.output = self.safe_output;
+        self.phase = Phase::Controlling(Handover::Steady);
+    }
+
+    /// `Experimenting → Controlling`: the controller resumes at once at the
+    /// experiment's operating point, bumplessly for the current error, and
+    /// `event` (given the stage id and the spent state machine) goes to the
+    /// supervisor.
     fn end_experiment(
         &mut self,
         e: f64,
         shared: &AxisShared,
         event: impl FnOnce(u64, Box<Running>) -> Event,
     ) {
-        if let Some(x) = self.experiment.take() {
-            self.resume_at(x.running.safe_output(), e);
-            self.tell(shared, event(x.id, x.running));
-        }
-    }
-
-    /// The controller resumes at output `u` for error `e`, keeping the
-    /// dynamics its state carries.
-    fn resume_at(&mut self, u: f64, e: f64) {
+        let phase = std::mem::replace(&mut self.phase, Phase::Controlling(Handover::Steady));
+        let Phase::Experimenting(x) = phase else {
+            self.phase = phase;
+            return;
+        };
+        let memory = self.memory_ticks;
         let a = &mut *self.active;
-        a.coefficients.shift_to(&mut a.state, u, e);
+        a.coefficients
+            .settle_into(&mut a.state, x.running.safe_output(), e, memory);
+        self.tell(shared, event(x.id, x.running));
     }
 
-    /// Safe state: the safe output at once (no slew), any experiment aborted,
-    /// any apply in progress cancelled; the controller waits.
+    /// `any → Safe`: the safe output at once (no slew), any experiment
+    /// aborted, any apply in progress cancelled; the controller waits.
     fn enter_safe(&mut self, reason: FaultReason, shared: &AxisShared) {
-        self.safe = Some(reason);
         self.drive.disable();
-        if let Some(x) = self.experiment.take() {
-            self.tell(
+        match std::mem::replace(&mut self.phase, Phase::Safe(reason)) {
+            Phase::Experimenting(x) => self.tell(
                 shared,
                 Event::ExperimentAborted {
                     id: x.id,
@@ -236,50 +301,45 @@ impl AxisLoop {
                     abort: None,
                     fault: true,
                 },
-            );
+            ),
+            Phase::Controlling(Handover::WarmingUp(w)) => {
+                self.tell(shared, Event::Retired(w.active))
+            }
+            _ => {}
         }
-        if let Some(w) = self.warming.take() {
-            self.tell(shared, Event::Retired(w.active));
-        }
-        self.validating = None;
-        self.blend = None;
-        self.blend_from = None;
         self.tell(shared, Event::Fault { reason });
     }
 
-    /// Back from the safe state: the controller restarts from the safe output
-    /// as at start-up (its state from before the fault is stale).
+    /// `Safe → Controlling`: the controller restarts from the safe output as
+    /// at start-up (its state from before the fault is stale).
     fn leave_safe(&mut self, shared: &AxisShared) {
-        self.safe = None;
         self.drive.enable();
-        let a = &mut *self.active;
-        a.coefficients
-            .bumpless_into(&mut a.state, self.safe_output, 0.0);
-        self.output = self.safe_output;
+        self.start_controlling();
         self.tell(shared, Event::Rearmed);
     }
 
+    fn refuse(&self, shared: &AxisShared, why: &'static str, command: Command) {
+        self.tell(shared, Event::Refused { why, command });
+    }
+
     fn handle(&mut self, command: Command, k: u64, e: f64, healthy: bool, shared: &AxisShared) {
-        match command {
-            Command::Experiment { id, running } => {
-                if self.experiment.is_some() || self.validating.is_some() || self.warming.is_some()
-                {
-                    let why = if self.experiment.is_some() {
-                        "an experiment is already running"
-                    } else {
-                        "an apply or its validation window is running"
-                    };
-                    let command = Command::Experiment { id, running };
-                    self.tell(shared, Event::Refused { why, command });
-                } else {
-                    self.experiment = Some(Experimenting {
-                        id,
-                        running,
-                        start_tick: k,
-                    });
-                }
+        match (command, &self.phase) {
+            (Command::Experiment { id, running }, Phase::Controlling(Handover::Steady)) => {
+                self.phase = Phase::Experimenting(Experimenting {
+                    id,
+                    running,
+                    start_tick: k,
+                });
             }
-            Command::Abort => {
+            (command @ Command::Experiment { .. }, phase) => {
+                let why = match phase {
+                    Phase::Experimenting(_) => "an experiment is already running",
+                    Phase::Controlling(_) => "an apply or its validation window is running",
+                    _ => "the axis is in its safe state",
+                };
+                self.refuse(shared, why, command);
+            }
+            (Command::Abort, Phase::Experimenting(_)) => {
                 self.end_experiment(e, shared, |id, running| Event::ExperimentAborted {
                     id,
                     running,
@@ -287,92 +347,90 @@ impl AxisLoop {
                     fault: false,
                 })
             }
-            Command::Install { active, validation } => {
-                if self.experiment.is_some() || self.warming.is_some() {
-                    let command = Command::Install { active, validation };
-                    self.tell(
-                        shared,
-                        Event::Refused {
-                            why: "an experiment or another apply is running",
-                            command,
-                        },
-                    );
-                    return;
-                }
-                // It tracks the real error first, from rest and linearly (its
-                // output unused), so that at the switch its state carries the
-                // loop's real recent history rather than an invented one.
-                self.warming = Some(Warming {
+            (Command::Abort, _) => {}
+            (
+                Command::Install { active, validation },
+                Phase::Controlling(Handover::Steady | Handover::Validating(_)),
+            ) => {
+                // It tracks the real error first, from the steady state of the
+                // operating point, so that at the switch its state carries the
+                // loop's real recent history and the output in use.
+                let mut active = active;
+                self.settle_at(&mut active, self.output, e);
+                self.phase = Phase::Controlling(Handover::WarmingUp(Warming {
                     active,
                     validation,
                     ticks_left: self.warmup_ticks,
-                });
+                }));
             }
-            Command::Rearm => match self.safe {
-                None => self.tell(
-                    shared,
-                    Event::Refused {
-                        why: "the axis is not in its safe state",
-                        command: Command::Rearm,
-                    },
-                ),
-                Some(_) if !healthy => self.tell(
-                    shared,
-                    Event::Refused {
-                        why: "the drive is not healthy yet",
-                        command: Command::Rearm,
-                    },
-                ),
-                Some(_) => self.leave_safe(shared),
-            },
-            Command::Rollback if self.warming.is_some() => self.tell(
+            (command @ Command::Install { .. }, _) => self.refuse(
                 shared,
-                Event::Refused {
-                    why: "an apply is warming up",
-                    command: Command::Rollback,
-                },
+                "an experiment, another apply or the safe state is in the way",
+                command,
             ),
-            Command::Rollback => self.roll_back(RollbackReason::Requested, shared),
+            (Command::Rearm, Phase::Safe(_)) if !healthy => {
+                self.refuse(shared, "the drive is not healthy yet", Command::Rearm)
+            }
+            (Command::Rearm, Phase::Safe(_)) => self.leave_safe(shared),
+            (Command::Rearm, _) => {
+                self.refuse(shared, "the axis is not in its safe state", Command::Rearm)
+            }
+            (Command::Rollback, Phase::Controlling(Handover::Steady | Handover::Validating(_))) => {
+                self.roll_back(RollbackReason::Requested, e, shared)
+            }
+            (Command::Rollback, Phase::Controlling(Handover::WarmingUp(_))) => {
+                self.refuse(shared, "an apply is warming up", Command::Rollback)
+            }
+            (Command::Rollback, _) => self.refuse(
+                shared,
+                "the controller is not running (an experiment or the safe state)",
+                Command::Rollback,
+            ),
         }
     }
 
-    /// The switch of a bumpless transfer: the warmed-up controller takes
-    /// over, its output continued from the one in use (see [`Blend`]).
-    fn switch(&mut self, w: Warming, shared: &AxisShared) {
+    /// `WarmingUp → Validating | Steady`: the warmed-up controller takes
+    /// over, shifted so that its output for this tick's error is the one the
+    /// outgoing controller gives (`u_out`): no step in the output.
+    fn switch(&mut self, w: Warming, u_out: f64, e: f64, shared: &AxisShared) {
         let Warming {
-            active, validation, ..
+            mut active,
+            validation,
+            ..
         } = w;
-        self.blend_from = Some(self.output);
+        active.coefficients.shift_to(&mut active.state, u_out, e);
         let old = std::mem::replace(&mut self.active, active);
         let id = self.active.id;
         if let Some(retired) = self.previous.replace(old) {
             self.tell(shared, Event::Retired(retired));
         }
-        self.validating = validation.map(|bounds| Validating {
-            id,
-            bounds,
-            ticks_left: bounds.ticks,
-            crossings: 0,
-            last_sign: 0.0,
+        self.phase = Phase::Controlling(match validation {
+            Some(bounds) => Handover::Validating(Validating {
+                id,
+                bounds,
+                ticks_left: bounds.ticks,
+                crossings: 0,
+                last_sign: 0.0,
+            }),
+            None => Handover::Steady,
         });
         self.tell(shared, Event::Installed { id });
     }
 
-    fn roll_back(&mut self, reason: RollbackReason, shared: &AxisShared) {
-        let Some(previous) = self.previous.take() else {
-            self.tell(
+    /// `Controlling → Controlling(Steady)` with the previous controller,
+    /// restarted bumplessly at the output in use for error `e`.
+    fn roll_back(&mut self, reason: RollbackReason, e: f64, shared: &AxisShared) {
+        let Some(mut previous) = self.previous.take() else {
+            self.refuse(
                 shared,
-                Event::Refused {
-                    why: "there is no previous controller",
-                    command: Command::Rollback,
-                },
+                "there is no previous controller",
+                Command::Rollback,
             );
             return;
         };
+        self.settle_at(&mut previous, self.output, e);
         let removed = std::mem::replace(&mut self.active, previous);
-        // Its state is from before the apply: continue from the output in use.
-        self.blend_from = Some(self.output);
-        self.validating = None;
+        self.phase = Phase::Controlling(Handover::Steady);
         self.tell(
             shared,
             Event::RolledBack {
@@ -384,48 +442,27 @@ impl AxisLoop {
         self.tell(shared, Event::Retired(removed));
     }
 
-    /// The validation verdict for this tick's error, if any.
-    fn validate(&mut self, e: f64) -> Option<Result<u64, RollbackReason>> {
-        let v = self.validating.as_mut()?;
-        if e.abs() > v.bounds.max_error {
-            return Some(Err(RollbackReason::Error { error: e }));
-        }
-        if e.abs() > v.bounds.band {
-            let sign = e.signum();
-            if v.last_sign != 0.0 && sign != v.last_sign {
-                v.crossings += 1;
-                if v.crossings > v.bounds.max_oscillations {
-                    return Some(Err(RollbackReason::Oscillation {
-                        crossings: v.crossings,
-                    }));
-                }
-            }
-            v.last_sign = sign;
-        }
-        v.ticks_left = v.ticks_left.saturating_sub(1);
-        (v.ticks_left == 0).then_some(Ok(v.id))
-    }
-
     /// One tick: measure, take commands, control (or experiment), validate,
-    /// slew-limit, clamp, apply.
+    /// slew-limit, clamp, apply. `elapsed` is the number of periods since
+    /// the previous tick (1, or more after an overrun skipped deadlines).
     #[inline]
-    pub(super) fn tick(&mut self, k: u64, shared: &AxisShared) {
+    pub(super) fn tick(&mut self, k: u64, elapsed: u64, shared: &AxisShared) {
+        if elapsed > 1 {
+            self.drive.hold(elapsed - 1);
+        }
         let reading = self.drive.read();
         if reading.fresh {
             self.last_fresh = k;
         }
-        if !self.started {
+        if let Phase::WaitingForDrive = self.phase {
             if !reading.fresh {
-                // Waiting for the drive: the safe output, nothing latched.
                 shared
                     .fault
                     .store(super::WAITING_FOR_DRIVE, Ordering::Relaxed);
-                self.mode = mode::SAFE;
-                self.drive.write(self.safe_output);
-                self.output = self.safe_output;
+                self.hold_safe(reading.value, 0.0);
                 return;
             }
-            self.started = true;
+            self.start_controlling();
         }
         let fault = if reading.fault {
             Some(FaultReason::DriveFault)
@@ -443,118 +480,148 @@ impl AxisLoop {
         while let Ok(command) = self.commands.try_recv() {
             self.handle(command, k, e, fault.is_none(), shared);
         }
-        if let Some(reason) = fault
-            && self.safe.is_none()
-        {
-            self.enter_safe(reason, shared);
+        match (fault, &self.phase) {
+            (Some(reason), phase) if !matches!(phase, Phase::Safe(_)) => {
+                self.enter_safe(reason, shared)
+            }
+            (None, Phase::Safe(_)) if self.auto_rearm => self.leave_safe(shared),
+            _ => {}
         }
-        if self.safe.is_some() && fault.is_none() && self.auto_rearm {
-            self.leave_safe(shared);
-        }
-        shared
-            .fault
-            .store(self.safe.map_or(0, FaultReason::code), Ordering::Relaxed);
-        if self.safe.is_some() {
-            self.mode = mode::SAFE;
-            self.clamped = false;
-            self.drive.write(self.safe_output);
-            self.output = self.safe_output;
-            self.measurement = y;
-            self.abs_error.push(e.abs());
-            self.mean_output.push(self.safe_output);
+        let safe_code = match self.phase {
+            Phase::Safe(reason) => reason.code(),
+            _ => 0,
+        };
+        shared.fault.store(safe_code, Ordering::Relaxed);
+        if safe_code != 0 {
+            self.hold_safe(y, e);
             return;
         }
-        let mut experiment_output = None;
-        if let Some(x) = self.experiment.as_mut() {
-            let t = (k - x.start_tick) as f64 * self.ts;
-            match x.running.step(t, y) {
-                Step::Output(u) => experiment_output = Some(u),
-                Step::Done(result) => {
-                    self.end_experiment(e, shared, |id, running| Event::ExperimentDone {
-                        id,
-                        running,
-                        result,
-                    })
-                }
-                Step::Aborted(abort) => {
-                    self.end_experiment(e, shared, |id, running| Event::ExperimentAborted {
-                        id,
-                        running,
-                        abort: Some(abort),
-                        fault: false,
-                    })
-                }
-            }
-        }
-        let u = match experiment_output {
+        let u = match self.experiment_step(k, y, e, shared) {
             Some(u) => {
                 self.mode = mode::EXPERIMENT;
                 u
             }
             None => {
                 self.mode = mode::CONTROLLER;
-                match self.validate(e) {
-                    Some(Ok(id)) => {
-                        self.validating = None;
-                        self.tell(shared, Event::Validated { id });
-                    }
-                    Some(Err(reason)) => self.roll_back(reason, shared),
-                    None => {}
-                }
-                if let Some(w) = self.warming.as_mut() {
-                    if w.ticks_left == 0 {
-                        let w = self.warming.take().expect("checked above");
-                        self.switch(w, shared);
-                    } else {
-                        w.ticks_left -= 1;
-                        w.active.coefficients.process_linear(&mut w.active.state, e);
-                    }
-                }
-                let a = &mut *self.active;
-                let u = a.coefficients.process(&mut a.state, e);
-                self.blended(u)
+                self.control(e, elapsed, shared)
             }
         };
         let limited = u
             .clamp(
-                self.output - self.slew_per_tick,
-                self.output + self.slew_per_tick,
+                self.output - self.slew_per_tick * elapsed as f64,
+                self.output + self.slew_per_tick * elapsed as f64,
             )
             .clamp(self.output_min, self.output_max);
         // The controller clamps to the limits itself; the flag reports a cut
         // by the slew limit or of an experiment's output.
         self.clamped = limited != u;
-        let u = limited;
+        self.apply(limited, y, e);
+    }
+
+    /// Writes `u` and records the tick's means.
+    #[inline]
+    fn apply(&mut self, u: f64, y: f64, e: f64) {
         self.drive.write(u);
         self.output = u;
         self.measurement = y;
+        self.last_error = e;
         self.abs_error.push(e.abs());
         self.mean_output.push(u);
     }
 
-    /// The controller's output `u` with the fading offset of a recent change.
-    #[inline]
-    fn blended(&mut self, u: f64) -> f64 {
-        if let Some(from) = self.blend_from.take() {
-            self.blend = Some(Blend {
-                offset: from - u,
-                ticks_left: self.transfer_ticks,
-            });
+    /// The safe output (waiting for the drive, or in the safe state).
+    fn hold_safe(&mut self, y: f64, e: f64) {
+        self.mode = mode::SAFE;
+        self.clamped = false;
+        self.apply(self.safe_output, y, e);
+    }
+
+    /// The running experiment's output for this sample, or `None` when no
+    /// experiment runs (or it ended in this sample: the controller takes over).
+    fn experiment_step(&mut self, k: u64, y: f64, e: f64, shared: &AxisShared) -> Option<f64> {
+        let Phase::Experimenting(x) = &mut self.phase else {
+            return None;
+        };
+        let t = (k - x.start_tick) as f64 * self.ts;
+        match x.running.step(t, y) {
+            Step::Output(u) => Some(u),
+            Step::Done(result) => {
+                self.end_experiment(e, shared, |id, running| Event::ExperimentDone {
+                    id,
+                    running,
+                    result,
+                });
+                None
+            }
+            Step::Aborted(abort) => {
+                self.end_experiment(e, shared, |id, running| Event::ExperimentAborted {
+                    id,
+                    running,
+                    abort: Some(abort),
+                    fault: false,
+                });
+                None
+            }
         }
-        let Some(b) = self.blend.as_mut() else {
+    }
+
+    /// The controller's output for error `e` after `elapsed` periods: the
+    /// skipped ones integrate the error last seen (a held input), then this
+    /// one; the warm-up, switch and validation of an apply.
+    #[inline]
+    fn control(&mut self, e: f64, elapsed: u64, shared: &AxisShared) -> f64 {
+        for _ in 1..elapsed {
+            let a = &mut *self.active;
+            a.coefficients.process(&mut a.state, self.last_error);
+            if let Phase::Controlling(Handover::WarmingUp(w)) = &mut self.phase {
+                w.active
+                    .coefficients
+                    .process_linear(&mut w.active.state, self.last_error);
+            }
+        }
+        let a = &mut *self.active;
+        let mut u = a.coefficients.process(&mut a.state, e);
+        let Phase::Controlling(handover) = &mut self.phase else {
             return u;
         };
-        let out = u + b.offset * b.ticks_left as f64 / self.transfer_ticks as f64;
-        b.ticks_left -= 1;
-        if b.ticks_left == 0 {
-            self.blend = None;
+        match handover {
+            Handover::Steady => {}
+            Handover::WarmingUp(w) if w.ticks_left > elapsed => {
+                w.ticks_left -= elapsed;
+                w.active.coefficients.process_linear(&mut w.active.state, e);
+            }
+            Handover::WarmingUp(_) => {
+                let Phase::Controlling(Handover::WarmingUp(w)) =
+                    std::mem::replace(&mut self.phase, Phase::Controlling(Handover::Steady))
+                else {
+                    unreachable!("matched above")
+                };
+                self.switch(w, u, e, shared);
+                let a = &mut *self.active;
+                u = a.coefficients.process(&mut a.state, e);
+            }
+            Handover::Validating(v) => match validate(v, e, elapsed) {
+                None => {}
+                Some(Ok(id)) => {
+                    self.phase = Phase::Controlling(Handover::Steady);
+                    self.tell(shared, Event::Validated { id });
+                }
+                Some(Err(reason)) => {
+                    self.roll_back(reason, e, shared);
+                    let a = &mut *self.active;
+                    u = a.coefficients.process(&mut a.state, e);
+                }
+            },
         }
-        out
+        u
     }
 
     /// Whether an apply (warm-up or validation window) runs.
     pub(super) fn validating(&self) -> bool {
-        self.validating.is_some() || self.warming.is_some()
+        matches!(
+            self.phase,
+            Phase::Controlling(Handover::WarmingUp(_) | Handover::Validating(_))
+        )
     }
 
     /// The drive's link health.
@@ -567,11 +634,36 @@ impl AxisLoop {
         self.active.id
     }
 
-    /// Puts the drive in its safe output (on stop).
     /// Stopping: the safe output, then the power stage off.
     pub(super) fn safe_stop(&mut self) {
         self.drive.write(self.safe_output);
         self.drive.disable();
         self.output = self.safe_output;
     }
+}
+
+/// The validation verdict for this tick's error, if any: `Ok(id)` when the
+/// window has passed, `Err` with the reason when a bound is exceeded.
+fn validate(v: &mut Validating, e: f64, elapsed: u64) -> Option<Result<u64, RollbackReason>> {
+    if e.abs() > v.bounds.max_error {
+        return Some(Err(RollbackReason::Error {
+            error: e,
+            limit: v.bounds.max_error,
+        }));
+    }
+    if e.abs() > v.bounds.band {
+        let sign = e.signum();
+        if v.last_sign != 0.0 && sign != v.last_sign {
+            v.crossings += 1;
+            if v.crossings > v.bounds.max_oscillations {
+                return Some(Err(RollbackReason::Oscillation {
+                    crossings: v.crossings,
+                    limit: v.bounds.max_oscillations,
+                }));
+            }
+        }
+        v.last_sign = sign;
+    }
+    v.ticks_left = v.ticks_left.saturating_sub(elapsed);
+    (v.ticks_left == 0).then_some(Ok(v.id))
 }

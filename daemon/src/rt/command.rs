@@ -60,11 +60,15 @@ pub enum RollbackReason {
     Error {
         /// The error seen.
         error: f64,
+        /// `apply.max_error`.
+        limit: f64,
     },
     /// The error oscillated during validation.
     Oscillation {
         /// Sign changes counted.
         crossings: u32,
+        /// `apply.max_oscillations`.
+        limit: u32,
     },
 }
 

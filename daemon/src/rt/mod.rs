@@ -96,6 +96,8 @@ pub struct AxisShared {
     pub fault: AtomicU32,
     /// Ticks that overran their deadline so far.
     pub overruns: AtomicU64,
+    /// Deadlines skipped after overruns (the command was held over them).
+    pub skipped: AtomicU64,
     /// Mean output over the latest whole second (NaN until then).
     pub settled_output: AtomicU64,
     /// Mean output over the whole second before it (NaN until then).
@@ -164,6 +166,7 @@ impl AxisShared {
             mean_output: AtomicU64::new(f64::NAN.to_bits()),
             fault: AtomicU32::new(0),
             overruns: AtomicU64::new(0),
+            skipped: AtomicU64::new(0),
             settled_output: AtomicU64::new(f64::NAN.to_bits()),
             previous_output: AtomicU64::new(f64::NAN.to_bits()),
             mean_abs_dy: AtomicU64::new(0f64.to_bits()),
@@ -229,11 +232,14 @@ fn run_loop(
     let ipc = telemetry_publisher(prefix, &lp.name);
     let start = clock::now_ns();
     let mut last = start;
+    // `k` is the index of the deadline this tick runs at (tick k runs at
+    // `start + k·period`); after an overrun it jumps over the missed ones.
     let mut k = 0u64;
+    let mut elapsed = 1u64;
     while ticks.is_none_or(|n| k < n) && !systemd::SHUTDOWN.load(Ordering::Relaxed) {
         let deadline = start + (k + 1) * lp.period_ns;
-        lp.setpoint = shared.setpoint();
-        lp.tick(k, shared);
+        lp.follow_setpoint(shared.setpoint());
+        lp.tick(k, elapsed, shared);
         shared
             .measurement
             .store(lp.measurement.to_bits(), Ordering::Relaxed);
@@ -263,13 +269,22 @@ fn run_loop(
             .to_bits(),
             Ordering::Relaxed,
         );
-        k += 1;
         let done = clock::now_ns();
         let late = done > deadline;
+        // The next tick runs at the first deadline still ahead: no
+        // back-to-back catch-up ticks after an overrun (see axis_loop).
+        let next = if late {
+            (done - start).div_ceil(lp.period_ns).max(k + 1)
+        } else {
+            k + 1
+        };
         if late {
-            lp.stats.record_overrun(k);
+            lp.stats.record_overrun(k + 1, next - k - 1);
             shared.overruns.fetch_add(1, Ordering::Relaxed);
+            shared.skipped.fetch_add(next - k - 1, Ordering::Relaxed);
         }
+        elapsed = next - k;
+        k = next;
         let flags = if late { flag::OVERRUN } else { 0 }
             | if lp.clamped { flag::CLAMPED } else { 0 }
             | if lp.validating() { flag::VALIDATING } else { 0 };
@@ -288,9 +303,11 @@ fn run_loop(
             // A full or absent subscriber never blocks the loop.
             let _ = publisher.send_copy(sample);
         }
-        clock::sleep_until(deadline);
+        let wake = start + k * lp.period_ns;
+        clock::sleep_until(wake);
         let now = clock::now_ns();
-        lp.stats.record_period(now.abs_diff(last + lp.period_ns));
+        lp.stats
+            .record_period(now.abs_diff(last + elapsed * lp.period_ns));
         last = now;
         shared.ticks.store(k, Ordering::Relaxed);
     }

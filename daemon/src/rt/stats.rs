@@ -12,6 +12,7 @@ pub struct TimingStats {
     count: u64,
     max_error_ns: u64,
     overruns: u64,
+    skipped: u64,
     last_overrun_tick: Option<u64>,
 }
 
@@ -28,6 +29,8 @@ pub struct TimingSummary {
     pub max_us: f64,
     /// Ticks whose work ended past the next deadline.
     pub overruns: u64,
+    /// Deadlines skipped after those overruns (the command held over them).
+    pub skipped: u64,
     /// Tick index of the last overrun.
     pub last_overrun_tick: Option<u64>,
 }
@@ -39,6 +42,7 @@ impl Default for TimingStats {
             count: 0,
             max_error_ns: 0,
             overruns: 0,
+            skipped: 0,
             last_overrun_tick: None,
         }
     }
@@ -54,10 +58,11 @@ impl TimingStats {
         self.max_error_ns = self.max_error_ns.max(error_ns);
     }
 
-    /// Records an overrun at tick `tick`.
+    /// Records an overrun at tick `tick` that skipped `skipped` deadlines.
     #[inline]
-    pub fn record_overrun(&mut self, tick: u64) {
+    pub fn record_overrun(&mut self, tick: u64, skipped: u64) {
         self.overruns += 1;
+        self.skipped += skipped;
         self.last_overrun_tick = Some(tick);
     }
 
@@ -84,6 +89,7 @@ impl TimingStats {
             p99_us: self.percentile_us(0.99),
             max_us: self.max_error_ns as f64 / 1000.0,
             overruns: self.overruns,
+            skipped: self.skipped,
             last_overrun_tick: self.last_overrun_tick,
         }
     }

@@ -1,21 +1,41 @@
 //! systemd integration without a library: `sd_notify` datagrams to
-//! `$NOTIFY_SOCKET` (path or abstract `@name`), and SIGTERM/SIGINT turned
-//! into an orderly stop.
+//! `$NOTIFY_SOCKET` (path or abstract `@name`), and SIGTERM, SIGINT, SIGHUP
+//! and SIGQUIT turned into an orderly stop (safe outputs, the report, exit 0):
+//! no signal but SIGKILL leaves an output unsafe.
 
 use std::os::unix::net::UnixDatagram;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicI32, Ordering};
 
-/// Set by SIGTERM/SIGINT; the loops and the supervisor poll it.
+/// Set by a stop signal; the loops and the supervisor poll it.
 pub static SHUTDOWN: AtomicBool = AtomicBool::new(false);
 
-extern "C" fn on_signal(_: libc::c_int) {
-    // Only an atomic store: async-signal-safe.
+/// The signal that asked for the stop (0: none yet).
+static STOP_SIGNAL: AtomicI32 = AtomicI32::new(0);
+
+/// The signals that stop the daemon the orderly way.
+pub const STOP_SIGNALS: [libc::c_int; 4] = [libc::SIGTERM, libc::SIGINT, libc::SIGHUP, libc::SIGQUIT];
+
+extern "C" fn on_signal(sig: libc::c_int) {
+    // Only atomic stores: async-signal-safe.
+    let _ = STOP_SIGNAL.compare_exchange(0, sig, Ordering::SeqCst, Ordering::SeqCst);
     SHUTDOWN.store(true, Ordering::SeqCst);
 }
 
-/// Installs the SIGTERM/SIGINT handlers.
+/// The name of the signal that stopped the daemon, if one did.
+pub fn stop_signal() -> Option<&'static str> {
+    match STOP_SIGNAL.load(Ordering::SeqCst) {
+        0 => None,
+        libc::SIGTERM => Some("SIGTERM"),
+        libc::SIGINT => Some("SIGINT"),
+        libc::SIGHUP => Some("SIGHUP"),
+        libc::SIGQUIT => Some("SIGQUIT"),
+        _ => Some("a signal"),
+    }
+}
+
+/// Installs the handlers of [`STOP_SIGNALS`].
 pub fn install_signal_handlers() {
-    for sig in [libc::SIGTERM, libc::SIGINT] {
+    for sig in STOP_SIGNALS {
         // SAFETY: `action` is fully initialised (zeroed, then the handler and
         // an empty mask set) before the call; the handler only performs an
         // atomic store, which is async-signal-safe; `sigaction` does not keep

@@ -23,6 +23,50 @@ pub struct SaturatedCheck {
     pub metrics: StepMetrics,
 }
 
+/// The control effort of a design: what noise and a setpoint step make the
+/// output do.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Effort {
+    /// Peak gain of the discrete controller over `(0, π/Ts]`: what the
+    /// output sees of measurement noise (and of a late or wrong sample).
+    pub noise_gain: f64,
+    /// Measurement noise σ the loop sees (0: none measured).
+    pub noise_sigma: f64,
+    /// Largest `noise_sigma × noise_gain` allowed: 5 % of the output span.
+    pub noise_limit: f64,
+    /// Peak |u| of the linear (unlimited) loop for the check step.
+    pub peak_output: f64,
+    /// Largest `peak_output` allowed: `apply.max_overdrive` × the largest |limit|.
+    pub peak_limit: f64,
+}
+
+impl Effort {
+    /// The effort of `d` (the discrete controller) with the check step's
+    /// linear peak output `peak_output`, on an axis with `u_limits`.
+    pub fn of(
+        d: &fractune_tuning::discrete::Discretization,
+        noise_sigma: f64,
+        peak_output: f64,
+        u_limits: (f64, f64),
+        max_overdrive: f64,
+    ) -> Self {
+        let nyquist = std::f64::consts::PI / d.ts;
+        let noise_gain = (0..=400)
+            .map(|i| nyquist * 10f64.powf(-4.0 * (1.0 - f64::from(i) / 400.0)))
+            .map(|w| {
+                fractune_tuning::discrete::structure_response(&d.sections, &d.fir, w, d.ts).norm()
+            })
+            .fold(0.0, f64::max);
+        Effort {
+            noise_gain,
+            noise_sigma,
+            noise_limit: crate::autotune::NOISE_SHARE * (u_limits.1 - u_limits.0),
+            peak_output,
+            peak_limit: max_overdrive * u_limits.0.abs().max(u_limits.1.abs()),
+        }
+    }
+}
+
 /// The gate's verdict.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Gate {
@@ -38,6 +82,8 @@ pub struct Gate {
     pub basis: &'static str,
     /// The saturated step check, when a plant or model was available.
     pub saturated: Option<SaturatedCheck>,
+    /// The control effort check.
+    pub effort: Option<Effort>,
     /// Why it failed (empty when passed).
     pub reasons: Vec<String>,
 }
@@ -49,6 +95,7 @@ pub fn judge(
     predicted: &LoopMargins,
     plant_check: Option<&LoopMargins>,
     saturated: Option<SaturatedCheck>,
+    effort: Option<Effort>,
 ) -> Gate {
     let model_based = predicted.stable.is_some();
     let (source, basis) = match (model_based, plant_check) {
@@ -119,6 +166,25 @@ pub fn judge(
             ));
         }
     }
+    if let Some(f) = &effort {
+        if f.noise_sigma * f.noise_gain > f.noise_limit {
+            reasons.push(format!(
+                "noise gain {:.1}: measurement noise σ {:.3e} moves the output by {:.3} (σ × gain), above 5 % of the output span ({:.3})",
+                f.noise_gain,
+                f.noise_sigma,
+                f.noise_sigma * f.noise_gain,
+                f.noise_limit
+            ));
+        }
+        if !(f.peak_output <= f.peak_limit) {
+            reasons.push(format!(
+                "control effort: a step of {} asks for a peak output of {:.1}, above apply.max_overdrive × the output limit ({:.1})",
+                saturated.as_ref().map_or(1.0, |s| s.step),
+                f.peak_output,
+                f.peak_limit
+            ));
+        }
+    }
     Gate {
         passed: reasons.is_empty(),
         phase_margin_deg: pm,
@@ -126,6 +192,7 @@ pub fn judge(
         stable,
         basis,
         saturated,
+        effort,
         reasons,
     }
 }
@@ -149,25 +216,25 @@ mod tests {
     #[test]
     fn passes_only_what_is_checked_and_good() {
         let cfg = ApplyConfig::default();
-        assert!(judge(&cfg, &margins(60.0, Some(10.0), Some(true)), None, None).passed);
-        let low_pm = judge(&cfg, &margins(20.0, Some(10.0), Some(true)), None, None);
+        assert!(judge(&cfg, &margins(60.0, Some(10.0), Some(true)), None, None, None).passed);
+        let low_pm = judge(&cfg, &margins(20.0, Some(10.0), Some(true)), None, None, None);
         assert!(!low_pm.passed && low_pm.reasons[0].contains("phase margin 20.0°"));
-        let low_gm = judge(&cfg, &margins(60.0, Some(3.0), Some(true)), None, None);
+        let low_gm = judge(&cfg, &margins(60.0, Some(3.0), Some(true)), None, None, None);
         assert!(!low_gm.passed && low_gm.reasons[0].contains("gain margin 3.0 dB"));
-        assert!(!judge(&cfg, &margins(60.0, Some(10.0), Some(false)), None, None).passed);
+        assert!(!judge(&cfg, &margins(60.0, Some(10.0), Some(false)), None, None, None).passed);
         // A one-point design: unknown unless the plant is known or allowed.
-        let point = margins(70.0, None, None);
-        let g = judge(&cfg, &point, None, None);
+        let point = margins(70.0, None, None, None);
+        let g = judge(&cfg, &point, None, None, None);
         assert!(!g.passed && g.reasons.iter().any(|r| r.contains("stability unknown")));
         let on_plant = margins(71.0, Some(12.0), Some(true));
-        let g = judge(&cfg, &point, Some(&on_plant), None);
+        let g = judge(&cfg, &point, Some(&on_plant), None, None);
         assert!(g.passed, "{g:?}");
         assert_eq!(g.phase_margin_deg, Some(70.0));
         let allow = ApplyConfig {
             allow_unknown_gm: true,
             ..ApplyConfig::default()
         };
-        assert!(judge(&allow, &point, None, None).passed);
+        assert!(judge(&allow, &point, None, None, None).passed);
         // A conditionally stable loop (integration order above 1): the gain
         // may fall 47 dB and rise 20 dB; its min −20 log|L| is −47 dB.
         let conditional = LoopMargins {
@@ -176,14 +243,14 @@ mod tests {
             gain_reduction_margin_db: Some(47.0),
             ..margins(70.0, None, Some(true))
         };
-        let g = judge(&cfg, &conditional, None, None);
+        let g = judge(&cfg, &conditional, None, None, None);
         assert!(g.passed, "{g:?}");
         assert_eq!(g.gain_margin_db, Some(20.0));
         let fragile = LoopMargins {
             gain_reduction_margin_db: Some(3.0),
             ..conditional
         };
-        let g = judge(&cfg, &fragile, None, None);
+        let g = judge(&cfg, &fragile, None, None, None);
         assert!(!g.passed && g.reasons[0].contains("may fall"), "{g:?}");
     }
 }

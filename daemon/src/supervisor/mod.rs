@@ -59,6 +59,12 @@ struct AxisControl {
     next_id: u64,
     /// Directory of the newest stage (for `report`).
     last_stage: Option<PathBuf>,
+    /// What last happened to the controller (`control::outcome`) and its id.
+    outcome: (u32, u64),
+    /// The controller the loop runs is on disk (a restart runs it).
+    persisted: bool,
+    /// The last event, in words (`status.message` when nothing else is said).
+    last_event: String,
 }
 
 /// A design job's answer.
@@ -116,10 +122,52 @@ fn coefficients_of(
     ))
 }
 
+/// Checks a stored controller: its sections must be what its controller
+/// discretises to. Their in-band response against the exact `C(jω)` must be
+/// within the error of a fresh discretisation at the same `Ts` and ωc
+/// (1.5 × its error + 2 % in magnitude, + 2° in phase): a file whose
+/// sections were edited, or belong to another controller, is refused.
+fn verify_stored(a: &AppliedController) -> Result<(), String> {
+    if !(a.ts.is_finite() && a.ts > 0.0 && a.wc_rad_s.is_finite() && a.wc_rad_s > 0.0) {
+        return Err(format!(
+            "ts {} s and wc_rad_s {} must be positive",
+            a.ts, a.wc_rad_s
+        ));
+    }
+    if a.sections.is_empty() && a.fir.is_empty() {
+        return Err("no sections and no FIR taps".into());
+    }
+    let fresh = auto::select(&a.controller, a.ts, a.wc_rad_s, None)
+        .map_err(|e| format!("its controller cannot be discretised: {e}"))?
+        .chosen
+        .band_error;
+    let stored = fractune_tuning::discrete::band_error(
+        &a.controller,
+        &a.sections,
+        &a.fir,
+        a.ts,
+        a.wc_rad_s,
+    );
+    let (mag_tol, ph_tol) = (
+        1.5 * fresh.max_rel_mag + 0.02,
+        1.5 * fresh.max_phase_deg + 2.0,
+    );
+    if !(stored.max_rel_mag <= mag_tol && stored.max_phase_deg <= ph_tol) {
+        return Err(format!(
+            "its sections do not discretise its controller: in-band error {:.1} % / {:.1}° (a fresh discretisation: {:.1} % / {:.1}°)",
+            100.0 * stored.max_rel_mag,
+            stored.max_phase_deg,
+            100.0 * fresh.max_rel_mag,
+            fresh.max_phase_deg
+        ));
+    }
+    Ok(())
+}
+
 /// The controller a restart runs, and the one before it (the rollback target).
 fn restore(axis: &ReadyAxis, store: &Store) -> (AppliedController, Option<AppliedController>) {
     let name = &axis.config.name;
-    let restored = store.restore();
+    let restored = store.restore(&verify_stored);
     for w in &restored.warnings {
         tracing::warn!("axis {name}: {w}");
     }
@@ -139,6 +187,7 @@ fn restore(axis: &ReadyAxis, store: &Store) -> (AppliedController, Option<Applie
             let previous = store
                 .rollback_target()
                 .map(|p| p.unwrap_or_else(|| configured(axis)))
+                .filter(|p| p.id == 0 || verify_stored(p).is_ok())
                 .filter(|p| coefficients_of(p, axis).is_ok());
             (current, previous)
         }
@@ -199,6 +248,9 @@ pub fn run(
             retune: Retune::Idle,
             installing: None,
             last_stage: None,
+            outcome: (control::outcome::NONE, 0),
+            persisted: true,
+            last_event: String::new(),
         });
     }
     supervise(&mut controls, prefix);
@@ -426,55 +478,87 @@ impl AxisControl {
                     }
                     _ => "experiment aborted".into(),
                 };
-                tracing::info!("axis {}: retune #{id}: {message}", self.name());
+                tracing::info!(retune_id = id, "axis {}: retune #{id}: {message}", self.name());
                 self.last_stage = Some(dir);
+                self.last_event = format!("retune #{id} failed: {message}");
                 self.retune = Retune::Failed { id, message };
                 Some(event::FAILED)
             }
             Event::Installed { id } => {
                 let staged = self.installing.take().filter(|s| s.id == id)?;
+                let validating = self.axis.config.apply.validation_s > 0.0;
                 match self.store.save(staged.applied.clone(), "apply") {
                     Ok(saved) => {
                         self.previous = Some(std::mem::replace(&mut self.current, saved));
+                        self.persisted = true;
+                        self.outcome = (control::outcome::APPLIED, id);
+                        self.last_event = if validating {
+                            format!(
+                                "applied #{id}; validating for {} s",
+                                self.axis.config.apply.validation_s
+                            )
+                        } else {
+                            format!("applied #{id}")
+                        };
                     }
                     Err(e) => {
-                        tracing::warn!(
-                            "axis {}: applied #{id} but cannot persist it: {e:#}",
-                            self.name()
-                        );
                         self.previous =
                             Some(std::mem::replace(&mut self.current, staged.applied.clone()));
+                        self.persisted = false;
+                        self.outcome = (control::outcome::NOT_PERSISTED, id);
+                        self.last_event = format!(
+                            "applied #{id} but NOT persisted ({e:#}): a restart would run #{}",
+                            self.previous.as_ref().map_or(0, |p| p.id)
+                        );
+                        tracing::error!("axis {}: {}", self.name(), self.last_event);
                     }
                 }
-                tracing::info!("axis {}: applied #{id}", self.name());
+                tracing::info!(retune_id = id, "axis {}: applied #{id}", self.name());
                 Some(event::APPLIED)
             }
             Event::Validated { id } => {
                 tracing::info!("axis {}: #{id} passed its validation window", self.name());
+                if self.outcome.1 == id && self.outcome.0 == control::outcome::APPLIED {
+                    self.outcome = (control::outcome::VALIDATED, id);
+                }
+                self.last_event = format!(
+                    "#{id} passed its validation window ({} s)",
+                    self.axis.config.apply.validation_s
+                );
                 Some(event::VALIDATED)
             }
             Event::RolledBack { from, to, reason } => {
                 let back = self.previous.take()?;
                 let what = match reason {
                     RollbackReason::Requested => "rollback".to_string(),
-                    RollbackReason::Error { error } => {
-                        format!("validation-rollback (error {error:.4} beyond apply.max_error)")
-                    }
-                    RollbackReason::Oscillation { crossings } => {
-                        format!("validation-rollback (error oscillated: {crossings} sign changes)")
-                    }
+                    RollbackReason::Error { error, limit } => format!(
+                        "validation-rollback (error {error:.4} beyond apply.max_error {limit})"
+                    ),
+                    RollbackReason::Oscillation { crossings, limit } => format!(
+                        "validation-rollback (error oscillated: {crossings} sign changes, apply.max_oscillations {limit})"
+                    ),
                 };
-                let event_name = if reason == RollbackReason::Requested {
-                    "rollback"
+                let (event_name, code) = if reason == RollbackReason::Requested {
+                    ("rollback", control::outcome::ROLLED_BACK)
                 } else {
-                    "validation-rollback"
+                    ("validation-rollback", control::outcome::VALIDATION_ROLLBACK)
                 };
                 debug_assert_eq!(back.id, to);
+                self.outcome = (code, from);
+                self.last_event = format!("{what}: #{from} → #{to}");
                 match self.store.save(back.clone(), event_name) {
-                    Ok(saved) => self.current = saved,
+                    Ok(saved) => {
+                        self.current = saved;
+                        self.persisted = true;
+                    }
                     Err(e) => {
-                        tracing::warn!("axis {}: cannot persist the rollback: {e:#}", self.name());
                         self.current = back;
+                        self.persisted = false;
+                        self.outcome = (control::outcome::NOT_PERSISTED, to);
+                        self.last_event = format!(
+                            "{what}: #{from} → #{to}, NOT persisted ({e:#}): a restart would run #{from}"
+                        );
+                        tracing::error!("axis {}: {}", self.name(), self.last_event);
                     }
                 }
                 tracing::info!("axis {}: {what}: #{from} → #{to}", self.name());
@@ -491,13 +575,20 @@ impl AxisControl {
                     fault_text(reason.code(), &self.handle.shared.drive),
                     self.axis.config.safety.safe_output
                 );
-                if self.installing.take().is_some() {
+                self.last_event = format!(
+                    "safe state: {}",
+                    fault_text(reason.code(), &self.handle.shared.drive)
+                );
+                if let Some(staged) = self.installing.take() {
                     tracing::warn!("axis {}: the apply in progress is cancelled", self.name());
+                    self.last_event += &format!("; the apply of #{} was cancelled", staged.id);
+                    self.retune = Retune::Staged(staged);
                 }
                 Some(event::FAULT)
             }
             Event::Rearmed => {
                 tracing::info!("axis {}: re-armed, the controller runs again", self.name());
+                self.last_event = format!("re-armed: controller #{} runs again", self.current.id);
                 Some(event::REARMED)
             }
             Event::Refused { why, command } => {
@@ -511,10 +602,12 @@ impl AxisControl {
                         Some(event::FAILED)
                     }
                     Command::Install { .. } => {
+                        self.last_event = format!("the loop refused the apply: {why}");
                         if let Some(staged) = self.installing.take() {
+                            self.outcome = (control::outcome::REFUSED, staged.id);
                             self.retune = Retune::Staged(staged);
                         }
-                        None
+                        Some(event::FAILED)
                     }
                     Command::Abort | Command::Rollback | Command::Rearm => None,
                 }
@@ -537,11 +630,20 @@ impl AxisControl {
                     },
                     staged.gate.reasons.join("; ")
                 );
+                self.last_event = if staged.gate.passed {
+                    format!("retune #{id} staged; the gate passed it")
+                } else {
+                    format!(
+                        "retune #{id} staged; the gate refuses it: {}",
+                        staged.gate.reasons.join("; ")
+                    )
+                };
                 self.retune = Retune::Staged(Box::new(staged));
                 event::STAGED
             }
             Err(message) => {
-                tracing::info!("axis {}: retune #{id} failed: {message}", self.name());
+                tracing::info!(retune_id = id, "axis {}: retune #{id} failed: {message}", self.name());
+                self.last_event = format!("retune #{id} failed: {message}");
                 self.retune = Retune::Failed { id, message };
                 event::FAILED
             }
@@ -622,7 +724,8 @@ impl AxisControl {
             request.amplitude,
             u0
         );
-        tracing::info!("axis {}: {message}", self.name());
+        tracing::info!(retune_id = id, "axis {}: {message}", self.name());
+        self.last_event = message.clone();
         self.retune = Retune::Running {
             id,
             request,
@@ -665,6 +768,8 @@ impl AxisControl {
                 staged.id,
                 staged.gate.reasons.join("; ")
             );
+            self.outcome = (control::outcome::REFUSED, staged.id);
+            self.last_event = m.clone();
             self.retune = Retune::Staged(staged);
             return Err(fail(code::REFUSED, m));
         }
@@ -705,6 +810,8 @@ impl AxisControl {
                 v.ticks
             ))
         );
+        self.outcome = (control::outcome::APPLYING, staged.id);
+        self.last_event = m.clone();
         self.installing = Some(staged);
         Ok(m)
     }
@@ -750,11 +857,12 @@ impl AxisControl {
             )
         } else if message.is_empty() {
             match &self.retune {
+                _ if !self.last_event.is_empty() => self.last_event.clone(),
                 Retune::Failed { message, .. } => message.clone(),
                 Retune::Staged(s) if !s.gate.passed => {
                     format!("gate: {}", s.gate.reasons.join("; "))
                 }
-                _ => self.name().to_string(),
+                _ => format!("running controller #{} (no event since the start)", self.current.id),
             }
         } else {
             message
@@ -792,6 +900,10 @@ impl AxisControl {
             drive_last_error: sh.drive.last_error.load(Ordering::Relaxed),
             drive_status: sh.drive.status.load(Ordering::Relaxed),
             drive_emcy: sh.drive.emcy.load(Ordering::Relaxed),
+            outcome: self.outcome.0,
+            persisted: u32::from(self.persisted),
+            outcome_id: self.outcome.1,
+            overruns: sh.overruns.load(Ordering::Relaxed),
             message: control::pack(&message),
         }
     }
@@ -867,10 +979,19 @@ fn answer(req: &control::Request, controls: &mut [AxisControl]) -> control::Resp
     let done = match req.kind {
         kind::STATUS => Ok(String::new()),
         kind::SETPOINT => {
+            let [lo, hi] = c.axis.setpoint_range;
             if !req.value.is_finite() {
                 Err(fail(
                     code::INVALID,
                     format!("setpoint {} is not finite", req.value),
+                ))
+            } else if !(lo..=hi).contains(&req.value) {
+                Err(fail(
+                    code::INVALID,
+                    format!(
+                        "setpoint {} is outside [{lo}, {hi}] (setpoint_min / setpoint_max of `{axis}`)",
+                        req.value
+                    ),
                 ))
             } else if matches!(c.retune, Retune::Running { .. }) {
                 Err(fail(

@@ -124,6 +124,8 @@ pub fn request(
         },
         sine_periods: t.sine_periods,
         settle_window: t.settle_window_s,
+        noise_sigma,
+        output_span: c.output_max - c.output_min,
     };
     // Relay and closed-loop sine work about the setpoint; open-loop tests about where y is.
     let closed = method == Method::Relay || req.sine_kp.is_some();
@@ -210,11 +212,19 @@ pub fn run_design(job: DesignJob) -> Result<Staged, String> {
         metrics,
     })
     .map_err(|e| fail(format!("saturated check: {e:#}")))?;
+    let effort = super::gate::Effort::of(
+        &outcome.discrete,
+        request.noise_sigma,
+        outcome.verified.step.peak_control * apply.check_step.abs(),
+        u_limits,
+        apply.max_overdrive,
+    );
     let gate = judge(
         &apply,
         &outcome.predicted,
         Some(&outcome.verified.margins),
         Some(saturated),
+        Some(effort),
     );
     let mut v = serde_json::to_value(&outcome).map_err(|e| fail(e.to_string()))?;
     if let Value::Object(map) = &mut v {
@@ -269,7 +279,7 @@ fn stage_unchecked(
     dir: &std::path::Path,
     fail: impl Fn(String) -> String,
 ) -> Result<Staged, String> {
-    let gate = judge(apply, &design.predicted, None, None);
+    let gate = judge(apply, &design.predicted, None, None, None);
     let discrete = crate::cli::discretize::json_of(&design.discrete, request.wc)
         .map_err(|e| fail(format!("{e:#}")))?;
     let v = json!({

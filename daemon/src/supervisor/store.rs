@@ -167,9 +167,39 @@ impl Store {
         serde_json::from_str(&text).with_context(|| format!("{} is corrupt", path.display()))
     }
 
+    /// Moves a corrupt or unverifiable file aside (`NAME.corrupt-UNIX`),
+    /// noting what happened in `warnings`.
+    fn set_aside(path: &Path, warnings: &mut Vec<String>) {
+        let name = path
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        let aside = path.with_file_name(format!("{name}.corrupt-{}", unix_now() as u64));
+        match std::fs::rename(path, &aside) {
+            Ok(()) => warnings.push(format!("kept it as {}", aside.display())),
+            Err(e) => warnings.push(format!("cannot move it aside: {e}")),
+        }
+    }
+
+    /// Reads `path` and checks it with `verify` (the sections against the
+    /// controller they claim to discretise).
+    fn read_checked(
+        path: &Path,
+        verify: &dyn Fn(&AppliedController) -> std::result::Result<(), String>,
+    ) -> Result<AppliedController> {
+        let a = Self::read(path)?;
+        verify(&a).map_err(|e| anyhow!("{} does not check out: {e}", path.display()))?;
+        Ok(a)
+    }
+
     /// The controller to run after a restart: `applied.json`, or, if it is
-    /// corrupt, the newest readable history entry (the corrupt file is kept).
-    pub fn restore(&self) -> Restored {
+    /// corrupt or fails `verify`, the newest history entry that reads and
+    /// verifies. Every corrupt or unverifiable file is moved aside (kept,
+    /// never deleted) and named in the warnings.
+    pub fn restore(
+        &self,
+        verify: &dyn Fn(&AppliedController) -> std::result::Result<(), String>,
+    ) -> Restored {
         let mut warnings = Vec::new();
         let path = self.applied_path();
         if !path.exists() {
@@ -178,7 +208,7 @@ impl Store {
                 warnings,
             };
         }
-        match Self::read(&path) {
+        match Self::read_checked(&path, verify) {
             Ok(a) => {
                 return Restored {
                     applied: Some(a),
@@ -187,15 +217,9 @@ impl Store {
             }
             Err(e) => warnings.push(format!("{e:#}")),
         }
-        let aside = self
-            .dir
-            .join(format!("applied.json.corrupt-{}", unix_now() as u64));
-        match std::fs::rename(&path, &aside) {
-            Ok(()) => warnings.push(format!("kept it as {}", aside.display())),
-            Err(e) => warnings.push(format!("cannot move it aside: {e}")),
-        }
+        Self::set_aside(&path, &mut warnings);
         for (_, entry) in self.history().into_iter().rev() {
-            match Self::read(&entry) {
+            match Self::read_checked(&entry, verify) {
                 Ok(a) => {
                     warnings.push(format!("using the last good one, {}", entry.display()));
                     if let Ok(text) = serde_json::to_vec_pretty(&a)
@@ -208,7 +232,10 @@ impl Store {
                         warnings,
                     };
                 }
-                Err(e) => warnings.push(format!("{e:#}")),
+                Err(e) => {
+                    warnings.push(format!("{e:#}"));
+                    Self::set_aside(&entry, &mut warnings);
+                }
             }
         }
         warnings.push("no readable history: using the configured controller".into());
@@ -280,21 +307,25 @@ mod tests {
         d
     }
 
+    fn ok(_: &AppliedController) -> std::result::Result<(), String> {
+        Ok(())
+    }
+
     #[test]
     fn saves_restores_and_survives_a_corrupt_file() {
         let root = temp_dir("corrupt");
         let store = Store::new(&root, "x");
-        assert!(store.restore().applied.is_none());
+        assert!(store.restore(&ok).applied.is_none());
         store.save(sample(3), "apply").expect("save");
         store.save(sample(5), "apply").expect("save");
-        let r = store.restore();
+        let r = store.restore(&ok);
         assert_eq!(r.applied.as_ref().map(|a| a.id), Some(5));
         assert!(r.warnings.is_empty());
         assert_eq!(store.next_id(), 6);
         // Corrupt the current file: the newest history entry (id 5) is used and
         // the corrupt file is kept aside.
         std::fs::write(root.join("axes/x/applied.json"), "{ half a file").expect("write");
-        let r = store.restore();
+        let r = store.restore(&ok);
         assert_eq!(r.applied.as_ref().map(|a| a.id), Some(5));
         assert!(
             r.warnings[0].contains("applied.json is corrupt"),
@@ -311,11 +342,43 @@ mod tests {
             });
         assert!(kept);
         // And applied.json is good again.
-        assert!(store.restore().warnings.is_empty());
+        assert!(store.restore(&ok).warnings.is_empty());
         // A corrupt newest history entry falls back to the one before.
         std::fs::write(root.join("axes/x/applied.json"), "x").expect("write");
         std::fs::write(root.join("axes/x/history/000002.json"), "y").expect("write");
-        assert_eq!(store.restore().applied.map(|a| a.id), Some(3));
+        assert_eq!(store.restore(&ok).applied.map(|a| a.id), Some(3));
+        let _ = std::fs::remove_dir_all(&root);
+    }
+
+    /// Valid JSON whose sections do not match its controller (tampered) is
+    /// refused like a corrupt file: set aside, the last entry that checks
+    /// out is used, and a tampered history entry is set aside too.
+    #[test]
+    fn unverifiable_files_are_set_aside() {
+        let root = temp_dir("tampered");
+        let store = Store::new(&root, "x");
+        store.save(sample(3), "apply").expect("save");
+        store.save(sample(5), "apply").expect("save");
+        let verify = |a: &AppliedController| {
+            if a.id == 5 {
+                Err("sections do not match".to_string())
+            } else {
+                Ok(())
+            }
+        };
+        let r = store.restore(&verify);
+        assert_eq!(r.applied.as_ref().map(|a| a.id), Some(3), "{:?}", r.warnings);
+        assert!(r.warnings[0].contains("does not check out: sections do not match"));
+        let names: Vec<String> = std::fs::read_dir(root.join("axes/x/history"))
+            .expect("dir")
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .collect();
+        assert!(
+            names.iter().any(|n| n.starts_with("000002.json.corrupt-")),
+            "{names:?}"
+        );
+        assert!(!names.iter().any(|n| n == "000002.json"), "{names:?}");
         let _ = std::fs::remove_dir_all(&root);
     }
 }

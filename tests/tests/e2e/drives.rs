@@ -57,6 +57,8 @@ rate_hz = {rate_hz}
 output_min = -10.0
 output_max = 10.0
 setpoint = 1.0
+setpoint_min = -5.0
+setpoint_max = 5.0
 
 [axis.drive]
 {drive}
@@ -81,11 +83,11 @@ scale = 0.0001
 [axis.controller]
 kind = "pi-lambda-d-mu"
 k_prime = 5.0236
-x = 0.0010368
+x = 0.0069646
 lambda1 = 0.1086957
 lambda = 1.1648
-lambda2 = 0.9866965
-mu = 1.144
+lambda2 = 0.9030363
+mu = 1.192
 
 [axis.discretization]
 wc_rad_s = 9.2

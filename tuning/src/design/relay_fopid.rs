@@ -27,6 +27,14 @@ pub struct RelayFopidSpec {
     /// Smallest accepted x. The paper takes the first μ with x > 0 (`x_min = 0`);
     /// the default 1e-3 keeps the lead pole `1/(xλ2)` finite (N ≤ 999).
     pub x_min: f64,
+    /// Largest high-frequency gain `|C(j∞)| = k'·λ1^λ·x^-μ` the design may
+    /// have (infinite: the paper's rule). A finite bound picks the smallest μ
+    /// whose exact solution (which meets |L| = 1 and the PM at ωc) keeps
+    /// `|C(j∞)|` below it: noise and late samples then cannot kick the output
+    /// by more than the bound × their size. When no μ meets it, the feasible
+    /// μ with the smallest `|C(j∞)|` is returned and
+    /// [`RelayFopidDesign::hf_bound_met`] says so.
+    pub max_hf_gain: f64,
 }
 
 impl RelayFopidSpec {
@@ -40,6 +48,7 @@ impl RelayFopidSpec {
             mu_step: 1e-3,
             mu_start: 0.05,
             x_min: 1e-3,
+            max_hf_gain: f64::INFINITY,
         }
     }
 }
@@ -53,6 +62,10 @@ pub struct RelayFopidDesign {
     pub g_flat: [f64; 2],
     /// Design point `C'(jωc) = a1 + j b1` (eq. 10).
     pub design_point: [f64; 2],
+    /// `|C(j∞)| = k'·λ1^λ·x^-μ`, the gain noise sees.
+    pub hf_gain: f64,
+    /// Whether `hf_gain` is within [`RelayFopidSpec::max_hf_gain`].
+    pub hf_bound_met: bool,
 }
 
 /// Relay PI^λD^μ design.
@@ -71,6 +84,13 @@ pub fn relay_fopid(spec: &RelayFopidSpec) -> Result<RelayFopidDesign> {
     in_open("mu_step", spec.mu_step, 0.0, 0.5, "0 < mu_step < 0.5")?;
     in_open("mu_start", spec.mu_start, 0.0, 2.0, "0 < mu_start < 2")?;
     in_closed_open("x_min", spec.x_min, 0.0, 1.0, "0 <= x_min < 1")?;
+    if !(spec.max_hf_gain > 0.0) {
+        return Err(TuningError::OutOfRange {
+            name: "max_hf_gain",
+            value: spec.max_hf_gain,
+            expected: "a positive bound (infinite: none)",
+        });
+    }
     if spec.plant_response.norm() == 0.0 {
         return Err(TuningError::OutOfRange {
             name: "plant_response",
@@ -113,6 +133,9 @@ pub fn relay_fopid(spec: &RelayFopidSpec) -> Result<RelayFopidDesign> {
     }
     let mag = c_prime.norm();
     let n = ((2.0 - spec.mu_start) / spec.mu_step).floor() as usize;
+    let pi_hf = lambda1.powf(lambda);
+    // The smallest high-frequency gain met so far, when none meets the bound.
+    let mut best: Option<RelayFopidDesign> = None;
     for i in 0..=n {
         let mu = spec.mu_start + i as f64 * spec.mu_step;
         if mu >= 2.0 {
@@ -128,7 +151,8 @@ pub fn relay_fopid(spec: &RelayFopidSpec) -> Result<RelayFopidDesign> {
         let x = (a - 1.0) / q;
         let lambda2 = q / (b * wc);
         if x >= spec.x_min && x > 0.0 && x < 1.0 && lambda2 > 0.0 && lambda2.is_finite() {
-            return Ok(RelayFopidDesign {
+            let hf_gain = pi_hf * x.powf(-mu);
+            let design = RelayFopidDesign {
                 controller: Controller::PiLambdaDMu {
                     k_prime: 1.0,
                     x,
@@ -139,8 +163,19 @@ pub fn relay_fopid(spec: &RelayFopidSpec) -> Result<RelayFopidDesign> {
                 },
                 g_flat: [g_flat.re, g_flat.im],
                 design_point: [c_prime.re, c_prime.im],
-            });
+                hf_gain,
+                hf_bound_met: hf_gain <= spec.max_hf_gain,
+            };
+            if design.hf_bound_met {
+                return Ok(design);
+            }
+            if best.as_ref().is_none_or(|b| hf_gain < b.hf_gain) {
+                best = Some(design);
+            }
         }
+    }
+    if let Some(b) = best {
+        return Ok(b);
     }
     Err(TuningError::Infeasible {
         method: "relay-fopid",

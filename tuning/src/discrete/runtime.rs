@@ -317,6 +317,37 @@ impl DiscreteCoefficients {
     }
 }
 
+impl DiscreteCoefficients {
+    /// Initialises `state` at the operating point of a bumpless handover:
+    /// the output for error `e0` is `u0`, the fast modes carry `e0` and the
+    /// integrating and slow modes carry `u0`. The state is that of a
+    /// controller that has seen the constant error `e0` for `memory` samples
+    /// from rest (its fast modes have reached their steady state for `e0`;
+    /// an integrator or a slow fractional mode has moved by only what `e0`
+    /// drives in that time), then [`shift_to`](Self::shift_to) `u0`.
+    ///
+    /// Unlike [`bumpless_into`](Self::bumpless_into), which puts every
+    /// section at its DC steady state, this never loads a near-integrator
+    /// (an Oustaloup fractional integrator has a finite but huge DC gain)
+    /// with `DC gain × e0`, whose release would be a transient of that size.
+    /// `memory` of ~5 / ωc in samples covers the band the controller shapes.
+    /// No allocation when `state` [fits](Self::fits).
+    pub fn settle_into(&self, st: &mut DiscreteState, u0: f64, e0: f64, memory: usize) {
+        if !self.fits(st) {
+            *st = self.zero_state();
+        }
+        st.s.iter_mut().for_each(|s| *s = [0.0; 2]);
+        st.past.fill(0.0);
+        st.head = 0;
+        if e0 != 0.0 {
+            for _ in 0..memory {
+                self.process_linear(st, e0);
+            }
+        }
+        self.shift_to(st, u0, e0);
+    }
+}
+
 /// The real pole of a section closest to z = 1 (1 when its poles are complex:
 /// the integrator-like increment is then the best available).
 fn slowest_real_pole(sec: &Section) -> f64 {
@@ -387,6 +418,48 @@ mod tests {
         let st = c.bumpless_state(3.0, 1.0);
         let mut s2 = st.clone();
         assert!((c.process(&mut s2, 1.0) - 3.0).abs() < 1e-12);
+    }
+
+    /// The VTOL's FO-PI (afopi eq. 37) at 6.5 ms: handed over at u0 = 2.28
+    /// with e = −0.57 its output starts at u0 and then moves only by what
+    /// the controller's own dynamics give for that error (no transient of
+    /// the fractional integrator's DC gain × e).
+    #[test]
+    fn settle_into_hands_over_a_fractional_pi_without_a_transient() {
+        use crate::controller::Controller;
+        let c = Controller::FoPi {
+            kp: 0.0025225,
+            ki: 38.3949,
+            lambda: 0.932,
+        };
+        let ts = 0.0065;
+        let d = crate::discrete::auto::select(&c, ts, 0.4, None)
+            .expect("discretise")
+            .chosen;
+        let k = DiscreteCoefficients::with_fir(d.sections, d.fir, ts, 0.0, 12.0).expect("valid");
+        let (u0, e0) = (2.28, -0.57);
+        let mut st = k.zero_state();
+        k.settle_into(&mut st, u0, e0, (5.0 / 0.4 / ts) as usize);
+        let first = k.process(&mut st, e0);
+        assert!((first - u0).abs() < 1e-9, "{first}");
+        // Over the next second the output changes at about the integral
+        // action's rate for e0 (kp·ki·e0 per s ≈ −0.055 /s), never by more
+        // than a few times that.
+        let mut worst: f64 = 0.0;
+        for _ in 0..154 {
+            let u = k.process(&mut st, e0);
+            worst = worst.max((u - u0).abs());
+        }
+        assert!(worst < 0.3, "moved {worst} in one second");
+        // The DC-steady-state initialisation is what made the VTOL jump.
+        let mut old = k.bumpless_state(u0, e0);
+        let old_worst = (0..154)
+            .map(|_| (k.process(&mut old, e0) - u0).abs())
+            .fold(0.0, f64::max);
+        assert!(old_worst > 1.0, "bumpless_into moved {old_worst}");
+        let mut st2 = k.zero_state();
+        k.settle_into(&mut st2, u0, 0.0, 0);
+        assert!((k.process(&mut st2, 0.0) - u0).abs() < 1e-9);
     }
 
     #[test]

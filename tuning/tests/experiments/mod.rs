@@ -165,6 +165,7 @@ fn every_envelope_violation_aborts_in_the_sample_that_shows_it() {
         min_duration: 0.5,
         settle_timeout: 5.0,
         envelope: env,
+        return_to_start: false,
     };
     // Deviation: the 5th sample jumps past 1.0.
     let mut t = StepTest::new(base).expect("ok");
@@ -303,4 +304,52 @@ fn relay_search_converges_about_a_biased_operating_point() {
         r.tests
     );
     assert!(rel(r.plant_point(), fast.response(23.0)) < 0.02);
+}
+
+/// A live step test hands the plant back at its operating point: after the
+/// step up settles the output returns to u0 and the test ends only once y
+/// is back near its baseline; the identification record is the step up.
+#[test]
+fn step_test_returns_the_plant_to_its_operating_point() {
+    let plant = Plant::fopdt(2.0, 1.0, 0.2).expect("plant");
+    let (u0, y0) = (1.5, 3.0);
+    let ts = 0.01;
+    let mut sim = ZohPlant::new(&plant, ts).expect("zoh");
+    // Start at the steady state of u0 (y = K·u0 = 3).
+    for _ in 0..2000 {
+        sim.step(u0);
+    }
+    let mut test = StepTest::new(StepSettings {
+        u0,
+        y0,
+        step: 0.5,
+        pre_step: 0.5,
+        settle_window: 1.0,
+        min_duration: 1.0,
+        settle_timeout: 60.0,
+        envelope: envelope(3.0, 5.0, 120.0),
+        return_to_start: true,
+    })
+    .expect("valid");
+    let mut k = 0;
+    let (result, y_end) = loop {
+        let t = k as f64 * ts;
+        let y = sim.output();
+        match test.step(t, y) {
+            Step::Output(u) => sim.step(u),
+            Step::Done(r) => break (r, y),
+            Step::Aborted(a) => panic!("{a:?}"),
+        }
+        k += 1;
+        assert!(k < 20_000, "never finished");
+    };
+    assert!(
+        (y_end - y0).abs() <= 0.05 * 1.0 + 0.01,
+        "back at the operating point: y = {y_end} (y0 = {y0}, change 1.0)"
+    );
+    assert!(result.returned_after > 1.0, "{}", result.returned_after);
+    // The identification record is the step up, ending at its settled level.
+    let last_y = *result.record.y.last().expect("samples");
+    assert!((last_y - 4.0).abs() < 0.05, "{last_y}");
+    assert!(result.record.u.iter().all(|&u| u == u0 || u == u0 + 0.5));
 }
