@@ -38,12 +38,22 @@ pub struct DaemonConfig {
     /// `text` or `json` logs.
     #[serde(default)]
     pub log_format: LogFormat,
-    /// SCHED_FIFO priority of the loop threads (1-99); none: normal scheduling.
+    /// Run the loop threads under SCHED_FIFO (on by default: a loaded cell
+    /// controller misses deadlines under normal scheduling). Where the OS
+    /// refuses it (no CAP_SYS_NICE / RLIMIT_RTPRIO) the loops run with normal
+    /// scheduling after one warning; `false` turns it off.
+    #[serde(default = "yes")]
+    pub realtime: bool,
+    /// SCHED_FIFO priority of the loop threads (1-99; default 80).
     #[serde(default)]
     pub realtime_priority: Option<i32>,
     /// Lock the daemon's memory (`mlockall`) so a tick never page-faults.
     #[serde(default)]
     pub lock_memory: bool,
+    /// Retune stages kept per axis (older ones are pruned; the staged one and
+    /// the running controller's are always kept).
+    #[serde(default = "twenty")]
+    pub keep_stages: usize,
 }
 
 impl Default for DaemonConfig {
@@ -52,9 +62,22 @@ impl Default for DaemonConfig {
             state_dir: default_state_dir(),
             ipc_prefix: default_prefix(),
             log_format: LogFormat::Text,
+            realtime: true,
             realtime_priority: None,
             lock_memory: false,
+            keep_stages: twenty(),
         }
+    }
+}
+
+/// The loop threads' SCHED_FIFO priority when none is configured.
+pub const DEFAULT_RT_PRIORITY: i32 = 80;
+
+impl DaemonConfig {
+    /// The SCHED_FIFO priority the loop threads ask for (none: normal scheduling).
+    pub fn loop_priority(&self) -> Option<i32> {
+        self.realtime
+            .then(|| self.realtime_priority.unwrap_or(DEFAULT_RT_PRIORITY))
     }
 }
 
@@ -826,6 +849,12 @@ pub fn load(text: &str, source: &str) -> Result<Loaded> {
         errors.push(format!(
             "{source}:{at} daemon.ipc_prefix: `{}` must be non-empty ASCII letters, digits, - or _",
             config.daemon.ipc_prefix
+        ));
+    }
+    if config.daemon.keep_stages == 0 {
+        let at = find_daemon_key(text, "keep_stages");
+        errors.push(format!(
+            "{source}:{at} daemon.keep_stages: must be at least 1 (the newest stage is the report `ctl report` shows)"
         ));
     }
     if let Some(p) = config.daemon.realtime_priority

@@ -15,6 +15,42 @@ pub struct Curve<'a> {
     pub points: Vec<(f64, f64)>,
 }
 
+/// Most points a curve is drawn with: a longer trace is thinned (the CSV
+/// next to a plot keeps every sample).
+pub const MAX_POINTS: usize = 5000;
+
+/// At most `max` points of `points` (in order) that draw the same picture:
+/// the first and last point and, per bucket of consecutive points, its
+/// lowest and highest (so peaks, kicks and limit-cycle extremes survive).
+pub fn thin(points: &[(f64, f64)], max: usize) -> Vec<(f64, f64)> {
+    if points.len() <= max || max < 4 {
+        return points.to_vec();
+    }
+    let buckets = (max - 2) / 2;
+    let inner = &points[1..points.len() - 1];
+    let size = inner.len().div_ceil(buckets);
+    let mut out = Vec::with_capacity(max);
+    out.push(points[0]);
+    for chunk in inner.chunks(size) {
+        let (mut lo, mut hi) = (0, 0);
+        for (i, p) in chunk.iter().enumerate() {
+            if p.1 < chunk[lo].1 {
+                lo = i;
+            }
+            if p.1 > chunk[hi].1 {
+                hi = i;
+            }
+        }
+        let (a, b) = (lo.min(hi), lo.max(hi));
+        out.push(chunk[a]);
+        if b != a {
+            out.push(chunk[b]);
+        }
+    }
+    out.push(points[points.len() - 1]);
+    out
+}
+
 const COLOURS: [RGBColor; 5] = [
     RGBColor(31, 119, 180),
     RGBColor(214, 39, 40),
@@ -72,7 +108,7 @@ fn panel(
                 let colour = COLOURS[i % COLOURS.len()];
                 chart
                     .draw_series(LineSeries::new(
-                        c.points.iter().copied(),
+                        thin(&c.points, MAX_POINTS),
                         colour.stroke_width(2),
                     ))
                     .map_err(|e| err(&e))?
@@ -164,4 +200,28 @@ pub fn identification(path: &str, data: &StepCsv, id: &Identification) -> Result
             },
         ],
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn thinning_keeps_the_extremes_and_the_bound() {
+        // 100 000 samples of a fast oscillation with one spike.
+        let mut pts: Vec<(f64, f64)> = (0..100_000)
+            .map(|i| (i as f64 * 1e-3, (i as f64 * 0.7).sin()))
+            .collect();
+        pts[51_234].1 = 9.0;
+        let t = thin(&pts, MAX_POINTS);
+        assert!(t.len() <= MAX_POINTS, "{}", t.len());
+        assert_eq!(t.first(), pts.first());
+        assert_eq!(t.last(), pts.last());
+        assert!(t.iter().any(|p| p.1 == 9.0), "the spike survives");
+        let lo = t.iter().map(|p| p.1).fold(f64::INFINITY, f64::min);
+        assert!(lo < -0.999, "the troughs survive: {lo}");
+        assert!(t.windows(2).all(|w| w[0].0 < w[1].0), "in time order");
+        let short = thin(&pts[..100], MAX_POINTS);
+        assert_eq!(short.len(), 100);
+    }
 }

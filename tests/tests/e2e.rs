@@ -5,6 +5,8 @@ use serde_json::Value;
 
 #[path = "e2e/drives.rs"]
 mod drives;
+#[path = "e2e/live.rs"]
+mod live;
 
 fn f(v: &Value, key: &str) -> f64 {
     v[key]
@@ -1268,7 +1270,24 @@ impl Drop for Daemon {
     fn drop(&mut self) {
         if let Some(mut child) = self.0.take() {
             let _ = child.kill();
-            let _ = child.wait();
+            if std::thread::panicking() {
+                // A failing test shows what the daemon knew: its log (every
+                // retune's failure reason, faults, refusals) and its report.
+                let out = child.wait_with_output();
+                if let Ok(out) = out {
+                    let log = String::from_utf8_lossy(&out.stderr);
+                    let lines: Vec<&str> = log.lines().collect();
+                    let tail = &lines[lines.len().saturating_sub(60)..];
+                    eprintln!(
+                        "---- the daemon's log (last {} lines) ----\n{}\n---- its stdout ----\n{}",
+                        tail.len(),
+                        tail.join("\n"),
+                        String::from_utf8_lossy(&out.stdout)
+                    );
+                }
+            } else {
+                let _ = child.wait();
+            }
         }
     }
 }

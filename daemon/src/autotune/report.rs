@@ -11,16 +11,47 @@ use fractune_tuning::frequency::{FrequencyResponse, logspace};
 use std::fmt::Write as _;
 use std::path::Path;
 
-/// Writes the raw samples of an experiment as `dir/experiment.csv` (`t,u,y`).
+/// Writes every sample of an experiment as `dir/experiment.csv` (`t,u,y`),
+/// compactly: `t` to the microsecond, `u` and `y` to 9 significant digits
+/// (far below any drive's resolution), trailing zeros dropped.
 pub fn write_samples(dir: &Path, r: &Record) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    let mut csv = String::with_capacity(r.len() * 40 + 8);
+    let mut csv = String::with_capacity(r.len() * 28 + 8);
     csv.push_str("t,u,y\n");
     for i in 0..r.len() {
-        let _ = writeln!(csv, "{},{},{}", r.t[i], r.u[i], r.y[i]);
+        let _ = write!(csv, "{}", Compact(r.t[i], Some(6)));
+        let _ = write!(csv, ",{}", Compact(r.u[i], None));
+        let _ = writeln!(csv, ",{}", Compact(r.y[i], None));
     }
     let path = dir.join("experiment.csv");
     std::fs::write(&path, csv).with_context(|| format!("cannot write {}", path.display()))
+}
+
+/// A number as short as its precision needs: `Some(d)` decimals, or (None)
+/// 9 significant digits; trailing zeros dropped.
+struct Compact(f64, Option<usize>);
+
+impl std::fmt::Display for Compact {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let v = self.0;
+        if !v.is_finite() || v == 0.0 {
+            return write!(f, "{v}");
+        }
+        let decimals = self.1.unwrap_or_else(|| {
+            let magnitude = v.abs().log10().floor() as i32;
+            (8 - magnitude).clamp(0, 17) as usize
+        });
+        if v.abs() >= 1e15 || v.abs() < 1e-9 {
+            return write!(f, "{v:e}");
+        }
+        let text = format!("{v:.decimals$}");
+        let text = if text.contains('.') {
+            text.trim_end_matches('0').trim_end_matches('.')
+        } else {
+            &text
+        };
+        f.write_str(if text == "-0" { "0" } else { text })
+    }
 }
 
 /// Writes the report files into `dir` (created if needed).

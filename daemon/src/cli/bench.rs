@@ -40,6 +40,10 @@ pub struct LoopArgs {
     /// Duration of each loop (s).
     #[arg(long, default_value_t = 10.0, value_parser = super::parse_finite)]
     pub seconds: f64,
+    /// Busy threads (spinning, normal scheduling, pinned round-robin to the
+    /// CPUs) beside the loops for the whole run: a loaded cell controller.
+    #[arg(long, default_value_t = 0)]
+    pub load: usize,
     /// Print one JSON object.
     #[arg(long)]
     pub json: bool,
@@ -68,6 +72,15 @@ fn bench_loop(a: &LoopArgs) -> Result<()> {
     let prefix = format!("fractune-bench-{}", std::process::id());
     let daemon = loaded.daemon.clone();
     let active = Active::new(0, coefficients(&axis)?);
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let busy = busy_threads(a.load, &stop)?;
+    // The machine's own limit, measured in the same run: a bare
+    // clock_nanosleep loop with no work, at the loops' priority.
+    let bare_priority = daemon.loop_priority();
+    let bare_rate = a.rate;
+    let bare_thread = std::thread::Builder::new()
+        .name("bench-bare".into())
+        .spawn(move || bare_loop(bare_rate, ticks, bare_priority))?;
     let tokio_axis = axis.clone();
     let tokio_rate = a.rate;
     let tokio_thread = std::thread::Builder::new()
@@ -81,6 +94,13 @@ fn bench_loop(a: &LoopArgs) -> Result<()> {
     let tokio = tokio_thread
         .join()
         .map_err(|_| anyhow::anyhow!("the tokio loop panicked"))??;
+    let bare = bare_thread
+        .join()
+        .map_err(|_| anyhow::anyhow!("the bare loop panicked"))?;
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    for b in busy {
+        let _ = b.join();
+    }
     let d = report.timing;
     let ratio = |t: f64, d: f64| if d > 0.0 { t / d } else { f64::INFINITY };
     let mut out = Map::new();
@@ -88,6 +108,17 @@ fn bench_loop(a: &LoopArgs) -> Result<()> {
     out.insert("seconds".into(), json!(a.seconds));
     out.insert("daemon_loop".into(), json!(d));
     out.insert("tokio_interval".into(), json!(tokio));
+    out.insert("bare_loop".into(), json!(bare));
+    out.insert("load_threads".into(), json!(a.load));
+    out.insert(
+        "realtime_priority".into(),
+        json!(daemon.loop_priority()),
+    );
+    out.insert(
+        "daemon_over_bare".into(),
+        json!({"p50": ratio(d.p50_us, bare.p50_us), "p99": ratio(d.p99_us, bare.p99_us),
+               "max": ratio(d.max_us, bare.max_us)}),
+    );
     out.insert(
         "tokio_over_daemon".into(),
         json!({"p50": ratio(tokio.p50_us, d.p50_us), "p99": ratio(tokio.p99_us, d.p99_us),
@@ -96,18 +127,79 @@ fn bench_loop(a: &LoopArgs) -> Result<()> {
     if a.json {
         return print_json(&out);
     }
-    for (name, t) in [("daemon loop", d), ("tokio interval", tokio)] {
+    println!(
+        "{} busy thread(s) beside the loops; loops at SCHED_FIFO {}",
+        a.load,
+        daemon
+            .loop_priority()
+            .map_or("off".to_string(), |p| p.to_string())
+    );
+    for (name, t) in [("daemon loop", d), ("tokio interval", tokio), ("bare loop", bare)] {
         println!(
             "{name:<15} {} periods at {} Hz: period error p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs, {} overruns",
             t.periods, a.rate, t.p50_us, t.p99_us, t.max_us, t.overruns
         );
     }
     println!(
-        "tokio / daemon: p50 ×{:.1}, p99 ×{:.1}",
+        "tokio / daemon: p50 ×{:.1}, p99 ×{:.1}; daemon / bare: p99 ×{:.2}",
         ratio(tokio.p50_us, d.p50_us),
-        ratio(tokio.p99_us, d.p99_us)
+        ratio(tokio.p99_us, d.p99_us),
+        ratio(d.p99_us, bare.p99_us)
     );
     Ok(())
+}
+
+/// `n` threads spinning until `stop`, pinned round-robin to the CPUs.
+fn busy_threads(
+    n: usize,
+    stop: &std::sync::Arc<std::sync::atomic::AtomicBool>,
+) -> Result<Vec<std::thread::JoinHandle<()>>> {
+    let cpus = std::thread::available_parallelism().map_or(1, usize::from);
+    (0..n)
+        .map(|i| {
+            let stop = std::sync::Arc::clone(stop);
+            std::thread::Builder::new()
+                .name(format!("bench-busy-{i}"))
+                .spawn(move || {
+                    crate::rt::realtime::apply_to_current_thread(
+                        "bench-busy",
+                        crate::rt::realtime::ThreadSettings {
+                            priority: None,
+                            cpu: Some(i % cpus),
+                        },
+                    );
+                    let mut x = 0u64;
+                    while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                        x = std::hint::black_box(x.wrapping_add(1));
+                    }
+                })
+                .map_err(anyhow::Error::from)
+        })
+        .collect()
+}
+
+/// A loop with no work: `clock_nanosleep` to absolute deadlines, the period
+/// error of each wake-up (what `../shared/tools/loopref.c` measures).
+fn bare_loop(rate: f64, ticks: u64, priority: Option<i32>) -> TimingSummary {
+    crate::rt::realtime::apply_to_current_thread(
+        "bench-bare",
+        crate::rt::realtime::ThreadSettings {
+            priority,
+            cpu: None,
+        },
+    );
+    let period_ns = (1e9 / rate).round() as u64;
+    let mut stats = TimingStats::default();
+    let start = clock::now_ns();
+    let mut last = start;
+    for k in 0..ticks {
+        let deadline = start + (k + 1) * period_ns;
+        clock::sleep_until(deadline);
+        let now = clock::now_ns();
+        stats.record_period(now.abs_diff(last + period_ns));
+        last = now;
+    }
+    stats.summary()
 }
 
 fn coefficients(

@@ -113,8 +113,6 @@ pub(super) struct AxisLoop {
     previous: Option<Box<Active>>,
     /// Ticks a new controller tracks the error before the switch.
     warmup_ticks: u64,
-    /// The memory of a bumpless handover (5 / ωc in ticks, see `settle_into`).
-    memory_ticks: usize,
     drive: Box<dyn Drive>,
     pub(super) setpoint: f64,
     /// Largest setpoint change per tick (`setpoint_rate_per_s`; infinite: a step).
@@ -203,7 +201,6 @@ impl AxisLoop {
             active,
             previous,
             warmup_ticks: (c.apply.warmup_s * c.rate_hz).round() as u64,
-            memory_ticks: ((5.0 / axis.wc_rad_s) * c.rate_hz).clamp(10.0, 20_000.0) as usize,
             drive,
             setpoint: c.setpoint,
             setpoint_step: c.setpoint_rate_per_s.map_or(f64::INFINITY, |r| r * ts),
@@ -250,18 +247,16 @@ impl AxisLoop {
     /// Puts `a` at the steady state of the operating point: output `u` for
     /// error `e` (see the module's bumpless invariant).
     fn settle_at(&self, a: &mut Active, u: f64, e: f64) {
-        a.coefficients
-            .settle_into(&mut a.state, u, e, self.memory_ticks);
+        a.coefficients.settle_into(&mut a.state, u, e);
     }
 
     /// `WaitingForDrive → Controlling`: the controller starts from rest at
     /// the safe output with zero error (a bumpless state for the current
     /// error would hide a large offset).
     fn start_controlling(&mut self) {
-        let (u, memory) = (self.safe_output, self.memory_ticks);
-        self.active
-            .coefficients
-            .settle_into(&mut self.active.state, u, 0.0, memory);
+        let u = self.safe_output;
+        let a = &mut *self.active;
+        a.coefficients.settle_into(&mut a.state, u, 0.0);
         self.output = self.safe_output;
         self.phase = Phase::Controlling(Handover::Steady);
     }
@@ -281,10 +276,9 @@ impl AxisLoop {
             self.phase = phase;
             return;
         };
-        let memory = self.memory_ticks;
         let a = &mut *self.active;
         a.coefficients
-            .settle_into(&mut a.state, x.running.safe_output(), e, memory);
+            .settle_into(&mut a.state, x.running.safe_output(), e);
         self.tell(shared, event(x.id, x.running));
     }
 
@@ -666,4 +660,227 @@ fn validate(v: &mut Validating, e: f64, elapsed: u64) -> Option<Result<u64, Roll
     }
     v.ticks_left = v.ticks_left.saturating_sub(elapsed);
     (v.ticks_left == 0).then_some(Ok(v.id))
+}
+
+#[cfg(test)]
+mod tests {
+    //! The loop's phase transitions on the default configuration's axes,
+    //! ticked by hand (deterministic: the simulator is stepped per tick).
+    use super::*;
+    use crate::config::{DEFAULT_CONFIG, load};
+    use std::sync::mpsc::sync_channel;
+
+    struct Harness {
+        lp: AxisLoop,
+        shared: AxisShared,
+        commands: SyncSender<Command>,
+        events: Receiver<Event>,
+        k: u64,
+    }
+
+    impl Harness {
+        fn new(axis: &str) -> Self {
+            let loaded = load(DEFAULT_CONFIG, "sim.toml").expect("default config");
+            let ready = loaded
+                .axes
+                .into_iter()
+                .find(|a| a.config.name == axis)
+                .expect("axis");
+            let coefficients = DiscreteCoefficients::with_fir(
+                ready.discrete.sections.clone(),
+                ready.discrete.fir.clone(),
+                ready.discrete.ts,
+                ready.config.output_min,
+                ready.config.output_max,
+            )
+            .expect("coefficients");
+            let (ctx, crx) = sync_channel(CHANNEL_DEPTH);
+            let (etx, erx) = sync_channel(CHANNEL_DEPTH);
+            let shared = AxisShared::new(&ready, 0);
+            let lp = AxisLoop::new(&ready, Active::new(0, coefficients), None, crx, etx)
+                .expect("loop");
+            Harness {
+                lp,
+                shared,
+                commands: ctx,
+                events: erx,
+                k: 0,
+            }
+        }
+
+        /// Runs `n` ticks of one period; returns `(y, u)` of each.
+        fn run(&mut self, n: u64) -> Vec<(f64, f64)> {
+            (0..n).map(|_| self.tick(1)).collect()
+        }
+
+        fn tick(&mut self, elapsed: u64) -> (f64, f64) {
+            self.k += elapsed;
+            self.lp.tick(self.k, elapsed, &self.shared);
+            (self.lp.measurement, self.lp.output)
+        }
+
+        fn events(&self) -> Vec<Event> {
+            self.events.try_iter().collect()
+        }
+    }
+
+    use super::super::command::CHANNEL_DEPTH;
+    use fractune_tuning::discrete::DiscreteCoefficients;
+
+    fn max_step(v: &[(f64, f64)], pick: impl Fn(&(f64, f64)) -> f64) -> f64 {
+        v.windows(2)
+            .map(|w| (pick(&w[1]) - pick(&w[0])).abs())
+            .fold(0.0, f64::max)
+    }
+
+    /// The VTOL at its operating point (y = 10, u ≈ 2.3): installing a
+    /// controller with other gains moves neither y nor u (the bug: u fell to
+    /// ≈ 0 and y to −5.3 as the new controller's own output took over).
+    #[test]
+    fn apply_and_rollback_are_bumpless_at_a_nonzero_operating_point() {
+        // The same axis, same noise, untouched: what y does anyway.
+        let mut reference = Harness::new("vtol");
+        let mut h = Harness::new("vtol");
+        reference.run(154 * 120);
+        let settle = h.run(154 * 120);
+        let (y0, u0) = *settle.last().expect("ran");
+        assert!((y0 - 10.0).abs() < 0.1 && u0 > 2.0, "settled at y {y0}, u {u0}");
+        // A faster FO-PI (the AFOPI design at other gains), discretised here.
+        let c = fractune_tuning::Controller::FoPi {
+            kp: 0.004,
+            ki: 30.0,
+            lambda: 0.95,
+        };
+        let ts = h.lp.ts;
+        let d = fractune_tuning::discrete::auto::select(&c, ts, 0.4, None)
+            .expect("discretise")
+            .chosen;
+        let k = DiscreteCoefficients::with_fir(d.sections, d.fir, ts, 0.0, 12.0).expect("ok");
+        h.commands
+            .send(Command::Install {
+                active: Active::new(7, k),
+                validation: None,
+            })
+            .expect("send");
+        let around = h.run(154 * 20);
+        let untouched = reference.run(154 * 20);
+
+        assert!(
+            h.events()
+                .iter()
+                .any(|e| matches!(e, Event::Installed { id: 7 }))
+        );
+        let dy = around
+            .iter()
+            .zip(&untouched)
+            .map(|((y, _), (r, _))| (y - r).abs())
+            .fold(0.0, f64::max);
+        assert!(dy <= 0.2, "apply moved y by {dy} (bound 2 % of 10)");
+        let du = max_step(&around, |p| p.1);
+        assert!(du < 0.01, "apply moved u by {du} in one tick");
+        h.commands.send(Command::Rollback).expect("send");
+        let back = h.run(154 * 20);
+        let untouched = reference.run(154 * 20);
+        let dy = back
+            .iter()
+            .zip(&untouched)
+            .map(|((y, _), (r, _))| (y - r).abs())
+            .fold(0.0, f64::max);
+        assert!(dy <= 0.2, "rollback moved y by {dy}");
+        assert!(max_step(&back, |p| p.1) < 0.01);
+        assert_eq!(h.lp.active_id(), 0);
+    }
+
+    /// A tick that overran by 20 periods (the loop's CPU taken away): the
+    /// plant ran on with the held output, the controller integrates the
+    /// elapsed time with the error it last saw, and nothing kicks.
+    #[test]
+    fn a_late_tick_skips_to_the_next_deadline_without_a_kick() {
+        let mut reference = Harness::new("servo");
+        let mut h = Harness::new("servo");
+        reference.run(20_021);
+        let before = h.run(20_000);
+        let (y0, u0) = *before.last().expect("ran");
+        let samples = h.lp.drive_health().samples;
+        let (y1, u1) = h.tick(21);
+        assert_eq!(
+            h.lp.drive_health().samples,
+            samples + 21,
+            "the simulated plant advanced over the skipped periods"
+        );
+        assert!((y1 - y0).abs() < 0.01, "y {y0} → {y1}");
+        assert!((u1 - u0).abs() < 0.05, "u {u0} → {u1}: a kick");
+        let after = h.run(2000);
+        let untouched = reference.run(2000);
+        let dy = after
+            .iter()
+            .zip(&untouched)
+            .map(|((y, _), (r, _))| (y - r).abs())
+            .fold(0.0, f64::max);
+        assert!(dy < 0.02, "the late tick moved y by {dy} (2 % of the setpoint 1)");
+    }
+
+    /// The end of an experiment hands the plant back at the operating point:
+    /// the controller starts from rest at the experiment's output, and the
+    /// output moves by no more than one tick's slew.
+    #[test]
+    fn the_end_of_an_experiment_is_bumpless() {
+        use crate::autotune::{Method, Request, Running};
+        use fractune_tuning::experiment::Envelope;
+        let mut h = Harness::new("vtol");
+        let settle = h.run(154 * 120);
+        let (y0, _) = *settle.last().expect("ran");
+        let u0 = h.lp.mean_output.mean();
+        let req = Request {
+            method: Method::Step,
+            wc: 0.4,
+            pm: 75.0,
+            ts: h.lp.ts,
+            amplitude: 1.0,
+            hysteresis: 0.0,
+            envelope: Envelope {
+                u_min: 0.0,
+                u_max: 12.0,
+                max_deviation: 30.0,
+                max_duration: 200.0,
+            },
+            sine_kp: None,
+            sine_periods: 20,
+            settle_window: 5.0,
+            noise_sigma: 0.01,
+            output_span: 12.0,
+        };
+        let mut running = Running::start(&req, u0, y0).expect("start");
+        running.reserve(40_000);
+        h.commands
+            .send(Command::Experiment {
+                id: 1,
+                running: Box::new(running),
+            })
+            .expect("send");
+        let mut trace = Vec::new();
+        let ended = loop {
+            trace.push(h.tick(1));
+            if h.lp.mode == mode::CONTROLLER && trace.len() > 10 {
+                break trace.len() - 1;
+            }
+            assert!(trace.len() < 40_000, "the experiment did not end");
+        };
+        assert!(
+            h.events()
+                .iter()
+                .any(|e| matches!(e, Event::ExperimentDone { id: 1, .. }))
+        );
+        let (y_end, _) = trace[ended - 1];
+        assert!((y_end - y0).abs() < 0.3, "handed back at y {y_end} (y0 {y0})");
+        let after = h.run(154 * 20);
+        let dy = after
+            .iter()
+            .map(|(y, _)| (y - y_end).abs())
+            .fold(0.0, f64::max);
+        assert!(dy <= 0.2, "the handover moved y by {dy}");
+        let du = (after[0].1 - trace[ended - 1].1).abs();
+        assert!(du <= 1.0 + 1e-9, "the output jumped by {du} (the step of 1 ends)");
+        assert!(max_step(&after, |p| p.1) < 0.01);
+    }
 }

@@ -386,7 +386,7 @@ pub fn spawn(
     let lp = AxisLoop::new(axis, active, previous, command_rx, event_tx)?;
     let prefix = prefix.to_string();
     let rt = realtime::ThreadSettings {
-        priority: daemon.realtime_priority,
+        priority: daemon.loop_priority(),
         cpu: axis.config.cpu,
     };
     let state = Arc::clone(&shared);

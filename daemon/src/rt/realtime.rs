@@ -20,9 +20,11 @@ pub fn apply_to_current_thread(axis: &str, s: ThreadSettings) {
         // SAFETY: `param` is a valid sched_param for the duration of the call;
         // pid 0 names the calling thread; the call only changes its policy.
         let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
-        if rc != 0 {
+        // One warning per daemon, not one per loop thread.
+        static WARNED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+        if rc != 0 && !WARNED.swap(true, std::sync::atomic::Ordering::Relaxed) {
             tracing::warn!(
-                "axis {axis}: SCHED_FIFO priority {priority} refused ({}); running with normal scheduling",
+                "axis {axis}: SCHED_FIFO priority {priority} refused ({}); the loops run with normal scheduling (set [daemon] realtime = false to not ask)",
                 std::io::Error::last_os_error()
             );
         }

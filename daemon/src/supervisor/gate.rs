@@ -223,7 +223,7 @@ mod tests {
         assert!(!low_gm.passed && low_gm.reasons[0].contains("gain margin 3.0 dB"));
         assert!(!judge(&cfg, &margins(60.0, Some(10.0), Some(false)), None, None, None).passed);
         // A one-point design: unknown unless the plant is known or allowed.
-        let point = margins(70.0, None, None, None);
+        let point = margins(70.0, None, None);
         let g = judge(&cfg, &point, None, None, None);
         assert!(!g.passed && g.reasons.iter().any(|r| r.contains("stability unknown")));
         let on_plant = margins(71.0, Some(12.0), Some(true));

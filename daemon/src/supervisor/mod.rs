@@ -65,6 +65,8 @@ struct AxisControl {
     persisted: bool,
     /// The last event, in words (`status.message` when nothing else is said).
     last_event: String,
+    /// `[daemon] keep_stages`.
+    keep_stages: usize,
 }
 
 /// A design job's answer.
@@ -251,6 +253,7 @@ pub fn run(
             outcome: (control::outcome::NONE, 0),
             persisted: true,
             last_event: String::new(),
+            keep_stages: daemon.keep_stages,
         });
     }
     supervise(&mut controls, prefix);
@@ -615,8 +618,27 @@ impl AxisControl {
         }
     }
 
+    /// Keeps `[daemon] keep_stages` stages: the newest, the staged one and
+    /// the running controller's.
+    fn prune_stages(&self) {
+        let mut protect = vec![self.current.id];
+        if let Retune::Staged(s) = &self.retune {
+            protect.push(s.id);
+        }
+        let removed = self.store.prune_stages(self.keep_stages, &protect);
+        if removed > 0 {
+            tracing::debug!("axis {}: pruned {removed} old stage(s)", self.name());
+        }
+    }
+
     /// Handles a design job's answer; returns the IPC event to notify.
     fn on_design(&mut self, id: u64, result: Result<Staged, String>) -> usize {
+        let event = self.on_design_result(id, result);
+        self.prune_stages();
+        event
+    }
+
+    fn on_design_result(&mut self, id: u64, result: Result<Staged, String>) -> usize {
         self.last_stage = Some(self.store.stage_dir(id));
         match result {
             Ok(staged) => {
@@ -936,6 +958,16 @@ fn fault_text(code: u32, drive: &crate::rt::DriveHealth) -> String {
     }
 }
 
+/// A number for a message: plain when moderate, in exponent form when huge
+/// or tiny (a 300-digit number would crowd the fixed-size reply out).
+fn short(v: f64) -> String {
+    if v != 0.0 && (v.abs() >= 1e6 || v.abs() < 1e-4) {
+        format!("{v:e}")
+    } else {
+        format!("{v}")
+    }
+}
+
 /// A refused request: its reply code and why.
 #[derive(Debug)]
 struct Refusal {
@@ -990,7 +1022,7 @@ fn answer(req: &control::Request, controls: &mut [AxisControl]) -> control::Resp
                     code::INVALID,
                     format!(
                         "setpoint {} is outside [{lo}, {hi}] (setpoint_min / setpoint_max of `{axis}`)",
-                        req.value
+                        short(req.value)
                     ),
                 ))
             } else if matches!(c.retune, Retune::Running { .. }) {

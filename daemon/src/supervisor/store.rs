@@ -261,6 +261,25 @@ impl Store {
         )
     }
 
+    /// Removes the oldest stage directories so that at most `keep` remain,
+    /// never one whose id is in `protect`; returns how many were removed.
+    pub fn prune_stages(&self, keep: usize, protect: &[u64]) -> usize {
+        let root = self.dir.join("stages");
+        let mut ids: Vec<u64> = std::fs::read_dir(&root)
+            .into_iter()
+            .flatten()
+            .flatten()
+            .filter_map(|e| e.file_name().to_str()?.parse::<u64>().ok())
+            .collect();
+        ids.sort_unstable();
+        let excess = ids.len().saturating_sub(keep);
+        ids.into_iter()
+            .filter(|id| !protect.contains(id))
+            .take(excess)
+            .filter(|id| std::fs::remove_dir_all(root.join(id.to_string())).is_ok())
+            .count()
+    }
+
     /// The next free stage id (1 + the largest used by stages or history).
     pub fn next_id(&self) -> u64 {
         let stages = std::fs::read_dir(self.dir.join("stages"))
@@ -309,6 +328,25 @@ mod tests {
 
     fn ok(_: &AppliedController) -> std::result::Result<(), String> {
         Ok(())
+    }
+
+    #[test]
+    fn old_stages_are_pruned_but_protected_ones_kept() {
+        let root = temp_dir("prune");
+        let store = Store::new(&root, "x");
+        for id in 1..=6 {
+            std::fs::create_dir_all(store.stage_dir(id)).expect("dir");
+        }
+        assert_eq!(store.prune_stages(3, &[2]), 3);
+        let mut left: Vec<u64> = std::fs::read_dir(root.join("axes/x/stages"))
+            .expect("dir")
+            .flatten()
+            .filter_map(|e| e.file_name().to_str()?.parse().ok())
+            .collect();
+        left.sort_unstable();
+        assert_eq!(left, vec![2, 5, 6]);
+        assert_eq!(store.next_id(), 7);
+        let _ = std::fs::remove_dir_all(&root);
     }
 
     #[test]

@@ -318,32 +318,38 @@ impl DiscreteCoefficients {
 }
 
 impl DiscreteCoefficients {
+    /// The DC gain of the whole controller (infinite with an integrator).
+    pub fn dc_gain(&self) -> f64 {
+        let iir: f64 = if self.sections.is_empty() {
+            0.0
+        } else {
+            self.sections.iter().map(Section::dc_gain).product()
+        };
+        iir + self.fir.iter().sum::<f64>()
+    }
+
     /// Initialises `state` at the operating point of a bumpless handover:
-    /// the output for error `e0` is `u0`, the fast modes carry `e0` and the
-    /// integrating and slow modes carry `u0`. The state is that of a
-    /// controller that has seen the constant error `e0` for `memory` samples
-    /// from rest (its fast modes have reached their steady state for `e0`;
-    /// an integrator or a slow fractional mode has moved by only what `e0`
-    /// drives in that time), then [`shift_to`](Self::shift_to) `u0`.
+    /// the output for error `e0` is `u0`, with the controller at rest.
     ///
-    /// Unlike [`bumpless_into`](Self::bumpless_into), which puts every
-    /// section at its DC steady state, this never loads a near-integrator
-    /// (an Oustaloup fractional integrator has a finite but huge DC gain)
-    /// with `DC gain × e0`, whose release would be a transient of that size.
-    /// `memory` of ~5 / ωc in samples covers the band the controller shapes.
+    /// The controller's own equilibrium for output `u0` is the error
+    /// `e_ss = u0 / C(1)` (0 with an integrator; tiny for the finite but huge
+    /// DC gain of an approximated fractional integrator): every section is put
+    /// at its DC steady state for `e_ss`, which is a fixed point — the
+    /// integrating and slow modes carry `u0`, nothing drifts. The difference
+    /// of the current error from `e_ss` is then absorbed by
+    /// [`shift_to`](Self::shift_to), so the first output is exactly `u0` and
+    /// the fast modes respond only to how the error changes from here on.
+    ///
+    /// Unlike [`bumpless_into`](Self::bumpless_into) with `e0` ≠ `e_ss`, this
+    /// never loads a near-integrator with `C(1)·e0` (whose release would be a
+    /// transient of that size), nor leaves a slow mode decaying away from
+    /// `u0` (a drift the slow integral action then takes minutes to undo).
     /// No allocation when `state` [fits](Self::fits).
-    pub fn settle_into(&self, st: &mut DiscreteState, u0: f64, e0: f64, memory: usize) {
-        if !self.fits(st) {
-            *st = self.zero_state();
-        }
-        st.s.iter_mut().for_each(|s| *s = [0.0; 2]);
-        st.past.fill(0.0);
-        st.head = 0;
-        if e0 != 0.0 {
-            for _ in 0..memory {
-                self.process_linear(st, e0);
-            }
-        }
+    pub fn settle_into(&self, st: &mut DiscreteState, u0: f64, e0: f64) {
+        let k = self.dc_gain();
+        let e_ss = if k.is_finite() && k != 0.0 { u0 / k } else { 0.0 };
+        let e_ss = if e_ss.is_finite() { e_ss } else { 0.0 };
+        self.bumpless_into(st, u0, e_ss);
         self.shift_to(st, u0, e0);
     }
 }
@@ -439,7 +445,7 @@ mod tests {
         let k = DiscreteCoefficients::with_fir(d.sections, d.fir, ts, 0.0, 12.0).expect("valid");
         let (u0, e0) = (2.28, -0.57);
         let mut st = k.zero_state();
-        k.settle_into(&mut st, u0, e0, (5.0 / 0.4 / ts) as usize);
+        k.settle_into(&mut st, u0, e0);
         let first = k.process(&mut st, e0);
         assert!((first - u0).abs() < 1e-9, "{first}");
         // Over the next second the output changes at about the integral
@@ -458,7 +464,7 @@ mod tests {
             .fold(0.0, f64::max);
         assert!(old_worst > 1.0, "bumpless_into moved {old_worst}");
         let mut st2 = k.zero_state();
-        k.settle_into(&mut st2, u0, 0.0, 0);
+        k.settle_into(&mut st2, u0, 0.0);
         assert!((k.process(&mut st2, 0.0) - u0).abs() < 1e-9);
     }
 
