@@ -821,7 +821,12 @@ pub fn load(text: &str, source: &str) -> Result<Loaded> {
             continue;
         }
         let real = !matches!(a.drive, DriveConfig::Sim { .. });
-        let Some(setpoint_range) = setpoint_range(a, plant.as_ref().and_then(Option::as_ref), &mut bad, &mut warnings) else {
+        let Some(setpoint_range) = setpoint_range(
+            a,
+            plant.as_ref().and_then(Option::as_ref),
+            &mut bad,
+            &mut warnings,
+        ) else {
             continue;
         };
         if let Some(plant) = plant
@@ -889,12 +894,18 @@ fn setpoint_range(
     warnings: &mut Vec<String>,
 ) -> Option<[f64; 2]> {
     let sim = matches!(a.drive, DriveConfig::Sim { .. });
-    let reach = plant.map(Plant::dc_gain).filter(|k| k.is_finite()).map(|k| {
-        let (p, q) = (k * a.output_min, k * a.output_max);
-        [p.min(q), p.max(q)]
-    });
+    let reach = plant
+        .map(Plant::dc_gain)
+        .filter(|k| k.is_finite())
+        .map(|k| {
+            let (p, q) = (k * a.output_min, k * a.output_max);
+            [p.min(q), p.max(q)]
+        });
     let mut ok = true;
-    for (key, v) in [("setpoint_min", a.setpoint_min), ("setpoint_max", a.setpoint_max)] {
+    for (key, v) in [
+        ("setpoint_min", a.setpoint_min),
+        ("setpoint_max", a.setpoint_max),
+    ] {
         if let Some(v) = v
             && !v.is_finite()
         {
@@ -926,7 +937,11 @@ fn setpoint_range(
             [lo.unwrap_or(f[0]), hi.unwrap_or(f[1])]
         }
         (lo, _, None) => {
-            let key = if lo.is_none() { "setpoint_min" } else { "setpoint_max" };
+            let key = if lo.is_none() {
+                "setpoint_min"
+            } else {
+                "setpoint_max"
+            };
             bad(
                 key,
                 "required for a real drive whose model does not bound its output (set setpoint_min and setpoint_max)".into(),
@@ -937,7 +952,7 @@ fn setpoint_range(
     if !ok {
         return None;
     }
-    if !(range[0] < range[1]) {
+    if range[0] >= range[1] {
         bad(
             "setpoint_max",
             format!("{} must exceed setpoint_min {}", range[1], range[0]),

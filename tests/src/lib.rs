@@ -71,3 +71,36 @@ pub fn run_err(args: &[&str]) -> (i32, String) {
         String::from_utf8_lossy(&out.stderr).into_owned(),
     )
 }
+
+/// Where skipped tests leave a note for `tests/summary`: one file per test
+/// under `{target}/test-skips/`, named after the test.
+pub fn skips_dir() -> PathBuf {
+    std::env::var_os("CARGO_TARGET_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| workspace_root().join("target"))
+        .join("test-skips")
+}
+
+/// The running test's name (libtest names its thread after the test).
+fn test_name() -> String {
+    std::thread::current()
+        .name()
+        .unwrap_or("unnamed-test")
+        .replace("::", ".")
+}
+
+/// This test cannot run here: says so in one line with the reason and the
+/// fix, and leaves a note that `tests/summary` counts.
+pub fn skip(reason: &str, fix: &str) {
+    let name = test_name();
+    let line = format!("skipped: {name}: {reason} — {fix}");
+    eprintln!("{line}");
+    let dir = skips_dir();
+    let _ = std::fs::create_dir_all(&dir);
+    let _ = std::fs::write(dir.join(&name), format!("{line}\n"));
+}
+
+/// This test runs here: clears a note an earlier skip left.
+pub fn ran() {
+    let _ = std::fs::remove_file(skips_dir().join(test_name()));
+}

@@ -1044,7 +1044,11 @@ fn clean_stop_on(signal: &str) {
         .wait_with_output()
         .expect("exit");
     let log = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "{signal} exits 0: {:?}\n{log}", out.status);
+    assert!(
+        out.status.success(),
+        "{signal} exits 0: {:?}\n{log}",
+        out.status
+    );
     let name = &signal[1..];
     assert!(
         log.contains(&format!("stopped on SIG{name} at its safe output 0")),
@@ -1640,7 +1644,12 @@ fn python_with_iceoryx2() -> bool {
             std::env::var("FRACTUNE_REQUIRE_PYTHON").as_deref() != Ok("1"),
             "python3 with iceoryx2 is required: pip install iceoryx2==0.10.0"
         );
-        eprintln!("skipped: python3 cannot import iceoryx2 (pip install iceoryx2==0.10.0)");
+        fractune_e2e::skip(
+            "python3 cannot import iceoryx2",
+            "pip install iceoryx2==0.10.0",
+        );
+    } else {
+        fractune_e2e::ran();
     }
     ok
 }

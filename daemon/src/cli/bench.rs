@@ -29,6 +29,10 @@ pub enum BenchCommand {
     /// A loop against real transports (CAN, Modbus TCP) with simulated peers:
     /// period error and round trip per axis.
     Drive(super::bench_drive::DriveArgs),
+    /// The retune walk (tune → apply → validation) on every axis, N rounds,
+    /// under CPU load: applies validated, |Δy| and |Δu| at the swaps, |e|
+    /// after the experiments, overruns.
+    Retune(super::bench_retune::RetuneArgs),
 }
 
 /// `fractune bench loop`.
@@ -54,6 +58,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
     match a.what {
         BenchCommand::Loop(l) => bench_loop(&l),
         BenchCommand::Drive(d) => super::bench_drive::run(&d),
+        BenchCommand::Retune(r) => super::bench_retune::run(&r),
     }
 }
 
@@ -110,10 +115,7 @@ fn bench_loop(a: &LoopArgs) -> Result<()> {
     out.insert("tokio_interval".into(), json!(tokio));
     out.insert("bare_loop".into(), json!(bare));
     out.insert("load_threads".into(), json!(a.load));
-    out.insert(
-        "realtime_priority".into(),
-        json!(daemon.loop_priority()),
-    );
+    out.insert("realtime_priority".into(), json!(daemon.loop_priority()));
     out.insert(
         "daemon_over_bare".into(),
         json!({"p50": ratio(d.p50_us, bare.p50_us), "p99": ratio(d.p99_us, bare.p99_us),
@@ -134,7 +136,11 @@ fn bench_loop(a: &LoopArgs) -> Result<()> {
             .loop_priority()
             .map_or("off".to_string(), |p| p.to_string())
     );
-    for (name, t) in [("daemon loop", d), ("tokio interval", tokio), ("bare loop", bare)] {
+    for (name, t) in [
+        ("daemon loop", d),
+        ("tokio interval", tokio),
+        ("bare loop", bare),
+    ] {
         println!(
             "{name:<15} {} periods at {} Hz: period error p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs, {} overruns",
             t.periods, a.rate, t.p50_us, t.p99_us, t.max_us, t.overruns
@@ -150,7 +156,7 @@ fn bench_loop(a: &LoopArgs) -> Result<()> {
 }
 
 /// `n` threads spinning until `stop`, pinned round-robin to the CPUs.
-fn busy_threads(
+pub(super) fn busy_threads(
     n: usize,
     stop: &std::sync::Arc<std::sync::atomic::AtomicBool>,
 ) -> Result<Vec<std::thread::JoinHandle<()>>> {

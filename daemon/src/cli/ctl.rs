@@ -241,7 +241,8 @@ fn status(prefix: &str, s: &StatusArgs) -> Result<()> {
                 m => format!("{m} #{}", a["active_id"]),
             },
             match (a["retune"].as_str().unwrap_or("?"), a["stage_id"].as_u64()) {
-                ("idle", _) | (_, Some(0) | None) => a["retune"].as_str().unwrap_or("?").to_string(),
+                ("idle", _) | (_, Some(0) | None) =>
+                    a["retune"].as_str().unwrap_or("?").to_string(),
                 (r, Some(id)) => format!("#{id} {r}"),
             },
             if a["validating"].as_bool() == Some(true) {
@@ -460,10 +461,15 @@ fn swap(prefix: &str, a: &SwapArgs, kind: u32) -> Result<()> {
         v["request"] = json!(message);
         println!("{v}");
     } else {
-        println!("{}: {message}; now running #{}: {what}", a.axis, end.active_id);
+        println!(
+            "{}: {message}; now running #{}: {what}",
+            a.axis, end.active_id
+        );
     }
     match end.outcome {
-        outcome::NOT_PERSISTED => bail!("{} ({}, axis {})", what, outcome::name(end.outcome), a.axis),
+        outcome::NOT_PERSISTED => {
+            bail!("{} ({}, axis {})", what, outcome::name(end.outcome), a.axis)
+        }
         outcome::REFUSED => bail!("{} (refused, axis {})", what, a.axis),
         outcome::VALIDATION_ROLLBACK if kind == control::kind::APPLY => {
             bail!("{} (validation-rollback, axis {})", what, a.axis)

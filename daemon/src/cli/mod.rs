@@ -4,6 +4,7 @@ pub mod analyze;
 pub mod autotune;
 pub mod bench;
 pub mod bench_drive;
+pub mod bench_retune;
 pub mod ctl;
 pub mod design;
 pub mod discretize;

@@ -415,11 +415,7 @@ impl AxisLoop {
     /// restarted bumplessly at the output in use for error `e`.
     fn roll_back(&mut self, reason: RollbackReason, e: f64, shared: &AxisShared) {
         let Some(mut previous) = self.previous.take() else {
-            self.refuse(
-                shared,
-                "there is no previous controller",
-                Command::Rollback,
-            );
+            self.refuse(shared, "there is no previous controller", Command::Rollback);
             return;
         };
         self.settle_at(&mut previous, self.output, e);
@@ -697,8 +693,8 @@ mod tests {
             let (ctx, crx) = sync_channel(CHANNEL_DEPTH);
             let (etx, erx) = sync_channel(CHANNEL_DEPTH);
             let shared = AxisShared::new(&ready, 0);
-            let lp = AxisLoop::new(&ready, Active::new(0, coefficients), None, crx, etx)
-                .expect("loop");
+            let lp =
+                AxisLoop::new(&ready, Active::new(0, coefficients), None, crx, etx).expect("loop");
             Harness {
                 lp,
                 shared,
@@ -744,7 +740,10 @@ mod tests {
         reference.run(154 * 120);
         let settle = h.run(154 * 120);
         let (y0, u0) = *settle.last().expect("ran");
-        assert!((y0 - 10.0).abs() < 0.1 && u0 > 2.0, "settled at y {y0}, u {u0}");
+        assert!(
+            (y0 - 10.0).abs() < 0.1 && u0 > 2.0,
+            "settled at y {y0}, u {u0}"
+        );
         // A faster FO-PI (the AFOPI design at other gains), discretised here.
         let c = fractune_tuning::Controller::FoPi {
             kp: 0.004,
@@ -817,7 +816,10 @@ mod tests {
             .zip(&untouched)
             .map(|((y, _), (r, _))| (y - r).abs())
             .fold(0.0, f64::max);
-        assert!(dy < 0.02, "the late tick moved y by {dy} (2 % of the setpoint 1)");
+        assert!(
+            dy < 0.02,
+            "the late tick moved y by {dy} (2 % of the setpoint 1)"
+        );
     }
 
     /// The end of an experiment hands the plant back at the operating point:
@@ -872,7 +874,10 @@ mod tests {
                 .any(|e| matches!(e, Event::ExperimentDone { id: 1, .. }))
         );
         let (y_end, _) = trace[ended - 1];
-        assert!((y_end - y0).abs() < 0.3, "handed back at y {y_end} (y0 {y0})");
+        assert!(
+            (y_end - y0).abs() < 0.3,
+            "handed back at y {y_end} (y0 {y0})"
+        );
         let after = h.run(154 * 20);
         let dy = after
             .iter()
@@ -880,7 +885,10 @@ mod tests {
             .fold(0.0, f64::max);
         assert!(dy <= 0.2, "the handover moved y by {dy}");
         let du = (after[0].1 - trace[ended - 1].1).abs();
-        assert!(du <= 1.0 + 1e-9, "the output jumped by {du} (the step of 1 ends)");
+        assert!(
+            du <= 1.0 + 1e-9,
+            "the output jumped by {du} (the step of 1 ends)"
+        );
         assert!(max_step(&after, |p| p.1) < 0.01);
     }
 }

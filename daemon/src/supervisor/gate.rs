@@ -176,7 +176,7 @@ pub fn judge(
                 f.noise_limit
             ));
         }
-        if !(f.peak_output <= f.peak_limit) {
+        if f.peak_output.is_nan() || f.peak_output > f.peak_limit {
             reasons.push(format!(
                 "control effort: a step of {} asks for a peak output of {:.1}, above apply.max_overdrive × the output limit ({:.1})",
                 saturated.as_ref().map_or(1.0, |s| s.step),
@@ -216,12 +216,42 @@ mod tests {
     #[test]
     fn passes_only_what_is_checked_and_good() {
         let cfg = ApplyConfig::default();
-        assert!(judge(&cfg, &margins(60.0, Some(10.0), Some(true)), None, None, None).passed);
-        let low_pm = judge(&cfg, &margins(20.0, Some(10.0), Some(true)), None, None, None);
+        assert!(
+            judge(
+                &cfg,
+                &margins(60.0, Some(10.0), Some(true)),
+                None,
+                None,
+                None
+            )
+            .passed
+        );
+        let low_pm = judge(
+            &cfg,
+            &margins(20.0, Some(10.0), Some(true)),
+            None,
+            None,
+            None,
+        );
         assert!(!low_pm.passed && low_pm.reasons[0].contains("phase margin 20.0°"));
-        let low_gm = judge(&cfg, &margins(60.0, Some(3.0), Some(true)), None, None, None);
+        let low_gm = judge(
+            &cfg,
+            &margins(60.0, Some(3.0), Some(true)),
+            None,
+            None,
+            None,
+        );
         assert!(!low_gm.passed && low_gm.reasons[0].contains("gain margin 3.0 dB"));
-        assert!(!judge(&cfg, &margins(60.0, Some(10.0), Some(false)), None, None, None).passed);
+        assert!(
+            !judge(
+                &cfg,
+                &margins(60.0, Some(10.0), Some(false)),
+                None,
+                None,
+                None
+            )
+            .passed
+        );
         // A one-point design: unknown unless the plant is known or allowed.
         let point = margins(70.0, None, None);
         let g = judge(&cfg, &point, None, None, None);

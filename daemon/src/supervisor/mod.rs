@@ -143,13 +143,8 @@ fn verify_stored(a: &AppliedController) -> Result<(), String> {
         .map_err(|e| format!("its controller cannot be discretised: {e}"))?
         .chosen
         .band_error;
-    let stored = fractune_tuning::discrete::band_error(
-        &a.controller,
-        &a.sections,
-        &a.fir,
-        a.ts,
-        a.wc_rad_s,
-    );
+    let stored =
+        fractune_tuning::discrete::band_error(&a.controller, &a.sections, &a.fir, a.ts, a.wc_rad_s);
     let (mag_tol, ph_tol) = (
         1.5 * fresh.max_rel_mag + 0.02,
         1.5 * fresh.max_phase_deg + 2.0,
@@ -481,7 +476,11 @@ impl AxisControl {
                     }
                     _ => "experiment aborted".into(),
                 };
-                tracing::info!(retune_id = id, "axis {}: retune #{id}: {message}", self.name());
+                tracing::info!(
+                    retune_id = id,
+                    "axis {}: retune #{id}: {message}",
+                    self.name()
+                );
                 self.last_stage = Some(dir);
                 self.last_event = format!("retune #{id} failed: {message}");
                 self.retune = Retune::Failed { id, message };
@@ -664,7 +663,11 @@ impl AxisControl {
                 event::STAGED
             }
             Err(message) => {
-                tracing::info!(retune_id = id, "axis {}: retune #{id} failed: {message}", self.name());
+                tracing::info!(
+                    retune_id = id,
+                    "axis {}: retune #{id} failed: {message}",
+                    self.name()
+                );
                 self.last_event = format!("retune #{id} failed: {message}");
                 self.retune = Retune::Failed { id, message };
                 event::FAILED
@@ -884,7 +887,10 @@ impl AxisControl {
                 Retune::Staged(s) if !s.gate.passed => {
                     format!("gate: {}", s.gate.reasons.join("; "))
                 }
-                _ => format!("running controller #{} (no event since the start)", self.current.id),
+                _ => format!(
+                    "running controller #{} (no event since the start)",
+                    self.current.id
+                ),
             }
         } else {
             message

@@ -405,7 +405,12 @@ mod tests {
             }
         };
         let r = store.restore(&verify);
-        assert_eq!(r.applied.as_ref().map(|a| a.id), Some(3), "{:?}", r.warnings);
+        assert_eq!(
+            r.applied.as_ref().map(|a| a.id),
+            Some(3),
+            "{:?}",
+            r.warnings
+        );
         assert!(r.warnings[0].contains("does not check out: sections do not match"));
         let names: Vec<String> = std::fs::read_dir(root.join("axes/x/history"))
             .expect("dir")

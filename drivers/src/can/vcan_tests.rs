@@ -15,12 +15,32 @@ use fractune_tuning::Plant;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-/// The interface to test on, or `None` (skipped) outside the harness.
+/// The interface to test on, or `None` (skipped, with a note for
+/// `tests/summary` in `{target}/test-skips/`) outside the harness.
 fn iface() -> Option<String> {
+    let name = std::thread::current()
+        .name()
+        .unwrap_or("unnamed-test")
+        .replace("::", ".");
+    let note = std::env::var_os("CARGO_TARGET_DIR")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../target"))
+        .join("test-skips")
+        .join(format!("fractune_drivers.{name}"));
     match std::env::var("FRACTUNE_CAN_IFACE") {
-        Ok(i) => Some(i),
+        Ok(i) => {
+            let _ = std::fs::remove_file(&note);
+            Some(i)
+        }
         Err(_) => {
-            eprintln!("skipped: FRACTUNE_CAN_IFACE is not set (tests/vcan/run sets it)");
+            let line = format!(
+                "skipped: fractune_drivers.{name}: no vcan interface (FRACTUNE_CAN_IFACE is not set) — run tests/vcan/run"
+            );
+            eprintln!("{line}");
+            if let Some(dir) = note.parent() {
+                let _ = std::fs::create_dir_all(dir);
+            }
+            let _ = std::fs::write(&note, format!("{line}\n"));
             None
         }
     }

@@ -285,7 +285,12 @@ fn python_with(module: &str) -> bool {
             std::env::var("FRACTUNE_REQUIRE_PYTHON").is_err(),
             "FRACTUNE_REQUIRE_PYTHON is set but python3 cannot import {module}"
         );
-        eprintln!("skipped: python3 cannot import {module}");
+        fractune_e2e::skip(
+            &format!("python3 cannot import {module}"),
+            "pip install pymodbus[serial]==3.16.1",
+        );
+    } else {
+        fractune_e2e::ran();
     }
     ok
 }
@@ -340,7 +345,12 @@ fn pymodbus_reads_and_writes_the_sim_drive_over_tcp_and_rtu() {
 fn vcan() -> Option<String> {
     let iface = std::env::var("FRACTUNE_CAN_IFACE").ok();
     if iface.is_none() {
-        eprintln!("skipped: FRACTUNE_CAN_IFACE is not set (tests/vcan/run sets it)");
+        fractune_e2e::skip(
+            "no vcan interface (FRACTUNE_CAN_IFACE is not set)",
+            "run tests/vcan/run",
+        );
+    } else {
+        fractune_e2e::ran();
     }
     iface
 }

@@ -143,7 +143,15 @@ fn handover(before: &[Sample], after: &[Sample], block: usize) -> (f64, f64) {
 /// apply's final status (validated) and the retune id.
 fn walk(prefix: &str, axis: &str) -> (Value, u64) {
     let tuned = run(&[
-        "ctl", "tune", axis, "--wait", "--json", "--prefix", prefix, "--timeout", "600",
+        "ctl",
+        "tune",
+        axis,
+        "--wait",
+        "--json",
+        "--prefix",
+        prefix,
+        "--timeout",
+        "600",
     ]);
     let text = String::from_utf8_lossy(&tuned.stdout);
     assert!(
@@ -156,7 +164,15 @@ fn walk(prefix: &str, axis: &str) -> (Value, u64) {
     assert_eq!(staged["gate_passed"], true, "{staged}");
     let id = staged["stage_id"].as_u64().expect("stage id");
     let applied = run(&[
-        "ctl", "apply", axis, "--wait", "--json", "--prefix", prefix, "--timeout", "300",
+        "ctl",
+        "apply",
+        axis,
+        "--wait",
+        "--json",
+        "--prefix",
+        prefix,
+        "--timeout",
+        "300",
     ]);
     let text = String::from_utf8_lossy(&applied.stdout);
     assert!(
@@ -178,7 +194,10 @@ fn live_retunes_on_both_axes_under_load_are_bumpless_and_validated() {
     let _load = Load::on_every_core();
     let (cfg, prefix) = sim_config("live");
     let daemon = spawn_daemon_ready(&cfg);
-    let watches = [Watch::start(&prefix, "servo"), Watch::start(&prefix, "vtol")];
+    let watches = [
+        Watch::start(&prefix, "servo"),
+        Watch::start(&prefix, "vtol"),
+    ];
     for round in 1..=3u64 {
         let walks: Vec<_> = ["servo", "vtol"]
             .map(|axis| {
@@ -189,7 +208,10 @@ fn live_retunes_on_both_axes_under_load_are_bumpless_and_validated() {
             .collect();
         for (axis, w) in ["servo", "vtol"].iter().zip(walks) {
             let (status, id) = w.join().expect("walk");
-            assert_eq!(status["outcome"], "validated", "{axis} round {round}: {status}");
+            assert_eq!(
+                status["outcome"], "validated",
+                "{axis} round {round}: {status}"
+            );
             assert_eq!(status["persisted"], true, "{status}");
             assert_eq!(status["active_id"].as_u64(), Some(id), "{status}");
             let message = status["message"].as_str().unwrap_or("");
@@ -221,7 +243,10 @@ fn live_retunes_on_both_axes_under_load_are_bumpless_and_validated() {
             // The handover itself: the output moves by at most the change
             // from the experiment's last output to its operating point.
             let jump = (s[i].u - s[i - 1].u).abs();
-            assert!(jump <= 2.0 * 1.0 + 1e-9, "{axis}: the output jumped {jump} at the end");
+            assert!(
+                jump <= 2.0 * 1.0 + 1e-9,
+                "{axis}: the output jumped {jump} at the end"
+            );
         }
         // Each apply: the warm-up starts where VALIDATING rises; the switch
         // comes warmup_s (0.5 s) later.
@@ -250,7 +275,12 @@ fn live_retunes_on_both_axes_under_load_are_bumpless_and_validated() {
 fn setpoints_outside_the_axis_range_are_refused() {
     let (cfg, prefix) = sim_config("setpoint-range");
     let daemon = spawn_daemon_ready(&cfg);
-    for (axis, value) in [("servo", "1e300"), ("servo", "5.5"), ("vtol", "100"), ("vtol", "-1")] {
+    for (axis, value) in [
+        ("servo", "1e300"),
+        ("servo", "5.5"),
+        ("vtol", "100"),
+        ("vtol", "-1"),
+    ] {
         let (code, err) = run_err(&["ctl", "setpoint", axis, value, "--prefix", &prefix]);
         assert_eq!(code, 1, "{axis} {value}: {err}");
         assert!(
@@ -284,7 +314,9 @@ fn persisted_state_is_checked_and_a_failed_persist_is_an_error() {
         assert_eq!(v["gate_passed"], true, "{v}");
     };
     tune(1);
-    let v = run_json(&["ctl", "apply", "fast", "--wait", "--json", "--prefix", &prefix]);
+    let v = run_json(&[
+        "ctl", "apply", "fast", "--wait", "--json", "--prefix", &prefix,
+    ]);
     assert_eq!(v["outcome"], "validated", "{v}");
     assert_eq!(v["persisted"], true, "{v}");
     // The history directory replaced by a file: nothing can be written.

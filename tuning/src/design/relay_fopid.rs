@@ -84,7 +84,7 @@ pub fn relay_fopid(spec: &RelayFopidSpec) -> Result<RelayFopidDesign> {
     in_open("mu_step", spec.mu_step, 0.0, 0.5, "0 < mu_step < 0.5")?;
     in_open("mu_start", spec.mu_start, 0.0, 2.0, "0 < mu_start < 2")?;
     in_closed_open("x_min", spec.x_min, 0.0, 1.0, "0 <= x_min < 1")?;
-    if !(spec.max_hf_gain > 0.0) {
+    if spec.max_hf_gain.is_nan() || spec.max_hf_gain <= 0.0 {
         return Err(TuningError::OutOfRange {
             name: "max_hf_gain",
             value: spec.max_hf_gain,

@@ -347,7 +347,11 @@ impl DiscreteCoefficients {
     /// No allocation when `state` [fits](Self::fits).
     pub fn settle_into(&self, st: &mut DiscreteState, u0: f64, e0: f64) {
         let k = self.dc_gain();
-        let e_ss = if k.is_finite() && k != 0.0 { u0 / k } else { 0.0 };
+        let e_ss = if k.is_finite() && k != 0.0 {
+            u0 / k
+        } else {
+            0.0
+        };
         let e_ss = if e_ss.is_finite() { e_ss } else { 0.0 };
         self.bumpless_into(st, u0, e_ss);
         self.shift_to(st, u0, e0);
