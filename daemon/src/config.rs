@@ -461,13 +461,15 @@ pub struct ApplyConfig {
     #[serde(default = "thirty")]
     pub max_overshoot_pct: f64,
     /// Largest peak output of the check step's linear loop, as a multiple of
-    /// the largest |output limit| (a derivative kick beyond it is refused).
-    #[serde(default = "twenty_overdrive")]
-    pub max_overdrive: f64,
+    /// the controller's gain at ωc times the step (a design that follows the
+    /// practical rule, |C(j∞)| ≤ 20 |C(jωc)|, kicks ~20×; the paper's relay
+    /// lead ~140×).
+    #[serde(default = "forty")]
+    pub max_kick_ratio: f64,
 }
 
-fn twenty_overdrive() -> f64 {
-    20.0
+fn forty() -> f64 {
+    40.0
 }
 
 fn one_f() -> f64 {
@@ -488,7 +490,7 @@ impl Default for ApplyConfig {
             oscillation_band: None,
             check_step: one_f(),
             max_overshoot_pct: thirty(),
-            max_overdrive: twenty_overdrive(),
+            max_kick_ratio: forty(),
         }
     }
 }
@@ -688,10 +690,10 @@ pub fn load(text: &str, source: &str) -> Result<Loaded> {
                 format!("{} must be finite and non-zero", ap.check_step),
             );
         }
-        if !(ap.max_overdrive.is_finite() && ap.max_overdrive > 0.0) {
+        if !(ap.max_kick_ratio.is_finite() && ap.max_kick_ratio > 0.0) {
             bad(
-                "max_overdrive",
-                format!("{} must be positive", ap.max_overdrive),
+                "max_kick_ratio",
+                format!("{} must be positive", ap.max_kick_ratio),
             );
         }
         if !(ap.max_overshoot_pct.is_finite() && ap.max_overshoot_pct >= 0.0) {

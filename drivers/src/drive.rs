@@ -344,6 +344,17 @@ pub struct BackendDrive {
     thread: Option<std::thread::JoinHandle<()>>,
 }
 
+/// Called first on every backend thread, with its name: the daemon sets it
+/// to give the drives' I/O threads real-time priority next to the loops
+/// (a backend delayed by a busy machine is stale feedback, the safe state).
+static ON_BACKEND_START: std::sync::OnceLock<fn(&str)> = std::sync::OnceLock::new();
+
+/// Sets the hook every backend thread runs first (once per process; later
+/// calls are ignored).
+pub fn on_backend_thread_start(hook: fn(&str)) {
+    let _ = ON_BACKEND_START.set(hook);
+}
+
 impl BackendDrive {
     /// Runs `backend(image, stop)` on a new thread `name` (`what` names the
     /// drive in errors).
@@ -362,9 +373,13 @@ impl BackendDrive {
                 reason: format!("cannot start its runtime: {e}"),
             })?;
         let (img, halt) = (Arc::clone(&image), Arc::clone(&stop));
+        let thread_name = name.to_string();
         let thread = std::thread::Builder::new()
             .name(name.into())
             .spawn(move || {
+                if let Some(hook) = ON_BACKEND_START.get() {
+                    hook(&thread_name);
+                }
                 let ran = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
                     runtime.block_on(backend(Arc::clone(&img), halt))
                 }));

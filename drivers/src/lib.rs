@@ -15,5 +15,7 @@ pub mod error;
 pub mod modbus;
 pub mod sim;
 
-pub use drive::{BackendDrive, Drive, Health, ImageDrive, LinkError, ProcessImage};
+pub use drive::{
+    BackendDrive, Drive, Health, ImageDrive, LinkError, ProcessImage, on_backend_thread_start,
+};
 pub use error::{DriverError, Result};

@@ -22,7 +22,7 @@ import time
 
 import iceoryx2 as iox2
 
-TELEMETRY_BUFFER = 256  # daemon/src/ipc/mod.rs TELEMETRY_BUFFER: the QoS must match
+TELEMETRY_BUFFER = 1024  # daemon/src/ipc/mod.rs TELEMETRY_BUFFER: the QoS must match
 NAME_LEN = 32
 MESSAGE_LEN = 256
 

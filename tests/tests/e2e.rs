@@ -878,7 +878,8 @@ fn run_on_the_simulator_holds_its_rates_and_tracks() {
         let ticks = f(a, "ticks");
         assert!((ticks - 6.0 * rate).abs() <= 1.0, "{a}");
         let t = &a["timing"];
-        assert!(f(t, "periods") >= ticks - 1.0);
+        // Every deadline is either a tick or one skipped after an overrun.
+        assert!(f(t, "periods") + f(t, "skipped") >= ticks - 1.0, "{t}");
         // Absolute deadlines: the median period error is small even on a busy CI box.
         assert!(f(t, "p50_us") < 500.0, "{t}");
     }
@@ -1846,7 +1847,12 @@ fn bench_loop_reports_both_loops() {
     ]);
     let d = &v["daemon_loop"];
     let t = &v["tokio_interval"];
-    assert!(f(d, "periods") >= 999.0 && f(t, "periods") >= 999.0, "{v}");
+    assert!(
+        f(d, "periods") + f(d, "skipped") >= 999.0 && f(t, "periods") >= 999.0,
+        "{v}"
+    );
+    // The bare SCHED_FIFO reference loop ran beside them.
+    assert!(f(&v["bare_loop"], "periods") >= 999.0, "{v}");
     // The absolute-deadline thread beats tokio's 1 ms timer at the median
     // even on a busy machine (typically 3-5 µs against 80-100 µs).
     assert!(f(d, "p50_us") < f(t, "p50_us"), "{v}");

@@ -12,9 +12,10 @@ pub mod control;
 use anyhow::{Result, anyhow};
 use iceoryx2::prelude::*;
 
-/// Subscriber buffer of the telemetry service: a 1 kHz reader polling every
-/// few ms loses nothing (the default of 2 does).
-pub const TELEMETRY_BUFFER: usize = 256;
+/// Subscriber buffer of the telemetry service: one second at 1 kHz, so a
+/// reader on a loaded machine that is not scheduled for a few hundred ms
+/// loses nothing (the default of 2 does).
+pub const TELEMETRY_BUFFER: usize = 1024;
 
 /// One telemetry sample (C layout, shared with other languages by type name).
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
@@ -23,7 +24,8 @@ pub const TELEMETRY_BUFFER: usize = 256;
 pub struct Telemetry {
     /// CLOCK_MONOTONIC time of the tick (ns).
     pub time_ns: u64,
-    /// Tick number.
+    /// Sample number, consecutive from 1 (a gap is a lost sample; a
+    /// deadline skipped after an overrun shows in `time_ns`, not here).
     pub seq: u64,
     /// Setpoint.
     pub setpoint: f64,

@@ -236,6 +236,9 @@ fn run_loop(
     // `start + k·period`); after an overrun it jumps over the missed ones.
     let mut k = 0u64;
     let mut elapsed = 1u64;
+    // Telemetry numbers its samples consecutively (a gap is a lost sample,
+    // not a skipped deadline: `time_ns` tells when each was taken).
+    let mut published = 0u64;
     while ticks.is_none_or(|n| k < n) && !systemd::SHUTDOWN.load(Ordering::Relaxed) {
         let deadline = start + (k + 1) * lp.period_ns;
         lp.follow_setpoint(shared.setpoint());
@@ -289,10 +292,11 @@ fn run_loop(
             | if lp.clamped { flag::CLAMPED } else { 0 }
             | if lp.validating() { flag::VALIDATING } else { 0 };
         shared.flags.store(flags, Ordering::Relaxed);
+        published += 1;
         if let Some((_, _, publisher)) = &ipc {
             let sample = Telemetry {
                 time_ns: done,
-                seq: k,
+                seq: published,
                 setpoint: lp.setpoint,
                 measurement: lp.measurement,
                 output: lp.output,

@@ -62,3 +62,26 @@ pub fn lock_memory() {
         );
     }
 }
+
+/// SCHED_FIFO priority of the drives' I/O threads (0: normal scheduling).
+static BACKEND_PRIORITY: std::sync::atomic::AtomicI32 = std::sync::atomic::AtomicI32::new(0);
+
+/// Gives every drive backend thread started from now on SCHED_FIFO
+/// `loop_priority − 1`: just below the loops, above everything else (the
+/// feedback a loop reads is only as fresh as its backend is scheduled).
+pub fn prioritise_backends(loop_priority: Option<i32>) {
+    let p = loop_priority.map_or(0, |p| (p - 1).max(1));
+    BACKEND_PRIORITY.store(p, std::sync::atomic::Ordering::Relaxed);
+    fractune_drivers::on_backend_thread_start(|name| {
+        let p = BACKEND_PRIORITY.load(std::sync::atomic::Ordering::Relaxed);
+        if p > 0 {
+            apply_to_current_thread(
+                name,
+                ThreadSettings {
+                    priority: Some(p),
+                    cpu: None,
+                },
+            );
+        }
+    });
+}

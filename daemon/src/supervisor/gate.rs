@@ -36,19 +36,22 @@ pub struct Effort {
     pub noise_limit: f64,
     /// Peak |u| of the linear (unlimited) loop for the check step.
     pub peak_output: f64,
-    /// Largest `peak_output` allowed: `apply.max_overdrive` × the largest |limit|.
+    /// Largest `peak_output` allowed: `apply.max_kick_ratio` × |C(jωc)| ×
+    /// |check step| (the kick of a derivative term against the loop's gain).
     pub peak_limit: f64,
 }
 
 impl Effort {
-    /// The effort of `d` (the discrete controller) with the check step's
-    /// linear peak output `peak_output`, on an axis with `u_limits`.
+    /// The effort of `d` (the discrete controller, whose gain at ωc is
+    /// `gain_at_wc`) with the linear peak output `peak_output` of a check
+    /// step `step`, on an axis with `u_limits`.
     pub fn of(
         d: &fractune_tuning::discrete::Discretization,
         noise_sigma: f64,
-        peak_output: f64,
+        (peak_output, step): (f64, f64),
+        gain_at_wc: f64,
         u_limits: (f64, f64),
-        max_overdrive: f64,
+        max_kick_ratio: f64,
     ) -> Self {
         let nyquist = std::f64::consts::PI / d.ts;
         let noise_gain = (0..=400)
@@ -62,7 +65,7 @@ impl Effort {
             noise_sigma,
             noise_limit: crate::autotune::NOISE_SHARE * (u_limits.1 - u_limits.0),
             peak_output,
-            peak_limit: max_overdrive * u_limits.0.abs().max(u_limits.1.abs()),
+            peak_limit: max_kick_ratio * gain_at_wc * step.abs(),
         }
     }
 }
@@ -178,7 +181,7 @@ pub fn judge(
         }
         if f.peak_output.is_nan() || f.peak_output > f.peak_limit {
             reasons.push(format!(
-                "control effort: a step of {} asks for a peak output of {:.1}, above apply.max_overdrive × the output limit ({:.1})",
+                "control effort: a step of {} asks for a peak output of {:.1}, above apply.max_kick_ratio × |C(jωc)| × the step ({:.1}): a derivative kick that large is noise and late samples amplified",
                 saturated.as_ref().map_or(1.0, |s| s.step),
                 f.peak_output,
                 f.peak_limit
@@ -282,5 +285,33 @@ mod tests {
         };
         let g = judge(&cfg, &fragile, None, None, None);
         assert!(!g.passed && g.reasons[0].contains("may fall"), "{g:?}");
+    }
+
+    /// The effort check: the paper's relay lead on the servo kicks ~140 ×
+    /// |C(jωc)| and amplifies noise ~10³×: refused with the figures; the
+    /// practical design (~20×) passes.
+    #[test]
+    fn refuses_kicks_and_noise_gains_with_their_figures() {
+        let cfg = ApplyConfig::default();
+        let good = margins(70.0, Some(12.0), Some(true));
+        let effort = |peak: f64, noise_gain: f64| Effort {
+            noise_gain,
+            noise_sigma: 0.001,
+            noise_limit: 1.0,
+            peak_output: peak,
+            peak_limit: 40.0 * 7.2,
+        };
+        let ok = judge(&cfg, &good, None, None, Some(effort(139.0, 139.0)));
+        assert!(ok.passed, "{ok:?}");
+        let kick = judge(&cfg, &good, None, None, Some(effort(1000.0, 139.0)));
+        assert!(
+            !kick.passed && kick.reasons[0].contains("peak output of 1000.0"),
+            "{kick:?}"
+        );
+        let noisy = judge(&cfg, &good, None, None, Some(effort(139.0, 2000.0)));
+        assert!(
+            !noisy.passed && noisy.reasons[0].contains("noise gain 2000.0"),
+            "{noisy:?}"
+        );
     }
 }

@@ -226,6 +226,7 @@ pub fn run(
     if daemon.lock_memory {
         rt::realtime::lock_memory();
     }
+    rt::realtime::prioritise_backends(daemon.loop_priority());
     let mut controls = Vec::new();
     for axis in axes {
         let store = Store::new(&daemon.state_dir, &axis.config.name);

@@ -215,9 +215,16 @@ pub fn run_design(job: DesignJob) -> Result<Staged, String> {
     let effort = super::gate::Effort::of(
         &outcome.discrete,
         request.noise_sigma,
-        outcome.verified.step.peak_control * apply.check_step.abs(),
+        (
+            outcome.verified.step.peak_control * apply.check_step.abs(),
+            apply.check_step,
+        ),
+        {
+            use fractune_tuning::frequency::FrequencyResponse as _;
+            outcome.controller.response(request.wc).norm()
+        },
         u_limits,
-        apply.max_overdrive,
+        apply.max_kick_ratio,
     );
     let gate = judge(
         &apply,

@@ -7,6 +7,7 @@ use super::{
 };
 use crate::controller::Controller;
 use crate::error::{Result, TuningError};
+use crate::frequency::FrequencyResponse as _;
 use crate::plant::Plant;
 use crate::simulate::{SimulationSpec, closed_loop, continuous_reference, output_mse};
 use serde::Serialize;
@@ -106,13 +107,22 @@ pub fn select(
             reason: "no method applies".into(),
         }));
     }
-    // Best score first; among equal scores the lower order.
-    results.sort_by(|a, b| {
-        a.band_error
-            .score()
-            .total_cmp(&b.band_error.score())
+    // A candidate that rings above the band (a pole near z = −1 gives it a
+    // gain at Nyquist far above the controller's own) amplifies noise there:
+    // such ones go last. Then the best score first; among equal scores the
+    // lower order.
+    let rings: Vec<bool> = results.iter().map(|d| rings_above_band(c, d, wc)).collect();
+    let mut order: Vec<usize> = (0..results.len()).collect();
+    order.sort_by(|&i, &j| {
+        let (a, b) = (&results[i], &results[j]);
+        rings[i]
+            .cmp(&rings[j])
+            .then(a.band_error.score().total_cmp(&b.band_error.score()))
             .then(a.order.cmp(&b.order))
     });
+    let mut slots: Vec<Option<Discretization>> = results.into_iter().map(Some).collect();
+    let mut results: Vec<Discretization> =
+        order.into_iter().filter_map(|i| slots[i].take()).collect();
     let mut tried: Vec<Tried> = results
         .iter()
         .map(|d| Tried {
@@ -162,6 +172,27 @@ pub fn select(
     })
 }
 
+/// Whether `d`'s gain anywhere between the band's upper edge and Nyquist is
+/// more than 3 × the largest |C(jω)| there (the continuous controller's own
+/// high-frequency gain, for a lead its |C(j∞)|): a discretisation that does
+/// so (a fitted pole near z = −1) turns measurement noise into output noise
+/// the design never had.
+pub fn rings_above_band(c: &Controller, d: &Discretization, wc: f64) -> bool {
+    let ts = d.ts;
+    let [_, hi] = super::band(wc, ts);
+    let nyquist = std::f64::consts::PI / ts;
+    if hi >= nyquist {
+        return false;
+    }
+    let (mut own, mut peak) = (0.0f64, 0.0f64);
+    for i in 0..=60 {
+        let w = hi * (0.999 * nyquist / hi).powf(f64::from(i) / 60.0);
+        own = own.max(c.response(w).norm());
+        peak = peak.max(super::structure_response(&d.sections, &d.fir, w, ts).norm());
+    }
+    own.is_finite() && peak > 3.0 * own
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -177,5 +208,41 @@ mod tests {
         let oustaloup5 = discretize(&c, &DiscretizeSpec::oustaloup(0.0065, 0.4, 5)).expect("o5");
         assert!(choice.chosen.band_error.score() <= oustaloup5.band_error.score());
         assert!(choice.tried.len() > 20);
+    }
+
+    /// A relay design for a servo behind a 100 Hz Modbus link (λ 1.53,
+    /// x 0.0011): the best-scoring NRTF fit puts a pole at z ≈ −0.99 and a
+    /// gain of ~25 000 at Nyquist (the continuous controller's is ~570); the
+    /// choice must not ring.
+    #[test]
+    fn the_choice_does_not_ring_at_nyquist() {
+        let c = Controller::PiLambdaDMu {
+            k_prime: 1.0,
+            x: 0.0010926345143949215,
+            lambda1: 0.10869565217391305,
+            lambda: 1.5265755453444094,
+            lambda2: 8.449060315761386,
+            mu: 1.4260000000000002,
+        };
+        let choice = select(&c, 0.01, 9.2, None).expect("auto");
+        assert!(
+            !rings_above_band(&c, &choice.chosen, 9.2),
+            "{:?} order {} rings",
+            choice.chosen.method,
+            choice.chosen.order
+        );
+        let peak = (1..=200)
+            .map(|i| std::f64::consts::PI / 0.01 * f64::from(i) / 200.0 * 0.999)
+            .map(|w| {
+                super::super::structure_response(
+                    &choice.chosen.sections,
+                    &choice.chosen.fir,
+                    w,
+                    0.01,
+                )
+                .norm()
+            })
+            .fold(0.0, f64::max);
+        assert!(peak < 3000.0, "peak gain {peak}");
     }
 }

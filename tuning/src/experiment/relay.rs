@@ -45,8 +45,8 @@ impl RelaySettings {
             amplitude,
             hysteresis: 0.0,
             theta: 0.0,
-            min_periods: 6,
-            check_periods: 4,
+            min_periods: 3,
+            check_periods: 2,
             tolerance: 0.01,
             oscillation_timeout: envelope.max_duration,
             envelope,
@@ -406,7 +406,8 @@ pub struct RelaySearchSettings {
     pub relay: RelaySettings,
     /// Target frequency ωc (rad/s).
     pub target: f64,
-    /// Relative frequency tolerance (default 0.005, inside the 1 % target).
+    /// Relative frequency tolerance of the test that meets the target
+    /// (default 0.01; `G(jωc)` is interpolated to ωc exactly anyway).
     pub tolerance: f64,
     /// Most relay tests in the search (default 12).
     pub max_tests: usize,
@@ -420,7 +421,7 @@ impl RelaySearchSettings {
         RelaySearchSettings {
             relay,
             target,
-            tolerance: 0.005,
+            tolerance: 0.01,
             max_tests: 12,
             slope_span: 0.1,
         }
@@ -506,8 +507,7 @@ impl RelaySearch {
             Phase::Search => {
                 if (r.omega - wc).abs() <= self.s.tolerance * wc {
                     self.at_target = n - 1;
-                    self.phase = Phase::SlopeLow;
-                    return Ok(Some(self.slope_theta(-1.0)));
+                    return Ok(self.slope_tests());
                 }
                 if n == 1 {
                     if wc > r.omega {
@@ -518,16 +518,17 @@ impl RelaySearch {
                             ),
                         });
                     }
-                    // First guess: the phase rises by up to 90° from ω0 down to 0.
-                    return Ok(Some((1.0 - wc / r.omega) * 0.5 * PI / wc));
+                    // First guess: the phase rises by up to 90° from ω0 down
+                    // to 0, taken at 60 %: a test above ωc is shorter than one
+                    // below, and the phase curve corrects it in one step.
+                    return Ok(Some(0.6 * (1.0 - wc / r.omega) * 0.5 * PI / wc));
                 }
                 // A sampled relay delays by whole samples: once the bracket is
                 // narrower than a sample, the nearest test is as close as the
                 // target can be reached (G(jωc) is interpolated to ωc anyway).
                 if let Some(k) = self.resolution_limited() {
                     self.at_target = k;
-                    self.phase = Phase::SlopeLow;
-                    return Ok(Some(self.slope_theta(-1.0)));
+                    return Ok(self.slope_tests());
                 }
                 if n >= self.s.max_tests {
                     return Err(AbortReason::Unreachable {
@@ -538,10 +539,15 @@ impl RelaySearch {
                         ),
                     });
                 }
-                Ok(Some(self.next_theta()))
+                Ok(Some(
+                    self.phase_theta().unwrap_or_else(|| self.next_theta()),
+                ))
             }
             Phase::SlopeLow => {
                 self.phase = Phase::SlopeHigh;
+                if self.covered(1.0) {
+                    return Ok(None);
+                }
                 Ok(Some(self.slope_theta(1.0)))
             }
             Phase::SlopeHigh => {
@@ -576,6 +582,47 @@ impl RelaySearch {
             .enumerate()
             .min_by(|a, b| (a.1.omega - wc).abs().total_cmp(&(b.1.omega - wc).abs()))?;
         ((best.omega - wc).abs() <= 0.04 * wc).then_some(k)
+    }
+
+    /// The plant phase `arg G(jω_n)` each test measured (its first-harmonic
+    /// ratio), on the branch continuous with the loop phase at which it
+    /// oscillated, `ψ_n = arg G(jω_n) − ω_n θ_n ∈ (−2π, 0]` (−π less the
+    /// hysteresis lag): `(ω_n, φ_n, ψ_n)`.
+    fn phase_points(&self) -> Vec<(f64, f64, f64)> {
+        self.tests
+            .iter()
+            .map(|t| {
+                let raw = t.plant_response().arg() - t.omega * t.theta;
+                let psi = wrap_pi(raw + PI) - PI;
+                (t.omega, psi + t.omega * t.theta, psi)
+            })
+            .collect()
+    }
+
+    /// The next delay from the plant's phase curve as the tests measured it:
+    /// the oscillation moves to ωc at `θ = (φ(ωc) − ψ)/ωc`, with `φ(ωc)`
+    /// interpolated through the (up to three) tests nearest ωc and `ψ` that
+    /// of the nearest. The phase curve is smooth where `ω(θ)` is not, so this
+    /// lands within a few per cent in one step where the secant in `(θ, ω)`
+    /// creeps. `None` with fewer than two distinct frequencies or a delay
+    /// that is not positive and finite.
+    fn phase_theta(&self) -> Option<f64> {
+        let wc = self.s.target;
+        let mut pts = self.phase_points();
+        pts.sort_by(|a, b| (a.0 - wc).abs().total_cmp(&(b.0 - wc).abs()));
+        let mut near: Vec<(f64, f64, f64)> = Vec::new();
+        for p in pts {
+            if near.len() < 3 && near.iter().all(|q| (q.0 - p.0).abs() > 1e-6 * wc) {
+                near.push(p);
+            }
+        }
+        let phi = match near.as_slice() {
+            [a, b, c] => lagrange(&[a.0, b.0, c.0], &[a.1, b.1, c.1], wc),
+            [a, b] => a.1 + (wc - a.0) / (b.0 - a.0) * (b.1 - a.1),
+            _ => return None,
+        };
+        let theta = (phi - near[0].2) / wc;
+        (theta.is_finite() && theta > 0.0).then_some(theta)
     }
 
     /// The next delay of the search: the secant through the last two tests;
@@ -615,6 +662,28 @@ impl RelaySearch {
         } else {
             0.5 * b.theta.min(a.theta)
         })
+    }
+
+    /// Whether a search test already lies on `side` of ωc (−1 below, +1
+    /// above), between 3 % and 2.5 × `slope_span` from it: the phase slope
+    /// needs no extra test there.
+    fn covered(&self, side: f64) -> bool {
+        let wc = self.s.target;
+        self.tests.iter().any(|t| {
+            let d = side * (t.omega - wc) / wc;
+            d >= 0.03 && d <= 2.5 * self.s.slope_span
+        })
+    }
+
+    /// The slope tests still needed once a test met the target: the low one,
+    /// else the high one, else none (the search tests cover both sides).
+    fn slope_tests(&mut self) -> Option<f64> {
+        if !self.covered(-1.0) {
+            self.phase = Phase::SlopeLow;
+            return Some(self.slope_theta(-1.0));
+        }
+        self.phase = Phase::SlopeHigh;
+        (!self.covered(1.0)).then(|| self.slope_theta(1.0))
     }
 
     /// θ for a test at `ωc(1 + side·span)`, from the local dθ/dω of the search.
@@ -676,15 +745,8 @@ impl RelaySearch {
                 let phase = [phase_of(a), phase_of(b), phase_of(c)];
                 let at = lagrange(&w, &ln_mag, self.s.target);
                 let ph = lagrange(&w, &phase, self.s.target);
-                // The slope across the widest pair of the three.
-                let (lo, hi) = (
-                    pts.iter().min_by(|x, y| x.omega.total_cmp(&y.omega)),
-                    pts.iter().max_by(|x, y| x.omega.total_cmp(&y.omega)),
-                );
-                let slope = match (lo, hi) {
-                    (Some(lo), Some(hi)) => (phase_of(hi) - phase_of(lo)) / (hi.omega - lo.omega),
-                    _ => 0.0,
-                };
+                // The slope of the same parabola at ωc.
+                let slope = lagrange_slope(&w, &phase, self.s.target);
                 (Complex64::from_polar(at.exp(), ph), slope)
             }
             [a, b] => {
@@ -707,6 +769,16 @@ impl RelaySearch {
             record: self.test.record().clone(),
         }
     }
+}
+
+/// The derivative at `at` of the parabola through three points.
+fn lagrange_slope(x: &[f64], y: &[f64], at: f64) -> f64 {
+    (0..3)
+        .map(|i| {
+            let (j, k) = ((i + 1) % 3, (i + 2) % 3);
+            y[i] * ((at - x[j]) + (at - x[k])) / ((x[i] - x[j]) * (x[i] - x[k]))
+        })
+        .sum()
 }
 
 /// Quadratic Lagrange interpolation through three points.

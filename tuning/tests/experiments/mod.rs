@@ -353,3 +353,46 @@ fn step_test_returns_the_plant_to_its_operating_point() {
     assert!((last_y - 4.0).abs() < 0.05, "{last_y}");
     assert!(result.record.u.iter().all(|&u| u == u0 || u == u0 + 0.5));
 }
+
+/// A relay search is short: on the papers' servo and two plants nobody wrote
+/// a paper about it finishes within 20 periods of ωc (it took 62.8 on the
+/// servo with the secant search and 6 + 4 periods a test), with `G(jωc)`
+/// within 2e-3 (relative, complex) / 0.15° and the phase slope within 2 %.
+#[test]
+fn relay_search_finishes_within_twenty_periods_of_wc() {
+    for (name, plant, wc) in [
+        ("servo", servo(), 2.3),
+        (
+            "third-order lag",
+            Plant::tf(&[1.0], &[1.0, 3.0, 3.0, 1.0], 0.2).expect("plant"),
+            0.7,
+        ),
+        ("fopdt", Plant::fopdt(1.0, 2.0, 0.5).expect("plant"), 0.5),
+    ] {
+        let relay = RelaySettings::new(0.0, 0.0, 1.0, envelope(2.0, 5.0, 5000.0));
+        let mut search = RelaySearch::new(RelaySearchSettings::new(relay, wc)).expect("settings");
+        let Step::Done(r) = run(&mut search, &plant, 0.001, 10_000_000) else {
+            panic!("{name}: the search failed")
+        };
+        let periods = r.record.duration() * wc / (2.0 * std::f64::consts::PI);
+        let exact = plant.response(wc);
+        let g = r.plant_point();
+        let phase_err = (g.arg() - exact.arg()).to_degrees().abs();
+        let h = 1e-4;
+        let slope = (plant.phase(wc + h) - plant.phase(wc - h)) / (2.0 * h);
+        eprintln!(
+            "{name}: {} tests, {periods:.1} periods of ωc, |G| error {:.3} %, phase {phase_err:.3}°, slope {:.4} (exact {slope:.4})",
+            r.tests.len(),
+            100.0 * (g.norm() / exact.norm() - 1.0),
+            r.phase_slope
+        );
+        assert!(periods <= 20.0, "{name}: {periods:.1} periods");
+        assert!(rel(g, exact) < 2e-3, "{name}: G {g} vs {exact}");
+        assert!(phase_err < 0.15, "{name}: phase off by {phase_err}°");
+        assert!(
+            ((r.phase_slope - slope) / slope).abs() < 0.02,
+            "{name}: slope {} vs {slope}",
+            r.phase_slope
+        );
+    }
+}
