@@ -1754,7 +1754,11 @@ auto_rearm = {rearm}
             .spawn()
             .expect("watch")
     };
+    // Both watchers from the start (a watcher started after the first ended
+    // can begin past the fault on a loaded machine); each samples the whole
+    // window it needs, and a sample lost to a busy watcher is only missing.
     let drop_watch = watch("drop", 3500);
+    let flt_watch = watch("flt", 6000);
     let rows = |child: std::process::Child| -> Vec<Value> {
         let out = child.wait_with_output().expect("watch ends");
         String::from_utf8_lossy(&out.stdout)
@@ -1763,9 +1767,7 @@ auto_rearm = {rearm}
             .collect()
     };
     let drop_rows = rows(drop_watch);
-    // One watcher at a time: two debug-built watchers and the daemon on two
-    // cores would not all keep up at 1 kHz.
-    let flt_rows = rows(watch("flt", 2000));
+    let flt_rows = rows(flt_watch);
     // Stale feedback from t = 2.0 s: the safe output within the 20 ms timeout.
     // Every sample seen (a busy watcher may miss some) agrees: controller up
     // to tick 2018, safe from tick 2025 on (the timeout ends at 2020-2021).

@@ -53,7 +53,8 @@ pub struct AxisFigures {
     pub applies_tried: usize,
     /// Applies whose validation window passed (or that had none and ran).
     pub applies_validated: usize,
-    /// Largest |mean y over 0.1 s after − mean y over 1 s before| in the 10 s after a swap.
+    /// Largest push of y away from the setpoint by a swap: over the 10 s after
+    /// it, `|0.1 s mean of y − setpoint| − |1 s mean before − setpoint|`.
     pub max_swap_dy: f64,
     /// Largest per-tick |Δu| in the 10 s after a swap.
     pub max_swap_du: f64,
@@ -277,16 +278,18 @@ fn mean_y(s: &[Sample]) -> f64 {
     s.iter().map(|p| p.y).sum::<f64>() / s.len().max(1) as f64
 }
 
-/// The largest |Δy| (0.1 s block means against the second before) and
-/// per-tick |Δu| within 10 s of each apply (VALIDATING rising).
+/// How far each apply (VALIDATING rising) pushed y from the setpoint within
+/// 10 s: the largest `|0.1 s block mean − sp| − |mean over the second before
+/// − sp|` (a loop still converging is not a bump), and the largest per-tick |Δu|.
 fn swaps(s: &[Sample], rate: usize) -> (f64, f64) {
     let mut dy: f64 = 0.0;
     let mut du: f64 = 0.0;
     for i in (1..s.len()).filter(|&i| s[i].validating && !s[i - 1].validating) {
-        let y0 = mean_y(&s[i.saturating_sub(rate)..i]);
+        let sp = s[i].y + s[i].e;
+        let off = (mean_y(&s[i.saturating_sub(rate)..i]) - sp).abs();
         let after = &s[i..(i + 10 * rate).min(s.len())];
         for c in after.chunks(rate / 10).filter(|c| c.len() == rate / 10) {
-            dy = dy.max((mean_y(c) - y0).abs());
+            dy = dy.max((mean_y(c) - sp).abs() - off);
         }
         for w in after.windows(2).filter(|w| w[1].seq == w[0].seq + 1) {
             du = du.max((w[1].u - w[0].u).abs());

@@ -121,15 +121,17 @@ fn mean_y(s: &[Sample]) -> f64 {
     s.iter().map(|p| p.y).sum::<f64>() / s.len().max(1) as f64
 }
 
-/// The largest |block mean of y − y_before| over `after`, blocks of `block`
-/// samples (noise averaged out; a bump is seen), and the largest per-sample
-/// |Δu| in `after` (consecutive samples only).
-fn handover(before: &[Sample], after: &[Sample], block: usize) -> (f64, f64) {
-    let y0 = mean_y(before);
+/// How far the swap pushed y away from the setpoint `sp`: the largest
+/// `|block mean − sp| − |mean before − sp|` over `after` (blocks of `block`
+/// samples: noise averaged out; a loop still converging towards the setpoint
+/// is not a bump, a step away from it is), and the largest per-sample |Δu|
+/// in `after` (consecutive samples only).
+fn handover(before: &[Sample], after: &[Sample], block: usize, sp: f64) -> (f64, f64) {
+    let off = (mean_y(before) - sp).abs();
     let dy = after
         .chunks(block)
         .filter(|c| c.len() == block)
-        .map(|c| (mean_y(c) - y0).abs())
+        .map(|c| (mean_y(c) - sp).abs() - off)
         .fold(0.0, f64::max);
     let du = after
         .windows(2)
@@ -224,12 +226,12 @@ fn live_retunes_on_both_axes_under_load_are_bumpless_and_validated() {
     let traces: Vec<Vec<Sample>> = watches.into_iter().map(Watch::stop).collect();
     let (status, log) = stop(daemon, "-TERM");
     assert!(status.success(), "{log}");
-    // (axis, rate, 2 % of the setpoint, one tick's slew, max_deviation)
+    // (axis, rate, setpoint, 2 % of it, one tick's slew, max_deviation)
     let axes = [
-        ("servo", 1000usize, 0.02, 2.0, 1.0),
-        ("vtol", 154, 0.2, 0.05, 30.0),
+        ("servo", 1000usize, 1.0, 0.02, 2.0, 1.0),
+        ("vtol", 154, 10.0, 0.2, 0.05, 30.0),
     ];
-    for ((axis, rate, dy_bound, du_bound, max_dev), s) in axes.iter().zip(&traces) {
+    for ((axis, rate, sp, dy_bound, du_bound, max_dev), s) in axes.iter().zip(&traces) {
         assert!(s.len() > 10 * rate, "{axis}: {} samples seen", s.len());
         let ends = edges(s, |a, b| a.mode == 1 && b.mode == 0);
         assert_eq!(ends.len(), 3, "{axis}: three experiments ended");
@@ -255,7 +257,7 @@ fn live_retunes_on_both_axes_under_load_are_bumpless_and_validated() {
         for &i in &applies {
             let before = &s[i.saturating_sub(*rate)..i];
             let after = &s[i..(i + 10 * rate).min(s.len())];
-            let (dy, du) = handover(before, after, rate / 10);
+            let (dy, du) = handover(before, after, rate / 10, *sp);
             assert!(
                 dy <= *dy_bound,
                 "{axis}: the apply moved y by {dy} (bound {dy_bound})"
