@@ -349,8 +349,11 @@ pub struct SafetyConfig {
     pub max_amplitude: f64,
     /// Largest deviation of the measurement an experiment may cause.
     pub max_deviation: f64,
-    /// Longest experiment (s).
-    pub max_duration_s: f64,
+    /// Longest experiment (s). Default: each experiment's plan (from ωc or
+    /// the step test's settling estimate) × 1.5; when set, an experiment whose
+    /// plan does not fit is refused up front with the figure.
+    #[serde(default)]
+    pub max_duration_s: Option<f64>,
     /// Leave the safe state by itself once the drive is healthy again
     /// (default: wait for `fractune ctl rearm`).
     #[serde(default)]
@@ -597,7 +600,7 @@ pub fn load(text: &str, source: &str) -> Result<Loaded> {
             ("comm_timeout_ms", s.comm_timeout_ms),
             ("max_amplitude", s.max_amplitude),
             ("max_deviation", s.max_deviation),
-            ("max_duration_s", s.max_duration_s),
+            ("max_duration_s", s.max_duration_s.unwrap_or(1.0)),
         ] {
             if !(v.is_finite() && v > 0.0) {
                 bad(key, format!("{v} must be positive"));

@@ -68,6 +68,9 @@ pub struct Request {
     pub output_span: f64,
 }
 
+/// The step test's baseline before the step (s).
+pub const STEP_BASELINE_S: f64 = 0.5;
+
 /// A practical controller's noise gain: measurement noise σ times the
 /// controller's high-frequency gain may move the output by at most this share
 /// of the output span.
@@ -76,7 +79,72 @@ pub const NOISE_SHARE: f64 = 0.05;
 /// (a derivative filter N of 20, the top of the usual 2-20), whatever the noise.
 pub const HF_RATIO: f64 = 20.0;
 
+/// The relay search's budget in periods of ωc (it takes 14-18 on the papers'
+/// plants: `tuning/tests/experiments`).
+pub const RELAY_PLAN_PERIODS: f64 = 20.0;
+/// A planned experiment may run this much longer than its plan before the
+/// envelope stops it (the default `max_duration` is the plan times this).
+pub const PLAN_MARGIN: f64 = 1.5;
+
+/// How long an experiment is expected to take, known before it starts.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Plan {
+    /// Expected duration (s).
+    pub duration_s: f64,
+    /// How it was reckoned, in words.
+    #[serde(skip)]
+    pub basis: &'static str,
+}
+
 impl Request {
+    /// The experiment's plan from ωc (relay, sine) or the step test's
+    /// settling estimate: relay [`RELAY_PLAN_PERIODS`] periods of ωc; sine
+    /// `sine_periods` periods; step: the baseline, then the step up and the
+    /// return each settling in `max(settle_window, 10/ωc)` (a plant whose
+    /// loop crosses over at ωc settles open loop within ~10/ωc) plus a settle
+    /// window.
+    pub fn plan(&self) -> Plan {
+        let period = 2.0 * std::f64::consts::PI / self.wc;
+        match self.method {
+            Method::Relay => Plan {
+                duration_s: RELAY_PLAN_PERIODS * period,
+                basis: "relay search: 20 periods of ωc",
+            },
+            Method::Sine => Plan {
+                duration_s: self.sine_periods as f64 * period,
+                basis: "sine test: sine_periods periods of ωc",
+            },
+            Method::Step => {
+                let settle = self.settle_window.max(10.0 / self.wc) + self.settle_window;
+                Plan {
+                    duration_s: STEP_BASELINE_S + 2.0 * settle,
+                    basis: "step test: baseline, step up and return, each max(settle window, 10/ωc) + a settle window",
+                }
+            }
+        }
+    }
+
+    /// Refuses an envelope whose `max_duration` cannot hold the plan, with
+    /// the figures (`what` names the limit for the user: a flag or a key).
+    pub fn check_plan(&self, what: &str) -> Result<Plan> {
+        let plan = self.plan();
+        if self.envelope.max_duration < plan.duration_s {
+            let method = match self.method {
+                Method::Relay => "relay",
+                Method::Sine => "sine",
+                Method::Step => "step",
+            };
+            bail!(
+                "the {method} experiment needs ≈ {:.0} s at ωc = {} rad/s ({}); {what} is {}",
+                plan.duration_s,
+                self.wc,
+                plan.basis,
+                self.envelope.max_duration
+            );
+        }
+        Ok(plan)
+    }
+
     /// The largest high-frequency gain a design may have (see
     /// [`NOISE_SHARE`], [`HF_RATIO`]) where the controller's gain at ωc is
     /// `gain_at_wc` (`1/|G(jωc)|` for a design that puts |L(jωc)| = 1).
@@ -375,7 +443,7 @@ impl Running {
                 u0,
                 y0,
                 step: req.amplitude,
-                pre_step: 0.5,
+                pre_step: STEP_BASELINE_S,
                 settle_window: req.settle_window,
                 min_duration: req.settle_window,
                 settle_timeout: req.envelope.max_duration,

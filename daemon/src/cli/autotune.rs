@@ -59,9 +59,11 @@ pub struct AutotuneArgs {
     /// Largest |y − y0| the experiment may cause.
     #[arg(long, default_value_t = 1e3, value_parser = parse_finite)]
     pub max_deviation: f64,
-    /// Longest experiment (s).
-    #[arg(long, default_value_t = 600.0, value_parser = parse_finite)]
-    pub max_duration: f64,
+    /// Longest experiment (s). Default: the experiment's plan (from ωc, or the
+    /// step test's settling estimate) × 1.5; a value below the plan is refused
+    /// up front with the figure.
+    #[arg(long, value_parser = parse_finite)]
+    pub max_duration: Option<f64>,
     /// Sine test in closed loop around this P gain. Default: 1 for a plant with
     /// an integrator (the UR10 case), open loop otherwise.
     #[arg(long, value_parser = parse_finite)]
@@ -100,7 +102,7 @@ pub fn run(a: AutotuneArgs) -> Result<()> {
         (None, 0) => None,
         (None, _) => Some(1.0),
     };
-    let req = Request {
+    let mut req = Request {
         method,
         wc: a.wc,
         pm: a.pm,
@@ -111,13 +113,23 @@ pub fn run(a: AutotuneArgs) -> Result<()> {
             u_min: -u_limit,
             u_max: u_limit,
             max_deviation: a.max_deviation,
-            max_duration: a.max_duration,
+            max_duration: a.max_duration.unwrap_or(f64::INFINITY),
         },
         sine_kp,
         sine_periods: a.sine_periods,
         settle_window: a.settle_window,
         noise_sigma: a.noise,
         output_span: 2.0 * u_limit,
+    };
+    // The plan first: an envelope that cannot hold it is refused up front,
+    // and without --max-duration the plan (× 1.5) is the limit.
+    let plan = match a.max_duration {
+        Some(_) => req.check_plan("--max-duration")?,
+        None => {
+            let plan = req.plan();
+            req.envelope.max_duration = autotune::PLAN_MARGIN * plan.duration_s;
+            plan
+        }
     };
     let mut axis = SimulatedAxis::new(
         &truth,
@@ -132,6 +144,11 @@ pub fn run(a: AutotuneArgs) -> Result<()> {
     let mut v = serde_json::to_value(&outcome)?;
     if let Value::Object(map) = &mut v {
         map.insert("method".into(), json!(method));
+        map.insert(
+            "plan".into(),
+            json!({"duration_s": plan.duration_s, "max_duration_s": req.envelope.max_duration,
+                   "periods_of_wc": outcome.experiment.duration_s * a.wc / (2.0 * std::f64::consts::PI)}),
+        );
         map.insert(
             "discrete".into(),
             Value::Object(super::discretize::json_of(&outcome.discrete, a.wc)?),

@@ -81,7 +81,7 @@ pub fn request(
         u_min: (u0 - s.max_amplitude).max(c.output_min),
         u_max: (u0 + s.max_amplitude).min(c.output_max),
         max_deviation: s.max_deviation,
-        max_duration: s.max_duration_s,
+        max_duration: s.max_duration_s.unwrap_or(f64::INFINITY),
     };
     // A step moves the output one way; a relay or a sine both ways.
     let (lo, hi, shown) = if method == Method::Step {
@@ -109,7 +109,7 @@ pub fn request(
         .plant
         .as_ref()
         .and_then(|p| (p.integrators() > 0).then_some(1.0)));
-    let req = Request {
+    let mut req = Request {
         method,
         wc,
         pm,
@@ -127,6 +127,15 @@ pub fn request(
         noise_sigma,
         output_span: c.output_max - c.output_min,
     };
+    // The plan: refused up front if `max_duration_s` cannot hold it; without
+    // the key, the plan × 1.5 is the limit.
+    match s.max_duration_s {
+        Some(_) => {
+            req.check_plan("safety.max_duration_s")
+                .map_err(|e| format!("{e:#}"))?;
+        }
+        None => req.envelope.max_duration = autotune::PLAN_MARGIN * req.plan().duration_s,
+    }
     // Relay and closed-loop sine work about the setpoint; open-loop tests about where y is.
     let closed = method == Method::Relay || req.sine_kp.is_some();
     let y0 = if closed { setpoint } else { y_measured };

@@ -539,9 +539,7 @@ impl RelaySearch {
                         ),
                     });
                 }
-                Ok(Some(
-                    self.phase_theta().unwrap_or_else(|| self.next_theta()),
-                ))
+                Ok(Some(self.search_theta()))
             }
             Phase::SlopeLow => {
                 self.phase = Phase::SlopeHigh;
@@ -558,22 +556,25 @@ impl RelaySearch {
     }
 
     /// The test nearest the target when the tightest bracket of it is
-    /// narrower than 1.5 samples in θ and that test is within 4 % of ωc.
+    /// narrower than 1.5 samples in θ and that test is within 15 % of ωc. The
+    /// bracket is the closest pair in θ of a test above ωc and one below (a
+    /// sampled relay gives one frequency for a range of delays, so several
+    /// tests can share a frequency: the one nearest the other side counts).
     fn resolution_limited(&self) -> Option<usize> {
         let wc = self.s.target;
-        let r = self.test.record();
-        let dt = r.duration() / (r.len().max(2) - 1) as f64;
-        let above = self
+        let dt = self.sample_period();
+        let gap = self
             .tests
             .iter()
-            .filter(|t| t.omega > wc)
-            .min_by(|a, b| a.omega.total_cmp(&b.omega))?;
-        let below = self
-            .tests
-            .iter()
-            .filter(|t| t.omega < wc)
-            .max_by(|a, b| a.omega.total_cmp(&b.omega))?;
-        if (above.theta - below.theta).abs() > 1.5 * dt {
+            .filter(|a| a.omega > wc)
+            .flat_map(|a| {
+                self.tests
+                    .iter()
+                    .filter(|b| b.omega < wc)
+                    .map(move |b| (a.theta - b.theta).abs())
+            })
+            .fold(f64::INFINITY, f64::min);
+        if gap > 1.5 * dt {
             return None;
         }
         let (k, best) = self
@@ -581,7 +582,49 @@ impl RelaySearch {
             .iter()
             .enumerate()
             .min_by(|a, b| (a.1.omega - wc).abs().total_cmp(&(b.1.omega - wc).abs()))?;
-        ((best.omega - wc).abs() <= 0.04 * wc).then_some(k)
+        // The cycle's frequency moves in whole samples of its period: at a
+        // coarse rate the nearest reachable one can be several per cent off;
+        // the tests on both sides still give G(jωc) by interpolation.
+        ((best.omega - wc).abs() <= 0.15 * wc).then_some(k)
+    }
+
+    /// The sampling period of the record.
+    fn sample_period(&self) -> f64 {
+        let r = self.test.record();
+        r.duration() / (r.len().max(2) - 1) as f64
+    }
+
+    /// The next delay of the search: the phase-curve step; where it would
+    /// repeat a delay already tried (a sampled relay delays by whole
+    /// samples, so the phase curve can keep pointing at one), the secant /
+    /// regula falsi; where that repeats one too, one sample from the last
+    /// towards the target (so the bracket closes to a sample, and the
+    /// resolution limit ends the search).
+    fn search_theta(&self) -> f64 {
+        let dt = self.sample_period();
+        let tried = |theta: f64| {
+            self.tests
+                .iter()
+                .any(|t| (t.theta - theta).abs() < 0.5 * dt)
+        };
+        if let Some(theta) = self.phase_theta().filter(|&t| !tried(t)) {
+            return theta;
+        }
+        let secant = self.next_theta();
+        if !tried(secant) {
+            return secant;
+        }
+        let last = self.tests[self.tests.len() - 1];
+        let towards = if last.omega > self.s.target {
+            1.0
+        } else {
+            -1.0
+        };
+        let mut theta = last.theta;
+        while tried(theta) && theta >= 0.0 {
+            theta += towards * dt;
+        }
+        theta.max(0.0)
     }
 
     /// The plant phase `arg G(jω_n)` each test measured (its first-harmonic

@@ -396,3 +396,48 @@ fn relay_search_finishes_within_twenty_periods_of_wc() {
         );
     }
 }
+
+/// Through a drive link (the feedback one or two samples late, quantised to
+/// 1e-4) at 200 and 100 Hz, where the sampled cycle's frequency moves in
+/// coarse steps (a delay search that keeps landing on one frequency): the
+/// search still ends within 20 periods and `G(jωc)` of what it sees (the
+/// plant behind the hold and the link's delay) is right to 1 % / 1°.
+#[test]
+fn relay_search_through_a_late_quantised_link_ends_and_is_right() {
+    let plant = Plant::tf(&[0.55], &[0.15, 1.0, 0.0], 0.0125).expect("servo4");
+    let wc = 9.2;
+    for (ts, late) in [(0.005f64, 1usize), (0.005, 2), (0.01, 1)] {
+        let relay = RelaySettings::new(0.0, 0.0, 1.0, envelope(2.0, 5.0, 5000.0));
+        let mut search = RelaySearch::new(RelaySearchSettings::new(relay, wc)).expect("settings");
+        let mut p = ZohPlant::new(&plant, ts).expect("zoh");
+        let mut line = std::collections::VecDeque::from(vec![0.0; late]);
+        let mut k = 0u64;
+        let r = loop {
+            let y = (line.pop_front().expect("line") / 1e-4f64).round() * 1e-4;
+            line.push_back(p.output());
+            match search.step(k as f64 * ts, y) {
+                Step::Output(u) => p.step(u),
+                Step::Done(r) => break r,
+                Step::Aborted(a) => panic!("ts {ts}, {late} late: {a:?}"),
+            }
+            k += 1;
+        };
+        let periods = r.record.duration() * wc / (2.0 * std::f64::consts::PI);
+        // What the relay sees: the plant behind the hold (half a sample)
+        // and the link's late samples.
+        let seen = plant.response(wc) * Complex64::from_polar(1.0, -wc * ts * (late as f64 + 0.5));
+        let g = r.plant_point();
+        let phase_err = (g / seen).arg().to_degrees().abs();
+        let mag_err = (g.norm() / seen.norm() - 1.0).abs();
+        eprintln!(
+            "ts {ts}, {late} late: {} tests, {periods:.1} periods, |G| {:.2} %, phase {phase_err:.2}°",
+            r.tests.len(),
+            100.0 * mag_err
+        );
+        assert!(periods <= 20.0, "ts {ts}: {periods:.1} periods");
+        assert!(
+            mag_err < 0.01 && phase_err < 1.0,
+            "ts {ts}: G {g} vs {seen}"
+        );
+    }
+}
