@@ -43,6 +43,7 @@ class Telemetry(ctypes.Structure):
         ("error", ctypes.c_double),
         ("mode", ctypes.c_uint32),
         ("flags", ctypes.c_uint32),
+        ("tick", ctypes.c_uint64),
     ]
 
     @staticmethod
@@ -94,6 +95,7 @@ class Response(ctypes.Structure):
         ("persisted", ctypes.c_uint32),
         ("outcome_id", ctypes.c_uint64),
         ("overruns", ctypes.c_uint64),
+        ("planned_s", ctypes.c_double),
         ("message", ctypes.c_uint8 * MESSAGE_LEN),
     ]
 
@@ -214,6 +216,10 @@ class Client:
         while True:
             status = self.request(KIND_STATUS, axis)
             if status.stage_id != stage or status.retune in (0, 3, 4):
+                # The event that announced it may have come after the last
+                # wait and before this status: collect what is pending.
+                for ev in listener.timed_wait(iox2.Duration.from_secs_f64(0.1)):
+                    woken_by.append(ev.id.as_value)
                 break
             if time.monotonic() > deadline:
                 raise SystemExit(f"retune #{stage} still {RETUNE[status.retune]} after {timeout_s} s")

@@ -828,8 +828,10 @@ fn autotune_aborts_on_an_envelope_violation() {
         "--max-duration",
         "20",
     ]);
+    // Refused up front: the plan does not fit (it used to run and time out).
     assert!(
-        err.contains("timeout") || err.contains("no-oscillation"),
+        err.contains("the relay experiment needs ≈ 55 s at ωc = 2.3 rad/s")
+            && err.contains("--max-duration is 20"),
         "{err}"
     );
 }
@@ -1773,7 +1775,7 @@ auto_rearm = {rearm}
     // to tick 2018, safe from tick 2025 on (the timeout ends at 2020-2021).
     let mode_of = |rows: &[Value], lo: f64, hi: f64| -> Vec<f64> {
         rows.iter()
-            .filter(|r| (lo..=hi).contains(&f(r, "seq")))
+            .filter(|r| (lo..=hi).contains(&f(r, "tick")))
             .map(|r| f(r, "mode"))
             .collect()
     };
@@ -1818,10 +1820,10 @@ auto_rearm = {rearm}
     let after = mode_of(&flt_rows, 5004.0, 9000.0);
     assert!(
         !faulted.is_empty() && !after.is_empty(),
-        "the fault is seen: {} rows, seq {:?}..{:?}",
+        "the fault is seen: {} rows, ticks {:?}..{:?}",
         flt_rows.len(),
-        flt_rows.first().map(|r| f(r, "seq")),
-        flt_rows.last().map(|r| f(r, "seq"))
+        flt_rows.first().map(|r| f(r, "tick")),
+        flt_rows.last().map(|r| f(r, "tick"))
     );
     assert!(
         ahead.iter().all(|&m| m == 0.0),

@@ -186,7 +186,7 @@ fn status_value(axis: &str, r: &control::Response) -> serde_json::Value {
            "mode": mode_name(r.mode),
            "retune": control::retune::name(r.retune),
            "stage_id": r.stage_id, "active_id": r.active_id,
-           "elapsed_s": r.elapsed_s,
+           "elapsed_s": r.elapsed_s, "planned_s": nan_null(r.planned_s),
            "staged_pm_deg": nan_null(r.staged_pm_deg), "staged_gm_db": nan_null(r.staged_gm_db),
            "gate_passed": r.flags & control::flags::GATE_PASSED != 0,
            "validating": r.flags & control::flags::VALIDATING != 0,
@@ -243,6 +243,11 @@ fn status(prefix: &str, s: &StatusArgs) -> Result<()> {
             match (a["retune"].as_str().unwrap_or("?"), a["stage_id"].as_u64()) {
                 ("idle", _) | (_, Some(0) | None) =>
                     a["retune"].as_str().unwrap_or("?").to_string(),
+                ("running", Some(id)) => format!(
+                    "#{id} running {:.0} / ≈ {:.0} s planned",
+                    a["elapsed_s"].as_f64().unwrap_or(0.0),
+                    a["planned_s"].as_f64().unwrap_or(f64::NAN)
+                ),
                 (r, Some(id)) => format!("#{id} {r}"),
             },
             if a["validating"].as_bool() == Some(true) {
@@ -369,19 +374,35 @@ fn tune(prefix: &str, t: &TuneArgs) -> Result<()> {
     if !t.json {
         eprintln!("{}", control::unpack(&started.message));
     }
-    let end = wait_for(
-        prefix,
-        &t.axis,
-        &listener,
-        Duration::from_secs_f64(t.timeout.max(0.1)),
-        |s| {
-            s.stage_id != id
-                || matches!(
-                    s.retune,
-                    control::retune::STAGED | control::retune::FAILED | control::retune::IDLE
-                )
-        },
-    )?;
+    let ended = |s: &control::Response| {
+        s.stage_id != id
+            || matches!(
+                s.retune,
+                control::retune::STAGED | control::retune::FAILED | control::retune::IDLE
+            )
+    };
+    // Progress on stderr every 10 s (elapsed against the experiment's plan).
+    let deadline = Instant::now() + Duration::from_secs_f64(t.timeout.max(0.1));
+    let end = loop {
+        let slice = deadline
+            .saturating_duration_since(Instant::now())
+            .min(Duration::from_secs(10));
+        match wait_for(prefix, &t.axis, &listener, slice, ended) {
+            Ok(s) => break s,
+            Err(_) if Instant::now() < deadline => {
+                let s = request(prefix, control::kind::STATUS, &t.axis, 0.0)?;
+                if !t.json && s.retune == control::retune::RUNNING {
+                    eprintln!(
+                        "retune #{id} of {}: experiment {:.0} s of ≈ {:.0} s planned",
+                        t.axis, s.elapsed_s, s.planned_s
+                    );
+                } else if !t.json && s.retune == control::retune::DESIGNING {
+                    eprintln!("retune #{id} of {}: designing", t.axis);
+                }
+            }
+            Err(e) => return Err(e),
+        }
+    };
     let report = request(prefix, control::kind::REPORT, &t.axis, 0.0)
         .ok()
         .map(|r| control::unpack(&r.message));
@@ -626,7 +647,7 @@ fn watch(prefix: &str, w: &WatchArgs) -> Result<()> {
             if w.json {
                 println!(
                     "{}",
-                    json!({"axis": w.axis, "time_ns": s.time_ns, "seq": s.seq, "setpoint": s.setpoint,
+                    json!({"axis": w.axis, "time_ns": s.time_ns, "seq": s.seq, "tick": s.tick, "setpoint": s.setpoint,
                            "measurement": s.measurement, "output": s.output, "error": s.error,
                            "mode": s.mode, "flags": s.flags})
                 );

@@ -240,6 +240,8 @@ pub struct Response {
     pub outcome_id: u64,
     /// Ticks that overran their deadline since the start.
     pub overruns: u64,
+    /// The running experiment's planned duration (s; NaN: none running).
+    pub planned_s: f64,
     /// Human-readable message (NUL-padded UTF-8).
     pub message: [u8; MESSAGE_LEN],
 }
@@ -273,6 +275,7 @@ impl Default for Response {
             persisted: 1,
             outcome_id: 0,
             overruns: 0,
+            planned_s: f64::NAN,
             message: [0; MESSAGE_LEN],
         }
     }

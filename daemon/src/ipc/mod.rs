@@ -25,7 +25,7 @@ pub struct Telemetry {
     /// CLOCK_MONOTONIC time of the tick (ns).
     pub time_ns: u64,
     /// Sample number, consecutive from 1 (a gap is a lost sample; a
-    /// deadline skipped after an overrun shows in `time_ns`, not here).
+    /// deadline skipped after an overrun shows in `tick`, not here).
     pub seq: u64,
     /// Setpoint.
     pub setpoint: f64,
@@ -37,8 +37,13 @@ pub struct Telemetry {
     pub error: f64,
     /// 0: controller, 1: experiment, 2: safe state.
     pub mode: u32,
-    /// Bit 0: output clamped; bit 1: overrun on this tick.
+    /// Bit 0: output clamped; bit 1: overrun on this tick; bit 2: an apply
+    /// (warm-up or validation window) runs.
     pub flags: u32,
+    /// The deadline this sample's tick ran at, counted from the start in
+    /// periods (`tick × period` is the loop's time; it jumps by more than
+    /// one over deadlines skipped after an overrun).
+    pub tick: u64,
 }
 
 /// The telemetry service name of an axis.

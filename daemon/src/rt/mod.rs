@@ -303,6 +303,7 @@ fn run_loop(
                 error: lp.setpoint - lp.measurement,
                 mode: lp.mode,
                 flags,
+                tick: k,
             };
             // A full or absent subscriber never blocks the loop.
             let _ = publisher.send_copy(sample);

@@ -933,6 +933,10 @@ impl AxisControl {
             persisted: u32::from(self.persisted),
             outcome_id: self.outcome.1,
             overruns: sh.overruns.load(Ordering::Relaxed),
+            planned_s: match &self.retune {
+                Retune::Running { request, .. } => request.plan().duration_s,
+                _ => f64::NAN,
+            },
             message: control::pack(&message),
         }
     }
