@@ -141,49 +141,37 @@ fn handover(before: &[Sample], after: &[Sample], block: usize, sp: f64) -> (f64,
     (dy, du)
 }
 
+/// `fractune ctl WHAT AXIS --wait --json --prefix P --timeout S`, expected to
+/// succeed; its JSON.
+fn ctl_wait(what: &str, axis: &str, prefix: &str, timeout: &str) -> Value {
+    let out = run(&[
+        "ctl",
+        what,
+        axis,
+        "--wait",
+        "--json",
+        "--prefix",
+        prefix,
+        "--timeout",
+        timeout,
+    ]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "ctl {what} {axis} --wait: {text} {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_str(text.trim()).expect("one JSON object")
+}
+
 /// One axis's walk: `ctl tune --wait`, then `ctl apply --wait`; returns the
 /// apply's final status (validated) and the retune id.
 fn walk(prefix: &str, axis: &str) -> (Value, u64) {
-    let tuned = run(&[
-        "ctl",
-        "tune",
-        axis,
-        "--wait",
-        "--json",
-        "--prefix",
-        prefix,
-        "--timeout",
-        "600",
-    ]);
-    let text = String::from_utf8_lossy(&tuned.stdout);
-    assert!(
-        tuned.status.success(),
-        "ctl tune {axis}: {text} {}",
-        String::from_utf8_lossy(&tuned.stderr)
-    );
-    let staged: Value = serde_json::from_str(text.trim()).expect("tune JSON");
+    let staged = ctl_wait("tune", axis, prefix, "600");
     assert_eq!(staged["retune"], "staged", "{staged}");
     assert_eq!(staged["gate_passed"], true, "{staged}");
     let id = staged["stage_id"].as_u64().expect("stage id");
-    let applied = run(&[
-        "ctl",
-        "apply",
-        axis,
-        "--wait",
-        "--json",
-        "--prefix",
-        prefix,
-        "--timeout",
-        "300",
-    ]);
-    let text = String::from_utf8_lossy(&applied.stdout);
-    assert!(
-        applied.status.success(),
-        "ctl apply {axis} --wait: {text} {}",
-        String::from_utf8_lossy(&applied.stderr)
-    );
-    let v: Value = serde_json::from_str(text.trim()).expect("apply JSON");
-    (v, id)
+    (ctl_wait("apply", axis, prefix, "300"), id)
 }
 
 /// The README walk on both axes of the default config, three times in a row

@@ -111,18 +111,25 @@ impl StepTest {
         abort_with(&mut self.finished, reason, t, &self.record)
     }
 
-    /// Settled: the trailing window's block means stay within a 4 % range of
-    /// the change (plus their noise), and the change is above the noise.
-    fn settled(&self, step_time: f64, t: f64) -> bool {
+    /// The baseline's samples (before the step) and their standard deviation
+    /// (0 with fewer than five).
+    fn baseline(&self, step_time: f64) -> (&[f64], f64) {
         let r = &self.record;
-        let pre_end = r.t.partition_point(|&x| x < step_time);
-        let pre = &r.y[..pre_end];
+        let pre = &r.y[..r.t.partition_point(|&x| x < step_time)];
         let sigma = if pre.len() >= 5 {
             let m = pre.iter().sum::<f64>() / pre.len() as f64;
             (pre.iter().map(|v| (v - m).powi(2)).sum::<f64>() / (pre.len() - 1) as f64).sqrt()
         } else {
             0.0
         };
+        (pre, sigma)
+    }
+
+    /// Settled: the trailing window's block means stay within a 4 % range of
+    /// the change (plus their noise), and the change is above the noise.
+    fn settled(&self, step_time: f64, t: f64) -> bool {
+        let r = &self.record;
+        let (pre, sigma) = self.baseline(step_time);
         let base = if pre.is_empty() {
             r.y[0]
         } else {
@@ -201,15 +208,7 @@ impl StepTest {
             return false;
         }
         let len = window.len() / blocks;
-        let step_time = self.t0.unwrap_or(t) + self.s.pre_step;
-        let pre_end = r.t.partition_point(|&x| x < step_time);
-        let pre = &r.y[..pre_end];
-        let sigma = if pre.len() >= 5 {
-            let m = pre.iter().sum::<f64>() / pre.len() as f64;
-            (pre.iter().map(|v| (v - m).powi(2)).sum::<f64>() / (pre.len() - 1) as f64).sqrt()
-        } else {
-            0.0
-        };
+        let (_, sigma) = self.baseline(self.t0.unwrap_or(t) + self.s.pre_step);
         let noise = 6.0 * sigma / (len as f64).sqrt();
         window.chunks(len).take(blocks).all(|b| {
             let m = b.iter().sum::<f64>() / b.len() as f64;
