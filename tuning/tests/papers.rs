@@ -225,6 +225,35 @@ fn relay_fopid_servo_meets_spec_on_true_plant() {
     assert!((st.td - lambda2 * (1.0 - x)).abs() < 1e-12);
 }
 
+/// A practical lead: with `max_hf_gain` = 20 |C(jωc)| the design keeps
+/// |C(j∞)| within it (the paper's rule gives ~10³ on the servo) and still
+/// meets PM 72° at ωc on the true plant, stable.
+#[test]
+fn relay_fopid_with_a_bounded_high_frequency_gain_still_meets_the_spec() {
+    let plant = servo();
+    let unbounded = relay_fopid(&servo_relay_spec()).expect("design");
+    assert!(unbounded.hf_gain > 500.0, "{}", unbounded.hf_gain);
+    let bound = 20.0 / plant.response(2.3).norm();
+    let spec = RelayFopidSpec {
+        max_hf_gain: bound,
+        ..servo_relay_spec()
+    };
+    let d = relay_fopid(&spec).expect("design");
+    assert!(d.hf_bound_met && d.hf_gain <= bound, "{} > {bound}", d.hf_gain);
+    let m = margins(
+        &OpenLoop::new(&plant, &d.controller),
+        &MarginOptions::around(2.3, 3.0),
+    )
+    .expect("m");
+    assert!(rel(m.gain_crossover.expect("wc"), 2.3) < 5e-3);
+    assert!((m.phase_margin_deg.expect("pm") - 72.0).abs() < 0.2);
+    assert!(
+        argument_principle(&plant, &d.controller)
+            .expect("ap")
+            .stable
+    );
+}
+
 #[test]
 fn relay_fopid_published_controller_meets_spec() {
     // The paper's own PD^μ: (3.7282 s + 1)/(0.0037 s + 1) to the 1.158.
