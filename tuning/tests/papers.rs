@@ -252,6 +252,41 @@ fn relay_fopid_with_a_bounded_high_frequency_gain_still_meets_the_spec() {
             .expect("ap")
             .stable
     );
+/// A plant nobody wrote a paper about, (s + 1)⁻³ e^{−0.2 s}: cancelling its
+/// phase slope needs λ = 2.2-3.4 (outside (0, 2)) and its design point lies
+/// inside the unit circle, so the published method has no controller at any
+/// ωc in 0.4-1.0. The relaxed design (λ clamped, k' freed) says what it gave
+/// up and still meets the PM at ωc on the true plant, stable.
+#[test]
+fn relay_fopid_relaxes_where_the_method_has_no_solution() {
+    let plant = Plant::tf(&[1.0], &[1.0, 3.0, 3.0, 1.0], 0.2).expect("lag");
+    for wc in [0.4, 0.55, 0.7, 0.85, 1.0] {
+        for pm in [45.0, 60.0, 72.0] {
+            let g = plant.response(wc);
+            let v = phase_slope(g, plant.derivative(wc));
+            let d = relay_fopid(&RelayFopidSpec::new(wc, pm, g, v))
+                .unwrap_or_else(|e| panic!("ωc {wc}, PM {pm}: {e}"));
+            assert!(
+                d.relaxed.iter().any(|r| r.what == "phase_slope"),
+                "ωc {wc}: {:?}",
+                d.relaxed
+            );
+            let m = margins(
+                &OpenLoop::new(&plant, &d.controller),
+                &MarginOptions::around(wc, 3.0),
+            )
+            .expect("margins");
+            let got = m.phase_margin_deg.expect("pm");
+            assert!((got - pm).abs() < 0.5, "ωc {wc}: PM {got} for {pm}");
+            assert!(rel(m.gain_crossover.expect("wc"), wc) < 5e-3);
+            assert!(
+                argument_principle(&plant, &d.controller)
+                    .expect("ap")
+                    .stable,
+                "ωc {wc}, PM {pm}: unstable"
+            );
+        }
+    }
 }
 
 #[test]

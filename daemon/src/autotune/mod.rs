@@ -10,8 +10,8 @@ pub mod report;
 use anyhow::{Context, Result, anyhow, bail};
 use fractune_drivers::sim::SimulatedAxis;
 use fractune_tuning::design::{
-    AfopiSpec, FoKcSpec, PidType, RelayFopidSpec, afopi, astrom_hagglund_pi, fo_kc, relay_fopid,
-    simc, ziegler_nichols,
+    AfopiSpec, FoKcSpec, PidType, Relaxation, RelayFopidSpec, afopi, astrom_hagglund_pi, fo_kc,
+    relay_fopid, simc, ziegler_nichols,
 };
 use fractune_tuning::discrete::auto::{self, LoopCheck};
 use fractune_tuning::discrete::{DiscreteCoefficients, Discretization};
@@ -222,6 +222,8 @@ pub struct Outcome {
     pub discrete: Discretization,
     /// The integer baseline from the same experiment, verified the same way.
     pub baseline: Option<Baseline>,
+    /// What the design relaxed to exist (empty: the method as published).
+    pub relaxed: Vec<Relaxation>,
     /// Plain-language warnings.
     pub warnings: Vec<String>,
     /// The experiment's samples.
@@ -519,6 +521,8 @@ pub struct Design {
     pub baseline: Option<(&'static str, Controller)>,
     /// The model the experiment identified (step test), if any.
     pub model: Option<Plant>,
+    /// What the design relaxed to exist.
+    pub relaxed: Vec<Relaxation>,
     /// Plain-language warnings.
     pub warnings: Vec<String>,
     /// The experiment's samples.
@@ -528,6 +532,7 @@ pub struct Design {
 /// Estimates, designs, checks on the estimate and discretises at `req.ts`.
 pub fn design(req: &Request, finished: Finished) -> Result<Design> {
     let mut warnings = Vec::new();
+    let mut relaxed = Vec::new();
     let (estimates, controller, predicted, baseline, model, record) = match finished {
         Finished::Relay(r) => {
             let spec = RelayFopidSpec {
@@ -535,12 +540,10 @@ pub fn design(req: &Request, finished: Finished) -> Result<Design> {
                 ..RelayFopidSpec::new(req.wc, req.pm, r.plant_point(), r.phase_slope)
             };
             let design = relay_fopid(&spec)?;
-            if !design.hf_bound_met {
-                warnings.push(format!(
-                    "relaxed: no lead order meets the noise bound |C(j∞)| ≤ {:.1}; the smallest found is {:.1}",
-                    spec.max_hf_gain, design.hf_gain
-                ));
+            for r in &design.relaxed {
+                warnings.push(format!("relaxed {}: {}", r.what, r.detail));
             }
+            relaxed.extend(design.relaxed.iter().cloned());
             let predicted = margins_at_point(&design.controller, r.plant_point(), req.wc);
             let zn = ziegler_nichols(r.ultimate[0], r.ultimate[1], PidType::Pid, 10.0)?;
             let estimates = serde_json::json!({
@@ -624,6 +627,7 @@ pub fn design(req: &Request, finished: Finished) -> Result<Design> {
         discrete,
         baseline,
         model,
+        relaxed,
         warnings,
         record,
     })
@@ -659,6 +663,7 @@ pub fn verify_design(req: &Request, d: Design, truth: &Plant) -> Result<Outcome>
         verified: Verified { margins, step },
         discrete: d.discrete,
         baseline,
+        relaxed: d.relaxed,
         warnings,
         record: d.record,
     })

@@ -9,4 +9,4 @@ pub mod relay_fopid;
 pub use afopi::{AfopiDesign, AfopiSpec, afopi};
 pub use fo_kc::{ControllerDerivative, FoKcDesign, FoKcSpec, fo_kc};
 pub use integer::{PidType, astrom_hagglund_pi, astrom_hagglund_pid, simc, ziegler_nichols};
-pub use relay_fopid::{RelayFopidDesign, RelayFopidSpec, relay_fopid};
+pub use relay_fopid::{Relaxation, RelayFopidDesign, RelayFopidSpec, relay_fopid};

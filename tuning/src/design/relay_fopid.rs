@@ -66,7 +66,22 @@ pub struct RelayFopidDesign {
     pub hf_gain: f64,
     /// Whether `hf_gain` is within [`RelayFopidSpec::max_hf_gain`].
     pub hf_bound_met: bool,
+    /// What the design relaxed to exist at all (empty: the method as
+    /// published). The PM and |L| = 1 at ωc are met either way.
+    pub relaxed: Vec<Relaxation>,
 }
+
+/// One part of a design's method given up, and by how much.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Relaxation {
+    /// What was relaxed (`phase_slope`, `hf_gain`).
+    pub what: &'static str,
+    /// The figures, in words.
+    pub detail: String,
+}
+
+/// The PI^λ order range a relaxed design may clamp to.
+const LAMBDA_RANGE: (f64, f64) = (0.05, 1.95);
 
 /// Relay PI^λD^μ design.
 ///
@@ -101,12 +116,25 @@ pub fn relay_fopid(spec: &RelayFopidSpec) -> Result<RelayFopidDesign> {
     let wc = spec.wc;
     let v = spec.phase_slope;
     let lambda1 = 1.0 / wc;
-    let lambda = -v * (1.0 + (lambda1 * wc).powi(2)) / lambda1;
-    if !(lambda > 0.0 && lambda < 2.0) {
+    let exact = -v * (1.0 + (lambda1 * wc).powi(2)) / lambda1;
+    let mut relaxed = Vec::new();
+    // Eq. 9 cancels the plant's phase slope exactly; a plant with more lag
+    // slope than a PI of order 2 can cancel (or a rising phase) gets the
+    // nearest order that exists, and the design still meets the PM at ωc:
+    // only the flatness (the iso-damping) is partial.
+    let lambda = exact.clamp(LAMBDA_RANGE.0, LAMBDA_RANGE.1);
+    if !exact.is_finite() {
         return Err(TuningError::Infeasible {
             method: "relay-fopid",
-            reason: format!(
-                "cancelling the plant phase slope {v} rad/(rad/s) needs lambda = {lambda:.4}, outside (0, 2)"
+            reason: format!("the plant phase slope {v} rad/(rad/s) gives no PI order"),
+        });
+    }
+    if lambda != exact {
+        relaxed.push(Relaxation {
+            what: "phase_slope",
+            detail: format!(
+                "phase slope cancelled {:.0} %: λ clamped at {lambda} (exact cancellation needs {exact:.3}, outside (0, 2))",
+                100.0 * lambda / exact
             ),
         });
     }
@@ -165,6 +193,7 @@ pub fn relay_fopid(spec: &RelayFopidSpec) -> Result<RelayFopidDesign> {
                 design_point: [c_prime.re, c_prime.im],
                 hf_gain,
                 hf_bound_met: hf_gain <= spec.max_hf_gain,
+                relaxed: relaxed.clone(),
             };
             if design.hf_bound_met {
                 return Ok(design);
@@ -174,8 +203,35 @@ pub fn relay_fopid(spec: &RelayFopidSpec) -> Result<RelayFopidDesign> {
             }
         }
     }
-    if let Some(b) = best {
+    if let Some(mut b) = best {
+        b.relaxed.push(Relaxation {
+            what: "hf_gain",
+            detail: format!(
+                "no lead order keeps |C(j∞)| within {:.1}: the smallest is {:.1}",
+                spec.max_hf_gain, b.hf_gain
+            ),
+        });
         return Ok(b);
+    }
+    // With k' = 1 the lead must supply the magnitude too, and a lead's gain
+    // is at least 1: a design point inside the unit circle (a plant with too
+    // much gain for its PI^λ at ωc) has no such lead. Free the gain: the lead
+    // gives the phase at its own maximum (μ per 70° at most), k' the rest.
+    if let Some(mut d) = free_gain_lead(phi, mag, wc, lambda1, lambda, spec.x_min) {
+        d.g_flat = [g_flat.re, g_flat.im];
+        d.design_point = [c_prime.re, c_prime.im];
+        d.hf_bound_met = d.hf_gain <= spec.max_hf_gain;
+        d.relaxed = relaxed;
+        if let Controller::PiLambdaDMu { k_prime, .. } = d.controller {
+            d.relaxed.push(Relaxation {
+                what: "gain",
+                detail: format!(
+                    "k' = {k_prime:.4} instead of 1: no lead with k' = 1 reaches the design point {:.4} {:+.4}j (|C'| = {mag:.4})",
+                    c_prime.re, c_prime.im
+                ),
+            });
+        }
+        return Ok(d);
     }
     Err(TuningError::Infeasible {
         method: "relay-fopid",
@@ -183,5 +239,46 @@ pub fn relay_fopid(spec: &RelayFopidSpec) -> Result<RelayFopidDesign> {
             "no mu in [{}, 2) gives a lead compensator with x >= {} for the design point {:.4} {:+.4}j",
             spec.mu_start, spec.x_min, c_prime.re, c_prime.im
         ),
+    })
+}
+
+/// The lead `((λ2 s + 1)/(xλ2 s + 1))^μ` that adds phase `phi` at ωc at its
+/// own phase maximum (`λ2 = 1/(ωc √x)`), with μ the smallest order that needs
+/// at most 70° a unit, and the gain `k'` that makes |C(jωc)| = `mag`.
+fn free_gain_lead(
+    phi: f64,
+    mag: f64,
+    wc: f64,
+    lambda1: f64,
+    lambda: f64,
+    x_min: f64,
+) -> Option<RelayFopidDesign> {
+    let per_unit_max = 70f64.to_radians();
+    let mu = (phi / per_unit_max).max(1.0);
+    if !(phi > 0.0 && mu < 2.0 && mag > 0.0 && mag.is_finite()) {
+        return None;
+    }
+    let s = (phi / mu).sin();
+    let x = (1.0 - s) / (1.0 + s);
+    if !(x >= x_min && x > 0.0 && x < 1.0) {
+        return None;
+    }
+    let lambda2 = 1.0 / (wc * x.sqrt());
+    // |lead(jωc)| at the maximum is x^{-μ/2}.
+    let k_prime = mag * x.powf(mu / 2.0);
+    Some(RelayFopidDesign {
+        controller: Controller::PiLambdaDMu {
+            k_prime,
+            x,
+            lambda1,
+            lambda,
+            lambda2,
+            mu,
+        },
+        g_flat: [0.0; 2],
+        design_point: [0.0; 2],
+        hf_gain: k_prime * lambda1.powf(lambda) * x.powf(-mu),
+        hf_bound_met: true,
+        relaxed: Vec::new(),
     })
 }
