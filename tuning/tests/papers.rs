@@ -239,7 +239,11 @@ fn relay_fopid_with_a_bounded_high_frequency_gain_still_meets_the_spec() {
         ..servo_relay_spec()
     };
     let d = relay_fopid(&spec).expect("design");
-    assert!(d.hf_bound_met && d.hf_gain <= bound, "{} > {bound}", d.hf_gain);
+    assert!(
+        d.hf_bound_met && d.hf_gain <= bound,
+        "{} > {bound}",
+        d.hf_gain
+    );
     let m = margins(
         &OpenLoop::new(&plant, &d.controller),
         &MarginOptions::around(2.3, 3.0),
@@ -252,6 +256,8 @@ fn relay_fopid_with_a_bounded_high_frequency_gain_still_meets_the_spec() {
             .expect("ap")
             .stable
     );
+}
+
 /// A plant nobody wrote a paper about, (s + 1)⁻³ e^{−0.2 s}: cancelling its
 /// phase slope needs λ = 2.2-3.4 (outside (0, 2)) and its design point lies
 /// inside the unit circle, so the published method has no controller at any
