@@ -795,6 +795,68 @@ fn autotune_step_on_the_vtol_and_its_report() {
     assert_eq!(saved["controller"], v["controller"]);
 }
 
+/// Plants nobody wrote a paper about, with `autotune`'s default flags (no
+/// hand-set --max-duration): a sine test on 1/(2s+1) e^{-0.5s} at 0.5 rad/s
+/// (it needs 1257 s: the plan makes room; it used to time out at 600 s) and
+/// relay tests on (s+1)^-3 e^{-0.2s} at 0.4-1.0 rad/s (the published method
+/// has no solution there; the relaxed design says so). Each ends with a
+/// controller meeting PM ± 2° at ωc ± 5 % on the true plant, within its plan.
+#[test]
+fn autotune_with_default_flags_on_plants_without_a_paper() {
+    let dir = tempdir();
+    std::fs::write(
+        dir.join("lag.toml"),
+        "kind = \"tf\"\nnum = [1.0]\nden = [2.0, 1.0]\ndelay = 0.5\n",
+    )
+    .expect("plant");
+    std::fs::write(
+        dir.join("lag3.toml"),
+        "kind = \"tf\"\nnum = [1.0]\nden = [1.0, 3.0, 3.0, 1.0]\ndelay = 0.2\n",
+    )
+    .expect("plant");
+    let lag = dir.join("lag.toml").display().to_string();
+    let lag3 = dir.join("lag3.toml").display().to_string();
+    let mut cases = vec![(lag.as_str(), "sine", "0.5", 60.0)];
+    for wc in ["0.4", "0.7", "1.0"] {
+        cases.push((lag3.as_str(), "relay", wc, 60.0));
+    }
+    for (plant, method, wc, pm) in cases {
+        let v = run_json(&[
+            "autotune", "--plant", plant, "--method", method, "--wc", wc, "--pm", "60", "--json",
+        ]);
+        let w: f64 = wc.parse().expect("wc");
+        let ver = &v["verified"];
+        let periods = f(&v["plan"], "periods_of_wc");
+        eprintln!(
+            "{method} at {wc}: PM {:.2}° at {:.4} rad/s, {periods:.1} periods of ωc (plan {:.0} s), relaxed {}",
+            f(ver, "phase_margin_deg"),
+            f(ver, "gain_crossover"),
+            f(&v["plan"], "duration_s"),
+            v["relaxed"]
+        );
+        assert!(
+            (f(ver, "phase_margin_deg") - pm).abs() <= 2.0,
+            "{method} at {wc}: {ver}"
+        );
+        assert!(
+            rel(f(ver, "gain_crossover"), w) <= 0.05,
+            "{method} at {wc}: {ver}"
+        );
+        assert!(
+            f(&v["experiment"], "duration_s") <= f(&v["plan"], "duration_s") * 1.0001,
+            "{method} at {wc}: beyond its plan: {}",
+            v["plan"]
+        );
+        if method == "relay" {
+            assert!(periods <= 20.0, "relay at {wc}: {periods} periods");
+            assert!(
+                v["relaxed"].as_array().is_some_and(|r| !r.is_empty()),
+                "the relaxation is named: {v}"
+            );
+        }
+    }
+}
+
 #[test]
 fn autotune_aborts_on_an_envelope_violation() {
     let (code, err) = run_err(&[
