@@ -51,6 +51,11 @@ pub struct SimDriveArgs {
     /// Plant integration period (ms).
     #[arg(long, default_value_t = 1.0, value_parser = super::parse_finite)]
     pub period_ms: f64,
+    /// SCHED_FIFO priority of the simulated drive's threads (0: normal
+    /// scheduling). It stands in for a drive's own hardware, which a busy
+    /// host does not slow down; refused without privileges (one warning).
+    #[arg(long, default_value_t = 70)]
+    pub realtime_priority: i32,
     /// Measurement noise σ.
     #[arg(long, default_value_t = 0.0, value_parser = super::parse_finite)]
     pub noise_sigma: f64,
@@ -96,6 +101,22 @@ pub fn run(a: SimDriveArgs) -> Result<()> {
     }
     if !(a.period_ms > 0.0 && a.period_ms <= 100.0) {
         bail!("--period-ms {} must be in (0, 100]", a.period_ms);
+    }
+    if !(0..=99).contains(&a.realtime_priority) {
+        bail!(
+            "--realtime-priority {} must be in 0..=99",
+            a.realtime_priority
+        );
+    }
+    if a.realtime_priority > 0 {
+        // Before any thread starts: the plant clock and the servers inherit it.
+        crate::rt::realtime::apply_to_current_thread(
+            "sim-drive",
+            crate::rt::realtime::ThreadSettings {
+                priority: Some(a.realtime_priority),
+                cpu: None,
+            },
+        );
     }
     if a.delay_ms < 0.0 {
         bail!("--delay-ms {} must be non-negative", a.delay_ms);
