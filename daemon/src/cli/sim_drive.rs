@@ -51,10 +51,11 @@ pub struct SimDriveArgs {
     /// Plant integration period (ms).
     #[arg(long, default_value_t = 1.0, value_parser = super::parse_finite)]
     pub period_ms: f64,
-    /// SCHED_FIFO priority of the simulated drive's threads (0: normal
-    /// scheduling). It stands in for a drive's own hardware, which a busy
-    /// host does not slow down; refused without privileges (one warning).
-    #[arg(long, default_value_t = 70)]
+    /// SCHED_FIFO priority of the simulated drive's threads (0, the default:
+    /// normal scheduling). A drive's own hardware is not slowed down by a
+    /// busy host; give the stand-in e.g. 70 where its host is loaded
+    /// (refused without privileges, with one warning).
+    #[arg(long, default_value_t = 0)]
     pub realtime_priority: i32,
     /// Measurement noise σ.
     #[arg(long, default_value_t = 0.0, value_parser = super::parse_finite)]

@@ -18,9 +18,18 @@ fn write_servo4(dir: &std::path::Path) -> String {
 
 /// A running `fractune sim-drive` and what it printed when it started serving.
 fn spawn_sim_drive(args: &[&str]) -> (Daemon, Value) {
+    // A Modbus stand-in on this (loaded) host gets real-time priority, as a
+    // drive's own hardware would not be slowed by it; the CAN peers run in
+    // the emulated guest, where real-time threads would starve the rest.
+    let modbus = args.iter().any(|a| a.starts_with("--modbus"));
     let mut child = std::process::Command::new(fractune_e2e::fractune_bin())
         .arg("sim-drive")
         .args(args)
+        .args(if modbus {
+            &["--realtime-priority", "70"][..]
+        } else {
+            &[][..]
+        })
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::inherit())
         .spawn()
