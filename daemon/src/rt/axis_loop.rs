@@ -26,7 +26,7 @@
 //!   state is put at the steady state of the operating point: every section
 //!   at its DC steady state for the current error (the fast modes carry `e`)
 //!   and the integrating / slowest mode shifted so that the output equals the
-//!   output in use (`bumpless_into`, `shift_to`). The output is continuous
+//!   output in use (`settle_into`, and `shift_to` at a warm-up's switch). The output is continuous
 //!   and the controller's own dynamics start from rest.
 //! - **Safe first.** A fault is handled before any command or control: the
 //!   safe output is written in the tick that sees it.
@@ -246,7 +246,7 @@ impl AxisLoop {
 
     /// Puts `a` at the steady state of the operating point: output `u` for
     /// error `e` (see the module's bumpless invariant).
-    fn settle_at(&self, a: &mut Active, u: f64, e: f64) {
+    fn settle_at(a: &mut Active, u: f64, e: f64) {
         a.coefficients.settle_into(&mut a.state, u, e);
     }
 
@@ -254,9 +254,7 @@ impl AxisLoop {
     /// the safe output with zero error (a bumpless state for the current
     /// error would hide a large offset).
     fn start_controlling(&mut self) {
-        let u = self.safe_output;
-        let a = &mut *self.active;
-        a.coefficients.settle_into(&mut a.state, u, 0.0);
+        Self::settle_at(&mut self.active, self.safe_output, 0.0);
         self.output = self.safe_output;
         self.phase = Phase::Controlling(Handover::Steady);
     }
@@ -276,9 +274,7 @@ impl AxisLoop {
             self.phase = phase;
             return;
         };
-        let a = &mut *self.active;
-        a.coefficients
-            .settle_into(&mut a.state, x.running.safe_output(), e);
+        Self::settle_at(&mut self.active, x.running.safe_output(), e);
         self.tell(shared, event(x.id, x.running));
     }
 
@@ -350,7 +346,7 @@ impl AxisLoop {
                 // operating point, so that at the switch its state carries the
                 // loop's real recent history and the output in use.
                 let mut active = active;
-                self.settle_at(&mut active, self.output, e);
+                Self::settle_at(&mut active, self.output, e);
                 self.phase = Phase::Controlling(Handover::WarmingUp(Warming {
                     active,
                     validation,
@@ -418,7 +414,7 @@ impl AxisLoop {
             self.refuse(shared, "there is no previous controller", Command::Rollback);
             return;
         };
-        self.settle_at(&mut previous, self.output, e);
+        Self::settle_at(&mut previous, self.output, e);
         let removed = std::mem::replace(&mut self.active, previous);
         self.phase = Phase::Controlling(Handover::Steady);
         self.tell(
