@@ -112,10 +112,11 @@ fn discretize_auto_afopi(b: divan::Bencher) {
     b.bench(|| select(black_box(&c), 0.0065, 0.4, None).expect("auto"));
 }
 
-/// Step identification of a 10 000-sample noisy SOPDT record (VTOL-like,
-/// 5 ms, 2 % noise). Issue #3 target: < 20 ms.
-#[divan::bench(sample_count = 20)]
-fn identify_10k_samples(b: divan::Bencher) {
+/// Step identification of a noisy SOPDT record (VTOL-like, 5 ms, 2 %
+/// noise, step at t = 0, so the baseline is fitted too). Issue #13 target:
+/// 8 000 samples < 3 ms.
+#[divan::bench(sample_count = 20, args = [8_000, 10_000])]
+fn identify_samples(b: divan::Bencher, samples: u32) {
     use fractune_tuning::identify::{IdentifyOptions, StepModel, identify};
     let truth = StepModel::Sopdt {
         k: 4.27,
@@ -124,7 +125,7 @@ fn identify_10k_samples(b: divan::Bencher) {
         delay: 0.8,
     };
     let mut rng = fractune_tuning::rng::Rng::new(1);
-    let t: Vec<f64> = (0..10_000).map(|i| f64::from(i) * 0.005).collect();
+    let t: Vec<f64> = (0..samples).map(|i| f64::from(i) * 0.005).collect();
     let u = vec![6.3; t.len()];
     let y: Vec<f64> = t
         .iter()

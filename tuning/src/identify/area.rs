@@ -153,19 +153,31 @@ impl<'a> Integrals<'a> {
     }
 
     /// Underdamped SOPDT (eq. 15-17): `ζ* = argmin |A̲ - A̲(ζ)|` with
-    /// `ωn = 2π/(Tp √(1-ζ²))`.
-    pub fn sopdt_underdamped(&self, tp: f64, theta: f64, horizon: f64) -> Option<StepModel> {
-        let measured = self.abs_area(theta, horizon);
-        let f = |zeta: f64| (measured - underdamped_abs_area(self.k, zeta, tp)).abs();
-        let grid: Vec<f64> = (1..200).map(|i| f64::from(i) / 200.0).collect();
-        let (i, _) = grid
+    /// `ωn = 2π/(Tp √(1-ζ²))`; `curve` is eq. 16 tabulated for this `Tp`.
+    pub fn sopdt_underdamped(
+        &self,
+        curve: &UnderdampedCurve,
+        theta: f64,
+        horizon: f64,
+    ) -> Option<StepModel> {
+        let measured = self.abs_area(theta, horizon) / self.k;
+        let tp = curve.tp;
+        let f = |zeta: f64| measured - underdamped_abs_area(1.0, zeta, tp);
+        let (i, _) = curve
+            .area
             .iter()
-            .map(|&z| f(z))
+            .map(|a| (measured - a).abs())
             .enumerate()
             .min_by(|a, b| a.1.total_cmp(&b.1))?;
-        let lo = grid[i.saturating_sub(1)];
-        let hi = grid[(i + 1).min(grid.len() - 1)];
-        let zeta = golden_min(f, lo, hi, 1e-10);
+        let lo = curve.zeta[i.saturating_sub(1)];
+        let hi = curve.zeta[(i + 1).min(curve.zeta.len() - 1)];
+        // A sign change brackets the root (a few Illinois steps); otherwise the
+        // nearest approach, by golden section.
+        let zeta = if f(lo) * f(hi) <= 0.0 {
+            illinois(f, lo, hi, 1e-12)
+        } else {
+            golden_min(|z| f(z).abs(), lo, hi, 1e-10)
+        };
         let wn = 2.0 * PI / (tp * (1.0 - zeta * zeta).sqrt());
         (wn.is_finite() && zeta > 0.0).then_some(StepModel::Sopdt {
             k: self.k,
@@ -173,6 +185,25 @@ impl<'a> Integrals<'a> {
             zeta,
             delay: theta,
         })
+    }
+}
+
+/// Eq. 16 per unit gain on a ζ grid for one oscillation period `Tp`: the
+/// curve every dead time of the sweep compares its measured area with.
+pub(crate) struct UnderdampedCurve {
+    tp: f64,
+    zeta: Vec<f64>,
+    area: Vec<f64>,
+}
+
+impl UnderdampedCurve {
+    pub fn new(tp: f64) -> Self {
+        let zeta: Vec<f64> = (1..200).map(|i| f64::from(i) / 200.0).collect();
+        let area = zeta
+            .iter()
+            .map(|&z| underdamped_abs_area(1.0, z, tp))
+            .collect();
+        UnderdampedCurve { tp, zeta, area }
     }
 }
 

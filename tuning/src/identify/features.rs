@@ -25,6 +25,10 @@ pub struct Features {
     pub inverse_response: bool,
     /// The last 15 % of the record lies inside the settling band.
     pub settled: bool,
+    /// Leading samples before the output leaves its noise band (the stretch
+    /// a record without pre-step samples takes its baseline from).
+    #[serde(skip)]
+    pub(crate) quiet: usize,
 }
 
 /// Robust noise σ from second differences (`Var(Δ²n) = 6σ²` for white
@@ -40,6 +44,13 @@ pub(crate) fn noise_sigma(y: &[f64]) -> f64 {
     let mid = d2.len() / 2;
     let (_, median, _) = d2.select_nth_unstable_by(mid, f64::total_cmp);
     1.4826 * *median / 6f64.sqrt()
+}
+
+/// The level that white noise of standard deviation `sigma` exceeds with a
+/// probability well below 1 % anywhere in `n` samples: the expected maximum
+/// of `n` normal variates, `σ·√(2 ln n)`, plus 1.5 σ.
+pub(crate) fn noise_level(sigma: f64, n: usize) -> f64 {
+    sigma * ((2.0 * (n.max(2) as f64).ln()).sqrt() + 1.5)
 }
 
 fn moving_average(y: &[f64], half: usize) -> Vec<f64> {
@@ -97,15 +108,42 @@ pub(crate) fn detect(t: &[f64], y: &[f64], sigma: f64) -> Features {
     };
     let settled = tm <= t[0] + 0.85 * (t[n - 1] - t[0]);
 
-    // Maximum dead time: past any inverse response, the first sample at 2 % of K
-    // (plus the smoothing half-width, which can only move the crossing earlier).
-    let low = (0.02 * gain).max(3.0 * sigma_s);
-    let negative = ys[..=peak].iter().rposition(|&v| v < -low);
+    // Maximum dead time (afopi: the first sample at 2 % of K), past any
+    // inverse response. Under noise both levels are raised to what the noise
+    // alone cannot reach on this record (`noise_level`), so that a noise spike
+    // neither raises an inverse-response flag nor ends the dead-time search
+    // before the true dead time; the smoothing half-width is added because a
+    // centred average can only cross early.
+    // A crossing counts when the output stays beyond the level for a full
+    // averaging window and a few samples more (a step response, once risen,
+    // does not fall back within that time).
+    let hold = 2 * smoothing + 3;
+    let rise_index = |level: f64, from: usize| {
+        let mut run = 0;
+        ys[from..]
+            .iter()
+            .position(|&v| {
+                run = if v >= level { run + 1 } else { 0 };
+                run >= hold
+            })
+            .map_or(peak, |i| from + i + 1 - hold)
+    };
+    let low = (0.02 * gain).max(noise_level(sigma_s, n));
+    let first_rise = rise_index(low, 0);
+    // A wrong-way move is one that goes beyond the noise before the output
+    // leaves its noise band upwards.
+    let negative = ys[..first_rise.max(1)].iter().rposition(|&v| v < -low);
     let start = negative.map_or(0, |i| i + 1);
-    let rise = ys[start..]
+    let rise = rise_index(low, start);
+    // The quiet stretch is measured from the first full averaging window,
+    // not from the baseline, which may be off on a record without pre-step
+    // samples.
+    let reference = ys[smoothing.min(n - 1)];
+    let quiet = ys[..first_rise]
         .iter()
-        .position(|&v| v >= low)
-        .map_or(peak, |i| start + i);
+        .position(|v| (v - reference).abs() >= low)
+        .unwrap_or(first_rise)
+        .saturating_sub(smoothing);
     let dead_time_max = t[(rise + smoothing).min(n - 1)];
 
     Features {
@@ -117,6 +155,7 @@ pub(crate) fn detect(t: &[f64], y: &[f64], sigma: f64) -> Features {
         smoothing,
         inverse_response: negative.is_some(),
         settled,
+        quiet,
     }
 }
 

@@ -30,7 +30,8 @@ pub use record::{MIN_SAMPLES, StepInfo};
 use crate::error::{Result, TuningError};
 use crate::numeric::golden_min;
 use crate::plant::PlantSpec;
-use area::Integrals;
+use area::{Integrals, UnderdampedCurve};
+use fit::Fit;
 use serde::Serialize;
 
 /// How an estimate was obtained.
@@ -72,6 +73,10 @@ pub struct Candidate {
     pub model: StepModel,
     /// Mean squared error on the unit-step record (eq. 4, squared).
     pub mse: f64,
+    /// The output operating point fitted with the model, for a record that
+    /// starts at the step (no pre-step samples to measure it from); `None`
+    /// when the baseline was measured.
+    pub y0: Option<f64>,
 }
 
 /// Flags a user can act on.
@@ -121,10 +126,24 @@ impl Identification {
     }
 }
 
-/// Records longer than this run the dead-time sweep on every m-th sample.
-const SWEEP_SAMPLES: usize = 2500;
+/// Records longer than this run the dead-time sweep and the bulk of the
+/// least-squares fit on every m-th sample.
+const SWEEP_SAMPLES: usize = 500;
+/// Levenberg–Marquardt steps at most on the decimated record (or on a short
+/// record).
+const COARSE_STEPS: usize = 100;
+/// Steps at most on every sample, from the decimated record's optimum.
+const FINISH_STEPS: usize = 3;
+/// A fit on the decimated record is finished on every sample when its MSE
+/// there is within this factor of the best fit's.
+const FINISH_MARGIN: f64 = 1.05;
+/// Least BIC penalty per parameter: a likelihood-ratio threshold of 12
+/// (p ≈ 5e-4 for one parameter), so that on a short record a noise pattern
+/// does not buy the SOPDT its fourth parameter (BIC's `ln N` is only 6 at
+/// N = 400).
+const PARAMETER_PENALTY: f64 = 12.0;
 /// Dead-time grid points before the golden refinement.
-const SWEEP_POINTS: usize = 60;
+const SWEEP_POINTS: usize = 40;
 
 /// Identifies an FOPDT or SOPDT model from a step record `(t, u, y)`.
 ///
@@ -141,11 +160,12 @@ pub fn identify(
     y: &[f64],
     options: &IdentifyOptions,
 ) -> Result<Identification> {
-    let rec = record::unit_step(t, u, y)?;
+    let mut rec = record::unit_step(t, u, y)?;
     let n = rec.t.len();
-    let sigma = rec
-        .pre_step_sigma
-        .unwrap_or_else(|| features::noise_sigma(&rec.y));
+    // The larger of the two noise estimates: the pre-step σ of a short
+    // baseline can be low by tens of percent, and the detection thresholds
+    // built on it must not be.
+    let sigma = features::noise_sigma(&rec.y).max(rec.pre_step_sigma.unwrap_or(0.0));
     let tail = (n / 20).max(10).min(n);
     let raw_gain = record::mean(&rec.y[n - tail..]);
     if !(raw_gain.abs() > 3.0 * sigma && raw_gain.abs() > 1e-12) {
@@ -157,8 +177,21 @@ pub fn identify(
     }
     // Work on a positive-gain record; flip the sign back at the end.
     let sign = raw_gain.signum();
-    let ys: Vec<f64> = rec.y.iter().map(|v| sign * v).collect();
-    let f = features::detect(&rec.t, &ys, sigma);
+    let mut ys: Vec<f64> = rec.y.iter().map(|v| sign * v).collect();
+    let mut f = features::detect(&rec.t, &ys, sigma);
+    // No pre-step samples: the baseline is the mean of the stretch before
+    // the output leaves its noise band, not of a leading run that may start
+    // on one noisy sample or reach into the rise (the fit refines it further).
+    for _ in 0..2 {
+        if rec.step.index > 0 || f.quiet < 3 {
+            break;
+        }
+        let shift = record::mean(&ys[..f.quiet]);
+        ys.iter_mut().for_each(|v| *v -= shift);
+        rec.y.iter_mut().for_each(|v| *v -= sign * shift);
+        rec.step.y0 += sign * shift * rec.step.amplitude;
+        f = features::detect(&rec.t, &ys, sigma);
+    }
     let theta_max = match options.dead_time_max {
         Some(v) if v.is_finite() && v >= 0.0 => v,
         Some(v) => {
@@ -189,6 +222,7 @@ pub fn identify(
     let sweep = Integrals::new(&td, &yd, f.gain);
 
     let mut candidates = Vec::new();
+    let curve = (f.tp > 0.0).then(|| UnderdampedCurve::new(f.tp));
     for (method, horizon) in [
         (Method::Paper, f.tm.max(rec.t[1])),
         (Method::AreasToEnd, t_end),
@@ -196,8 +230,10 @@ pub fn identify(
         for order in [Order::Fopdt, Order::Sopdt] {
             let estimate = |ints: &Integrals, theta: f64| match order {
                 Order::Fopdt => ints.fopdt(theta, horizon),
-                Order::Sopdt if f.tp > 0.0 => ints.sopdt_underdamped(f.tp, theta, horizon),
-                Order::Sopdt => ints.sopdt_overdamped(theta, horizon),
+                Order::Sopdt => match &curve {
+                    Some(curve) => ints.sopdt_underdamped(curve, theta, horizon),
+                    None => ints.sopdt_overdamped(theta, horizon),
+                },
             };
             let cost =
                 |theta: f64| estimate(&sweep, theta).map_or(f64::INFINITY, |m| m.sse(&td, &yd, ud));
@@ -205,35 +241,60 @@ pub fn identify(
             if let Some(model) = estimate(&full, theta) {
                 let mse = model.sse(&rec.t, &ys, rec.uniform) / n as f64;
                 if mse.is_finite() {
-                    candidates.push(Candidate { method, model, mse });
+                    candidates.push(Candidate {
+                        method,
+                        model,
+                        mse,
+                        y0: None,
+                    });
                 }
             }
         }
     }
     if options.least_squares {
-        // Converge on the decimated copy, then finish on every sample.
-        let polish = |seed: &StepModel| {
-            let (coarse, finish) = if m > 1 {
-                (fit::least_squares(seed, &td, &yd, ud, theta_max, 40), 8)
-            } else {
-                (*seed, 100)
+        // Without pre-step samples the baseline is a parameter of the fit,
+        // unless the output first moves the wrong way: neither model can
+        // follow that dip, and a fitted offset would absorb it into the gain.
+        let fit_offset = rec.step.index == 0 && !f.inverse_response;
+        // Converge on the decimated copy, then finish on every sample (a
+        // few Gauss-Newton steps from a point already near the optimum).
+        let coarse = |seed: &StepModel| {
+            let seed = Fit {
+                model: *seed,
+                offset: 0.0,
             };
-            let model = fit::least_squares(&coarse, &rec.t, &ys, rec.uniform, theta_max, finish);
-            let mse = model.sse(&rec.t, &ys, rec.uniform) / n as f64;
-            Candidate {
-                method: Method::LeastSquares,
-                model,
-                mse,
+            if m > 1 {
+                fit::least_squares(&seed, &td, &yd, ud, theta_max, COARSE_STEPS, fit_offset)
+            } else {
+                seed
             }
         };
-        let fopdt = best_of(&candidates, Order::Fopdt).map(|c| polish(&c.model));
-        // The SOPDT polish also starts from the polished FOPDT with a small
-        // second lag (τ2 = τ/20 taken out of the dead time): the better wins.
+        let candidate = |fit: Fit| Candidate {
+            method: Method::LeastSquares,
+            model: fit.model,
+            mse: fit.sse(&rec.t, &ys, rec.uniform) / n as f64,
+            y0: fit_offset.then_some(rec.step.y0 + sign * fit.offset * rec.step.amplitude),
+        };
+        let finish = |fit: Fit| {
+            let steps = if m > 1 { FINISH_STEPS } else { COARSE_STEPS };
+            candidate(fit::least_squares(
+                &fit,
+                &rec.t,
+                &ys,
+                rec.uniform,
+                theta_max,
+                steps,
+                fit_offset,
+            ))
+        };
+        let fopdt = best_of(&candidates, Order::Fopdt).map(|c| coarse(&c.model));
+        // The SOPDT polish also starts from the FOPDT fit with a small second
+        // lag (τ2 = τ/20 taken out of the dead time): the better fit goes on.
         let mut seeds: Vec<StepModel> = best_of(&candidates, Order::Sopdt)
             .map(|c| c.model)
             .into_iter()
             .collect();
-        if let Some(Candidate {
+        if let Some(Fit {
             model: StepModel::Fopdt { k, tau, delay },
             ..
         }) = fopdt
@@ -246,20 +307,37 @@ pub fn identify(
                 delay: (delay - tau2).max(0.0),
             });
         }
-        candidates.extend(fopdt);
-        candidates.extend(
-            seeds
+        let sopdt = seeds
+            .iter()
+            .map(coarse)
+            .min_by(|a, b| a.sse(&td, &yd, ud).total_cmp(&b.sse(&td, &yd, ud)));
+        if m > 1 {
+            // Finish on every sample only the fits that can still win: a few
+            // steps from the decimated optimum lower the MSE by far less than
+            // FINISH_MARGIN; the others are reported as fitted on the decimation.
+            let coarse_fits: Vec<Candidate> =
+                fopdt.into_iter().chain(sopdt).map(candidate).collect();
+            let best = coarse_fits
                 .iter()
-                .map(polish)
-                .min_by(|a, b| a.mse.total_cmp(&b.mse)),
-        );
+                .map(|c| c.mse)
+                .fold(f64::INFINITY, f64::min);
+            for (fit, c) in fopdt.into_iter().chain(sopdt).zip(coarse_fits) {
+                candidates.push(if c.mse <= FINISH_MARGIN * best {
+                    finish(fit)
+                } else {
+                    c
+                });
+            }
+        } else {
+            candidates.extend(fopdt.into_iter().chain(sopdt).map(finish));
+        }
     }
     let bic = |c: &Candidate| {
         let p = match c.model.order() {
             Order::Fopdt => 3.0,
             Order::Sopdt => 4.0,
         };
-        n as f64 * c.mse.max(1e-300).ln() + p * (n as f64).ln()
+        n as f64 * c.mse.max(1e-300).ln() + p * PARAMETER_PENALTY.max((n as f64).ln())
     };
     let chosen = candidates
         .iter()
@@ -290,12 +368,16 @@ pub fn identify(
     let quality = quality(&f, &chosen, theta_max, bound_tol, sigma, &rec.step);
     let mut features = f;
     features.gain *= sign;
+    let step = StepInfo {
+        y0: chosen.y0.unwrap_or(rec.step.y0),
+        ..rec.step
+    };
     Ok(Identification {
         model: unflip(chosen.model),
         method: chosen.method,
         mse: chosen.mse,
         r2,
-        step: rec.step,
+        step,
         features,
         quality,
         candidates: candidates
@@ -330,7 +412,7 @@ fn best_dead_time(mut cost: impl FnMut(f64) -> f64, max: f64) -> f64 {
     };
     let lo = grid[i.saturating_sub(1)];
     let hi = grid[(i + 1).min(steps)];
-    let refined = golden_min(&mut cost, lo, hi, 1e-6 * max.max(1e-9));
+    let refined = golden_min(&mut cost, lo, hi, 1e-4 * max.max(1e-9));
     if cost(refined) <= costs[i] {
         refined
     } else {

@@ -318,3 +318,130 @@ fn non_uniform_sampling_and_inverse_response() {
     );
     assert!(id.r2 > 0.95, "{}", id.r2);
 }
+
+/// Issue #13: 2 % noise on plants of other time scales, with and without
+/// pre-step samples. Targets: K within 2 %, τ / ωn within 10 %, the order
+/// right, no spurious inverse-response flag, and the automatic dead-time
+/// bound never below the true dead time.
+#[test]
+fn noise_neither_fakes_an_inverse_response_nor_shifts_the_baseline() {
+    let third = 1.0 / 3f64.sqrt();
+    let plants = [
+        (
+            "fopdt K1 τ3 θ2, 0.1 s",
+            StepModel::Fopdt {
+                k: 1.0,
+                tau: 3.0,
+                delay: 2.0,
+            },
+            0.1,
+            40.0,
+        ),
+        (
+            "fopdt K1 τ1 θ2, 50 ms",
+            StepModel::Fopdt {
+                k: 1.0,
+                tau: 1.0,
+                delay: 2.0,
+            },
+            0.05,
+            20.0,
+        ),
+        (
+            "sopdt (3s+1)(s+1) θ1, 20 ms",
+            StepModel::Sopdt {
+                k: 1.0,
+                wn: third,
+                zeta: 2.0 * third,
+                delay: 1.0,
+            },
+            0.02,
+            50.0,
+        ),
+        (
+            "sopdt ωn .577 ζ .5 θ2, 0.1 s",
+            StepModel::Sopdt {
+                k: 1.0,
+                wn: third,
+                zeta: 0.5,
+                delay: 2.0,
+            },
+            0.1,
+            60.0,
+        ),
+        (
+            "fast fopdt τ .2 θ .05, 5 ms",
+            StepModel::Fopdt {
+                k: 1.0,
+                tau: 0.2,
+                delay: 0.05,
+            },
+            0.005,
+            2.0,
+        ),
+        (
+            "fast sopdt ωn 20 θ .02, 2 ms",
+            StepModel::Sopdt {
+                k: 2.0,
+                wn: 20.0,
+                zeta: 0.7,
+                delay: 0.02,
+            },
+            0.002,
+            1.0,
+        ),
+    ];
+    let mut failures = Vec::new();
+    eprintln!(
+        "{:<30} {:>9} {:>8} {:>8} {:>7} {:>5} {:>6}",
+        "case (2 % noise, 25 seeds)", "pre-step", "K err %", "τ/ωn %", "order", "inv", "bound"
+    );
+    for (name, truth, ts, duration) in plants {
+        for t_step in [0.0, 0.1 * duration] {
+            let exp = Experiment {
+                truth,
+                ts,
+                duration: duration + t_step,
+                t_step,
+                u0: if t_step > 0.0 { 0.5 } else { 0.0 },
+                du: 1.0,
+                y0: 1.0,
+            };
+            let (k0, d0, a0, _) = params(&truth);
+            let (mut ek, mut ea, mut wrong_order, mut inverse, mut below) = (0f64, 0f64, 0, 0, 0);
+            for seed in 1..=25u64 {
+                let (t, u, y) = exp.record(0.02, seed);
+                let id = identify(&t, &u, &y, &IdentifyOptions::default()).expect(name);
+                let (k, _, a, _) = params(&id.model);
+                ek = ek.max(rel(k, k0));
+                if id.quality.order == truth.order() {
+                    ea = ea.max(rel(a, a0));
+                } else {
+                    wrong_order += 1;
+                }
+                inverse += usize::from(id.quality.inverse_response);
+                below += usize::from(id.features.dead_time_max < d0);
+                // The fitted operating point of a record without pre-step
+                // samples, within one noise σ (2 % of the output step).
+                if t_step == 0.0 && (id.step.y0 - 1.0).abs() > 0.02 * (k0 * exp.du).abs() {
+                    failures.push(format!("{name} seed {seed}: y0 {}", id.step.y0));
+                }
+            }
+            eprintln!(
+                "{name:<30} {:>9} {:>8.2} {:>8.2} {:>7} {:>5} {:>6}",
+                if t_step > 0.0 { "yes" } else { "no" },
+                100.0 * ek,
+                100.0 * ea,
+                format!("{}/25", 25 - wrong_order),
+                inverse,
+                below
+            );
+            if ek > 0.02 || ea > 0.10 || wrong_order > 0 || inverse > 0 || below > 0 {
+                failures.push(format!(
+                    "{name} (step at {t_step}): K {ek:.4}, τ/ωn {ea:.4}, wrong order {wrong_order}, inverse {inverse}, bound below θ {below}"
+                ));
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+}
