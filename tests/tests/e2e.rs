@@ -847,13 +847,62 @@ fn autotune_with_default_flags_on_plants_without_a_paper() {
             "{method} at {wc}: beyond its plan: {}",
             v["plan"]
         );
+        // Issue #13: ≤ 20 periods of ωc for the relay search and the sine test.
+        assert!(
+            periods <= 20.0 + 1e-3,
+            "{method} at {wc}: {periods} periods"
+        );
         if method == "relay" {
-            assert!(periods <= 20.0, "relay at {wc}: {periods} periods");
             assert!(
                 v["relaxed"].as_array().is_some_and(|r| !r.is_empty()),
                 "the relaxation is named: {v}"
             );
         }
+    }
+}
+
+/// Issue #13: the sine test on the UR10 joint in its default 20 periods
+/// (it took 100), under noise σ = 1 % and 10 % of the output oscillation
+/// (|T(jωc)| = 0.027 at unit amplitude): PM on the true plant within 1° of
+/// the spec at ωc ± 1 %.
+#[test]
+fn sine_autotune_in_twenty_periods_under_noise() {
+    for (noise, seed) in [
+        ("0", "1"),
+        ("0.00027", "1"),
+        ("0.00027", "2"),
+        ("0.0027", "1"),
+        ("0.0027", "2"),
+    ] {
+        let v = run_json(&[
+            "autotune",
+            "--plant",
+            "ur10-joint",
+            "--method",
+            "sine",
+            "--wc",
+            "15.7",
+            "--pm",
+            "60",
+            "--noise",
+            noise,
+            "--seed",
+            seed,
+            "--json",
+        ]);
+        let ver = &v["verified"];
+        let periods = f(&v["plan"], "periods_of_wc");
+        eprintln!(
+            "sine, noise {noise}, seed {seed}: PM {:.3}° at {:.4} rad/s in {periods:.1} periods",
+            f(ver, "phase_margin_deg"),
+            f(ver, "gain_crossover")
+        );
+        assert!(periods <= 20.01, "{periods} periods");
+        assert!(
+            (f(ver, "phase_margin_deg") - 60.0).abs() <= 1.0,
+            "noise {noise} seed {seed}: {ver}"
+        );
+        assert!(rel(f(ver, "gain_crossover"), 15.7) <= 0.01, "{ver}");
     }
 }
 

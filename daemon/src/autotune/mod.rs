@@ -438,7 +438,7 @@ impl Running {
                     .sine_kp
                     .map_or(SineMode::Open, |kp| SineMode::Closed { kp }),
                 periods: req.sine_periods,
-                measure_periods: (req.sine_periods / 10).max(2),
+                measure_periods: (req.sine_periods / 2).max(2),
                 envelope: req.envelope,
             })?),
             Method::Step => Running::Step(StepTest::new(StepSettings {

@@ -68,8 +68,9 @@ pub struct AutotuneArgs {
     /// an integrator (the UR10 case), open loop otherwise.
     #[arg(long, value_parser = parse_finite)]
     pub sine_kp: Option<f64>,
-    /// Whole periods of the sine test.
-    #[arg(long, default_value_t = 100)]
+    /// Whole periods of the sine test (a slow drift that outlasts them is
+    /// modelled, not waited out).
+    #[arg(long, default_value_t = 20)]
     pub sine_periods: usize,
     /// Flat trailing window that ends the step test (s).
     #[arg(long, default_value_t = 5.0, value_parser = parse_finite)]

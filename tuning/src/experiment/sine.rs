@@ -169,11 +169,10 @@ impl SineTest {
             .zip(&y)
             .map(|(&x, &v)| 2.0 * v * Complex64::from_polar(1.0, -w * x) / x1)
             .collect();
-        let m_start = end - t0 - self.s.measure_periods as f64 * period;
-        let integrate = |from: f64, f: &dyn Fn(usize) -> Complex64| {
+        let integrate_over = |from: f64, to: f64, f: &dyn Fn(usize) -> Complex64| {
             let mut acc = Complex64::new(0.0, 0.0);
             for i in 1..rel.len() {
-                let (a, b) = (rel[i - 1].max(from), rel[i].min(end - t0));
+                let (a, b) = (rel[i - 1].max(from), rel[i].min(to));
                 if b <= a {
                     continue;
                 }
@@ -181,10 +180,32 @@ impl SineTest {
             }
             acc
         };
-        let p = integrate(m_start, &|i| z[i]) / (end - t0 - m_start);
+        // Mean of z over each whole period (trapezoids on the samples inside it).
+        let period_means: Vec<Complex64> = (0..self.s.periods)
+            .map(|k| {
+                let (a, b) = (k as f64 * period, (k + 1) as f64 * period);
+                let lo = rel.partition_point(|&x| x < a).saturating_sub(1).max(1);
+                let hi = (rel.partition_point(|&x| x <= b) + 1).min(rel.len());
+                let mut acc = Complex64::new(0.0, 0.0);
+                for i in lo..hi {
+                    let (l, h) = (rel[i - 1].max(a), rel[i].min(b));
+                    if h > l {
+                        acc += 0.5 * (h - l) * (z[i - 1] + z[i]);
+                    }
+                }
+                acc / period
+            })
+            .collect();
+        let steady = SteadyState::fit(&period_means, self.s.measure_periods);
+        let p = steady.p;
         let conj_ratio = x1.conj() / x1;
         let tail = conj_ratio * (p.conj() - p) / Complex64::new(0.0, 2.0 * w);
-        let dp = Complex64::new(0.0, -1.0) * (integrate(0.0, &|i| p - z[i]) - tail);
+        // ∫₀^∞ (P − z): measured over the periods that carry a transient the
+        // drift model does not describe, the drift's geometric sum after them
+        // (none without a drift: beyond the transient, whole periods of P − z
+        // are zero but for noise, which a longer integral only accumulates).
+        let measured = integrate_over(0.0, steady.measured_periods as f64 * period, &|i| p - z[i]);
+        let dp = Complex64::new(0.0, -1.0) * (measured + steady.remainder(period) - tail);
         match self.s.mode {
             SineMode::Open => SineResult {
                 omega: w,
@@ -211,6 +232,125 @@ impl SineTest {
             }
         }
     }
+}
+
+/// The steady state of the period means of `z` (`z̄_k`): `P`, and a slow
+/// drift `z̄_k = P + D r^(k−k0)` when one is measurable above the noise (a
+/// slow closed-loop or plant mode that a run of whole periods cannot wait
+/// out: a sine from rest into the UR10's P loop leaves a drift with a time
+/// constant of 6 periods).
+#[derive(Debug, Clone, Copy)]
+struct SteadyState {
+    p: Complex64,
+    /// `(D, r, k0)` of the drift.
+    drift: Option<(Complex64, f64, usize)>,
+    /// Periods from the start whose integral of `P − z` is taken from the
+    /// samples; the drift model covers the rest.
+    measured_periods: usize,
+}
+
+impl SteadyState {
+    fn fit(means: &[Complex64], measure: usize) -> Self {
+        let n = means.len();
+        let plain = |measure: usize| {
+            let m = measure.clamp(1, n);
+            means[n - m..].iter().sum::<Complex64>() / m as f64
+        };
+        // Too short to separate a drift from the transient: the plain mean.
+        if n < 6 {
+            return SteadyState {
+                p: plain(measure),
+                drift: None,
+                measured_periods: n,
+            };
+        }
+        // Noise of one period mean, from second differences of the later
+        // half (Var(Δ²) = 6σ² for white noise; a slow drift hardly enters).
+        let half = &means[n / 2..];
+        let d2: Vec<f64> = half
+            .windows(3)
+            .map(|w| (w[2] - 2.0 * w[1] + w[0]).norm_sqr())
+            .collect();
+        let sigma = (d2.iter().sum::<f64>() / (6.0 * d2.len().max(1) as f64)).sqrt();
+        let floor = 3.0 * sigma + 1e-9 * means[n - 1].norm();
+        // The drift: z̄_k = P + D r^(k−k0) for k ≥ k0 (the first period holds
+        // the start from rest), r by a scan of the residual with P and D
+        // solved linearly for each r (variable projection: unbiased under
+        // noise, unlike a ratio of noisy differences).
+        let k0 = 1;
+        let tail = &means[k0..];
+        let linear = |r: f64| {
+            let (mut s00, mut s01, mut s11) = (0.0, 0.0, 0.0);
+            let (mut b0, mut b1) = (Complex64::new(0.0, 0.0), Complex64::new(0.0, 0.0));
+            let mut g = 1.0;
+            for m in tail {
+                s00 += 1.0;
+                s01 += g;
+                s11 += g * g;
+                b0 += m;
+                b1 += m * g;
+                g *= r;
+            }
+            let det = s00 * s11 - s01 * s01;
+            let p = (b0 * s11 - b1 * s01) / det;
+            let d = (b1 * s00 - b0 * s01) / det;
+            let mut g = 1.0;
+            let mut sse = 0.0;
+            for m in tail {
+                sse += (m - p - d * g).norm_sqr();
+                g *= r;
+            }
+            (p, d, sse)
+        };
+        let r = crate::numeric::golden_min(|r| linear(r).2, 0.0, 0.995, 1e-6);
+        let (p, d, _) = linear(r);
+        let drift_size = d.norm() * (1.0 - r.powi((n - 1 - k0) as i32));
+        if !(r > 1e-3 && r < 0.99 && drift_size > 2.0 * floor) {
+            let p = plain(measure);
+            return SteadyState {
+                p,
+                drift: None,
+                measured_periods: transient_periods(means, p, floor),
+            };
+        }
+        // The recorded periods are integrated from the samples (the drift
+        // model's error, amplified by 1/(1 − r), would cost more than their
+        // noise); the model covers only what is left after the record.
+        SteadyState {
+            p,
+            drift: Some((d, r, k0)),
+            measured_periods: n,
+        }
+    }
+
+    /// `∫ (P − z) dt` over the periods after `measured_periods`, to infinity,
+    /// from the drift model.
+    fn remainder(&self, period: f64) -> Complex64 {
+        match self.drift {
+            Some((d, r, k0)) => {
+                let k1 = self.measured_periods.max(k0);
+                -period * d * r.powi((k1 - k0) as i32) / (1.0 - r)
+            }
+            None => Complex64::new(0.0, 0.0),
+        }
+    }
+}
+
+/// Whole periods from the start that carry the transient: those before the
+/// first two consecutive periods whose mean of `z` is within `floor` (the
+/// noise of a period mean) of `P`.
+fn transient_periods(means: &[Complex64], p: Complex64, floor: f64) -> usize {
+    let off: Vec<f64> = means.iter().map(|m| (m - p).norm()).collect();
+    first_quiet(&off, floor)
+}
+
+/// The first index from which two consecutive values are within `floor`
+/// (the length when there is none): a transient has ended there, and a
+/// later value beyond `floor` is noise, not a reason to integrate it.
+fn first_quiet(off: &[f64], floor: f64) -> usize {
+    off.windows(2)
+        .position(|w| w[0] <= floor && w[1] <= floor)
+        .unwrap_or(off.len())
 }
 
 impl Experiment for SineTest {

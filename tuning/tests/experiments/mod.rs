@@ -441,3 +441,58 @@ fn relay_search_through_a_late_quantised_link_ends_and_is_right() {
         );
     }
 }
+
+/// Issue #13: the sine test in 20 periods (it took 100). A sine from rest into
+/// the UR10's P loop leaves a drift with a time constant of ~6 periods; it is
+/// modelled rather than waited out, and the slope integral stops where the
+/// transient does when there is no drift, so noise does not accumulate over
+/// the run. Noise σ = 1 %
+/// and 10 % of the output oscillation, 8 seeds each.
+#[test]
+fn sine_test_in_twenty_periods_under_noise() {
+    let joint = Plant::tf(&[0.42685], &[0.0026825, 1.0, 0.0], 0.0).expect("joint");
+    let w = 15.7;
+    let (p, dp) = (joint.response(w), joint.derivative(w));
+    let t_cl = p / (1.0 + p);
+    // Noise-free the estimator is exact to the sampling; under noise P (which
+    // sets the PM at ωc) stays within 0.2 % / 1.5 %, while the slope (which
+    // shapes the flatness around ωc) is limited by how well 20 periods
+    // separate the drift from P.
+    for (share, p_tol, dp_tol) in [(0.0, 1e-5, 1e-3), (0.01, 2e-3, 0.2), (0.1, 0.015, 2.0)] {
+        let sigma = share * t_cl.norm();
+        let (mut worst_p, mut worst_dp) = (0f64, 0f64);
+        for seed in 1..=8 {
+            let mut rng = fractune_tuning::rng::Rng::new(seed);
+            let settings = SineSettings {
+                u0: 0.0,
+                y0: 0.0,
+                amplitude: 1.0,
+                omega: w,
+                mode: SineMode::Closed { kp: 1.0 },
+                periods: 20,
+                measure_periods: 10,
+                envelope: envelope(10.0, 5.0, 100.0),
+            };
+            let mut test = SineTest::new(settings).expect("settings");
+            let mut plant = ZohPlant::new(&joint, 0.001).expect("zoh");
+            let mut k = 0;
+            let r = loop {
+                let t = k as f64 * 0.001;
+                match test.step(t, plant.output() + sigma * rng.normal()) {
+                    Step::Output(u) => plant.step(u),
+                    Step::Done(r) => break r,
+                    Step::Aborted(a) => panic!("{a:?}"),
+                }
+                k += 1;
+            };
+            worst_p = worst_p.max(rel(r.response(), p));
+            worst_dp = worst_dp.max(rel(r.slope(), dp));
+        }
+        eprintln!(
+            "sine, 20 periods, noise {:.0} %: P error {worst_p:.2e}, dP/dω error {worst_dp:.2e}",
+            100.0 * share
+        );
+        assert!(worst_p < p_tol, "noise {share}: P error {worst_p}");
+        assert!(worst_dp < dp_tol, "noise {share}: dP/dω error {worst_dp}");
+    }
+}
