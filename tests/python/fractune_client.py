@@ -83,6 +83,7 @@ class Response(ctypes.Structure):
         ("elapsed_s", ctypes.c_double),
         ("staged_pm_deg", ctypes.c_double),
         ("staged_gm_db", ctypes.c_double),
+        ("staged_gm_decrease_db", ctypes.c_double),
         ("drive_samples", ctypes.c_uint64),
         ("drive_errors", ctypes.c_uint64),
         ("drive_exceptions", ctypes.c_uint64),
@@ -118,6 +119,13 @@ def packed(name: str):
 
 def finite_or_none(v: float):
     return v if math.isfinite(v) else None
+
+
+def margin(v: float):
+    """A margin in dB: the number, "infinite" (no limit), or None (unknown)."""
+    if math.isnan(v):
+        return None
+    return v if math.isfinite(v) else ("infinite" if v > 0 else "-infinite")
 
 
 class Client:
@@ -230,7 +238,8 @@ class Client:
             "retune": RETUNE.get(status.retune, "unknown"),
             "gate_passed": bool(status.flags & GATE_PASSED),
             "staged_pm_deg": finite_or_none(status.staged_pm_deg),
-            "staged_gm_db": finite_or_none(status.staged_gm_db),
+            "staged_gm_db": margin(status.staged_gm_db),
+            "staged_gm_decrease_db": margin(status.staged_gm_decrease_db),
             "events": woken_by,
             "message": text(status.message),
         }

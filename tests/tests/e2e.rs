@@ -98,6 +98,61 @@ fn design_relay_fopid_from_relay_data_and_from_model() {
     assert!((f(&v, "phase_margin_deg") - 72.0).abs() < 0.2);
     assert!(rel(f(&v, "gain_crossover"), 2.3) < 5e-3);
     assert_eq!(v["stable"], true);
+    // Issue #13, one gain-margin convention: this loop is conditionally
+    // stable (the PI^1.18 turns the phase below −180° at low frequency), so
+    // it has two margins; `gain_margin_db` is how far the gain may rise
+    // (it printed −46.5 dB, the min of −20 log|L|, before).
+    let up = f(&v, "gain_margin_db");
+    let down = f(&v, "gain_decrease_margin_db");
+    assert!(up > 15.0 && up < 30.0, "gain margin {up}");
+    assert!(down > 40.0 && down < 55.0, "decrease margin {down}");
+    // The same names and the same numbers from `analyze` on the same loop.
+    let dir = tempdir();
+    let ctrl = dir.join("c.toml");
+    let c = &v["controller"];
+    let toml: String = ["k_prime", "x", "lambda1", "lambda", "lambda2", "mu"]
+        .iter()
+        .map(|k| format!("{k} = {}\n", c[*k]))
+        .collect();
+    std::fs::write(&ctrl, format!("kind = \"pi-lambda-d-mu\"\n{toml}")).expect("controller");
+    let a = run_json(&[
+        "analyze",
+        "--plant",
+        "servo",
+        "--controller",
+        ctrl.to_str().expect("utf-8"),
+        "--w-min",
+        "0.0023",
+        "--w-max",
+        "2300",
+        "--json",
+    ]);
+    assert!((f(&a, "gain_margin_db") - up).abs() < 1e-6, "{a}");
+    assert!(
+        (f(&a, "gain_decrease_margin_db") - down).abs() < 1e-6,
+        "{a}"
+    );
+    // A loop without a phase crossover: the margin is infinite, not null.
+    std::fs::write(
+        dir.join("p.toml"),
+        "kind = \"fopdt\"\nk = 1.0\ntau = 1.0\ndelay = 0.0\n",
+    )
+    .expect("plant");
+    std::fs::write(
+        dir.join("pi.toml"),
+        "kind = \"fo-pi\"\nkp = 1.0\nki = 1.0\nlambda = 0.5\n",
+    )
+    .expect("controller");
+    let a = run_json(&[
+        "analyze",
+        "--plant",
+        dir.join("p.toml").to_str().expect("utf-8"),
+        "--controller",
+        dir.join("pi.toml").to_str().expect("utf-8"),
+        "--json",
+    ]);
+    assert_eq!(a["gain_margin_db"], "infinite", "{a}");
+    assert_eq!(a["gain_decrease_margin_db"], "infinite", "{a}");
 }
 
 #[test]

@@ -3,9 +3,20 @@
 //! Every gain crossover (`|L| = 1`) and every phase crossover
 //! (`arg L = −180° mod 360°`) inside a frequency band is found by scanning a
 //! grid that resolves the dead-time phase, subdividing where the response
-//! moves fast, then refining each bracket to machine precision. The gain
-//! margin is the smallest over all phase crossovers, the phase margin the
-//! smallest over all gain crossovers (afopi eq. 24 uses this GM).
+//! moves fast, then refining each bracket to machine precision. The phase
+//! margin is the smallest over all gain crossovers.
+//!
+//! **One gain-margin convention** (issue #13). A conditionally stable loop
+//! (a PI^λ with λ > 1, a lead that lifts the phase over −180° below ωc) has
+//! phase crossovers on both sides of `|L| = 1`, so the gain has two margins:
+//! * the **gain margin** `gain_margin_db` is the gain *increase* margin, how
+//!   far the loop gain may rise: `min −20 log10 |L|` over the phase
+//!   crossovers with `|L| < 1` (afopi eq. 24's GM for the loops it designs);
+//! * the **gain decrease margin** `gain_decrease_margin_db`, how far it may
+//!   fall: `min 20 log10 |L|` over the phase crossovers with `|L| > 1`.
+//!
+//! Each is `+∞` when no such crossover lies in the band (JSON: `"infinite"`),
+//! and the same two names are used in every JSON object and text output.
 
 use crate::controller::Controller;
 use crate::error::{Result, TuningError, positive};
@@ -113,8 +124,14 @@ pub struct Margins {
     pub gain_crossovers: Vec<Crossing>,
     /// Every `arg L = −180° mod 360°` crossing, ascending.
     pub phase_crossovers: Vec<Crossing>,
-    /// `min −20 log10 |L|` over phase crossovers.
-    pub gain_margin_db: Option<f64>,
+    /// Gain (increase) margin: `min −20 log10 |L|` over the phase crossovers
+    /// with `|L| < 1`; `+∞` without one.
+    #[serde(serialize_with = "margin_db")]
+    pub gain_margin_db: f64,
+    /// Gain decrease margin: `min 20 log10 |L|` over the phase crossovers
+    /// with `|L| > 1` (a conditionally stable loop); `+∞` without one.
+    #[serde(serialize_with = "margin_db")]
+    pub gain_decrease_margin_db: f64,
     /// Frequency of the phase crossover that sets the gain margin.
     pub phase_crossover: Option<f64>,
     /// `min (180° + arg L)` (wrapped to (−180°, 180°]) over gain crossovers.
@@ -225,16 +242,41 @@ pub fn margins(lp: &OpenLoop<'_>, opts: &MarginOptions) -> Result<Margins> {
         .min_by(|a, b| a.0.total_cmp(&b.0));
     let gm = phase
         .iter()
+        .filter(|c| c.magnitude_db < 0.0)
         .map(|c: &Crossing| (-c.magnitude_db, c.frequency))
         .min_by(|a, b| a.0.total_cmp(&b.0));
+    let decrease = phase
+        .iter()
+        .filter(|c| c.magnitude_db > 0.0)
+        .map(|c| c.magnitude_db)
+        .fold(f64::INFINITY, f64::min);
     Ok(Margins {
         gain_crossovers: gain,
         phase_crossovers: phase,
-        gain_margin_db: gm.map(|g| g.0),
+        gain_margin_db: gm.map_or(f64::INFINITY, |g| g.0),
+        gain_decrease_margin_db: decrease,
         phase_crossover: gm.map(|g| g.1),
         phase_margin_deg: pm.map(|p| p.0),
         gain_crossover: pm.map(|p| p.1),
     })
+}
+
+/// A margin in dB as JSON: the number, or `"infinite"` (never `null`).
+pub fn margin_db<S: serde::Serializer>(v: &f64, s: S) -> std::result::Result<S::Ok, S::Error> {
+    if v.is_finite() {
+        s.serialize_f64(*v)
+    } else {
+        s.serialize_str(if *v > 0.0 { "infinite" } else { "-infinite" })
+    }
+}
+
+/// A margin in dB for people: `21.35 dB`, or `infinite`.
+pub fn margin_text(v: f64) -> String {
+    if v.is_finite() {
+        format!("{v:.2} dB")
+    } else {
+        "infinite".into()
+    }
 }
 
 fn check_finite(s: &Sample) -> Result<()> {
@@ -308,12 +350,36 @@ mod tests {
         };
         let m = margins(&OpenLoop::new(&plant, &c), &MarginOptions::default()).expect("margins");
         assert!((m.phase_crossover.expect("pc") - 3f64.sqrt()).abs() < 1e-10);
-        assert!((m.gain_margin_db.expect("gm") - 20.0 * 2f64.log10()).abs() < 1e-10);
+        assert!((m.gain_margin_db - 20.0 * 2f64.log10()).abs() < 1e-10);
+        assert!(m.gain_decrease_margin_db.is_infinite());
         // gain crossover: |4/(jw+1)^3| = 1 → (1+w²)^{3/2} = 4
         let wc = (4f64.powf(2.0 / 3.0) - 1.0).sqrt();
         assert!((m.gain_crossover.expect("gc") - wc).abs() < 1e-10);
         let pm = 180.0 - 3.0 * wc.atan().to_degrees();
         assert!((m.phase_margin_deg.expect("pm") - pm).abs() < 1e-8);
+    }
+
+    #[test]
+    fn a_conditionally_stable_loop_has_two_gain_margins() {
+        // L = 2 (s+1)²/s³: arg L = −270° + 2 atan ω crosses −180° at ω = 1,
+        // where |L| = 4: the gain may fall 12.04 dB, and rise without limit.
+        let plant = Plant::tf(&[1.0, 2.0, 1.0], &[1.0, 0.0, 0.0, 0.0], 0.0).expect("plant");
+        let c = Controller::Pid {
+            kp: 2.0,
+            ki: 0.0,
+            kd: 0.0,
+            tf: 0.0,
+        };
+        let m = margins(&OpenLoop::new(&plant, &c), &MarginOptions::default()).expect("margins");
+        assert!(
+            (m.gain_decrease_margin_db - 20.0 * 4f64.log10()).abs() < 1e-9,
+            "{m:?}"
+        );
+        assert!(m.gain_margin_db.is_infinite() && m.phase_crossover.is_none());
+        let json = serde_json::to_value(&m).expect("json");
+        assert_eq!(json["gain_margin_db"], "infinite");
+        assert!((json["gain_decrease_margin_db"].as_f64().expect("number") - 12.0412).abs() < 1e-3);
+        assert_eq!(margin_text(m.gain_margin_db), "infinite");
     }
 
     #[test]
@@ -340,7 +406,7 @@ mod tests {
         let w0 = m.phase_crossovers[0].frequency;
         assert!((w0 + w0.atan() - PI).abs() < 1e-10);
         assert!(m.gain_crossovers.is_empty());
-        let gm = m.gain_margin_db.expect("gm");
+        let gm = m.gain_margin_db;
         assert!((gm - (-20.0 * (0.5 / (1.0 + w0 * w0).sqrt()).log10())).abs() < 1e-9);
     }
 }

@@ -115,7 +115,7 @@ fn afopi_vtol_eq_36_37() {
         &MarginOptions::around(0.4, 2.0),
     )
     .expect("m");
-    assert!((m.gain_margin_db.expect("gm") - d.gain_margin_db).abs() < 1e-9);
+    assert!((m.gain_margin_db - d.gain_margin_db).abs() < 1e-9);
     assert!((m.phase_margin_deg.expect("pm") - 75.0).abs() < 1e-9);
     assert!((m.gain_crossover.expect("wc") - 0.4).abs() < 1e-9);
 }
@@ -343,7 +343,7 @@ fn ziegler_nichols_matches_relay_paper_c_zn() {
         &MarginOptions::around(2.3, 2.0),
     )
     .expect("m");
-    let ku = 10f64.powf(m.gain_margin_db.expect("gm") / 20.0);
+    let ku = 10f64.powf(m.gain_margin_db / 20.0);
     let tu = 2.0 * std::f64::consts::PI / m.phase_crossover.expect("wu");
     let c = ziegler_nichols(ku, tu, PidType::Pid, 0.0).expect("zn");
     let Controller::Pid { kp, ki, kd, .. } = c else {
@@ -467,9 +467,11 @@ proptest! {
         let Some(wc) = spec_point(&plant, frac) else { return Ok(()) };
         let Ok(d) = afopi(&plant, &AfopiSpec::new(wc, pm)) else { return Ok(()) };
         let m = margins(&OpenLoop::new(&plant, &d.controller), &MarginOptions::around(wc, 2.0)).expect("margins");
-        match m.gain_margin_db {
-            Some(gm) => prop_assert!((gm - d.gain_margin_db).abs() < 1e-6, "sweep {} vs scan {gm}", d.gain_margin_db),
-            None => prop_assert!(d.gain_margin_db.is_infinite()),
+        let gm = m.gain_margin_db;
+        if gm.is_finite() {
+            prop_assert!((gm - d.gain_margin_db).abs() < 1e-6, "sweep {} vs scan {gm}", d.gain_margin_db);
+        } else {
+            prop_assert!(d.gain_margin_db.is_infinite());
         }
     }
 
@@ -504,7 +506,7 @@ proptest! {
         // Brute force: 400k log points, sign changes, linear interpolation.
         let n = 400_000;
         let lp = OpenLoop::new(&plant, &c);
-        let (mut gm, mut pm) = (f64::INFINITY, f64::INFINITY);
+        let (mut gm, mut gm_decrease, mut pm) = (f64::INFINITY, f64::INFINITY, f64::INFINITY);
         let (mut n_gc, mut n_pc) = (0, 0);
         let mut prev: Option<(f64, f64)> = None;
         for i in 0..=n {
@@ -526,14 +528,20 @@ proptest! {
                     let k = ph.max(h).floor();
                     let t = (k - ph) / (h - ph);
                     let lx = pl + t * (lm - pl);
-                    gm = gm.min(-20.0 * lx / std::f64::consts::LN_10);
+                    let db = 20.0 * lx / std::f64::consts::LN_10;
+                    if db < 0.0 {
+                        gm = gm.min(-db);
+                    } else {
+                        gm_decrease = gm_decrease.min(db);
+                    }
                 }
             }
             prev = Some((lm, h));
         }
         prop_assert_eq!(m.gain_crossovers.len(), n_gc);
         prop_assert_eq!(m.phase_crossovers.len(), n_pc);
-        if n_pc > 0 { prop_assert!((m.gain_margin_db.expect("gm") - gm).abs() < 1e-4, "gm {:?} vs {gm}", m.gain_margin_db); }
+        if gm.is_finite() { prop_assert!((m.gain_margin_db - gm).abs() < 1e-4, "gm {:?} vs {gm}", m.gain_margin_db); }
+        if gm_decrease.is_finite() { prop_assert!((m.gain_decrease_margin_db - gm_decrease).abs() < 1e-4, "gm down {:?} vs {gm_decrease}", m.gain_decrease_margin_db); }
         if n_gc > 0 { prop_assert!((m.phase_margin_deg.expect("pm") - pm).abs() < 1e-4, "pm {:?} vs {pm}", m.phase_margin_deg); }
     }
 

@@ -165,17 +165,16 @@ pub struct LoopMargins {
     pub phase_margin_deg: Option<f64>,
     /// Gain crossover (rad/s).
     pub gain_crossover: Option<f64>,
-    /// Gain margin (dB): `min −20 log10 |L|` over the phase crossovers
-    /// (negative for a conditionally stable loop).
+    /// Gain margin (dB): how far the loop gain may rise, over the phase
+    /// crossovers with `|L| < 1` (the convention of
+    /// [`fractune_tuning::margins`]); `+∞` without one (JSON `"infinite"`),
+    /// `None` when unknown (a one-point design without a model).
+    #[serde(serialize_with = "opt_margin_db")]
     pub gain_margin_db: Option<f64>,
-    /// How much the loop gain may rise before instability (dB): over the
-    /// phase crossovers where `|L| < 1`; none: no such crossover.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub gain_increase_margin_db: Option<f64>,
-    /// How much it may fall (dB): over the phase crossovers where `|L| > 1`
-    /// (a conditionally stable loop, e.g. integration order above 1).
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub gain_reduction_margin_db: Option<f64>,
+    /// Gain decrease margin (dB): how far it may fall, over the phase
+    /// crossovers with `|L| > 1` (a conditionally stable loop); same encoding.
+    #[serde(serialize_with = "opt_margin_db")]
+    pub gain_decrease_margin_db: Option<f64>,
     /// Closed-loop stable (with a model only).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub stable: Option<bool>,
@@ -277,22 +276,37 @@ fn abort_error(a: &Abort) -> anyhow::Error {
     )
 }
 
+/// A margin in dB as JSON: the number, `"infinite"` (no crossover of that
+/// kind; never `null`), or `null` only when it is unknown.
+pub fn margin_value(v: Option<f64>) -> serde_json::Value {
+    match v {
+        Some(x) if x.is_finite() => serde_json::json!(x),
+        Some(x) if x > 0.0 => serde_json::json!("infinite"),
+        Some(_) => serde_json::json!("-infinite"),
+        None => serde_json::Value::Null,
+    }
+}
+
+/// A margin for people: `21.35 dB`, `infinite`, or `unknown`.
+pub fn margin_text(v: Option<f64>) -> String {
+    v.map_or_else(|| "unknown".into(), fractune_tuning::margins::margin_text)
+}
+
+/// Serialises an optional margin as [`margin_value`] does.
+pub fn opt_margin_db<S: serde::Serializer>(
+    v: &Option<f64>,
+    s: S,
+) -> std::result::Result<S::Ok, S::Error> {
+    serde::Serialize::serialize(&margin_value(*v), s)
+}
+
 fn margins_on(plant: &Plant, c: &Controller, wc: f64) -> Result<LoopMargins> {
     let an = analyze(plant, c, &MarginOptions::around(wc, 3.0))?;
-    let pc = &an.margins.phase_crossovers;
-    let min = |it: &mut dyn Iterator<Item = f64>| it.reduce(f64::min);
     Ok(LoopMargins {
         phase_margin_deg: an.margins.phase_margin_deg,
         gain_crossover: an.margins.gain_crossover,
-        gain_margin_db: an.margins.gain_margin_db,
-        gain_increase_margin_db: min(&mut pc
-            .iter()
-            .filter(|x| x.magnitude_db < 0.0)
-            .map(|x| -x.magnitude_db)),
-        gain_reduction_margin_db: min(&mut pc
-            .iter()
-            .filter(|x| x.magnitude_db > 0.0)
-            .map(|x| x.magnitude_db)),
+        gain_margin_db: Some(an.margins.gain_margin_db),
+        gain_decrease_margin_db: Some(an.margins.gain_decrease_margin_db),
         stable: Some(an.stable),
         loop_magnitude_at_wc: None,
     })
@@ -305,8 +319,7 @@ fn margins_at_point(c: &Controller, p: Complex64, wc: f64) -> LoopMargins {
         phase_margin_deg: Some(180.0 + l.arg().to_degrees()),
         gain_crossover: Some(wc),
         gain_margin_db: None,
-        gain_increase_margin_db: None,
-        gain_reduction_margin_db: None,
+        gain_decrease_margin_db: None,
         stable: None,
         loop_magnitude_at_wc: Some(l.norm()),
     }

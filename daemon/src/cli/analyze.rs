@@ -1,6 +1,6 @@
 //! `fractune analyze`: margins, crossovers and stability of a loop.
 
-use super::output::{describe, print_json};
+use super::output::{describe, margin_text, print_json};
 use super::parse_finite;
 use crate::files::{load_controller, load_plant};
 use anyhow::Result;
@@ -48,9 +48,13 @@ pub fn run(a: AnalyzeArgs) -> Result<()> {
     println!("{}", describe(&controller));
     let f = |x: Option<f64>| x.map_or("none".to_string(), |v| format!("{v:.6}"));
     println!(
-        "  gain margin   = {} dB at {} rad/s",
-        f(an.margins.gain_margin_db),
+        "  gain margin   = {} at {} rad/s (how far the loop gain may rise)",
+        margin_text(Some(an.margins.gain_margin_db)),
         f(an.margins.phase_crossover)
+    );
+    println!(
+        "  gain decrease margin = {} (how far it may fall)",
+        margin_text(Some(an.margins.gain_decrease_margin_db)),
     );
     println!(
         "  phase margin  = {} deg at {} rad/s",

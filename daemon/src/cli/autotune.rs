@@ -1,7 +1,7 @@
 //! `fractune autotune`: experiment → estimate → design → check → discretise → verify,
 //! against the simulated drive.
 
-use super::output::{describe, print_json};
+use super::output::{describe, margin_text, print_json};
 use super::parse_finite;
 use crate::autotune::{self, Method, Request, overshoot_over_gains};
 use crate::files::load_plant;
@@ -181,17 +181,19 @@ pub fn run(a: AutotuneArgs) -> Result<()> {
     );
     println!("{}", describe(&outcome.controller));
     println!(
-        "  predicted: PM {} deg at {} rad/s, GM {} dB",
+        "  predicted: PM {} deg at {} rad/s, GM {}, gain decrease margin {}",
         f(outcome.predicted.phase_margin_deg),
         f(outcome.predicted.gain_crossover),
-        f(outcome.predicted.gain_margin_db)
+        margin_text(outcome.predicted.gain_margin_db),
+        margin_text(outcome.predicted.gain_decrease_margin_db)
     );
     let vm = &outcome.verified.margins;
     println!(
-        "  verified on the true plant: PM {} deg at {} rad/s, GM {} dB, step overshoot {:.2} %",
+        "  verified on the true plant: PM {} deg at {} rad/s, GM {}, gain decrease margin {}, step overshoot {:.2} %",
         f(vm.phase_margin_deg),
         f(vm.gain_crossover),
-        f(vm.gain_margin_db),
+        margin_text(vm.gain_margin_db),
+        margin_text(vm.gain_decrease_margin_db),
         outcome.verified.step.overshoot_pct
     );
     println!(

@@ -164,10 +164,28 @@ fn check_name(axis: &str) -> Result<()> {
 fn nan_null(v: f64) -> serde_json::Value {
     if v.is_finite() {
         json!(v)
-    } else if v.is_infinite() {
-        json!("inf")
     } else {
         serde_json::Value::Null
+    }
+}
+
+/// A margin off the wire (NaN: unknown) as JSON: the number, `"infinite"`
+/// or `null`.
+fn margin_json(v: f64) -> serde_json::Value {
+    crate::autotune::margin_value((!v.is_nan()).then_some(v))
+}
+
+/// A margin off the wire for people.
+fn margin_words(v: f64) -> String {
+    crate::autotune::margin_text((!v.is_nan()).then_some(v))
+}
+
+/// A margin in a JSON report (number, `"infinite"` or `null`) for people.
+fn margin_of(v: &serde_json::Value) -> String {
+    match v {
+        serde_json::Value::Number(n) => format!("{:.2} dB", n.as_f64().unwrap_or(f64::NAN)),
+        serde_json::Value::String(s) => s.clone(),
+        _ => "unknown".into(),
     }
 }
 
@@ -187,7 +205,8 @@ fn status_value(axis: &str, r: &control::Response) -> serde_json::Value {
            "retune": control::retune::name(r.retune),
            "stage_id": r.stage_id, "active_id": r.active_id,
            "elapsed_s": r.elapsed_s, "planned_s": nan_null(r.planned_s),
-           "staged_pm_deg": nan_null(r.staged_pm_deg), "staged_gm_db": nan_null(r.staged_gm_db),
+           "staged_pm_deg": nan_null(r.staged_pm_deg), "staged_gm_db": margin_json(r.staged_gm_db),
+           "staged_gm_decrease_db": margin_json(r.staged_gm_decrease_db),
            "gate_passed": r.flags & control::flags::GATE_PASSED != 0,
            "validating": r.flags & control::flags::VALIDATING != 0,
            "can_roll_back": r.flags & control::flags::CAN_ROLL_BACK != 0,
@@ -419,14 +438,11 @@ fn tune(prefix: &str, t: &TuneArgs) -> Result<()> {
         );
     } else {
         println!(
-            "retune #{id} of {} staged: predicted PM {:.2}°, GM {} dB; gate {}{}",
+            "retune #{id} of {} staged: predicted PM {:.2}°, GM {}, gain decrease margin {}; gate {}{}",
             t.axis,
             end.staged_pm_deg,
-            if end.staged_gm_db.is_finite() {
-                format!("{:.2}", end.staged_gm_db)
-            } else {
-                "∞".into()
-            },
+            margin_words(end.staged_gm_db),
+            margin_words(end.staged_gm_decrease_db),
             if end.flags & control::flags::GATE_PASSED != 0 {
                 "passed: `fractune ctl apply ".to_string() + &t.axis + "` installs it"
             } else {
@@ -530,12 +546,15 @@ fn report(prefix: &str, a: &AxisArgs) -> Result<()> {
         println!("  controller: {}", v["controller"]);
         let p = &v["predicted"];
         println!(
-            "  predicted: PM {} deg at {} rad/s, GM {} dB",
-            p["phase_margin_deg"], p["gain_crossover"], p["gain_margin_db"]
+            "  predicted: PM {} deg at {} rad/s, GM {}, gain decrease margin {}",
+            p["phase_margin_deg"],
+            p["gain_crossover"],
+            margin_of(&p["gain_margin_db"]),
+            margin_of(&p["gain_decrease_margin_db"])
         );
         let g = &v["gate"];
         println!(
-            "  gate: {} on the {}: PM {} deg, GM {} dB, stable {}{}",
+            "  gate: {} on the {}: PM {} deg, GM {}, gain decrease margin {}, stable {}{}",
             if g["passed"].as_bool() == Some(true) {
                 "passed"
             } else {
@@ -543,7 +562,8 @@ fn report(prefix: &str, a: &AxisArgs) -> Result<()> {
             },
             g["basis"].as_str().unwrap_or("?"),
             g["phase_margin_deg"],
-            g["gain_margin_db"],
+            margin_of(&g["gain_margin_db"]),
+            margin_of(&g["gain_decrease_margin_db"]),
             g["stable"],
             match g["reasons"].as_array() {
                 Some(r) if !r.is_empty() => format!("; {}", g["reasons"]),

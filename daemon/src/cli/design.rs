@@ -1,6 +1,6 @@
 //! `fractune design …`: one subcommand per design method.
 
-use super::output::{controller_value, num, obj, print_human, print_json};
+use super::output::{controller_value, margin, num, obj, print_human, print_json};
 use super::{parse_complex, parse_finite};
 use crate::files::load_plant;
 use anyhow::{Result, bail};
@@ -234,7 +234,14 @@ fn model_keys(
     w_center: f64,
 ) -> Result<()> {
     let a = analyze(plant, controller, &MarginOptions::around(w_center, 3.0))?;
-    out.insert("gain_margin_db".into(), num(a.margins.gain_margin_db));
+    out.insert(
+        "gain_margin_db".into(),
+        margin(Some(a.margins.gain_margin_db)),
+    );
+    out.insert(
+        "gain_decrease_margin_db".into(),
+        margin(Some(a.margins.gain_decrease_margin_db)),
+    );
     out.insert("phase_margin_deg".into(), num(a.margins.phase_margin_deg));
     out.insert("gain_crossover".into(), num(a.margins.gain_crossover));
     out.insert("phase_crossover".into(), num(a.margins.phase_crossover));
@@ -337,7 +344,7 @@ fn afopi(a: AfopiArgs) -> Result<()> {
     ]);
     model_keys(&mut out, &plant, &d.controller, a.wc)?;
     // The GM the sweep maximised (band of the paper), next to the wide-band one.
-    out.insert("gain_margin_db".into(), num(Some(d.gain_margin_db)));
+    out.insert("gain_margin_db".into(), margin(Some(d.gain_margin_db)));
     out.insert("phase_crossover".into(), num(Some(d.phase_crossover)));
     if a.sweep {
         let curve: Vec<Value> = d.sweep.iter().map(|(l, g)| json!([l, num(*g)])).collect();

@@ -214,8 +214,12 @@ pub struct Response {
     pub elapsed_s: f64,
     /// Predicted phase margin of the staged design (deg); NaN: none.
     pub staged_pm_deg: f64,
-    /// Predicted (or simulator-checked) gain margin of the staged design (dB); NaN: unknown.
+    /// Predicted (or simulator-checked) gain margin of the staged design (dB):
+    /// how far the loop gain may rise; +∞: no limit; NaN: unknown.
     pub staged_gm_db: f64,
+    /// Its gain decrease margin (dB): how far the loop gain may fall; +∞: no
+    /// limit; NaN: unknown.
+    pub staged_gm_decrease_db: f64,
     /// Drive link: feedback samples delivered.
     pub drive_samples: u64,
     /// Drive link: failed exchanges.
@@ -263,6 +267,7 @@ impl Default for Response {
             elapsed_s: 0.0,
             staged_pm_deg: f64::NAN,
             staged_gm_db: f64::NAN,
+            staged_gm_decrease_db: f64::NAN,
             drive_samples: 0,
             drive_errors: 0,
             drive_exceptions: 0,

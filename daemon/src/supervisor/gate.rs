@@ -77,8 +77,13 @@ pub struct Gate {
     pub passed: bool,
     /// Phase margin used (deg).
     pub phase_margin_deg: Option<f64>,
-    /// Gain margin used (dB).
+    /// Gain margin used (dB): how far the loop gain may rise (`+∞`: no
+    /// limit; `None`: unknown).
+    #[serde(serialize_with = "crate::autotune::opt_margin_db")]
     pub gain_margin_db: Option<f64>,
+    /// Gain decrease margin used (dB): how far it may fall.
+    #[serde(serialize_with = "crate::autotune::opt_margin_db")]
+    pub gain_decrease_margin_db: Option<f64>,
     /// Closed-loop stability used.
     pub stable: Option<bool>,
     /// Where the margins come from.
@@ -113,12 +118,8 @@ pub fn judge(
     // Both directions: the gain may rise (phase crossovers with |L| < 1) and,
     // in a conditionally stable loop, fall (crossovers with |L| > 1).
     let (up, down) = source.map_or((None, None), |m| {
-        (m.gain_increase_margin_db, m.gain_reduction_margin_db)
+        (m.gain_margin_db, m.gain_decrease_margin_db)
     });
-    let gm = match (up, down) {
-        (Some(u), Some(d)) => Some(u.min(d)),
-        (u, d) => u.or(d),
-    };
     let pm = predicted.phase_margin_deg;
     let mut reasons = Vec::new();
     match pm {
@@ -138,21 +139,20 @@ pub fn judge(
                 .into(),
         ),
     }
-    match gm {
-        Some(gm) if gm >= cfg.min_gm_db => {}
-        Some(gm) => reasons.push(format!(
-            "gain margin {gm:.1} dB (the loop gain may {}) is below the minimum {} dB",
-            if down.is_some_and(|d| d <= gm) {
-                "fall"
-            } else {
-                "rise"
-            },
-            cfg.min_gm_db
-        )),
-        // No phase crossover at all: the gain margin is infinite.
-        None if stable == Some(true) => {}
-        None if cfg.allow_unknown_gm => {}
-        None => reasons.push("gain margin unknown".into()),
+    for (margin, name, way) in [
+        (up, "gain margin", "rise"),
+        (down, "gain decrease margin", "fall"),
+    ] {
+        match margin {
+            Some(m) if m >= cfg.min_gm_db => {}
+            Some(m) => reasons.push(format!(
+                "{name} {m:.1} dB (how far the loop gain may {way}) is below the minimum {} dB",
+                cfg.min_gm_db
+            )),
+            None if cfg.allow_unknown_gm => {}
+            None if way == "fall" && up.is_none() => {}
+            None => reasons.push(format!("{name} unknown")),
+        }
     }
     if let Some(s) = &saturated {
         let m = &s.metrics;
@@ -191,7 +191,8 @@ pub fn judge(
     Gate {
         passed: reasons.is_empty(),
         phase_margin_deg: pm,
-        gain_margin_db: gm,
+        gain_margin_db: up,
+        gain_decrease_margin_db: down,
         stable,
         basis,
         saturated,
@@ -209,8 +210,7 @@ mod tests {
             phase_margin_deg: Some(pm),
             gain_crossover: Some(1.0),
             gain_margin_db: gm,
-            gain_increase_margin_db: gm,
-            gain_reduction_margin_db: None,
+            gain_decrease_margin_db: gm.map(|_| f64::INFINITY),
             stable,
             loop_magnitude_at_wc: None,
         }
@@ -269,22 +269,33 @@ mod tests {
         };
         assert!(judge(&allow, &point, None, None, None).passed);
         // A conditionally stable loop (integration order above 1): the gain
-        // may fall 47 dB and rise 20 dB; its min −20 log|L| is −47 dB.
+        // may rise 20 dB and fall 47 dB.
         let conditional = LoopMargins {
-            gain_margin_db: Some(-47.0),
-            gain_increase_margin_db: Some(20.0),
-            gain_reduction_margin_db: Some(47.0),
+            gain_margin_db: Some(20.0),
+            gain_decrease_margin_db: Some(47.0),
             ..margins(70.0, None, Some(true))
         };
         let g = judge(&cfg, &conditional, None, None, None);
         assert!(g.passed, "{g:?}");
         assert_eq!(g.gain_margin_db, Some(20.0));
+        assert_eq!(g.gain_decrease_margin_db, Some(47.0));
         let fragile = LoopMargins {
-            gain_reduction_margin_db: Some(3.0),
+            gain_decrease_margin_db: Some(3.0),
             ..conditional
         };
         let g = judge(&cfg, &fragile, None, None, None);
         assert!(!g.passed && g.reasons[0].contains("may fall"), "{g:?}");
+        // No phase crossover at all: both infinite, and the JSON says so.
+        let open = LoopMargins {
+            gain_margin_db: Some(f64::INFINITY),
+            gain_decrease_margin_db: Some(f64::INFINITY),
+            ..conditional
+        };
+        let g = judge(&cfg, &open, None, None, None);
+        assert!(g.passed, "{g:?}");
+        let v = serde_json::to_value(&g).expect("json");
+        assert_eq!(v["gain_margin_db"], "infinite");
+        assert_eq!(v["gain_decrease_margin_db"], "infinite");
     }
 
     /// The effort check: the paper's relay lead on the servo kicks ~140 ×

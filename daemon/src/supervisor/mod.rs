@@ -10,6 +10,7 @@ pub mod gate;
 pub mod retune;
 pub mod store;
 
+use crate::autotune::margin_text;
 use crate::config::{DaemonConfig, ReadyAxis};
 use crate::ipc::{self, control, event};
 use crate::rt::command::{Active, Command, Event, RollbackReason, Validation};
@@ -824,13 +825,11 @@ impl AxisControl {
             return Err(e);
         }
         let m = format!(
-            "applying #{} (PM {:.1}°, GM {} dB{})",
+            "applying #{} (PM {:.1}°, GM {}, gain decrease margin {}{})",
             staged.id,
             staged.gate.phase_margin_deg.unwrap_or(f64::NAN),
-            staged
-                .gate
-                .gain_margin_db
-                .map_or("∞".into(), |g| format!("{g:.1}")),
+            margin_text(staged.gate.gain_margin_db),
+            margin_text(staged.gate.gain_decrease_margin_db),
             validation.map_or(String::new(), |v| format!(
                 ", validating for {} ticks",
                 v.ticks
@@ -844,35 +843,29 @@ impl AxisControl {
 
     fn status(&self, message: String) -> control::Response {
         let sh = &self.handle.shared;
-        let (retune, stage_id, elapsed, pm, gm, gate_ok) = match &self.retune {
-            Retune::Idle => (control::retune::IDLE, 0, 0.0, f64::NAN, f64::NAN, false),
+        let none = (f64::NAN, f64::NAN, f64::NAN);
+        let (retune, stage_id, elapsed, (pm, gm, gm_down), gate_ok) = match &self.retune {
+            Retune::Idle => (control::retune::IDLE, 0, 0.0, none, false),
             Retune::Running { id, started, .. } => (
                 control::retune::RUNNING,
                 *id,
                 started.elapsed().as_secs_f64(),
-                f64::NAN,
-                f64::NAN,
+                none,
                 false,
             ),
-            Retune::Designing { id } => (
-                control::retune::DESIGNING,
-                *id,
-                0.0,
-                f64::NAN,
-                f64::NAN,
-                false,
-            ),
+            Retune::Designing { id } => (control::retune::DESIGNING, *id, 0.0, none, false),
             Retune::Staged(s) => (
                 control::retune::STAGED,
                 s.id,
                 0.0,
-                s.gate.phase_margin_deg.unwrap_or(f64::NAN),
-                s.gate.gain_margin_db.unwrap_or(f64::INFINITY),
+                (
+                    s.gate.phase_margin_deg.unwrap_or(f64::NAN),
+                    s.gate.gain_margin_db.unwrap_or(f64::NAN),
+                    s.gate.gain_decrease_margin_db.unwrap_or(f64::NAN),
+                ),
                 s.gate.passed,
             ),
-            Retune::Failed { id, .. } => {
-                (control::retune::FAILED, *id, 0.0, f64::NAN, f64::NAN, false)
-            }
+            Retune::Failed { id, .. } => (control::retune::FAILED, *id, 0.0, none, false),
         };
         let fault = sh.fault.load(Ordering::Relaxed);
         let message = if message.is_empty() && fault != 0 {
@@ -921,6 +914,7 @@ impl AxisControl {
             elapsed_s: elapsed,
             staged_pm_deg: pm,
             staged_gm_db: gm,
+            staged_gm_decrease_db: gm_down,
             drive_samples: sh.drive.samples.load(Ordering::Relaxed),
             drive_errors: sh.drive.errors.load(Ordering::Relaxed),
             drive_exceptions: sh.drive.exceptions.load(Ordering::Relaxed),
