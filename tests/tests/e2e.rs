@@ -869,13 +869,30 @@ fn autotune_with_default_flags_on_plants_without_a_paper() {
         "kind = \"tf\"\nnum = [1.0]\nden = [1.0, 3.0, 3.0, 1.0]\ndelay = 0.2\n",
     )
     .expect("plant");
+    std::fs::write(
+        dir.join("fo.toml"),
+        "kind = \"fopdt\"\nk = 1.0\ntau = 1.0\ndelay = 0.1\n",
+    )
+    .expect("plant");
     let lag = dir.join("lag.toml").display().to_string();
     let lag3 = dir.join("lag3.toml").display().to_string();
-    let mut cases = vec![(lag.as_str(), "sine", "0.5", 60.0)];
+    let fo = dir.join("fo.toml").display().to_string();
+    // (plant, method, ωc, PM, the method the design fell back from)
+    let mut cases = vec![(lag.as_str(), "sine", "0.5", 60.0, None)];
     for wc in ["0.4", "0.7", "1.0"] {
-        cases.push((lag3.as_str(), "relay", wc, 60.0));
+        cases.push((lag3.as_str(), "relay", wc, 60.0, None));
     }
-    for (plant, method, wc, pm) in cases {
+    // Issue #13, a controller for every plant: where the method's own
+    // design does not exist, another on the same experiment data, named.
+    // FO-KC has no FO-PI for a point that needs lead: PI^λD^μ.
+    cases.push((lag.as_str(), "sine", "2", 60.0, Some("FO-KC")));
+    // AFOPI has no FO-PI at 1 rad/s on the identified model: PI^λD^μ.
+    cases.push((lag3.as_str(), "step", "1.0", 60.0, Some("AFOPI")));
+    // The relay point admits no PI^λD^μ (its PI^λ lags too much): an FO-PI.
+    // The first θ guess is long here (the search never ended before).
+    cases.push((fo.as_str(), "relay", "0.5", 60.0, Some("relay method")));
+    cases.push((fo.as_str(), "relay", "1.0", 60.0, Some("relay method")));
+    for (plant, method, wc, pm, fallback) in cases {
         let v = run_json(&[
             "autotune", "--plant", plant, "--method", method, "--wc", wc, "--pm", "60", "--json",
         ]);
@@ -907,13 +924,29 @@ fn autotune_with_default_flags_on_plants_without_a_paper() {
             periods <= 20.0 + 1e-3,
             "{method} at {wc}: {periods} periods"
         );
+        let relaxed = v["relaxed"].as_array().cloned().unwrap_or_default();
         if method == "relay" {
+            assert!(!relaxed.is_empty(), "the relaxation is named: {v}");
+        }
+        if let Some(from) = fallback {
             assert!(
-                v["relaxed"].as_array().is_some_and(|r| !r.is_empty()),
-                "the relaxation is named: {v}"
+                relaxed.iter().any(|r| r["what"] == "method"
+                    && r["detail"].as_str().is_some_and(|d| d.contains(from))),
+                "{method} at {wc}: the fallback from {from} is named: {}",
+                v["relaxed"]
             );
         }
     }
+    // No design meets the spec at all: the error names the highest ωc.
+    let (code, err) = run_err(&[
+        "autotune", "--plant", &lag3, "--method", "step", "--wc", "3", "--pm", "60",
+    ]);
+    assert_eq!(code, 1);
+    assert!(
+        err.contains("no controller meets PM 60° at ωc = 3 rad/s")
+            && err.contains("the highest ωc with a stabilising FO-PI at this PM is"),
+        "{err}"
+    );
 }
 
 /// Issue #13: the sine test on the UR10 joint in its default 20 periods

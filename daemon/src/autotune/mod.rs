@@ -9,9 +9,10 @@ pub mod report;
 
 use anyhow::{Context, Result, anyhow, bail};
 use fractune_drivers::sim::SimulatedAxis;
+use fractune_tuning::TuningError;
 use fractune_tuning::design::{
-    AfopiSpec, FoKcSpec, PidType, Relaxation, RelayFopidSpec, afopi, astrom_hagglund_pi, fo_kc,
-    relay_fopid, simc, ziegler_nichols,
+    AfopiSpec, FoKcSpec, PidType, Relaxation, RelayFopidSpec, afopi, astrom_hagglund_pi,
+    flat_fo_pi, fo_kc, relay_fopid, simc, ziegler_nichols,
 };
 use fractune_tuning::discrete::auto::{self, LoopCheck};
 use fractune_tuning::discrete::{DiscreteCoefficients, Discretization};
@@ -20,7 +21,7 @@ use fractune_tuning::experiment::{
     RelaySettings, SineMode, SineResult, SineSettings, SineTest, Step, StepSettings, StepTest,
     StepTestResult,
 };
-use fractune_tuning::frequency::FrequencyResponse;
+use fractune_tuning::frequency::{FrequencyResponse, phase_slope};
 use fractune_tuning::identify::{Identification, IdentifyOptions, identify};
 use fractune_tuning::simulate::{SimulationSpec, StepMetrics, closed_loop};
 use fractune_tuning::{Controller, MarginOptions, Plant, analyze};
@@ -542,6 +543,53 @@ pub struct Design {
     pub record: Record,
 }
 
+/// The design on an identified model: AFOPI (afopi eq. 18-24); where no
+/// FO-PI stabilises the loop at ωc, the relay method's PI^λD^μ on the
+/// model's point and exact phase slope, checked stable on the model. When
+/// neither exists the error names the highest ωc at which AFOPI has a
+/// stabilising FO-PI for the same PM.
+fn model_design(model: &Plant, req: &Request, relaxed: &mut Vec<Relaxation>) -> Result<Controller> {
+    let afopi_error = match afopi(model, &AfopiSpec::new(req.wc, req.pm)) {
+        Ok(d) => return Ok(d.controller),
+        Err(e @ (TuningError::Infeasible { .. } | TuningError::NoStabilisingSolution { .. })) => e,
+        Err(e) => return Err(e.into()),
+    };
+    let g = model.response(req.wc);
+    let spec = RelayFopidSpec {
+        max_hf_gain: req.max_hf_gain(1.0 / g.norm()),
+        ..RelayFopidSpec::new(req.wc, req.pm, g, phase_slope(g, model.derivative(req.wc)))
+    };
+    if let Ok(d) = relay_fopid(&spec)
+        && margins_on(model, &d.controller, req.wc)?.stable == Some(true)
+    {
+        relaxed.push(Relaxation {
+            what: "method",
+            detail: format!(
+                "PI^λD^μ (relay method) on the identified model: AFOPI has no FO-PI here ({afopi_error})"
+            ),
+        });
+        relaxed.extend(d.relaxed);
+        return Ok(d.controller);
+    }
+    // Nothing meets the spec at ωc: name the highest ωc that works.
+    let highest = (1..=90)
+        .map(|k| req.wc * 0.95f64.powi(k))
+        .find(|&w| afopi(model, &AfopiSpec::new(w, req.pm)).is_ok());
+    match highest {
+        Some(w) => bail!(
+            "no controller meets PM {}° at ωc = {} rad/s on the identified model ({afopi_error}; the relay method's PI^λD^μ is not stable there either): the highest ωc with a stabilising FO-PI at this PM is {w:.4} rad/s",
+            req.pm,
+            req.wc
+        ),
+        None => bail!(
+            "no controller meets PM {}° at ωc = {} rad/s on the identified model ({afopi_error}), nor at any ωc down to {:.4} rad/s",
+            req.pm,
+            req.wc,
+            req.wc * 0.95f64.powi(90)
+        ),
+    }
+}
+
 /// Estimates, designs, checks on the estimate and discretises at `req.ts`.
 pub fn design(req: &Request, finished: Finished) -> Result<Design> {
     let mut warnings = Vec::new();
@@ -552,12 +600,31 @@ pub fn design(req: &Request, finished: Finished) -> Result<Design> {
                 max_hf_gain: req.max_hf_gain(1.0 / r.plant_point().norm()),
                 ..RelayFopidSpec::new(req.wc, req.pm, r.plant_point(), r.phase_slope)
             };
-            let design = relay_fopid(&spec)?;
-            for r in &design.relaxed {
-                warnings.push(format!("relaxed {}: {}", r.what, r.detail));
-            }
-            relaxed.extend(design.relaxed.iter().cloned());
-            let predicted = margins_at_point(&design.controller, r.plant_point(), req.wc);
+            let controller = match relay_fopid(&spec) {
+                Ok(design) => {
+                    relaxed.extend(design.relaxed.iter().cloned());
+                    design.controller
+                }
+                // The relay point supports an FO-PI where it admits no PI^λD^μ.
+                Err(TuningError::Infeasible { reason, .. }) => {
+                    let fo_pi = flat_fo_pi(req.wc, req.pm, r.plant_point(), r.phase_slope)
+                        .with_context(|| {
+                            format!(
+                                "no PI^λD^μ for the relay point ({reason}), and no FO-PI either"
+                            )
+                        })?;
+                    relaxed.push(Relaxation {
+                        what: "method",
+                        detail: format!(
+                            "FO-PI at the relay point (flat-phase order, loop phase slope {:.4} left of the plant's {:.4}): the relay method has no PI^λD^μ here ({reason})",
+                            fo_pi.residual_phase_slope, fo_pi.plant_phase_slope
+                        ),
+                    });
+                    fo_pi.controller
+                }
+                Err(e) => return Err(e.into()),
+            };
+            let predicted = margins_at_point(&controller, r.plant_point(), req.wc);
             let zn = ziegler_nichols(r.ultimate[0], r.ultimate[1], PidType::Pid, 10.0)?;
             let estimates = serde_json::json!({
                 "plant_response": r.plant_response,
@@ -569,7 +636,7 @@ pub fn design(req: &Request, finished: Finished) -> Result<Design> {
             });
             (
                 estimates,
-                design.controller,
+                controller,
                 predicted,
                 Some(("ziegler-nichols", zn)),
                 None,
@@ -577,9 +644,36 @@ pub fn design(req: &Request, finished: Finished) -> Result<Design> {
             )
         }
         Finished::Sine(r) => {
-            let design = fo_kc(&FoKcSpec::new(req.wc, req.pm, r.response(), r.slope()))?;
-            let predicted = margins_at_point(&design.controller, r.response(), req.wc);
-            let pi = astrom_hagglund_pi(r.response(), req.wc, req.pm)?;
+            let controller = match fo_kc(&FoKcSpec::new(req.wc, req.pm, r.response(), r.slope())) {
+                Ok(design) => design.controller,
+                // A point that needs phase lead has no FO-PI: the relay
+                // method's PI^λD^μ on the same point and phase slope.
+                Err(TuningError::Infeasible { reason, .. }) => {
+                    let slope = phase_slope(r.response(), r.slope());
+                    let spec = RelayFopidSpec {
+                        max_hf_gain: req.max_hf_gain(1.0 / r.response().norm()),
+                        ..RelayFopidSpec::new(req.wc, req.pm, r.response(), slope)
+                    };
+                    let design = relay_fopid(&spec).with_context(|| {
+                        format!(
+                            "no FO-PI by FO-KC for the sine point ({reason}), and no PI^λD^μ either"
+                        )
+                    })?;
+                    relaxed.push(Relaxation {
+                        what: "method",
+                        detail: format!(
+                            "PI^λD^μ (relay method) on the sine test's point: FO-KC has no FO-PI here ({reason})"
+                        ),
+                    });
+                    relaxed.extend(design.relaxed.iter().cloned());
+                    design.controller
+                }
+                Err(e) => return Err(e.into()),
+            };
+            let predicted = margins_at_point(&controller, r.response(), req.wc);
+            // The baseline is a comparison, not a precondition: a point that
+            // needs lead has no PI either.
+            let pi = astrom_hagglund_pi(r.response(), req.wc, req.pm).ok();
             let estimates = serde_json::json!({
                 "plant_response": r.plant_response,
                 "plant_slope": r.plant_slope,
@@ -588,9 +682,9 @@ pub fn design(req: &Request, finished: Finished) -> Result<Design> {
             });
             (
                 estimates,
-                design.controller,
+                controller,
                 predicted,
-                Some(("astrom-hagglund-pi", pi)),
+                pi.map(|pi| ("astrom-hagglund-pi", pi)),
                 None,
                 r.record,
             )
@@ -605,8 +699,8 @@ pub fn design(req: &Request, finished: Finished) -> Result<Design> {
             .context("identification of the step record")?;
             warnings.extend(id.quality.warnings.iter().cloned());
             let model = Plant::new(id.plant_spec())?;
-            let design = afopi(&model, &AfopiSpec::new(req.wc, req.pm))?;
-            let predicted = margins_on(&model, &design.controller, req.wc)?;
+            let controller = model_design(&model, req, &mut relaxed)?;
+            let predicted = margins_on(&model, &controller, req.wc)?;
             let baseline = simc(&model, None, 10.0).ok().map(|c| ("simc", c));
             let estimates = serde_json::json!({
                 "model": id.plant_spec(),
@@ -618,7 +712,7 @@ pub fn design(req: &Request, finished: Finished) -> Result<Design> {
             });
             (
                 estimates,
-                design.controller,
+                controller,
                 predicted,
                 baseline,
                 Some(model),
@@ -627,6 +721,9 @@ pub fn design(req: &Request, finished: Finished) -> Result<Design> {
         }
     };
     check_prediction(&predicted, req.pm)?;
+    for r in &relaxed {
+        warnings.push(format!("relaxed {}: {}", r.what, r.detail));
+    }
     let discrete = discretise(&controller, req.ts, req.wc, model.as_ref())?;
     Ok(Design {
         experiment: ExperimentSummary {
@@ -651,7 +748,12 @@ pub fn design(req: &Request, finished: Finished) -> Result<Design> {
 pub fn verify_design(req: &Request, d: Design, truth: &Plant) -> Result<Outcome> {
     let mut warnings = d.warnings;
     let margins = margins_on(truth, &d.controller, req.wc)?;
-    let step = step_on(truth, &d.discrete, req.wc)?;
+    let step = step_on(truth, &d.discrete, req.wc).with_context(|| {
+        format!(
+            "the discrete {:?} loop of {:?} on the true plant (PM {:?}° there, stable {:?}; {:?} order {} at {} s)",
+            d.discrete.method, d.controller, margins.phase_margin_deg, margins.stable, d.discrete.method, d.discrete.order, d.discrete.ts
+        )
+    })?;
     if margins.stable == Some(false) {
         warnings.push("the design is unstable on the true plant: do not apply".into());
     }

@@ -61,7 +61,7 @@ pub struct AfopiDesign {
 
 /// `kp`, `ki` for a given λ from eq. 21-23 in the robust form of the errata:
 /// `ki ωc^−λ = sin θ / sin(λπ/2 − θ)`, `kp = 1/(|G| |1 + ki (jωc)^−λ|)`.
-fn gains(lambda: f64, theta: f64, wc: f64, g_mag: f64) -> Option<(f64, f64)> {
+pub(crate) fn gains(lambda: f64, theta: f64, wc: f64, g_mag: f64) -> Option<(f64, f64)> {
     let half = lambda * FRAC_PI_2;
     let denom = (half - theta).sin();
     if !(denom > 0.0 && half > theta) {

@@ -141,7 +141,19 @@ pub fn select(
             tried,
         });
     };
-    let reference = continuous_reference(check.plant, c, wc, ts, check.u_limits, &check.run)?;
+    let reference = match continuous_reference(check.plant, c, wc, ts, check.u_limits, &check.run) {
+        Ok(r) => r,
+        // No continuous simulation of this controller's form: the band
+        // error alone decides, as without a plant.
+        Err(TuningError::NotApplicable { .. }) => {
+            return Ok(AutoChoice {
+                chosen: results.swap_remove(0),
+                closed_loop_mse: None,
+                tried,
+            });
+        }
+        Err(e) => return Err(e),
+    };
     let mut best: Option<(usize, f64)> = None;
     for (i, d) in results.iter().enumerate().take(CLOSED_LOOP_CHECKS) {
         let coeffs = DiscreteCoefficients::with_fir(

@@ -20,8 +20,17 @@ pub(super) struct DTerm {
 /// `c·s^α` → continuous ZPK: `s^⌊α⌋` exactly (zeros/poles at 0), the
 /// remainder `s^{α − ⌊α⌋}` by Oustaloup on `[wb, wh]`.
 fn power_term(c: f64, alpha: f64, wb: f64, wh: f64, n: usize, refined: bool) -> Result<Zpk> {
-    let int = alpha.floor();
-    let frac = alpha - int;
+    let mut int = alpha.floor();
+    let mut frac = alpha - int;
+    // An integration order above 1 (s^-1.056 of a PI^λ with λ > 1) split as
+    // s^-2 · s^0.944 puts a double pole at z = 1 against a near-differentiator:
+    // the pair nearly cancels and the sum of terms loses it to rounding (the
+    // loop diverges). Split it as s^-1 · s^-0.056 instead; the refined filter
+    // needs a positive fraction and keeps the floor split.
+    if alpha < -1.0 && frac > 1e-12 && !refined {
+        int += 1.0;
+        frac -= 1.0;
+    }
     let mut z = if frac.abs() < 1e-12 {
         Zpk {
             zeros: vec![],

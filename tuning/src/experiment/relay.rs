@@ -201,7 +201,11 @@ impl RelayTest {
     fn retarget(&mut self, theta: f64, t: f64) {
         self.s.theta = theta;
         self.ups.clear();
-        self.test_start = t;
+        // For the first θ after the switch the output replays the previous
+        // test's switches: periods counted then would measure the old
+        // oscillation under the new delay's name (on a lag whose first guess
+        // is long, the "converged" replay sent the next θ to 2 400 s).
+        self.test_start = t + theta;
         self.finished = false;
     }
 

@@ -221,3 +221,42 @@ fn saturated_servo_step_keeps_its_shape() {
     );
     assert_eq!(m.peak_control, 10.0, "the kick does reach the limit");
 }
+
+/// A PI^λ with λ > 1 (AFOPI picks 1.056 on a third-order lag at 0.4 rad/s):
+/// split as s^-2 · s^0.944 its Oustaloup sum lost the near-cancelling pair to
+/// rounding and every loop "diverged" within a second; split as
+/// s^-1 · s^-0.056 it is exact to the band and the loop settles.
+#[test]
+fn an_integration_order_above_one_discretises_stably() {
+    let plant = Plant::sopdt_wn(0.9948, 0.68677, 0.89356, 0.55227).expect("plant");
+    let c = Controller::FoPi {
+        kp: 0.88417,
+        ki: 0.40811,
+        lambda: 1.056,
+    };
+    let spec = SimulationSpec {
+        step: 1.0,
+        duration: 60.0,
+        noise_sigma: 0.0,
+        seed: 1,
+    };
+    let reference = continuous_reference(
+        &plant,
+        &c,
+        0.4,
+        0.005,
+        (f64::NEG_INFINITY, f64::INFINITY),
+        &spec,
+    )
+    .expect("the continuous loop runs");
+    assert!(
+        (reference.metrics.final_output - 1.0).abs() < 0.01,
+        "{:?}",
+        reference.metrics
+    );
+    let (last, mse, _) = run(&plant, &c, 0.005, 0.4, 6, 60.0);
+    assert!(
+        (last - 1.0).abs() < 0.01 && mse < 1e-5,
+        "final {last}, closed-loop MSE {mse}"
+    );
+}

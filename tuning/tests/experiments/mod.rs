@@ -496,3 +496,27 @@ fn sine_test_in_twenty_periods_under_noise() {
         assert!(worst_dp < dp_tol, "noise {share}: dP/dω error {worst_dp}");
     }
 }
+
+/// A lag whose first θ guess is long (1/(s+1)e^{-0.1s}: ω0 = 16.4 rad/s, ωc
+/// = 0.5): for θ after a retarget the relay replays the previous test's
+/// switches, and counting those periods "converged" the new test on the old
+/// oscillation and sent the next θ to 2 400 s (the search never ended).
+#[test]
+fn relay_search_does_not_measure_the_replayed_oscillation() {
+    let plant = Plant::fopdt(1.0, 1.0, 0.1).expect("plant");
+    let wc = 0.5;
+    let relay = RelaySettings::new(0.0, 0.0, 1.0, envelope(10.0, 50.0, 600.0));
+    let mut search = RelaySearch::new(RelaySearchSettings::new(relay, wc)).expect("settings");
+    let Step::Done(r) = run(&mut search, &plant, 0.001, 600_000) else {
+        panic!("search failed")
+    };
+    let hit = r.tests[r.at_target];
+    assert!((hit.omega - wc).abs() < 0.01 * wc, "ω = {}", hit.omega);
+    let periods = r.record.duration() * wc / std::f64::consts::TAU;
+    assert!(periods <= 20.0, "{periods} periods of ωc");
+    assert!(
+        rel(r.plant_point(), plant.response(wc)) < 5e-3,
+        "{:?}",
+        r.plant_point()
+    );
+}
