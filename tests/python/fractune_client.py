@@ -97,6 +97,9 @@ class Response(ctypes.Structure):
         ("outcome_id", ctypes.c_uint64),
         ("overruns", ctypes.c_uint64),
         ("planned_s", ctypes.c_double),
+        ("experiment_stage", ctypes.c_uint32),
+        ("experiment_done", ctypes.c_uint32),
+        ("experiment_total", ctypes.c_uint32),
         ("message", ctypes.c_uint8 * MESSAGE_LEN),
     ]
 

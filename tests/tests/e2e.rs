@@ -1790,7 +1790,24 @@ fn retune_relay_on_the_servo_abort_and_kill_9() {
     };
     assert_eq!(started["retune"], "running", "{started}");
     let id2 = f(&started, "stage_id");
-    wait_status(&prefix, "servo", 3.0, |s| s["mode"] == "experiment");
+    // Issue #13: the status shows where the experiment is: its stage, test
+    // k of n, elapsed of planned.
+    let running = wait_status(&prefix, "servo", 3.0, |s| {
+        s["mode"] == "experiment" && s["experiment"].is_object()
+    });
+    let x = &running["experiment"];
+    assert_eq!(x["stage"], "relay-search", "{running}");
+    assert_eq!(x["total"], 12, "{running}");
+    assert!(
+        x["text"]
+            .as_str()
+            .is_some_and(|t| t.starts_with("relay search, test ")),
+        "{running}"
+    );
+    assert!(
+        f(&running, "planned_s") > f(&running, "elapsed_s"),
+        "{running}"
+    );
     let (_, err) = run_err(&["ctl", "setpoint", "servo", "0.5", "--prefix", &prefix]);
     assert!(err.contains("an experiment runs"), "{err}");
     run_json(&["ctl", "abort", "servo", "--json", "--prefix", &prefix]);

@@ -17,9 +17,9 @@ use fractune_tuning::design::{
 use fractune_tuning::discrete::auto::{self, LoopCheck};
 use fractune_tuning::discrete::{DiscreteCoefficients, Discretization};
 use fractune_tuning::experiment::{
-    Abort, Envelope, Experiment, Record, RelaySearch, RelaySearchResult, RelaySearchSettings,
-    RelaySettings, SineMode, SineResult, SineSettings, SineTest, Step, StepSettings, StepTest,
-    StepTestResult,
+    Abort, Envelope, Experiment, Progress, Record, RelaySearch, RelaySearchResult,
+    RelaySearchSettings, RelaySettings, SineMode, SineResult, SineSettings, SineTest, Step,
+    StepSettings, StepTest, StepTestResult,
 };
 use fractune_tuning::frequency::{FrequencyResponse, phase_slope};
 use fractune_tuning::identify::{Identification, IdentifyOptions, identify};
@@ -247,9 +247,13 @@ pub fn drive<E: Experiment>(
     exp: &mut E,
     axis: &mut SimulatedAxis,
     max_samples: usize,
+    progress: &mut dyn FnMut(f64, Progress),
 ) -> Result<E::Result> {
-    for _ in 0..max_samples {
+    for k in 0..max_samples {
         let t = axis.time();
+        if k % 1000 == 0 {
+            progress(t, exp.progress());
+        }
         let y = axis.measure();
         match exp.step(t, y) {
             Step::Output(u) => axis.apply(u),
@@ -515,6 +519,14 @@ impl Experiment for Running {
             Running::Relay(e) => e.reserve(samples),
             Running::Sine(e) => e.reserve(samples),
             Running::Step(e) => e.reserve(samples),
+        }
+    }
+
+    fn progress(&self) -> Progress {
+        match self {
+            Running::Relay(e) => e.progress(),
+            Running::Sine(e) => e.progress(),
+            Running::Step(e) => e.progress(),
         }
     }
 }
@@ -784,11 +796,17 @@ pub fn verify_design(req: &Request, d: Design, truth: &Plant) -> Result<Outcome>
     })
 }
 
-/// Runs one autotune on `truth` (simulated as `axis`, from rest).
-pub fn autotune(req: &Request, truth: &Plant, axis: &mut SimulatedAxis) -> Result<Outcome> {
+/// Runs one autotune on `truth` (simulated as `axis`, from rest);
+/// `progress` sees the simulated time and the experiment's progress.
+pub fn autotune(
+    req: &Request,
+    truth: &Plant,
+    axis: &mut SimulatedAxis,
+    progress: &mut dyn FnMut(f64, Progress),
+) -> Result<Outcome> {
     let max_samples = (req.envelope.max_duration / req.ts).ceil() as usize + 10;
     let mut running = Running::start(req, 0.0, 0.0)?;
-    let finished = drive(&mut running, axis, max_samples)?;
+    let finished = drive(&mut running, axis, max_samples, progress)?;
     verify_design(req, design(req, finished)?, truth)
 }
 

@@ -3,6 +3,7 @@
 
 use super::output::{describe, margin_text, print_json};
 use super::parse_finite;
+use super::progress::ExperimentProgress;
 use crate::autotune::{self, Method, Request, overshoot_over_gains};
 use crate::files::load_plant;
 use anyhow::{Result, bail};
@@ -141,7 +142,18 @@ pub fn run(a: AutotuneArgs) -> Result<()> {
             ..SimOptions::default()
         },
     )?;
-    let outcome = autotune::autotune(&req, &truth, &mut axis)?;
+    // A bar on a terminal (the simulated time against the plan); nothing
+    // with --json or when stderr is not a terminal (the run takes a second).
+    let mut shown = ExperimentProgress::new(format!("{method:?} experiment"), a.json);
+    let outcome = if shown.is_bar() {
+        autotune::autotune(&req, &truth, &mut axis, &mut |t, p| {
+            shown.update(t, plan.duration_s, p)
+        })
+    } else {
+        autotune::autotune(&req, &truth, &mut axis, &mut |_, _| {})
+    };
+    shown.finish();
+    let outcome = outcome?;
     let mut v = serde_json::to_value(&outcome)?;
     if let Value::Object(map) = &mut v {
         map.insert("method".into(), json!(method));

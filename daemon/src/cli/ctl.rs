@@ -1,10 +1,12 @@
 //! `fractune ctl`: the client of a running daemon: status, setpoint, retunes
 //! (tune, abort, apply, rollback, report) and live telemetry.
 
+use super::progress::{ExperimentProgress, describe as describe_progress};
 use crate::config::{DEFAULT_CONFIG, load};
 use crate::ipc::{self, Telemetry, control};
 use anyhow::{Context, Result, anyhow, bail};
 use clap::{Args, Subcommand};
+use fractune_tuning::experiment::{Progress, Stage};
 use serde_json::json;
 use std::time::{Duration, Instant};
 
@@ -161,6 +163,24 @@ fn check_name(axis: &str) -> Result<()> {
     Ok(())
 }
 
+/// The running experiment's progress off the wire.
+fn progress_of(r: &control::Response) -> Progress {
+    Progress {
+        stage: Stage::from_code(u8::try_from(r.experiment_stage).unwrap_or(0)),
+        done: r.experiment_done,
+        total: r.experiment_total,
+    }
+}
+
+/// `{"stage", "done", "total", "text"}` of the running experiment, or `null`.
+fn experiment_value(r: &control::Response) -> serde_json::Value {
+    let p = progress_of(r);
+    if r.retune != control::retune::RUNNING || p.stage == Stage::None {
+        return serde_json::Value::Null;
+    }
+    json!({"stage": p.stage, "done": p.done, "total": p.total, "text": describe_progress(p)})
+}
+
 fn nan_null(v: f64) -> serde_json::Value {
     if v.is_finite() {
         json!(v)
@@ -205,6 +225,7 @@ fn status_value(axis: &str, r: &control::Response) -> serde_json::Value {
            "retune": control::retune::name(r.retune),
            "stage_id": r.stage_id, "active_id": r.active_id,
            "elapsed_s": r.elapsed_s, "planned_s": nan_null(r.planned_s),
+           "experiment": experiment_value(r),
            "staged_pm_deg": nan_null(r.staged_pm_deg), "staged_gm_db": margin_json(r.staged_gm_db),
            "staged_gm_decrease_db": margin_json(r.staged_gm_decrease_db),
            "gate_passed": r.flags & control::flags::GATE_PASSED != 0,
@@ -263,9 +284,12 @@ fn status(prefix: &str, s: &StatusArgs) -> Result<()> {
                 ("idle", _) | (_, Some(0) | None) =>
                     a["retune"].as_str().unwrap_or("?").to_string(),
                 ("running", Some(id)) => format!(
-                    "#{id} running {:.0} / ≈ {:.0} s planned",
+                    "#{id} running {:.0} / ≈ {:.0} s planned{}",
                     a["elapsed_s"].as_f64().unwrap_or(0.0),
-                    a["planned_s"].as_f64().unwrap_or(f64::NAN)
+                    a["planned_s"].as_f64().unwrap_or(f64::NAN),
+                    a["experiment"]["text"]
+                        .as_str()
+                        .map_or(String::new(), |t| format!(", {t}"))
                 ),
                 (r, Some(id)) => format!("#{id} {r}"),
             },
@@ -400,28 +424,36 @@ fn tune(prefix: &str, t: &TuneArgs) -> Result<()> {
                 control::retune::STAGED | control::retune::FAILED | control::retune::IDLE
             )
     };
-    // Progress on stderr every 10 s (elapsed against the experiment's plan).
+    // Progress on stderr: a bar on a terminal, a line every 10 s otherwise
+    // (elapsed against the experiment's plan, the stage, test k of n).
+    let mut shown = ExperimentProgress::new(format!("retune #{id} of {}", t.axis), t.json);
+    let poll = if shown.is_bar() {
+        Duration::from_millis(250)
+    } else {
+        Duration::from_secs(1)
+    };
+    let mut designing = false;
     let deadline = Instant::now() + Duration::from_secs_f64(t.timeout.max(0.1));
     let end = loop {
-        let slice = deadline
-            .saturating_duration_since(Instant::now())
-            .min(Duration::from_secs(10));
+        let slice = deadline.saturating_duration_since(Instant::now()).min(poll);
         match wait_for(prefix, &t.axis, &listener, slice, ended) {
             Ok(s) => break s,
             Err(_) if Instant::now() < deadline => {
                 let s = request(prefix, control::kind::STATUS, &t.axis, 0.0)?;
-                if !t.json && s.retune == control::retune::RUNNING {
-                    eprintln!(
-                        "retune #{id} of {}: experiment {:.0} s of ≈ {:.0} s planned",
-                        t.axis, s.elapsed_s, s.planned_s
-                    );
-                } else if !t.json && s.retune == control::retune::DESIGNING {
-                    eprintln!("retune #{id} of {}: designing", t.axis);
+                if s.retune == control::retune::RUNNING {
+                    shown.update(s.elapsed_s, s.planned_s, progress_of(&s));
+                } else if s.retune == control::retune::DESIGNING && !designing {
+                    designing = true;
+                    shown.finish();
+                    if !t.json {
+                        eprintln!("retune #{id} of {}: designing", t.axis);
+                    }
                 }
             }
             Err(e) => return Err(e),
         }
     };
+    shown.finish();
     let report = request(prefix, control::kind::REPORT, &t.axis, 0.0)
         .ok()
         .map(|r| control::unpack(&r.message));

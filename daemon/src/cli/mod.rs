@@ -11,6 +11,7 @@ pub mod discretize;
 pub mod identify;
 pub mod optimize;
 mod output;
+mod progress;
 pub mod run;
 pub mod sim_drive;
 pub mod simulate;

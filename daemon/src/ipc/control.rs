@@ -246,6 +246,13 @@ pub struct Response {
     pub overruns: u64,
     /// The running experiment's planned duration (s; NaN: none running).
     pub planned_s: f64,
+    /// The running experiment's stage (`fractune_tuning::experiment::Stage`
+    /// code; 0: none).
+    pub experiment_stage: u32,
+    /// Relay tests or sine periods done in that stage.
+    pub experiment_done: u32,
+    /// Of how many (0: no fixed count).
+    pub experiment_total: u32,
     /// Human-readable message (NUL-padded UTF-8).
     pub message: [u8; MESSAGE_LEN],
 }
@@ -281,6 +288,9 @@ impl Default for Response {
             outcome_id: 0,
             overruns: 0,
             planned_s: f64::NAN,
+            experiment_stage: 0,
+            experiment_done: 0,
+            experiment_total: 0,
             message: [0; MESSAGE_LEN],
         }
     }

@@ -529,7 +529,11 @@ impl AxisLoop {
             return None;
         };
         let t = (k - x.start_tick) as f64 * self.ts;
-        match x.running.step(t, y) {
+        let step = x.running.step(t, y);
+        shared
+            .experiment_progress
+            .store(x.running.progress().pack(), Ordering::Relaxed);
+        match step {
             Step::Output(u) => Some(u),
             Step::Done(result) => {
                 self.end_experiment(e, shared, |id, running| Event::ExperimentDone {

@@ -109,6 +109,8 @@ pub struct AxisShared {
     pub healthy: AtomicBool,
     /// The drive's link health, as of the last tick.
     pub drive: DriveHealth,
+    /// The running experiment's [`Progress`](fractune_tuning::experiment::Progress), packed.
+    pub experiment_progress: AtomicU64,
 }
 
 /// `AxisShared::fault` while the loop waits for a drive's first feedback
@@ -172,6 +174,7 @@ impl AxisShared {
             mean_abs_dy: AtomicU64::new(0f64.to_bits()),
             healthy: AtomicBool::new(false),
             drive: DriveHealth::default(),
+            experiment_progress: AtomicU64::new(0),
         }
     }
     fn load(v: &AtomicU64) -> f64 {

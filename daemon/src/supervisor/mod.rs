@@ -18,7 +18,7 @@ use crate::rt::{self, LoopHandle, LoopReport, flag, mode, systemd};
 use anyhow::Result;
 use fractune_tuning::discrete::DiscreteCoefficients;
 use fractune_tuning::discrete::auto;
-use fractune_tuning::experiment::Experiment;
+use fractune_tuning::experiment::{Experiment, Progress};
 use retune::{DesignJob, Staged, TuneParams};
 use std::path::PathBuf;
 use std::sync::atomic::Ordering;
@@ -844,6 +844,12 @@ impl AxisControl {
     fn status(&self, message: String) -> control::Response {
         let sh = &self.handle.shared;
         let none = (f64::NAN, f64::NAN, f64::NAN);
+        let progress = match &self.retune {
+            Retune::Running { .. } => {
+                Progress::unpack(sh.experiment_progress.load(Ordering::Relaxed))
+            }
+            _ => Progress::default(),
+        };
         let (retune, stage_id, elapsed, (pm, gm, gm_down), gate_ok) = match &self.retune {
             Retune::Idle => (control::retune::IDLE, 0, 0.0, none, false),
             Retune::Running { id, started, .. } => (
@@ -931,6 +937,9 @@ impl AxisControl {
                 Retune::Running { request, .. } => request.plan().duration_s,
                 _ => f64::NAN,
             },
+            experiment_stage: u32::from(progress.stage as u8),
+            experiment_done: progress.done,
+            experiment_total: progress.total,
             message: control::pack(&message),
         }
     }

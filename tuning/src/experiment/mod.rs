@@ -23,6 +23,7 @@ pub use envelope::{Abort, AbortReason, Envelope, Record};
 pub use relay::{
     RelayResult, RelaySearch, RelaySearchResult, RelaySearchSettings, RelaySettings, RelayTest,
 };
+use serde::Serialize;
 pub use sine::{SineMode, SineResult, SineSettings, SineTest};
 pub use step_test::{StepSettings, StepTest, StepTestResult};
 
@@ -47,6 +48,82 @@ impl<R> Step<R> {
     }
 }
 
+/// The part of an experiment running now.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[serde(rename_all = "kebab-case")]
+#[repr(u8)]
+pub enum Stage {
+    /// Not started, or finished.
+    #[default]
+    None = 0,
+    /// Relay tests searching the delay θ that puts the oscillation at ωc.
+    RelaySearch = 1,
+    /// Relay tests either side of ωc for the phase slope.
+    RelaySlope = 2,
+    /// Sine test periods.
+    Sine = 3,
+    /// Step test: baseline and the step up.
+    StepUp = 4,
+    /// Step test: back to the operating point.
+    StepReturn = 5,
+}
+
+impl Stage {
+    /// For people.
+    pub fn name(self) -> &'static str {
+        match self {
+            Stage::None => "none",
+            Stage::RelaySearch => "relay search",
+            Stage::RelaySlope => "relay slope tests",
+            Stage::Sine => "sine periods",
+            Stage::StepUp => "step up",
+            Stage::StepReturn => "step return",
+        }
+    }
+
+    /// From its code (`Stage as u8`); unknown codes are `None`.
+    pub fn from_code(code: u8) -> Self {
+        match code {
+            1 => Stage::RelaySearch,
+            2 => Stage::RelaySlope,
+            3 => Stage::Sine,
+            4 => Stage::StepUp,
+            5 => Stage::StepReturn,
+            _ => Stage::None,
+        }
+    }
+}
+
+/// How far an experiment is: its stage, and tests (relay) or periods (sine)
+/// done of how many (`total` 0: open-ended).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+pub struct Progress {
+    /// The stage.
+    pub stage: Stage,
+    /// Done in this stage.
+    pub done: u32,
+    /// Of how many (0: no fixed count).
+    pub total: u32,
+}
+
+impl Progress {
+    /// Packs into one word for an atomic: stage, done, total.
+    pub fn pack(self) -> u64 {
+        (u64::from(self.stage as u8) << 48)
+            | (u64::from(self.done & 0xff_ffff) << 24)
+            | u64::from(self.total & 0xff_ffff)
+    }
+
+    /// The inverse of [`Progress::pack`].
+    pub fn unpack(word: u64) -> Self {
+        Progress {
+            stage: Stage::from_code((word >> 48) as u8),
+            done: ((word >> 24) & 0xff_ffff) as u32,
+            total: (word & 0xff_ffff) as u32,
+        }
+    }
+}
+
 /// The common shape of the experiments.
 pub trait Experiment {
     /// What a finished experiment returns.
@@ -58,4 +135,8 @@ pub trait Experiment {
     /// Makes room for `samples` samples, so that a run of that length pushes
     /// into its record without allocating (a real-time loop calls this first).
     fn reserve(&mut self, samples: usize);
+    /// How far it is (for status displays; no allocation).
+    fn progress(&self) -> Progress {
+        Progress::default()
+    }
 }

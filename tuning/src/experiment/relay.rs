@@ -4,7 +4,7 @@
 //! for the phase slope.
 
 use super::envelope::{AbortReason, Envelope, Record, abort_with, check_sample};
-use super::{Experiment, Step};
+use super::{Experiment, Progress, Stage, Step};
 use crate::error::{Result, TuningError, non_negative, positive};
 use crate::frequency::wrap_pi;
 use num_complex::Complex64;
@@ -876,5 +876,24 @@ impl Experiment for RelaySearch {
     fn reserve(&mut self, samples: usize) {
         self.test.reserve(samples);
         self.tests.reserve(self.s.max_tests + 2);
+    }
+    fn progress(&self) -> Progress {
+        if self.finished {
+            return Progress::default();
+        }
+        let n = self.tests.len() as u32;
+        match self.phase {
+            // Test k (the one running) of at most max_tests.
+            Phase::Search => Progress {
+                stage: Stage::RelaySearch,
+                done: n,
+                total: self.s.max_tests as u32,
+            },
+            Phase::SlopeLow | Phase::SlopeHigh => Progress {
+                stage: Stage::RelaySlope,
+                done: n.saturating_sub(self.at_target as u32 + 1),
+                total: 2,
+            },
+        }
     }
 }

@@ -12,7 +12,7 @@
 //! feedback `d = e^{−jωTs/2}`: `P = T/(kp(1 − T d))`, `P' = (T' + T² d')/(kp(1 − T d)²)`.
 
 use super::envelope::{AbortReason, Envelope, Record, abort_with, check_sample};
-use super::{Experiment, Step};
+use super::{Experiment, Progress, Stage, Step};
 use crate::error::{Result, positive};
 use num_complex::Complex64;
 use serde::Serialize;
@@ -392,6 +392,20 @@ impl Experiment for SineTest {
         self.record.reserve(samples);
         if matches!(self.s.mode, SineMode::Closed { .. }) {
             self.excitation.reserve(samples);
+        }
+    }
+    fn progress(&self) -> Progress {
+        if self.finished {
+            return Progress::default();
+        }
+        let elapsed = match (self.t0, self.record.t.last()) {
+            (Some(t0), Some(&t)) => t - t0,
+            _ => 0.0,
+        };
+        Progress {
+            stage: Stage::Sine,
+            done: (elapsed * self.s.omega / (2.0 * PI)).floor() as u32,
+            total: self.s.periods as u32,
         }
     }
 }

@@ -3,7 +3,7 @@
 //! [`crate::identify::identify`].
 
 use super::envelope::{AbortReason, Envelope, Record, abort_with, check_sample};
-use super::{Experiment, Step};
+use super::{Experiment, Progress, Stage, Step};
 use crate::error::{Result, TuningError, non_negative, positive};
 use serde::Serialize;
 
@@ -297,5 +297,17 @@ impl Experiment for StepTest {
     }
     fn reserve(&mut self, samples: usize) {
         self.record.reserve(samples);
+    }
+    fn progress(&self) -> Progress {
+        let stage = match (self.finished, self.returning) {
+            (true, _) => Stage::None,
+            (false, None) => Stage::StepUp,
+            (false, Some(_)) => Stage::StepReturn,
+        };
+        Progress {
+            stage,
+            done: 0,
+            total: 0,
+        }
     }
 }
