@@ -564,3 +564,21 @@ proptest! {
         prop_assert_eq!(ap.unstable_poles, mt.unstable_poles);
     }
 }
+
+/// Issue #13: where no λ makes the loop tangent to the forbidden region, the
+/// FO-KC design still meets the PM at ωc with the closest λ and names what it
+/// gave up; where one does, nothing is relaxed.
+#[test]
+fn fo_kc_names_a_tangency_it_cannot_reach() {
+    let p = Complex64::new(-0.001143, -0.02714);
+    let exact = fo_kc(&ur10_spec()).expect("paper");
+    assert!(exact.relaxed.is_empty(), "{:?}", exact.relaxed);
+    let spec = FoKcSpec::new(15.7, 60.0, p, Complex64::new(0.01, 0.01));
+    let d = fo_kc(&spec).expect("relaxed, not refused");
+    assert_eq!(d.relaxed.len(), 1);
+    assert_eq!(d.relaxed[0].what, "tangency");
+    assert!(d.slope_error > 0.1, "{}", d.slope_error);
+    let l = d.controller.response(15.7) * p;
+    assert!((l.norm() - 1.0).abs() < 1e-9);
+    assert!((180.0 + l.arg().to_degrees() - 60.0).abs() < 1e-7);
+}

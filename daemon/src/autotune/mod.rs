@@ -657,7 +657,10 @@ pub fn design(req: &Request, finished: Finished) -> Result<Design> {
         }
         Finished::Sine(r) => {
             let controller = match fo_kc(&FoKcSpec::new(req.wc, req.pm, r.response(), r.slope())) {
-                Ok(design) => design.controller,
+                Ok(design) => {
+                    relaxed.extend(design.relaxed.iter().cloned());
+                    design.controller
+                }
                 // A point that needs phase lead has no FO-PI: the relay
                 // method's PI^λD^μ on the same point and phase slope.
                 Err(TuningError::Infeasible { reason, .. }) => {

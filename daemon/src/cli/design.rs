@@ -311,6 +311,7 @@ fn fo_kc(a: FoKcArgs) -> Result<()> {
         ("border_slope", json!(d.border_slope)),
         ("loop_slope", json!(d.loop_slope)),
         ("slope_error", json!(d.slope_error)),
+        ("relaxed", json!(d.relaxed)),
         (
             "derivative",
             json!(if a.numeric_derivative {

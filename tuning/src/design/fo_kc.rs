@@ -1,6 +1,7 @@
 //! FO-KC auto-tuning of an FO-PI from one plant point and its slope
 //! (fo-kc-autotuning-ur10.txt, eq. 1-8).
 
+use super::relay_fopid::Relaxation;
 use crate::controller::Controller;
 use crate::error::{Result, TuningError, finite, in_open, positive};
 use crate::frequency::FrequencyResponse;
@@ -71,6 +72,9 @@ pub struct FoKcDesign {
     pub slope_error: f64,
     /// `C(jωc) = L/P = a + jb` (eq. 7).
     pub controller_point: [f64; 2],
+    /// What the design gave up (empty: the loop is tangent to the forbidden
+    /// region's border, eq. 3 met exactly). PM and |L| = 1 at ωc hold either way.
+    pub relaxed: Vec<Relaxation>,
 }
 
 struct Candidate {
@@ -202,6 +206,16 @@ pub fn fo_kc(spec: &FoKcSpec) -> Result<FoKcDesign> {
         what: "fo-kc",
         reason: format!("refined lambda {lambda} left the feasible set"),
     })?;
+    let mut relaxed = Vec::new();
+    if !refined {
+        relaxed.push(Relaxation {
+            what: "tangency",
+            detail: format!(
+                "no λ in (0, 2) makes the loop tangent to the forbidden region (eq. 3): the closest, λ = {lambda:.4}, leaves the loop slope {:.4} against the border's {border:.4}",
+                c.slope
+            ),
+        });
+    }
     Ok(FoKcDesign {
         controller: Controller::FoPi {
             kp: c.kp,
@@ -214,5 +228,6 @@ pub fn fo_kc(spec: &FoKcSpec) -> Result<FoKcDesign> {
         loop_slope: c.slope,
         slope_error: (c.slope - border).abs(),
         controller_point: [a, b],
+        relaxed,
     })
 }
