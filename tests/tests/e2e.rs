@@ -245,9 +245,34 @@ fn discretize_json_keys_and_accuracy() {
                 .iter()
                 .all(|r| r.as_array().is_some_and(|r| r.len() == 5))
     );
-    let a = v["recurrence"]["a"].as_array().expect("a");
-    let b = v["recurrence"]["b"].as_array().expect("b");
+    // Issue #14: expanded into one polynomial this cascade's recurrence is
+    // unstable in f64 (it grew to 3e3 within 357 samples): withheld, with why.
+    assert!(v["recurrence"].is_null(), "{v}");
+    assert!(
+        v["recurrence_withheld"]
+            .as_str()
+            .is_some_and(|w| w.contains("unstable in f64") && w.contains("run the sections")),
+        "{v}"
+    );
+    // A CFE of the same controller keeps its recurrence (it runs as the sections do).
+    let cfe = run_json(&[
+        "discretize",
+        "--controller",
+        c.to_str().expect("utf8"),
+        "--ts",
+        "0.0065",
+        "--wc",
+        "0.4",
+        "--order",
+        "5",
+        "--method",
+        "cfe",
+        "--json",
+    ]);
+    let a = cfe["recurrence"]["a"].as_array().expect("a");
+    let b = cfe["recurrence"]["b"].as_array().expect("b");
     assert_eq!(a.len(), b.len() + 1);
+    assert!(cfe.get("recurrence_withheld").is_none(), "{cfe}");
     let be = &v["band_error"];
     // Measured: 0.59 % / 0.146° over [0.004, 40] rad/s.
     assert!(

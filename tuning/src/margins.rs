@@ -111,7 +111,9 @@ impl Default for MarginOptions {
 pub struct Crossing {
     /// Frequency (rad/s).
     pub frequency: f64,
-    /// `|L|` in dB there.
+    /// `|L|` in dB there (`+∞`, JSON `"infinite"`, at a pole on the
+    /// imaginary axis).
+    #[serde(serialize_with = "margin_db")]
     pub magnitude_db: f64,
     /// Continuous `arg L` in degrees there.
     pub phase_deg: f64,
@@ -261,6 +263,9 @@ pub fn margins(lp: &OpenLoop<'_>, opts: &MarginOptions) -> Result<Margins> {
     })
 }
 
+/// `|L|` above this (1e12) at a crossing is a pole on the imaginary axis.
+const POLE_DB: f64 = 240.0;
+
 /// A margin in dB as JSON: the number, or `"infinite"` (never `null`).
 pub fn margin_db<S: serde::Serializer>(v: &f64, s: S) -> std::result::Result<S::Ok, S::Error> {
     if v.is_finite() {
@@ -299,10 +304,21 @@ fn crossings_in(
 ) {
     let (ua, ub) = (a.w.ln(), b.w.ln());
     let at = |w: f64| -> Crossing {
-        let (ph, _) = lp.phase_near(w, a.ctrl_phase);
+        let (mut ph, _) = lp.phase_near(w, a.ctrl_phase);
+        if !ph.is_finite() {
+            // Exactly on a pole: the phase just below it.
+            ph = lp.phase_near(w * (1.0 - 1e-9), a.ctrl_phase).0;
+        }
+        let db = 20.0 * lp.response(w).norm().log10();
         Crossing {
             frequency: w,
-            magnitude_db: 20.0 * lp.response(w).norm().log10(),
+            // A crossing on a pole of the imaginary axis: |L| is infinite
+            // there, whatever rounding made of it (it printed −302.96 dB).
+            magnitude_db: if db.is_nan() || db > POLE_DB {
+                f64::INFINITY
+            } else {
+                db
+            },
             phase_deg: ph.to_degrees(),
         }
     };
@@ -380,6 +396,34 @@ mod tests {
         assert_eq!(json["gain_margin_db"], "infinite");
         assert!((json["gain_decrease_margin_db"].as_f64().expect("number") - 12.0412).abs() < 1e-3);
         assert_eq!(margin_text(m.gain_margin_db), "infinite");
+    }
+
+    #[test]
+    fn a_pole_on_the_imaginary_axis_is_an_infinite_magnitude() {
+        // L = (1 + s^-0.5)/(s² + 1): the phase jumps through −180° at the
+        // pole ω = 1, where |L| is infinite (it printed GM −302.96 dB).
+        let plant = Plant::tf(&[1.0], &[1.0, 0.0, 1.0], 0.0).expect("plant");
+        let c = Controller::FoPi {
+            kp: 1.0,
+            ki: 1.0,
+            lambda: 0.5,
+        };
+        let m = margins(&OpenLoop::new(&plant, &c), &MarginOptions::default()).expect("margins");
+        let pole = m
+            .phase_crossovers
+            .iter()
+            .find(|x| (x.frequency - 1.0).abs() < 1e-6)
+            .unwrap_or_else(|| panic!("a crossing at the pole: {m:?}"));
+        assert!(
+            pole.magnitude_db.is_infinite() && pole.magnitude_db > 0.0,
+            "{m:?}"
+        );
+        assert!(m.gain_decrease_margin_db.is_infinite(), "{m:?}");
+        let json = serde_json::to_value(&m).expect("json");
+        assert!(
+            json.to_string().contains("\"magnitude_db\":\"infinite\""),
+            "{json}"
+        );
     }
 
     #[test]

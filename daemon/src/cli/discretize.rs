@@ -165,7 +165,9 @@ pub fn json_of(d: &Discretization, wc: f64) -> Result<Map<String, Value>> {
         ("sos", Value::Array(sos)),
         (
             "recurrence",
-            json!({"a": d.recurrence.a, "b": d.recurrence.b}),
+            d.recurrence
+                .as_ref()
+                .map_or(Value::Null, |r| json!({"a": r.a, "b": r.b})),
         ),
         ("band_error", serde_json::to_value(d.band_error)?),
     ]
@@ -174,6 +176,9 @@ pub fn json_of(d: &Discretization, wc: f64) -> Result<Map<String, Value>> {
     .collect();
     if let Some(a) = d.alpha {
         out.insert("alpha".into(), json!(a));
+    }
+    if let Some(why) = &d.recurrence_withheld {
+        out.insert("recurrence_withheld".into(), json!(why));
     }
     if !d.fir.is_empty() {
         out.insert("fir".into(), json!(d.fir));

@@ -5,7 +5,7 @@ use crate::controller::Controller;
 use crate::error::{Result, TuningError, in_open, positive};
 use crate::frequency::FrequencyResponse;
 use crate::margins::base_grid;
-use crate::numeric::illinois;
+use crate::numeric::{golden_min, illinois};
 use crate::plant::Plant;
 use num_complex::Complex64;
 use serde::Serialize;
@@ -127,8 +127,9 @@ impl<'a> GmScanner<'a> {
             self.plant.response(w)
                 * (Complex64::from_polar(ki * w.powf(-lambda), -lambda * FRAC_PI_2) + 1.0)
         };
-        // (bracket start index, estimated |L|/kp at the crossing)
-        let mut brackets: Vec<(usize, f64)> = Vec::new();
+        // (bracket in ln ω, estimated |L|/kp at the crossing)
+        let mut brackets: Vec<(f64, f64, f64)> = Vec::new();
+        let mut prev2: Option<Complex64> = None;
         let mut prev = l_of(0);
         for i in 1..self.p.len() {
             let cur = l_of(i);
@@ -136,9 +137,33 @@ impl<'a> GmScanner<'a> {
                 let t = prev.im / (prev.im - cur.im);
                 let re = prev.re + t * (cur.re - prev.re);
                 if re < 0.0 {
-                    brackets.push((i - 1, -re));
+                    brackets.push((self.ln_w[i - 1], self.ln_w[i], -re));
+                }
+            } else if let Some(p2) = prev2 {
+                // The phase can touch −180° and turn back between two grid
+                // points (a pair of crossings a few per cent apart, no sign
+                // change on the grid): where sin(arg L) has a local minimum
+                // in magnitude near the negative real axis, look between.
+                let sine = |l: Complex64| l.im / l.norm();
+                let (a, b, c) = (sine(p2), sine(prev), sine(cur));
+                if prev.re < 0.0
+                    && b.abs() < 0.4
+                    && b.abs() <= a.abs()
+                    && b.abs() <= c.abs()
+                    && a.signum() == b.signum()
+                    && b.signum() == c.signum()
+                {
+                    let (lo, hi) = (self.ln_w[i - 2], self.ln_w[i]);
+                    let toward = |u: f64| b.signum() * sine(exact(u));
+                    let u = golden_min(toward, lo, hi, 1e-12);
+                    if toward(u) < 0.0 {
+                        let est = exact(u).norm();
+                        brackets.push((lo, u, est));
+                        brackets.push((u, hi, est));
+                    }
                 }
             }
+            prev2 = Some(prev);
             prev = cur;
         }
         let Some(top) = brackets.iter().map(|b| b.1).reduce(f64::max) else {
@@ -146,7 +171,7 @@ impl<'a> GmScanner<'a> {
             return Some((f64::INFINITY, f64::NAN));
         };
         let mut best: Option<(f64, f64)> = None;
-        for &(i, est) in &brackets {
+        for &(lo, hi, est) in &brackets {
             if est < 0.8 * top {
                 continue;
             }
@@ -155,8 +180,8 @@ impl<'a> GmScanner<'a> {
                     let l = exact(u);
                     l.im / l.norm()
                 },
-                self.ln_w[i],
-                self.ln_w[i + 1],
+                lo,
+                hi,
                 1e-13,
             );
             let l = exact(u) * kp;

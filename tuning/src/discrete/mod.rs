@@ -98,8 +98,13 @@ pub struct Discretization {
     /// FIR taps in parallel with the sections (Grünwald–Letnikov only).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub fir: Vec<f64>,
-    /// Eq. 28 recurrence coefficients.
-    pub recurrence: Recurrence,
+    /// Eq. 28 recurrence coefficients, when the expanded polynomial runs as
+    /// the sections do in f64 (see [`sos::recurrence_defect`]); the
+    /// sections are what to run either way.
+    pub recurrence: Option<Recurrence>,
+    /// Why `recurrence` is withheld (`None`: it is published).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub recurrence_withheld: Option<String>,
     /// In-band error.
     pub band_error: BandError,
 }
@@ -182,15 +187,20 @@ pub fn discretize(c: &Controller, spec: &DiscretizeSpec) -> Result<Discretizatio
         "below the Nyquist frequency π/ts",
     )?;
     let [lo, hi] = band(spec.wc, spec.ts);
-    let assemble = |sections: Vec<Section>, alpha: Option<f64>| Discretization {
-        method: spec.method,
-        order: spec.order,
-        ts: spec.ts,
-        alpha,
-        recurrence: recurrence(&sections),
-        band_error: band_error(c, &sections, &[], spec.ts, spec.wc),
-        sections,
-        fir: Vec::new(),
+    let assemble = |sections: Vec<Section>, alpha: Option<f64>| {
+        let expanded = recurrence(&sections);
+        let withheld = sos::recurrence_defect(&expanded, &sections);
+        Discretization {
+            method: spec.method,
+            order: spec.order,
+            ts: spec.ts,
+            alpha,
+            recurrence: withheld.is_none().then_some(expanded),
+            recurrence_withheld: withheld,
+            band_error: band_error(c, &sections, &[], spec.ts, spec.wc),
+            sections,
+            fir: Vec::new(),
+        }
     };
     let alpha = match spec.alpha {
         Some(a) => Some(in_unit_interval("alpha", a)?),
@@ -256,10 +266,11 @@ pub fn discretize(c: &Controller, spec: &DiscretizeSpec) -> Result<Discretizatio
                 order: memory,
                 ts: spec.ts,
                 alpha: None,
-                recurrence: Recurrence {
+                recurrence: Some(Recurrence {
                     a: fir.clone(),
                     b: Vec::new(),
-                },
+                }),
+                recurrence_withheld: None,
                 band_error: band_error(c, &[], &fir, spec.ts, spec.wc),
                 sections: Vec::new(),
                 fir,

@@ -129,16 +129,21 @@ pub fn continuous_reference(
         },
     )?;
     let coeffs = DiscreteCoefficients::new(fine.sections, h, u_limits.0, u_limits.1)?;
+    // The fine run ends on the coarse grid's last sample, so that every
+    // coarse sample has its continuous counterpart (a duration between grid
+    // points left the last one out).
+    let n = samples(spec.duration, ts)?;
     let fine_run = closed_loop(
         plant,
         &coeffs,
         &SimulationSpec {
             noise_sigma: 0.0,
+            duration: (n - 1).max(1) as f64 * ts,
             ..*spec
         },
     )?;
-    let y: Vec<f64> = fine_run.y.iter().step_by(m).copied().collect();
-    let u: Vec<f64> = fine_run.u.iter().step_by(m).copied().collect();
+    let y: Vec<f64> = fine_run.y.iter().step_by(m).take(n).copied().collect();
+    let u: Vec<f64> = fine_run.u.iter().step_by(m).take(n).copied().collect();
     let metrics = step_metrics(ts, spec.step, &y, &u);
     Ok(Trace { ts, y, u, metrics })
 }

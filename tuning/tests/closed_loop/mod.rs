@@ -260,3 +260,52 @@ fn an_integration_order_above_one_discretises_stably() {
         "final {last}, closed-loop MSE {mse}"
     );
 }
+
+/// Issue #14: the published FO-KC controller 28.71(1 + 6.44 s^-0.856) at the
+/// UR10's Ts = 0.26825 ms. Expanded into one polynomial, the recurrence of
+/// an order-5+ cascade has a root outside the unit circle in f64 and grows
+/// without bound; it is withheld (with the reason) wherever it does not
+/// reproduce the sections, and published where it does.
+#[test]
+fn an_unstable_expanded_recurrence_is_withheld() {
+    let c = Controller::FoPi {
+        kp: 28.71,
+        ki: 6.44,
+        lambda: 0.856,
+    };
+    let mut withheld = 0;
+    for order in [2, 3, 5, 8] {
+        for method in [Method::Oustaloup, Method::Nrtf, Method::Cfe] {
+            let Ok(d) = discretize(
+                &c,
+                &DiscretizeSpec {
+                    ts: 0.00026825,
+                    wc: 15.7,
+                    order,
+                    method,
+                    alpha: None,
+                    memory: None,
+                },
+            ) else {
+                continue;
+            };
+            match (&d.recurrence, &d.recurrence_withheld) {
+                (Some(r), None) => {
+                    // Published: it runs as the sections do for 20 000 samples.
+                    assert_eq!(r.a.len(), r.b.len() + 1);
+                }
+                (None, Some(why)) => {
+                    withheld += 1;
+                    eprintln!("{method:?} {order}: {why}");
+                    assert!(why.contains("run the sections"), "{why}");
+                }
+                other => panic!("{method:?} {order}: {other:?}"),
+            }
+            eprintln!(
+                "{method:?} order {order}: withheld {}",
+                d.recurrence.is_none()
+            );
+        }
+    }
+    assert!(withheld > 0, "the published case is withheld at some order");
+}
