@@ -2106,3 +2106,151 @@ fn bench_loop_reports_both_loops() {
     assert_eq!(code, 1);
     assert!(err.contains("--rate 0 must be in (0, 20000]"), "{err}");
 }
+
+/// Issue #14: absurd input is refused at once, naming the input, never
+/// hangs or aborts; negative values need no `=`; a closed pipe ends quietly
+/// and a full disk is one line of error.
+#[test]
+fn absurd_input_answers_within_seconds_and_output_errors_are_one_line() {
+    let dir = tempdir();
+    let huge = dir.join("huge-delay.toml");
+    std::fs::write(
+        &huge,
+        "kind = \"fopdt\"\nk = 1.0\ntau = 1.0\ndelay = 1e300\n",
+    )
+    .expect("plant");
+    let slow = dir.join("slow-delay.toml");
+    std::fs::write(&slow, "kind = \"fopdt\"\nk = 1.0\ntau = 1.0\ndelay = 1e5\n").expect("plant");
+    let ctrl = dir.join("c.toml");
+    std::fs::write(
+        &ctrl,
+        "kind = \"fo-pi\"\nkp = 0.0025\nki = 38.3771\nlambda = 0.932\n",
+    )
+    .expect("controller");
+    let (huge, slow, ctrl) = (
+        huge.display().to_string(),
+        slow.display().to_string(),
+        ctrl.display().to_string(),
+    );
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (
+            vec![
+                "design", "afopi", "--plant", &huge, "--wc", "0.4", "--pm", "60",
+            ],
+            "`delay` = 1e300",
+        ),
+        (
+            vec![
+                "design", "afopi", "--plant", &slow, "--wc", "0.4", "--pm", "60",
+            ],
+            "`delay` = 100000",
+        ),
+        (
+            vec!["analyze", "--plant", &slow, "--controller", &ctrl],
+            "`delay`",
+        ),
+        (
+            vec![
+                "analyze",
+                "--plant",
+                "vtol",
+                "--controller",
+                &ctrl,
+                "--w-max",
+                "1e300",
+            ],
+            "5e6 frequency points",
+        ),
+        (
+            vec![
+                "analyze",
+                "--plant",
+                "vtol",
+                "--controller",
+                &ctrl,
+                "--w-max",
+                "1e12",
+            ],
+            "5e6 frequency points",
+        ),
+        (
+            vec![
+                "design",
+                "afopi",
+                "--plant",
+                "vtol",
+                "--wc",
+                "0.4",
+                "--pm",
+                "75",
+                "--lambda-step",
+                "1e-12",
+            ],
+            "`lambda_step` = 1e-12",
+        ),
+        // A negative value without `=`: the range error, not a parse error.
+        (
+            vec![
+                "design",
+                "afopi",
+                "--plant",
+                "vtol",
+                "--wc",
+                "0.4",
+                "--pm",
+                "75",
+                "--lambda-step",
+                "-1",
+            ],
+            "`lambda_step` = -1",
+        ),
+    ];
+    // The binary is built before anything is timed.
+    let _ = fractune_e2e::fractune_bin();
+    for (args, needle) in cases {
+        let start = std::time::Instant::now();
+        let (code, err) = run_err(&args);
+        let took = start.elapsed().as_secs_f64();
+        assert_eq!(code, 1, "{args:?}: {err}");
+        assert!(
+            err.contains(needle) && !err.contains("panicked"),
+            "{args:?}: {err}"
+        );
+        assert_eq!(err.trim().lines().count(), 1, "{args:?}: {err}");
+        assert!(took < 5.0, "{args:?} took {took:.1} s");
+    }
+    // A full disk: one line, rc 1.
+    let full = std::fs::OpenOptions::new()
+        .write(true)
+        .open("/dev/full")
+        .expect("/dev/full");
+    let out = std::process::Command::new(fractune_e2e::fractune_bin())
+        .args([
+            "design", "afopi", "--plant", "vtol", "--wc", "0.4", "--pm", "75", "--sweep", "--json",
+        ])
+        .stdout(full)
+        .output()
+        .expect("run");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.starts_with("error: cannot write to standard output") && !err.contains("panicked"),
+        "{err}"
+    );
+    // A reader that goes away (`| head -1`): the writer ends quietly.
+    let mut child = std::process::Command::new(fractune_e2e::fractune_bin())
+        .args([
+            "design", "afopi", "--plant", "vtol", "--wc", "0.4", "--pm", "75", "--sweep",
+        ])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("spawn");
+    drop(child.stdout.take());
+    let out = child.wait_with_output().expect("wait");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !err.contains("panicked") && !err.contains("Broken pipe"),
+        "{err}"
+    );
+}

@@ -2,6 +2,21 @@
 
 use thiserror::Error;
 
+/// A number as people read it in an error: `0.8`, `1e300`, `1.5e-9`
+/// (never 300 digits).
+pub struct Compact(pub f64);
+
+impl std::fmt::Display for Compact {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let v = self.0;
+        if v != 0.0 && v.is_finite() && !(1e-4..1e7).contains(&v.abs()) {
+            write!(f, "{v:e}")
+        } else {
+            write!(f, "{v}")
+        }
+    }
+}
+
 /// Everything that can go wrong in design, analysis and identification.
 ///
 /// Variants carry the offending parameter and its value so that a caller can
@@ -17,7 +32,7 @@ pub enum TuningError {
         value: f64,
     },
     /// A parameter is outside its admissible range.
-    #[error("parameter `{name}` = {value} is out of range: {expected}")]
+    #[error("parameter `{name}` = {} is out of range: {expected}", Compact(*.value))]
     OutOfRange {
         /// Parameter name as the user spells it.
         name: &'static str,

@@ -150,16 +150,44 @@ struct Sample {
     ctrl_phase: f64,
 }
 
+/// Most points a frequency scan may take (a band and a dead time that need
+/// more are refused before anything is allocated or evaluated).
+pub const MAX_SCAN_POINTS: f64 = 5e6;
+
 /// Base grid: log spacing, plus linear fill where the dead time turns the
 /// phase by more than `max_delay_step` rad between points.
+///
+/// # Errors
+/// [`TuningError::OutOfRange`] when the grid would exceed
+/// [`MAX_SCAN_POINTS`] (counted before it is built): a dead time of 1e5 s
+/// over a band to 100 rad/s needs 5e7 points.
 pub(crate) fn base_grid(
     w_min: f64,
     w_max: f64,
     ppd: usize,
     delay: f64,
     max_delay_step: f64,
-) -> Vec<f64> {
+) -> Result<Vec<f64>> {
     let decades = (w_max / w_min).log10();
+    let log_points = decades * ppd as f64;
+    // The fill adds about (w_max − w_min)·delay/step points.
+    let fill_points = (w_max - w_min) * delay / max_delay_step;
+    let total = log_points + fill_points;
+    if !(total.is_finite() && total <= MAX_SCAN_POINTS) {
+        return Err(TuningError::OutOfRange {
+            name: if fill_points > log_points {
+                "delay"
+            } else {
+                "w_max"
+            },
+            value: if fill_points > log_points {
+                delay
+            } else {
+                w_max
+            },
+            expected: "a band and dead time that resolve in at most 5e6 frequency points (the dead time's phase turns 0.2 rad per point): narrow the band (w_max) or check the dead time",
+        });
+    }
     let n = ((decades * ppd as f64).ceil() as usize).max(2);
     let ratio = (w_max / w_min).powf(1.0 / n as f64);
     let mut out = Vec::with_capacity(n + 1);
@@ -176,7 +204,7 @@ pub(crate) fn base_grid(
         out.push(next);
         w = next;
     }
-    out
+    Ok(out)
 }
 
 /// Scans the loop and returns every crossover with the margins.
@@ -188,14 +216,7 @@ pub fn margins(lp: &OpenLoop<'_>, opts: &MarginOptions) -> Result<Margins> {
         opts.points_per_decade,
         lp.plant.delay(),
         0.2,
-    );
-    if grid.len() > 5_000_000 {
-        return Err(TuningError::OutOfRange {
-            name: "w_max",
-            value: opts.w_max,
-            expected: "a band the dead time lets us scan in under 5e6 points",
-        });
-    }
+    )?;
     let sample = |w: f64, ctrl_ref: f64| -> Sample {
         let l = lp.response(w);
         let (phase, ctrl_phase) = lp.phase_near(w, ctrl_ref);

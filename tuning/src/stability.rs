@@ -134,7 +134,7 @@ pub fn argument_principle(plant: &Plant, controller: &Controller) -> Result<Argu
         }
     }
 
-    let grid = base_grid(w_lo, w_hi, 40, tau, 0.2);
+    let grid = base_grid(w_lo, w_hi, 40, tau, 0.2)?;
     let (d_lo, _) = delta(w_lo);
     let mut arg_prev = d_lo.arg();
     let start = crate::frequency::nearest_branch(if delta0.re < 0.0 { PI } else { 0.0 }, arg_prev);

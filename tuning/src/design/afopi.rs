@@ -11,6 +11,9 @@ use num_complex::Complex64;
 use serde::Serialize;
 use std::f64::consts::{FRAC_PI_2, PI};
 
+/// Most λ values one sweep evaluates.
+const MAX_LAMBDA_POINTS: f64 = 1e6;
+
 /// Inputs of the AFOPI design.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AfopiSpec {
@@ -82,9 +85,9 @@ struct GmScanner<'a> {
 }
 
 impl<'a> GmScanner<'a> {
-    fn new(plant: &'a Plant, w_lo: f64, w_hi: f64) -> Self {
+    fn new(plant: &'a Plant, w_lo: f64, w_hi: f64) -> Result<Self> {
         // Base grid, then subdivide wherever the plant phase turns > 0.4 rad.
-        let base = base_grid(w_lo, w_hi, 24, plant.delay(), 0.4);
+        let base = base_grid(w_lo, w_hi, 24, plant.delay(), 0.4)?;
         let mut w = Vec::with_capacity(base.len() * 2);
         w.push(base[0]);
         for pair in base.windows(2) {
@@ -96,11 +99,11 @@ impl<'a> GmScanner<'a> {
             }
         }
         let p = w.iter().map(|&x| plant.response(x)).collect();
-        Self {
+        Ok(Self {
             plant,
             ln_w: w.iter().map(|x| x.ln()).collect(),
             p,
-        }
+        })
     }
 
     /// Smallest `−20log10|L|` over the phase crossovers of `P·kp(1 + ki s^−λ)`.
@@ -254,7 +257,16 @@ pub fn afopi(plant: &Plant, spec: &AfopiSpec) -> Result<AfopiDesign> {
         });
     }
     let f = 10f64.powf(spec.band_decades);
-    let scanner = GmScanner::new(plant, wc / f, wc * f);
+    // λ points of the sweep, counted before anything is allocated.
+    let points = (spec.lambda_max - spec.lambda_min) / spec.lambda_step;
+    if points > MAX_LAMBDA_POINTS {
+        return Err(TuningError::OutOfRange {
+            name: "lambda_step",
+            value: spec.lambda_step,
+            expected: "a step giving at most 1e6 orders between lambda_min and lambda_max (the paper: 0.001)",
+        });
+    }
+    let scanner = GmScanner::new(plant, wc / f, wc * f)?;
     let i0 = (spec.lambda_min / spec.lambda_step).ceil() as usize;
     let i1 = (spec.lambda_max / spec.lambda_step).floor() as usize;
     let mut sweep = Vec::with_capacity(i1.saturating_sub(i0) + 1);
