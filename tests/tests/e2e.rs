@@ -418,6 +418,56 @@ fn simulate_reports_metrics_against_the_continuous_loop() {
             .expect("plot")
             .contains("<svg")
     );
+    // Issue #14: every row has its continuous sample, at durations between
+    // grid points too (the last was NaN in 3 of 6 runs).
+    for duration in ["40", "40.003", "39.9971", "12.34567"] {
+        let csv2 = dir.join(format!("step-{duration}.csv"));
+        run_json(&[
+            "simulate",
+            "--plant",
+            "vtol",
+            "--controller",
+            c.to_str().expect("utf8"),
+            "--ts",
+            "0.0065",
+            "--duration",
+            duration,
+            "--csv",
+            csv2.to_str().expect("utf8"),
+            "--json",
+        ]);
+        let text = std::fs::read_to_string(&csv2).expect("csv");
+        assert!(!text.contains("NaN"), "duration {duration}: a NaN row");
+    }
+    // A PID (with or without its derivative filter) simulates too (it was
+    // "not a sum of powers of s").
+    for tf in ["0.05", "0.0"] {
+        let pid = dir.join(format!("pid-{tf}.toml"));
+        std::fs::write(
+            &pid,
+            format!("kind = \"pid\"\nkp = 2.0\nki = 0.2\nkd = 0.5\ntf = {tf}\n"),
+        )
+        .expect("pid");
+        let v = run_json(&[
+            "simulate",
+            "--plant",
+            "servo",
+            "--controller",
+            pid.to_str().expect("utf8"),
+            "--ts",
+            "0.005",
+            "--json",
+        ]);
+        assert!(
+            (f(&v["continuous"], "final_output") - 1.0).abs() < 0.02,
+            "{v}"
+        );
+        assert!(f(&v, "closed_loop_mse") < 1e-6, "{v}");
+        assert!(
+            (f(&v["metrics"], "overshoot_pct") - f(&v["continuous"], "overshoot_pct")).abs() < 1.0,
+            "{v}"
+        );
+    }
 }
 
 /// A VTOL-like record (`wn` 2.346, `zeta` 0.17, K 4.27, 0.8 s dead time),

@@ -117,18 +117,21 @@ pub fn continuous_reference(
     positive("wc", wc)?;
     let m = ((ts * 1000.0 * wc / PI).ceil() as usize).max(10);
     let h = ts / m as f64;
-    let fine = discretize(
-        controller,
-        &DiscretizeSpec {
-            ts: h,
-            wc,
-            order: 8,
-            method: Method::Oustaloup,
-            alpha: None,
-            memory: None,
-        },
-    )?;
-    let coeffs = DiscreteCoefficients::new(fine.sections, h, u_limits.0, u_limits.1)?;
+    let fine_spec = |method| DiscretizeSpec {
+        ts: h,
+        wc,
+        order: 8,
+        method,
+        alpha: None,
+        memory: None,
+    };
+    // Oustaloup for sums of powers of s; an integer PID is rational: its
+    // exact fine-step section (it is not a sum of powers of s with its filter).
+    let sections = match *controller {
+        Controller::Pid { kp, ki, kd, tf } => vec![pid_section(kp, ki, kd, tf, h)],
+        _ => discretize(controller, &fine_spec(Method::Oustaloup))?.sections,
+    };
+    let coeffs = DiscreteCoefficients::new(sections, h, u_limits.0, u_limits.1)?;
     // The fine run ends on the coarse grid's last sample, so that every
     // coarse sample has its continuous counterpart (a duration between grid
     // points left the last one out).
@@ -146,6 +149,28 @@ pub fn continuous_reference(
     let u: Vec<f64> = fine_run.u.iter().step_by(m).take(n).copied().collect();
     let metrics = step_metrics(ts, spec.step, &y, &u);
     Ok(Trace { ts, y, u, metrics })
+}
+
+/// `kp + ki/s + kd s/(tf s + 1)` at step `h` as one section: the integral by
+/// Tustin, the filtered derivative by Tustin (backward difference when
+/// `tf = 0`, an ideal derivative, which Tustin would put on z = −1).
+fn pid_section(kp: f64, ki: f64, kd: f64, tf: f64, h: f64) -> crate::discrete::Section {
+    // D(z) = kd (1 − z⁻¹)/(d0 + d1 z⁻¹), I(z) = ki h/2 (1 + z⁻¹)/(1 − z⁻¹).
+    let (d0, d1) = if tf > 0.0 {
+        (tf + 0.5 * h, 0.5 * h - tf)
+    } else {
+        (h, 0.0)
+    };
+    let i = 0.5 * ki * h;
+    let num = [
+        kp * d0 + i * d0 + kd,
+        kp * (d1 - d0) + i * (d0 + d1) - 2.0 * kd,
+        -kp * d1 + i * d1 + kd,
+    ];
+    crate::discrete::Section {
+        b: [num[0] / d0, num[1] / d0, num[2] / d0],
+        a: [(d1 - d0) / d0, -d1 / d0],
+    }
 }
 
 /// Mean squared difference of two runs' outputs on their common samples
