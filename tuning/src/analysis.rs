@@ -53,6 +53,9 @@ pub struct Analysis {
     pub margins: Margins,
     /// Closed-loop stable by the argument principle (the authoritative check).
     pub stable: bool,
+    /// Which test gave `stable`: `argument-principle` (Matignon's test only
+    /// where the argument principle does not apply).
+    pub stability_test: &'static str,
     /// Argument-principle check.
     pub argument_principle: Check<ArgumentPrinciple>,
     /// Matignon's commensurate-order check.
@@ -64,9 +67,9 @@ pub fn analyze(plant: &Plant, controller: &Controller, opts: &MarginOptions) -> 
     let m = margins(&OpenLoop::new(plant, controller), opts)?;
     let ap = Check::from_result(argument_principle(plant, controller))?;
     let mt = Check::from_result(matignon(plant, controller, &MatignonOptions::default()))?;
-    let stable = match (&ap, &mt) {
-        (Check::Ran(a), _) => a.stable,
-        (_, Check::Ran(m)) => m.stable,
+    let (stable, stability_test) = match (&ap, &mt) {
+        (Check::Ran(a), _) => (a.stable, "argument-principle"),
+        (_, Check::Ran(m)) => (m.stable, "matignon"),
         _ => {
             return Err(TuningError::NotApplicable {
                 test: "stability analysis",
@@ -78,6 +81,7 @@ pub fn analyze(plant: &Plant, controller: &Controller, opts: &MarginOptions) -> 
     Ok(Analysis {
         margins: m,
         stable,
+        stability_test,
         argument_principle: ap,
         matignon: mt,
     })

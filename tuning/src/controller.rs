@@ -334,6 +334,12 @@ impl Controller {
         let one = Complex64::new(1.0, 0.0);
         let s = Complex64::new(0.0, w);
         match *self {
+            // Without integral action (ki = 0) the common factor s^λ would
+            // put a spurious closed-loop root at the origin: a pure gain.
+            Controller::FoPi { kp, ki: 0.0, .. } => FactorPair {
+                num: one * kp,
+                den: one,
+            },
             Controller::FoPi { kp, ki, lambda } => {
                 let sl = jw_pow(w, lambda);
                 FactorPair {
@@ -386,6 +392,7 @@ impl Controller {
     /// Growth orders `(order of Cn, order of Cd)` as `|s| → ∞`.
     pub fn factor_orders(&self) -> (f64, f64) {
         match *self {
+            Controller::FoPi { ki: 0.0, .. } => (0.0, 0.0),
             Controller::FoPi { lambda, .. } => (lambda, lambda),
             Controller::FoPid { lambda, kd, mu, .. } => {
                 (if kd > 0.0 { lambda + mu } else { lambda }, lambda)

@@ -16,6 +16,7 @@ use crate::controller::Controller;
 use crate::error::{Result, TuningError};
 use crate::frequency::FrequencyResponse;
 use crate::margins::{OpenLoop, base_grid};
+use crate::numeric::golden_min;
 use crate::plant::Plant;
 use crate::poly::Polynomial;
 use num_complex::Complex64;
@@ -118,10 +119,32 @@ pub fn argument_principle(plant: &Plant, controller: &Controller) -> Result<Argu
     let mut w_hi = 10.0 * w_top;
     let mut guard = 0;
     let mut ratio = delta(w_hi).1;
+    // A biproper loop (no dead time: the neutral case was refused above) has
+    // a finite high-frequency gain: the contour's large arc maps to the point
+    // 1 + L(∞), and the count ends where L has settled on it.
+    let biproper = top_n >= top_d - 1e-12;
+    let l_of = |w: f64| {
+        let f = controller.factors(w);
+        let (dv, _) = d.eval_jw(w);
+        let (nv, _) = n.eval_jw(w);
+        nv * f.num / (dv * f.den)
+    };
     loop {
         let next = delta(2.0 * w_hi).1;
         if ratio <= 1e-3 && ratio >= next {
             break;
+        }
+        if biproper {
+            let (a, b) = (l_of(w_hi), l_of(2.0 * w_hi));
+            if (b - a).norm() <= 1e-9 * (1.0 + a.norm()) {
+                if (b + 1.0).norm() < 1e-9 {
+                    return Err(TuningError::NotApplicable {
+                        test: "argument principle",
+                        reason: "1 + L(∞) = 0: the closed loop is improper".into(),
+                    });
+                }
+                break;
+            }
         }
         w_hi *= 2.0;
         ratio = next;
@@ -141,6 +164,10 @@ pub fn argument_principle(plant: &Plant, controller: &Controller) -> Result<Argu
     let mut unwrapped = arg_prev;
     let mut min_distance = f64::INFINITY;
     let lp = OpenLoop::new(plant, controller);
+    let distance = |w: f64| (lp.response(w) + 1.0).norm();
+    // The sample nearest −1 and its neighbours, for the refinement.
+    let (mut before, mut at_min, mut after) = (w_lo, w_lo, w_lo);
+    let mut prev_w = w_lo;
     let mut last_w = w_lo;
     for &w in &grid[1..] {
         // Subdivide until each step turns arg Δ by less than 0.5 rad.
@@ -163,8 +190,21 @@ pub fn argument_principle(plant: &Plant, controller: &Controller) -> Result<Argu
             unwrapped += step;
             arg_prev = dv.arg();
             last_w = wr;
-            min_distance = min_distance.min((lp.response(wr) + 1.0).norm());
+            let d = distance(wr);
+            if d < min_distance {
+                (min_distance, before, at_min) = (d, prev_w, wr);
+                after = wr;
+            } else if at_min == prev_w {
+                after = wr;
+            }
+            prev_w = wr;
         }
+    }
+    // The grid minimum is within a step of the true one: refine it (a sharp
+    // minimum read off the grid was 0.3-1.6 % high) to 1e-10 in ln ω.
+    if before < after {
+        let u = golden_min(|u: f64| distance(u.exp()), before.ln(), after.ln(), 1e-10);
+        min_distance = min_distance.min(distance(u.exp()));
     }
     // Beyond w_hi: arg Δ = arg(D·Cd) + arg(1 + ratio), ratio → 0.
     let dcd_phase = |w: f64| plant_den_phase(plant, w) + controller_den_phase(controller, w);

@@ -582,3 +582,120 @@ fn fo_kc_names_a_tangency_it_cannot_reach() {
     assert!((l.norm() - 1.0).abs() < 1e-9);
     assert!((180.0 + l.arg().to_degrees() - 60.0).abs() < 1e-7);
 }
+
+/// Issue #14: an FO-PI without integral action is the pure gain it is (it
+/// was "unstable, 0 unstable poles, modulus margin 0": a spurious root at
+/// the origin from the common factor s^λ); the same loop as a `pid`.
+#[test]
+fn an_fo_pi_without_integral_action_is_a_gain() {
+    let plant = Plant::fopdt(1.0, 1.0, 0.1).expect("plant");
+    let fo = argument_principle(
+        &plant,
+        &Controller::FoPi {
+            kp: 0.5,
+            ki: 0.0,
+            lambda: 0.7,
+        },
+    )
+    .expect("fo-pi");
+    let pid = argument_principle(
+        &plant,
+        &Controller::Pid {
+            kp: 0.5,
+            ki: 0.0,
+            kd: 0.0,
+            tf: 0.0,
+        },
+    )
+    .expect("pid");
+    assert!(fo.stable && pid.stable, "{fo:?} {pid:?}");
+    assert_eq!(fo.unstable_poles, 0);
+    assert!(
+        (fo.modulus_margin - pid.modulus_margin).abs() < 1e-9,
+        "{fo:?} {pid:?}"
+    );
+    assert!(fo.modulus_margin > 0.5, "{fo:?}");
+}
+
+/// Issue #14: the modulus margin is the refined minimum of |1 + L(jω)|, not
+/// the nearest grid sample (that read 0.3-1.6 % high on sharp minima):
+/// against a dense scan around the minimum, on loops with dead time.
+#[test]
+fn the_modulus_margin_is_refined() {
+    let loops = [
+        (
+            Plant::tf(&[4.27], &[0.1817, 0.1449, 1.0], 0.8).expect("vtol"),
+            Controller::FoPi {
+                kp: 0.0025,
+                ki: 38.3771,
+                lambda: 0.932,
+            },
+        ),
+        (
+            Plant::fopdt(1.0, 1.0, 0.5).expect("lag"),
+            Controller::FoPi {
+                kp: 1.8,
+                ki: 1.1,
+                lambda: 1.2,
+            },
+        ),
+    ];
+    for (plant, c) in loops {
+        let ap = argument_principle(&plant, &c).expect("argument principle");
+        let lp = OpenLoop::new(&plant, &c);
+        let coarse: Vec<f64> = (0..20_000)
+            .map(|i| 1e-3 * 1e6f64.powf(f64::from(i) / 20_000.0))
+            .collect();
+        let (i, _) = coarse
+            .iter()
+            .map(|&w| (lp.response(w) + 1.0).norm())
+            .enumerate()
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .expect("grid");
+        let (lo, hi) = (
+            coarse[i.saturating_sub(1)],
+            coarse[(i + 1).min(coarse.len() - 1)],
+        );
+        let dense = (0..=200_000)
+            .map(|k| lo * (hi / lo).powf(f64::from(k) / 200_000.0))
+            .map(|w| (lp.response(w) + 1.0).norm())
+            .fold(f64::INFINITY, f64::min);
+        assert!(
+            (ap.modulus_margin - dense).abs() <= 1e-9 * dense,
+            "{c:?}: {} vs dense {dense}",
+            ap.modulus_margin
+        );
+    }
+}
+
+/// Issue #14: a loop with a finite high-frequency gain (a biproper plant
+/// under an FO-PI) is analysed: the contour's large arc maps to the point
+/// 1 + L(∞). (s+2)/(s+1)·1: closed-loop pole −1.5, stable, modulus margin
+/// 2 (at ω → ∞); (s−2)/(s+1)·1: pole +0.5, one unstable pole.
+#[test]
+fn a_biproper_loop_is_analysed() {
+    let gain = Controller::FoPi {
+        kp: 1.0,
+        ki: 0.0,
+        lambda: 0.5,
+    };
+    let stable = Plant::tf(&[1.0, 2.0], &[1.0, 1.0], 0.0).expect("plant");
+    let ap = argument_principle(&stable, &gain).expect("applies");
+    assert!(ap.stable && ap.unstable_poles == 0, "{ap:?}");
+    assert!((ap.modulus_margin - 2.0).abs() < 1e-6, "{ap:?}");
+    let unstable = Plant::tf(&[1.0, -2.0], &[1.0, 1.0], 0.0).expect("plant");
+    let ap = argument_principle(&unstable, &gain).expect("applies");
+    assert!(!ap.stable && ap.unstable_poles == 1, "{ap:?}");
+    let a = analyze(
+        &stable,
+        &Controller::FoPi {
+            kp: 0.5,
+            ki: 1.0,
+            lambda: 0.6,
+        },
+        &MarginOptions::default(),
+    )
+    .expect("analysed");
+    assert!(a.stable);
+    assert_eq!(a.stability_test, "argument-principle");
+}
