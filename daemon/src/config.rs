@@ -567,6 +567,9 @@ pub fn load(text: &str, source: &str) -> Result<Loaded> {
         if config.axis[..i].iter().any(|b| b.name == a.name) {
             bad("name", format!("`{}` is used by an earlier axis", a.name));
         }
+        if let Some(why) = crate::ipc::invalid_name(&a.name, crate::ipc::control::NAME_LEN) {
+            bad("name", format!("`{}` {why}", a.name));
+        }
         // A bad rate or bad limits end this axis's checks: no cascading errors.
         let mut fatal = false;
         if !(a.rate_hz.is_finite() && a.rate_hz > 0.0 && a.rate_hz <= 20_000.0) {
@@ -848,17 +851,19 @@ pub fn load(text: &str, source: &str) -> Result<Loaded> {
         }
     }
     check_bus_loads(&bus_loads, source, &mut errors, &mut warnings);
-    if config.daemon.ipc_prefix.is_empty()
-        || !config
-            .daemon
-            .ipc_prefix
-            .chars()
-            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+    if let Some(why) =
+        crate::ipc::invalid_name(&config.daemon.ipc_prefix, crate::ipc::MAX_PREFIX_LEN)
     {
         let at = find_daemon_key(text, "ipc_prefix");
         errors.push(format!(
-            "{source}:{at} daemon.ipc_prefix: `{}` must be non-empty ASCII letters, digits, - or _",
+            "{source}:{at} daemon.ipc_prefix: `{}` {why}",
             config.daemon.ipc_prefix
+        ));
+    }
+    if config.daemon.state_dir.as_os_str().is_empty() {
+        let at = find_daemon_key(text, "state_dir");
+        errors.push(format!(
+            "{source}:{at} daemon.state_dir: must not be empty (it would write into the working directory); e.g. /var/lib/fractune"
         ));
     }
     if config.daemon.keep_stages == 0 {

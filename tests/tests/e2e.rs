@@ -1213,6 +1213,36 @@ fn check_config_reports_every_error() {
         err.contains("axis[0].output_max") && err.contains("axis[1].comm_timeout_ms"),
         "{err}"
     );
+    // One error per line (issue #14).
+    assert_eq!(err.trim().lines().count(), 3, "{err}");
+    // Names and prefixes that would only fail at `run`, and an empty state_dir.
+    let text = std::fs::read_to_string(workspace_root().join("configs/sim.toml"))
+        .expect("sim.toml")
+        .replace("name = \"servo\"", "name = \"ser/vo\"")
+        .replace("name = \"vtol\"", "name = \"\"")
+        .replace("state_dir = \"/tmp/fractune-state\"", "state_dir = \"\"")
+        .replace(
+            "ipc_prefix = \"fractune\"",
+            &format!("ipc_prefix = \"{}\"", "p".repeat(300)),
+        );
+    std::fs::write(&bad, &text).expect("write");
+    let (code, err) = run_err(&["check-config", bad.to_str().expect("utf8")]);
+    assert_eq!(code, 1);
+    for needle in [
+        "axis[0].name: `ser/vo` contains '/'",
+        "axis[1].name: `` must not be empty",
+        "daemon.state_dir: must not be empty",
+        "daemon.ipc_prefix:",
+        "300 bytes long; at most 64",
+    ] {
+        assert!(err.contains(needle), "{needle}: {err}");
+    }
+    // A prefix no daemon can have is refused at once, not waited for.
+    let start = std::time::Instant::now();
+    let (code, err) = run_err(&["ctl", "status", "--prefix", "a/b c"]);
+    assert_eq!(code, 1);
+    assert!(err.contains("--prefix `a/b c` contains '/'"), "{err}");
+    assert!(start.elapsed().as_secs_f64() < 2.0);
     let out = run(&["check-config", "configs/sim.toml"]);
     assert!(out.status.success());
     assert!(String::from_utf8_lossy(&out.stdout).contains("servo, vtol"));
@@ -2254,7 +2284,46 @@ fn absurd_input_answers_within_seconds_and_output_errors_are_one_line() {
             ],
             "`lambda_step` = -1",
         ),
+        (
+            vec![
+                "discretize",
+                "--controller",
+                &ctrl,
+                "--ts",
+                "0.0065",
+                "--wc",
+                "0.4",
+                "--u-min",
+                "5",
+                "--u-max",
+                "-5",
+            ],
+            "--u-min (5) must be below --u-max (-5)",
+        ),
+        (
+            vec![
+                "discretize",
+                "--controller",
+                &ctrl,
+                "--ts",
+                "1e-12",
+                "--wc",
+                "0.4",
+            ],
+            "misses the controller by 100 %",
+        ),
     ];
+    // Counts and durations that mean nothing are refused by the parser (rc 2).
+    for args in [
+        vec!["optimize", "robot2link", "--population", "0"],
+        vec!["optimize", "robot2link", "--generations", "0"],
+        vec!["run", "--duration", "-1"],
+        vec!["ctl", "watch", "servo", "--count", "0"],
+    ] {
+        let (code, err) = run_err(&args);
+        assert_eq!(code, 2, "{args:?}: {err}");
+        assert_eq!(err.trim().lines().count(), 1, "{args:?}: {err}");
+    }
     // The binary is built before anything is timed.
     let _ = fractune_e2e::fractune_bin();
     for (args, needle) in cases {

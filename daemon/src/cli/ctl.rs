@@ -154,11 +154,8 @@ fn request(prefix: &str, kind: u32, axis: &str, value: f64) -> Result<control::R
 }
 
 fn check_name(axis: &str) -> Result<()> {
-    if axis.len() > control::NAME_LEN {
-        bail!(
-            "axis name `{axis}` is longer than {} bytes",
-            control::NAME_LEN
-        );
+    if let Some(why) = crate::ipc::invalid_name(axis, control::NAME_LEN) {
+        bail!("axis name `{axis}` {why}");
     }
     Ok(())
 }
@@ -621,7 +618,7 @@ pub struct WatchArgs {
     /// Axis name.
     pub axis: String,
     /// Stop after this many samples (default: until interrupted).
-    #[arg(long)]
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
     pub count: Option<u64>,
     /// Give up if no sample arrives for this long (s).
     #[arg(long, default_value_t = 5.0)]
@@ -633,6 +630,10 @@ pub struct WatchArgs {
 
 fn prefix(a: &CtlArgs) -> Result<String> {
     if let Some(p) = &a.prefix {
+        // An invalid prefix names no daemon: say so rather than wait for one.
+        if let Some(why) = crate::ipc::invalid_name(p, crate::ipc::MAX_PREFIX_LEN) {
+            bail!("--prefix `{p}` {why}");
+        }
         return Ok(p.clone());
     }
     let (text, source) = match &a.config {

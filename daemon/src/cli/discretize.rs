@@ -118,6 +118,48 @@ pub fn build(
     wc: f64,
     check: Option<LoopCheck<'_>>,
 ) -> Result<(Discretization, Option<AutoChoice>)> {
+    if !(o.u_min < o.u_max) {
+        bail!(
+            "--u-min ({}) must be below --u-max ({}): they are the output limits",
+            o.u_min,
+            o.u_max
+        );
+    }
+    let (d, choice) = build_unchecked(o, c, ts, wc, check)?;
+    // An approximation that misses the controller in its own band is no
+    // discretisation (a --ts of 1e-12 s puts every pole on z = 1 in f64).
+    let e = d.band_error;
+    if !(e.max_rel_mag < USELESS_BAND_ERROR) {
+        bail!(
+            "the {} discretisation at ts = {ts:e} s misses the controller by {:.0} % in magnitude over [{:.4}, {:.4}] rad/s: choose a sampling period nearer the loop's (π/ts = {:.3e} rad/s against ωc = {wc})",
+            method_name(d.method),
+            100.0 * e.max_rel_mag,
+            e.band[0],
+            e.band[1],
+            std::f64::consts::PI / ts
+        );
+    }
+    Ok((d, choice))
+}
+
+/// A band error at or above this (50 % in magnitude) is refused.
+const USELESS_BAND_ERROR: f64 = 0.5;
+
+/// The method's name as the CLI spells it.
+fn method_name(m: Method) -> String {
+    serde_json::to_value(m)
+        .ok()
+        .and_then(|v| v.as_str().map(str::to_string))
+        .unwrap_or_else(|| format!("{m:?}"))
+}
+
+fn build_unchecked(
+    o: &DiscreteOptions,
+    c: &Controller,
+    ts: f64,
+    wc: f64,
+    check: Option<LoopCheck<'_>>,
+) -> Result<(Discretization, Option<AutoChoice>)> {
     let method = match o.method {
         MethodArg::Auto => {
             let choice = auto::select(c, ts, wc, check)?;

@@ -106,6 +106,25 @@ pub fn parse_complex(s: &str) -> Result<Complex64, String> {
     Ok(Complex64::new(num(re)?, num(im)?))
 }
 
+/// A positive finite number (durations, periods).
+pub fn parse_positive(s: &str) -> Result<f64, String> {
+    let v = parse_finite(s)?;
+    if v > 0.0 {
+        Ok(v)
+    } else {
+        Err(format!("`{s}` must be positive"))
+    }
+}
+
+/// A count of at least 1.
+pub fn parse_count(s: &str) -> Result<usize, String> {
+    match s.trim().parse::<usize>() {
+        Ok(n) if n >= 1 => Ok(n),
+        Ok(_) => Err(format!("`{s}` must be at least 1")),
+        Err(_) => Err(format!("`{s}` is not a whole number")),
+    }
+}
+
 /// Parses a finite `f64`.
 pub fn parse_finite(s: &str) -> Result<f64, String> {
     let v: f64 = s

@@ -47,10 +47,10 @@ pub struct Robot2linkArgs {
     #[arg(long, value_enum, default_value = "both")]
     pub zones: ZonesArg,
     /// Candidates per generation.
-    #[arg(long, default_value_t = 24)]
+    #[arg(long, default_value_t = 24, value_parser = super::parse_count)]
     pub population: usize,
     /// Generations.
-    #[arg(long, default_value_t = 40)]
+    #[arg(long, default_value_t = 40, value_parser = super::parse_count)]
     pub generations: usize,
     /// Print one JSON object.
     #[arg(long)]

@@ -13,7 +13,7 @@ pub struct RunArgs {
     #[arg(long)]
     pub config: Option<String>,
     /// Stop after this many seconds and print each loop's report (default: run until killed).
-    #[arg(long, value_parser = super::parse_finite)]
+    #[arg(long, value_parser = super::parse_positive)]
     pub duration: Option<f64>,
     /// Print the reports as one JSON object.
     #[arg(long)]
@@ -43,7 +43,19 @@ fn read(config: Option<&str>) -> Result<(String, String)> {
 /// Runs `fractune check-config`.
 pub fn check(a: CheckConfigArgs) -> Result<()> {
     let (text, source) = read(Some(&a.file))?;
-    let loaded = load(&text, &source)?;
+    let loaded = match load(&text, &source) {
+        Ok(l) => l,
+        // One error per line (the binary's edge folds a message to one line).
+        Err(e) => {
+            let text = format!("{e:#}");
+            let mut lines = text.lines();
+            eprintln!("error: {}", lines.next().unwrap_or_default());
+            for line in lines {
+                eprintln!("  {line}");
+            }
+            std::process::exit(1);
+        }
+    };
     let axes = &loaded.axes;
     println!(
         "{source}: ok, {} axis(es): {}",

@@ -157,3 +157,22 @@ pub fn cleanup_dead_nodes() -> usize {
     });
     removed
 }
+
+/// Longest IPC prefix (its service names and shared-memory files must fit
+/// iceoryx2's limits with the longest axis name).
+pub const MAX_PREFIX_LEN: usize = 64;
+
+/// Why `name` cannot be part of an IPC service name, if it cannot: 1 to
+/// `max` ASCII letters, digits, `-` or `_` (a `/` would split the service
+/// name, a space or a long name fails only when the daemon starts).
+pub fn invalid_name(name: &str, max: usize) -> Option<String> {
+    if name.is_empty() {
+        return Some("must not be empty".into());
+    }
+    if name.len() > max {
+        return Some(format!("is {} bytes long; at most {max}", name.len()));
+    }
+    name.chars()
+        .find(|c| !(c.is_ascii_alphanumeric() || *c == '-' || *c == '_'))
+        .map(|c| format!("contains {c:?}: use ASCII letters, digits, - or _"))
+}
