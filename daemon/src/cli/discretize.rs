@@ -118,7 +118,7 @@ pub fn build(
     wc: f64,
     check: Option<LoopCheck<'_>>,
 ) -> Result<(Discretization, Option<AutoChoice>)> {
-    if !(o.u_min < o.u_max) {
+    if o.u_min >= o.u_max {
         bail!(
             "--u-min ({}) must be below --u-max ({}): they are the output limits",
             o.u_min,
@@ -129,7 +129,7 @@ pub fn build(
     // An approximation that misses the controller in its own band is no
     // discretisation (a --ts of 1e-12 s puts every pole on z = 1 in f64).
     let e = d.band_error;
-    if !(e.max_rel_mag < USELESS_BAND_ERROR) {
+    if e.max_rel_mag.is_nan() || e.max_rel_mag >= USELESS_BAND_ERROR {
         bail!(
             "the {} discretisation at ts = {ts:e} s misses the controller by {:.0} % in magnitude over [{:.4}, {:.4}] rad/s: choose a sampling period nearer the loop's (π/ts = {:.3e} rad/s against ωc = {wc})",
             method_name(d.method),
