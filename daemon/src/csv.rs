@@ -27,6 +27,8 @@ impl StepCsv {
 /// Parses CSV text. `ts` is required for (and only allowed with) the `v,u` form.
 /// Blank lines and lines starting with `#` are skipped.
 pub fn parse_step_csv(text: &str, source: &str, ts: Option<f64>) -> Result<StepCsv> {
+    // A spreadsheet's UTF-8 byte-order mark is not part of the header.
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     let mut rows = text
         .lines()
         .enumerate()
@@ -41,14 +43,8 @@ pub fn parse_step_csv(text: &str, source: &str, ts: Option<f64>) -> Result<StepC
         .collect();
     let find = |n: &str| names.iter().position(|h| h == n);
     let (time, input, output) = match (find("t"), find("u"), find("y"), find("v")) {
-        (Some(t), Some(u), Some(y), _) => {
-            if ts.is_some() {
-                bail!(
-                    "{source}:{header_line}: the file has a `t` column; --ts applies only to the `v,u` form"
-                );
-            }
-            (Some(t), u, y)
-        }
+        // With a `t` column, --ts may only confirm it (checked below).
+        (Some(t), Some(u), Some(y), _) => (Some(t), u, y),
         (None, Some(u), _, Some(v)) => {
             if ts.is_none() {
                 bail!(
@@ -124,6 +120,18 @@ pub fn parse_step_csv(text: &str, source: &str, ts: Option<f64>) -> Result<StepC
     }
     if out.t.is_empty() {
         bail!("{source}: no data rows after the header");
+    }
+    // --ts with a `t` column: it must agree with the column's own spacing.
+    if let (Some(h), Some(_)) = (ts, time)
+        && out.t.len() > 1
+    {
+        let n = out.t.len();
+        let spacing = (out.t[n - 1] - out.t[0]) / (n - 1) as f64;
+        if ((spacing - h) / h).abs() > 1e-6 {
+            bail!(
+                "{source}: --ts {h} disagrees with the `t` column (mean spacing {spacing}); leave --ts out, the column gives the time"
+            );
+        }
     }
     Ok(out)
 }

@@ -588,6 +588,36 @@ fn identify_errors_name_file_line_and_column() {
     .expect("write");
     let (_, err) = run_err(&["identify", csv.to_str().expect("utf8")]);
     assert!(err.contains("no step"), "{err}");
+    // Issue #14: a spreadsheet's byte-order mark is not part of the header,
+    // and --ts may confirm a `t` column (and is refused only when it disagrees).
+    let record: String = "t,u,y\n".to_string()
+        + &(0..400)
+            .map(|i| {
+                let t = f64::from(i) * 0.05;
+                let y = if t >= 1.0 {
+                    1.0 - (-(t - 1.0) / 2.0).exp()
+                } else {
+                    0.0
+                };
+                format!("{t},{},{y}\n", if t >= 1.0 { 1 } else { 0 })
+            })
+            .collect::<String>();
+    std::fs::write(&csv, format!("\u{feff}{record}")).expect("write");
+    let v = run_json(&["identify", csv.to_str().expect("utf8"), "--json"]);
+    assert!((f(&v["model"], "k") - 1.0).abs() < 1e-3, "{v}");
+    let v = run_json(&[
+        "identify",
+        csv.to_str().expect("utf8"),
+        "--ts",
+        "0.05",
+        "--json",
+    ]);
+    assert!((f(&v["model"], "k") - 1.0).abs() < 1e-3, "{v}");
+    let (_, err) = run_err(&["identify", csv.to_str().expect("utf8"), "--ts", "0.01"]);
+    assert!(
+        err.contains("--ts 0.01 disagrees with the `t` column"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -1387,6 +1417,9 @@ fn ctl_status_and_setpoint_over_the_control_service() {
     assert_eq!(axes[0]["axis"], "servo");
     assert_eq!(axes[1]["axis"], "vtol");
     assert!(f(&axes[0], "ticks") > 0.0 && f(&axes[0], "setpoint") == 1.0);
+    // A bad request is the error, whether or not the axis has settled yet.
+    let (_, err) = run_err(&["ctl", "tune", "servo", "--wc", "-2", "--prefix", &prefix]);
+    assert!(err.contains("wc -2 rad/s must be positive"), "{err}");
     let set = run_json(&[
         "ctl", "setpoint", "servo", "-0.5", "--prefix", &prefix, "--json",
     ]);

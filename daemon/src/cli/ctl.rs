@@ -154,6 +154,10 @@ fn request(prefix: &str, kind: u32, axis: &str, value: f64) -> Result<control::R
 }
 
 fn check_name(axis: &str) -> Result<()> {
+    // Empty: every axis (`ctl status` without one).
+    if axis.is_empty() {
+        return Ok(());
+    }
     if let Some(why) = crate::ipc::invalid_name(axis, control::NAME_LEN) {
         bail!("axis name `{axis}` {why}");
     }

@@ -129,21 +129,30 @@ pub fn build(
     // An approximation that misses the controller in its own band is no
     // discretisation (a --ts of 1e-12 s puts every pole on z = 1 in f64).
     let e = d.band_error;
-    if e.max_rel_mag.is_nan() || e.max_rel_mag >= USELESS_BAND_ERROR {
-        bail!(
+    let message = || {
+        format!(
             "the {} discretisation at ts = {ts:e} s misses the controller by {:.0} % in magnitude over [{:.4}, {:.4}] rad/s: choose a sampling period nearer the loop's (π/ts = {:.3e} rad/s against ωc = {wc})",
             method_name(d.method),
             100.0 * e.max_rel_mag,
             e.band[0],
             e.band[1],
             std::f64::consts::PI / ts
-        );
+        )
+    };
+    if e.max_rel_mag.is_nan() || e.max_rel_mag >= USELESS_BAND_ERROR {
+        bail!("{}", message());
+    }
+    if e.max_rel_mag >= POOR_BAND_ERROR {
+        eprintln!("warning: {}", message());
     }
     Ok((d, choice))
 }
 
-/// A band error at or above this (50 % in magnitude) is refused.
-const USELESS_BAND_ERROR: f64 = 0.5;
+/// A band error at or above this (99 % in magnitude: nothing of the
+/// controller is left) is refused.
+const USELESS_BAND_ERROR: f64 = 0.99;
+/// Above this (20 %) it is a warning on stderr.
+const POOR_BAND_ERROR: f64 = 0.2;
 
 /// The method's name as the CLI spells it.
 fn method_name(m: Method) -> String {

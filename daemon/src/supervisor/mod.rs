@@ -714,15 +714,8 @@ impl AxisControl {
             .max_start_error
             .unwrap_or(0.1 * self.axis.config.safety.max_deviation);
         let (mean_e, mean_u) = (sh.mean_abs_error(), sh.mean_output());
-        if !self.settled() {
-            return Err(fail(
-                code::BUSY,
-                format!(
-                    "`{}` is not settled (mean |e| {mean_e:.4} over the last second, at most {settle}; output drifting): wait, or raise tuning.max_start_error",
-                    self.name()
-                ),
-            ));
-        }
+        // The request is checked first: a bad --wc or --pm is the error to
+        // report, not "not settled" (which waiting would never cure).
         // The operating point: the mean output and the setpoint (or measurement).
         let (request, u0, y0) = retune::request(
             &self.axis,
@@ -733,6 +726,15 @@ impl AxisControl {
             sh.noise_sigma(),
         )
         .map_err(|m| fail(code::INVALID, m))?;
+        if !self.settled() {
+            return Err(fail(
+                code::BUSY,
+                format!(
+                    "`{}` is not settled (mean |e| {mean_e:.4} over the last second, at most {settle}; output drifting): wait, or raise tuning.max_start_error",
+                    self.name()
+                ),
+            ));
+        }
         let mut running = crate::autotune::Running::start(&request, u0, y0)
             .map_err(|e| fail(code::INVALID, format!("{e:#}")))?;
         running.reserve((request.envelope.max_duration / request.ts).ceil() as usize + 16);
