@@ -802,7 +802,7 @@ pub fn load(text: &str, source: &str) -> Result<Loaded> {
             bad(
                 "wc_rad_s",
                 format!(
-                    "{wc} rad/s must lie below the Nyquist frequency {:.1}",
+                    "{wc} rad/s must be positive and below the Nyquist frequency {:.1}",
                     std::f64::consts::PI / ts
                 ),
             );

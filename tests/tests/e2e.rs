@@ -1351,7 +1351,7 @@ fn clean_stop_on(signal: &str) {
         .stderr(std::process::Stdio::piped())
         .spawn()
         .expect("start");
-    let daemon = Daemon(Some(daemon));
+    let daemon = Daemon(Some(daemon), cfg.clone());
     let mut buf = [0u8; 256];
     let mut recv = || {
         let n = socket.recv(&mut buf).expect("a notify message");
@@ -1590,19 +1590,51 @@ fn write_fopdt(dir: &std::path::Path) {
 
 /// `fractune run --config CFG` with stdout and stderr captured.
 fn spawn_daemon_logged(cfg: &str) -> Daemon {
-    Daemon(Some(
-        std::process::Command::new(fractune_e2e::fractune_bin())
-            .args(["run", "--config", cfg, "--json"])
-            .stdout(std::process::Stdio::piped())
-            .stderr(std::process::Stdio::piped())
-            .spawn()
-            .expect("start the daemon"),
-    ))
+    Daemon(
+        Some(
+            std::process::Command::new(fractune_e2e::fractune_bin())
+                .args(["run", "--config", cfg, "--json"])
+                .stdout(std::process::Stdio::piped())
+                .stderr(std::process::Stdio::piped())
+                .spawn()
+                .expect("start the daemon"),
+        ),
+        cfg.to_string(),
+    )
 }
 
-/// A running daemon, killed if the test fails before it stops it (a failed
-/// test must not leave loops running on the machine).
-struct Daemon(Option<std::process::Child>);
+/// A running daemon (and its config file), killed if the test fails before
+/// it stops it (a failed test must not leave loops running on the machine).
+struct Daemon(Option<std::process::Child>, String);
+
+/// The string value of `key = "…"` in a config's text.
+fn config_value(text: &str, key: &str) -> Option<String> {
+    text.lines().find_map(|l| {
+        let (k, v) = l.split_once('=')?;
+        (k.trim() == key).then(|| v.trim().trim_matches('"').to_string())
+    })
+}
+
+/// Every `failed.json` under `dir` (the stages of failed retunes), newest last.
+fn failed_reports(dir: &std::path::Path) -> Vec<(std::path::PathBuf, String)> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        let Ok(entries) = std::fs::read_dir(&d) else {
+            continue;
+        };
+        for e in entries.flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                stack.push(p);
+            } else if p.file_name().is_some_and(|n| n == "failed.json") {
+                out.push((p.clone(), std::fs::read_to_string(&p).unwrap_or_default()));
+            }
+        }
+    }
+    out.sort();
+    out
+}
 
 impl Daemon {
     fn id(&self) -> u32 {
@@ -1613,6 +1645,24 @@ impl Daemon {
 impl Drop for Daemon {
     fn drop(&mut self) {
         if let Some(mut child) = self.0.take() {
+            // A failing test shows the axes' status while the daemon still
+            // runs, and every failed retune's reason (failed.json).
+            if std::thread::panicking() && !self.1.is_empty() {
+                let text = std::fs::read_to_string(&self.1).unwrap_or_default();
+                if let Some(prefix) = config_value(&text, "ipc_prefix") {
+                    let out = fractune_e2e::run(&["ctl", "status", "--prefix", &prefix, "--json"]);
+                    eprintln!(
+                        "---- ctl status ----\n{}{}",
+                        String::from_utf8_lossy(&out.stdout),
+                        String::from_utf8_lossy(&out.stderr)
+                    );
+                }
+                if let Some(state) = config_value(&text, "state_dir") {
+                    for (path, json) in failed_reports(std::path::Path::new(&state)) {
+                        eprintln!("---- {} ----\n{json}", path.display());
+                    }
+                }
+            }
             let _ = child.kill();
             if std::thread::panicking() {
                 // A failing test shows what the daemon knew: its log (every
@@ -1652,7 +1702,7 @@ fn spawn_daemon_ready(cfg: &str) -> Daemon {
         .stderr(std::process::Stdio::piped())
         .spawn()
         .expect("start the daemon");
-    let child = Daemon(Some(child));
+    let child = Daemon(Some(child), cfg.to_string());
     let mut buf = [0u8; 256];
     let n = socket.recv(&mut buf).expect("READY within 30 s");
     assert_eq!(&buf[..n], b"READY=1");

@@ -1,7 +1,7 @@
 //! `fractune autotune`: experiment → estimate → design → check → discretise → verify,
 //! against the simulated drive.
 
-use super::output::{describe, margin_text, print_json};
+use super::output::{describe, margin_text, name_of, print_json};
 use super::parse_finite;
 use super::progress::ExperimentProgress;
 use crate::autotune::{self, Method, Request, overshoot_over_gains};
@@ -144,7 +144,7 @@ pub fn run(a: AutotuneArgs) -> Result<()> {
     )?;
     // A bar on a terminal (the simulated time against the plan); nothing
     // with --json or when stderr is not a terminal (the run takes a second).
-    let mut shown = ExperimentProgress::new(format!("{method:?} experiment"), a.json);
+    let mut shown = ExperimentProgress::new(format!("{} experiment", name_of(&method)), a.json);
     let outcome = if shown.is_bar() {
         autotune::autotune(&req, &truth, &mut axis, &mut |t, p| {
             shown.update(t, plan.duration_s, p)
@@ -188,8 +188,10 @@ pub fn run(a: AutotuneArgs) -> Result<()> {
     }
     let f = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.4}"));
     println!(
-        "{:?} experiment: {:.2} s, {} samples",
-        method, outcome.experiment.duration_s, outcome.experiment.samples
+        "{} experiment: {:.2} s, {} samples",
+        name_of(&method),
+        outcome.experiment.duration_s,
+        outcome.experiment.samples
     );
     println!("{}", describe(&outcome.controller));
     println!(
@@ -209,8 +211,8 @@ pub fn run(a: AutotuneArgs) -> Result<()> {
         outcome.verified.step.overshoot_pct
     );
     println!(
-        "  discrete: {:?} order {} at {} s, band error {:.4} / {:.3} deg",
-        outcome.discrete.method,
+        "  discrete: {} order {} at {} s, band error {:.4} / {:.3} deg",
+        name_of(&outcome.discrete.method),
         outcome.discrete.order,
         outcome.discrete.ts,
         outcome.discrete.band_error.max_rel_mag,

@@ -344,6 +344,18 @@ fn afopi(a: AfopiArgs) -> Result<()> {
         ("required_lag_deg", json!(d.required_lag_rad.to_degrees())),
     ]);
     model_keys(&mut out, &plant, &d.controller, a.wc)?;
+    // AFOPI reads stability off the gain margin, which assumes a stable
+    // plant: an unstable plant's "design" is refused, not printed with rc 0.
+    if out.get("stable") == Some(&Value::Bool(false)) {
+        bail!(
+            "the AFOPI FO-PI for this plant gives an unstable closed loop (argument principle): AFOPI's gain-margin criterion assumes a stable plant{}",
+            if plant.poles().iter().any(|p| p.re > 0.0) {
+                ", and this one has a pole in the right half-plane"
+            } else {
+                ""
+            }
+        );
+    }
     // The GM the sweep maximised (band of the paper), next to the wide-band one.
     out.insert("gain_margin_db".into(), margin(Some(d.gain_margin_db)));
     out.insert("phase_crossover".into(), num(Some(d.phase_crossover)));

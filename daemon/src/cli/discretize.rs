@@ -1,6 +1,6 @@
 //! `fractune discretize`: from a controller file to the sections the loop runs.
 
-use super::output::print_json;
+use super::output::{name_of, print_json};
 use super::parse_finite;
 use crate::files::{load_controller, load_plant};
 use crate::plot::{self, Curve};
@@ -277,8 +277,8 @@ pub fn run(a: DiscretizeArgs) -> Result<()> {
     }
     let alpha = d.alpha.map_or(String::new(), |x| format!(", alpha {x}"));
     println!(
-        "{:?} order {}{alpha} at ts = {} s, band centre {wc} rad/s: {} sections{}",
-        d.method,
+        "{} order {}{alpha} at ts = {} s, band centre {wc} rad/s: {} sections{}",
+        name_of(&d.method),
         d.order,
         d.ts,
         d.sections.len(),
@@ -330,7 +330,12 @@ fn bode_plot(path: &str, c: &Controller, d: &Discretization, wc: f64) -> Result<
     };
     plot::bode(
         path,
-        &format!("{:?} order {} at ts = {} s", d.method, d.order, d.ts),
+        &format!(
+            "{} order {} at ts = {} s",
+            name_of(&d.method),
+            d.order,
+            d.ts
+        ),
         &[
             Curve {
                 name: "exact C(jω)",

@@ -1,6 +1,6 @@
 //! `fractune identify`: a step record in, an FOPDT/SOPDT plant file out.
 
-use super::output::print_json;
+use super::output::{name_of, print_json};
 use super::parse_finite;
 use crate::csv::parse_step_csv;
 use anyhow::{Context, Result, anyhow};
@@ -73,9 +73,9 @@ pub fn run(a: IdentifyArgs) -> Result<()> {
     }
     println!("{}", describe(&id.model));
     println!(
-        "  method {}, order {:?}, MSE {:.4e}, R² {:.5}",
-        serde_json::to_value(id.method)?.as_str().unwrap_or("?"),
-        id.quality.order,
+        "  method {}, order {}, MSE {:.4e}, R² {:.5}",
+        name_of(&id.method),
+        name_of(&id.quality.order),
         id.mse,
         id.r2
     );

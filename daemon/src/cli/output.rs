@@ -3,6 +3,15 @@
 use fractune_tuning::Controller;
 use serde_json::{Map, Value, json};
 
+/// A value's name as the JSON and the CLI spell it (`nrtf`,
+/// `refined-oustaloup`, `sopdt`), never the Rust variant name.
+pub fn name_of<T: serde::Serialize + std::fmt::Debug>(v: &T) -> String {
+    serde_json::to_value(v)
+        .ok()
+        .and_then(|j| j.as_str().map(str::to_string))
+        .unwrap_or_else(|| format!("{v:?}"))
+}
+
 /// Writes `obj` as one JSON line.
 pub fn print_json(obj: &Map<String, Value>) -> anyhow::Result<()> {
     println!("{}", serde_json::to_string(obj)?);
@@ -41,8 +50,20 @@ pub fn describe(c: &Controller) -> String {
                 x * lambda2
             )
         }
+        // Only the terms it has: a PI is `kp + ki/s`, an ideal derivative `kd s`.
         Controller::Pid { kp, ki, kd, tf } => {
-            format!("C(s) = {kp:.6} + {ki:.6}/s + {kd:.6} s/({tf:.6} s + 1)")
+            let mut terms = vec![format!("{kp:.6}")];
+            if ki != 0.0 {
+                terms.push(format!("{ki:.6}/s"));
+            }
+            if kd != 0.0 {
+                terms.push(if tf > 0.0 {
+                    format!("{kd:.6} s/({tf:.6} s + 1)")
+                } else {
+                    format!("{kd:.6} s")
+                });
+            }
+            format!("C(s) = {}", terms.join(" + "))
         }
     }
 }
@@ -76,5 +97,32 @@ pub fn num(v: Option<f64>) -> Value {
     match v {
         Some(x) if x.is_finite() => json!(x),
         _ => Value::Null,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_pid_is_described_by_the_terms_it_has() {
+        let pi = Controller::Pid {
+            kp: 1.0,
+            ki: 0.5,
+            kd: 0.0,
+            tf: 0.0,
+        };
+        assert_eq!(describe(&pi), "C(s) = 1.000000 + 0.500000/s");
+        let pd = Controller::Pid {
+            kp: 2.0,
+            ki: 0.0,
+            kd: 0.1,
+            tf: 0.0,
+        };
+        assert_eq!(describe(&pd), "C(s) = 2.000000 + 0.100000 s");
+        assert_eq!(
+            name_of(&fractune_tuning::discrete::Method::RefinedOustaloup),
+            "refined-oustaloup"
+        );
     }
 }

@@ -3,7 +3,7 @@
 use super::discretize::{
     DiscreteOptions, build, coefficients, crossover, default_duration, json_of,
 };
-use super::output::print_json;
+use super::output::{name_of, print_json};
 use super::parse_finite;
 use crate::files::{load_controller, load_plant};
 use crate::plot::{self, Curve};
@@ -113,8 +113,11 @@ pub fn run(a: SimulateArgs) -> Result<()> {
         return print_json(&out);
     }
     println!(
-        "{:?} order {} at ts = {ts} s (band centre {wc:.4} rad/s), step {} for {} s",
-        d.method, d.order, a.step, spec.duration
+        "{} order {} at ts = {ts} s (band centre {wc:.4} rad/s), step {} for {} s",
+        name_of(&d.method),
+        d.order,
+        a.step,
+        spec.duration
     );
     print_metrics("discrete  ", &discrete.metrics);
     print_metrics("continuous", &reference.metrics);

@@ -35,7 +35,7 @@ fn spawn_sim_drive(args: &[&str]) -> (Daemon, Value) {
         .spawn()
         .expect("start sim-drive");
     let stdout = child.stdout.take().expect("stdout");
-    let guard = Daemon(Some(child));
+    let guard = Daemon(Some(child), String::new());
     let mut line = String::new();
     std::io::BufReader::new(stdout)
         .read_line(&mut line)
