@@ -44,6 +44,26 @@ fn until_abort<E: Experiment>(exp: &mut E, y: impl Fn(f64) -> f64) -> Abort {
     panic!("no abort")
 }
 
+/// The UR10 joint model fitted to the FO-KC paper's point (errata).
+fn ur10_joint() -> Plant {
+    Plant::tf(&[0.42685], &[0.0026825, 1.0, 0.0], 0.0).expect("joint")
+}
+
+/// The paper's closed-loop sine test at 15.7 rad/s around kp = 1, unit
+/// amplitude, over `periods` (the last 10 measured).
+fn ur10_sine(periods: usize) -> SineSettings {
+    SineSettings {
+        u0: 0.0,
+        y0: 0.0,
+        amplitude: 1.0,
+        omega: 15.7,
+        mode: SineMode::Closed { kp: 1.0 },
+        periods,
+        measure_periods: 10,
+        envelope: envelope(10.0, 5.0, 100.0),
+    }
+}
+
 fn rel(a: Complex64, b: Complex64) -> f64 {
     (a - b).norm() / b.norm()
 }
@@ -87,19 +107,9 @@ fn relay_search_reaches_the_target_on_the_servo() {
 
 #[test]
 fn sine_test_on_the_ur10_joint_in_closed_loop() {
-    let joint = Plant::tf(&[0.42685], &[0.0026825, 1.0, 0.0], 0.0).expect("joint");
+    let joint = ur10_joint();
     let w = 15.7;
-    let settings = SineSettings {
-        u0: 0.0,
-        y0: 0.0,
-        amplitude: 1.0,
-        omega: w,
-        mode: SineMode::Closed { kp: 1.0 },
-        periods: 100,
-        measure_periods: 10,
-        envelope: envelope(10.0, 5.0, 100.0),
-    };
-    let mut test = SineTest::new(settings).expect("settings");
+    let mut test = SineTest::new(ur10_sine(100)).expect("settings");
     let Step::Done(r) = run(&mut test, &joint, 0.001, 1_000_000) else {
         panic!("sine failed")
     };
@@ -450,7 +460,7 @@ fn relay_search_through_a_late_quantised_link_ends_and_is_right() {
 /// and 10 % of the output oscillation, 8 seeds each.
 #[test]
 fn sine_test_in_twenty_periods_under_noise() {
-    let joint = Plant::tf(&[0.42685], &[0.0026825, 1.0, 0.0], 0.0).expect("joint");
+    let joint = ur10_joint();
     let w = 15.7;
     let (p, dp) = (joint.response(w), joint.derivative(w));
     let t_cl = p / (1.0 + p);
@@ -463,17 +473,7 @@ fn sine_test_in_twenty_periods_under_noise() {
         let (mut worst_p, mut worst_dp) = (0f64, 0f64);
         for seed in 1..=8 {
             let mut rng = fractune_tuning::rng::Rng::new(seed);
-            let settings = SineSettings {
-                u0: 0.0,
-                y0: 0.0,
-                amplitude: 1.0,
-                omega: w,
-                mode: SineMode::Closed { kp: 1.0 },
-                periods: 20,
-                measure_periods: 10,
-                envelope: envelope(10.0, 5.0, 100.0),
-            };
-            let mut test = SineTest::new(settings).expect("settings");
+            let mut test = SineTest::new(ur10_sine(20)).expect("settings");
             let mut plant = ZohPlant::new(&joint, 0.001).expect("zoh");
             let mut k = 0;
             let r = loop {
