@@ -2395,6 +2395,35 @@ fn absurd_input_answers_within_seconds_and_output_errors_are_one_line() {
             ],
             "misses the controller by 100 %",
         ),
+        // autotune names its flags, not the experiment's parameters.
+        (
+            vec![
+                "autotune", "--plant", "servo", "--method", "relay", "--pm", "72", "--wc", "-2",
+            ],
+            "--wc -2 must be positive",
+        ),
+        (
+            vec![
+                "autotune", "--plant", "servo", "--method", "relay", "--pm", "72", "--wc", "1e300",
+            ],
+            "ωc = 1e300 below half the Nyquist frequency",
+        ),
+        (
+            vec![
+                "autotune",
+                "--plant",
+                "servo",
+                "--method",
+                "relay",
+                "--pm",
+                "72",
+                "--wc",
+                "2.3",
+                "--hysteresis",
+                "-1",
+            ],
+            "--hysteresis -1 must not be negative",
+        ),
     ];
     // Counts and durations that mean nothing are refused by the parser (rc 2).
     for args in [

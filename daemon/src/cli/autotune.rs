@@ -9,6 +9,7 @@ use crate::files::load_plant;
 use anyhow::{Result, bail};
 use clap::{Args, ValueEnum};
 use fractune_drivers::sim::{SimOptions, SimulatedAxis};
+use fractune_tuning::error::Compact;
 use fractune_tuning::experiment::Envelope;
 use serde_json::{Value, json};
 use std::path::PathBuf;
@@ -90,8 +91,40 @@ pub struct AutotuneArgs {
 /// Runs `fractune autotune`.
 pub fn run(a: AutotuneArgs) -> Result<()> {
     let truth = load_plant(&a.plant)?;
+    // The flags are checked by their own names (the experiment would report
+    // its internal parameters: `target`, `hysteresis`, `plant_response.re`).
     if a.amplitude == 0.0 {
         bail!("--amplitude must be non-zero");
+    }
+    if a.wc <= 0.0 {
+        bail!("--wc {} must be positive (rad/s)", a.wc);
+    }
+    if a.ts <= 0.0 || a.wc >= 0.5 * std::f64::consts::PI / a.ts {
+        bail!(
+            "--ts {} must be positive and put ωc = {} below half the Nyquist frequency ({:.4} rad/s)",
+            Compact(a.ts),
+            Compact(a.wc),
+            0.5 * std::f64::consts::PI / a.ts
+        );
+    }
+    if !(a.pm > 0.0 && a.pm < 90.0) {
+        bail!("--pm {} must be in (0, 90) degrees", a.pm);
+    }
+    if a.noise < 0.0 {
+        bail!("--noise {} must not be negative", a.noise);
+    }
+    if let Some(h) = a.hysteresis
+        && h < 0.0
+    {
+        bail!("--hysteresis {h} must not be negative");
+    }
+    if let Some(u) = a.u_limit
+        && u <= a.amplitude.abs()
+    {
+        bail!(
+            "--u-limit {u} must exceed |--amplitude| ({}): the experiment swings the output by that much",
+            a.amplitude.abs()
+        );
     }
     let u_limit = a.u_limit.unwrap_or(10.0 * a.amplitude.abs());
     let method = match a.method {

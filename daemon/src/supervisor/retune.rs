@@ -9,6 +9,7 @@ use crate::autotune::{self, Finished, Method, Request, report};
 use crate::config::ReadyAxis;
 use crate::ipc::control::method;
 use fractune_tuning::Plant;
+use fractune_tuning::error::Compact;
 use fractune_tuning::experiment::{Abort, Envelope};
 use serde_json::{Value, json};
 use std::path::PathBuf;
@@ -57,23 +58,29 @@ pub fn request(
     let ts = 1.0 / c.rate_hz;
     if !(wc.is_finite() && wc > 0.0 && wc < 0.5 * std::f64::consts::PI / ts) {
         return Err(format!(
-            "wc {wc} rad/s must be positive and below half the Nyquist frequency ({:.1} rad/s)",
+            "wc {} rad/s must be positive and below half the Nyquist frequency ({:.1} rad/s)",
+            Compact(wc),
             0.5 * std::f64::consts::PI / ts
         ));
     }
     let pm = or(p.pm_deg, Some(t.pm_deg)).unwrap_or(t.pm_deg);
     if !(pm > 0.0 && pm < 90.0) {
-        return Err(format!("pm {pm}° must be in (0, 90)"));
+        return Err(format!("pm {}° must be in (0, 90)", Compact(pm)));
     }
     let s = &c.safety;
     let amplitude = or(p.amplitude, t.amplitude).unwrap_or(0.5 * s.max_amplitude);
     if !(amplitude.is_finite() && amplitude != 0.0) {
-        return Err(format!("amplitude {amplitude} must be finite and non-zero"));
+        return Err(format!(
+            "amplitude {} must be finite and non-zero",
+            Compact(amplitude)
+        ));
     }
     if amplitude.abs() > s.max_amplitude {
         return Err(format!(
-            "amplitude {amplitude} is above the envelope of axis `{}` (safety.max_amplitude {})",
-            c.name, s.max_amplitude
+            "amplitude {} is above the envelope of axis `{}` (safety.max_amplitude {})",
+            Compact(amplitude),
+            c.name,
+            s.max_amplitude
         ));
     }
     // The experiment may move the output by max_amplitude about u0, within the limits.
