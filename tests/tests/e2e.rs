@@ -269,6 +269,21 @@ fn discretize_json_keys_and_accuracy() {
         "cfe",
         "--json",
     ]);
+    // --order with the default auto: that order, the method still chosen
+    // (it silently returned order 8).
+    let auto = run_json(&[
+        "discretize",
+        "--controller",
+        c.to_str().expect("utf8"),
+        "--ts",
+        "0.0065",
+        "--wc",
+        "0.4",
+        "--order",
+        "4",
+        "--json",
+    ]);
+    assert_eq!(auto["order"], 4, "{auto}");
     let a = cfe["recurrence"]["a"].as_array().expect("a");
     let b = cfe["recurrence"]["b"].as_array().expect("b");
     assert_eq!(a.len(), b.len() + 1);

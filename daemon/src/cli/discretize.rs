@@ -40,9 +40,10 @@ pub struct DiscreteOptions {
     /// Method.
     #[arg(long, value_enum, default_value = "auto")]
     pub method: MethodArg,
-    /// Approximation order N (ignored by auto, which searches 2..8).
-    #[arg(long, default_value_t = 5)]
-    pub order: usize,
+    /// Approximation order N (default 5; with auto: the orders searched, 2..8
+    /// unless given).
+    #[arg(long)]
+    pub order: Option<usize>,
     /// Operator parameter α of eq. 25 in [0, 1] (cfe, nrtf).
     #[arg(long, value_parser = parse_finite)]
     pub alpha: Option<f64>,
@@ -171,7 +172,8 @@ fn build_unchecked(
 ) -> Result<(Discretization, Option<AutoChoice>)> {
     let method = match o.method {
         MethodArg::Auto => {
-            let choice = auto::select(c, ts, wc, check)?;
+            let orders = o.order.map_or(auto::ORDERS, |n| n..=n);
+            let choice = auto::select_orders(c, ts, wc, check, orders)?;
             return Ok((choice.chosen.clone(), Some(choice)));
         }
         MethodArg::Nrtf => Method::Nrtf,
@@ -185,7 +187,7 @@ fn build_unchecked(
         &DiscretizeSpec {
             ts,
             wc,
-            order: o.order,
+            order: o.order.unwrap_or(5),
             method,
             alpha: o.alpha,
             memory: o.memory,

@@ -1,6 +1,6 @@
 //! `fractune run` and `fractune check-config`.
 
-use super::output::print_json;
+use super::output::{name_of, print_json};
 use crate::config::{DEFAULT_CONFIG, load};
 use anyhow::{Context, Result};
 use clap::Args;
@@ -99,10 +99,10 @@ pub fn run(a: RunArgs) -> Result<()> {
         );
         for ax in &axes {
             println!(
-                "axis {}: {} Hz, {:?} order {} ({} sections), setpoint {}",
+                "axis {}: {} Hz, {} order {} ({} sections), setpoint {}",
                 ax.config.name,
                 ax.config.rate_hz,
-                ax.discrete.method,
+                name_of(&ax.discrete.method),
                 ax.discrete.order,
                 ax.discrete.sections.len(),
                 ax.config.setpoint

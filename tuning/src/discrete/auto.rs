@@ -68,6 +68,18 @@ pub fn select(
     wc: f64,
     check: Option<LoopCheck<'_>>,
 ) -> Result<AutoChoice> {
+    select_orders(c, ts, wc, check, ORDERS)
+}
+
+/// [`select`] over the approximation orders `orders` only (a user who asks
+/// for an order gets that order, the method still chosen).
+pub fn select_orders(
+    c: &Controller,
+    ts: f64,
+    wc: f64,
+    check: Option<LoopCheck<'_>>,
+    orders: std::ops::RangeInclusive<usize>,
+) -> Result<AutoChoice> {
     let mut results: Vec<Discretization> = Vec::new();
     let mut last_err = None;
     let mut attempt = |spec: DiscretizeSpec| match discretize(c, &spec) {
@@ -76,7 +88,7 @@ pub fn select(
         Err(e) => last_err = Some(e),
     };
     let base = DiscretizeSpec::oustaloup(ts, wc, 2);
-    for order in ORDERS {
+    for order in orders {
         attempt(DiscretizeSpec { order, ..base });
         attempt(DiscretizeSpec {
             order,
