@@ -1775,9 +1775,16 @@ fn retune_step_stage_apply_validate_rollback_restart() {
     let before = wait_status(&prefix, "fast", 10.0, settled);
     assert_eq!(before["retune"], "idle");
     // A second daemon on the same state dir and prefix is refused.
-    let (code, err) = run_err(&["run", "--config", &cfg, "--duration", "1"]);
-    assert_eq!(code, 1);
+    let out = run(&["run", "--config", &cfg, "--duration", "1"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1));
     assert!(err.contains("in use by another fractune daemon"), "{err}");
+    // ... without printing the banner of a daemon that never ran (issue #14).
+    assert!(
+        out.stdout.is_empty(),
+        "{}",
+        String::from_utf8_lossy(&out.stdout)
+    );
     assert_eq!(f(&before, "active_id"), 0.0);
     // Rejected requests get a clear error and change nothing.
     let (code, err) = run_err(&["ctl", "tune", "nosuch", "--prefix", &prefix]);

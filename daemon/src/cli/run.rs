@@ -90,12 +90,15 @@ pub fn run(a: RunArgs) -> Result<()> {
     let (text, source) = read(a.config.as_deref())?;
     let loaded = load(&text, &source)?;
     let axes = loaded.axes;
-    if !a.json {
+    let banner = || {
+        if a.json {
+            return;
+        }
         println!(
-            "state dir {}, IPC prefix `{}`, {:?} logs",
+            "state dir {}, IPC prefix `{}`, {} logs",
             loaded.daemon.state_dir.display(),
             loaded.daemon.ipc_prefix,
-            loaded.daemon.log_format
+            name_of(&loaded.daemon.log_format)
         );
         for ax in &axes {
             println!(
@@ -108,17 +111,24 @@ pub fn run(a: RunArgs) -> Result<()> {
                 ax.config.setpoint
             );
         }
-    }
-    if a.duration.is_none() && !a.json {
-        println!("running; stop with Ctrl-C (or pass --duration S for a timed run with a report)");
-    }
+        if a.duration.is_none() {
+            println!(
+                "running; stop with Ctrl-C (or pass --duration S for a timed run with a report)"
+            );
+        }
+    };
     init_logging(loaded.daemon.log_format);
     for w in &loaded.warnings {
         tracing::warn!("{w}");
     }
     crate::rt::systemd::install_signal_handlers();
-    let reports =
-        crate::supervisor::run(&axes, a.duration, &loaded.daemon.ipc_prefix, &loaded.daemon)?;
+    let reports = crate::supervisor::run(
+        &axes,
+        a.duration,
+        &loaded.daemon.ipc_prefix,
+        &loaded.daemon,
+        banner,
+    )?;
     let why = crate::rt::systemd::stop_signal().unwrap_or("the end of --duration");
     for r in &reports {
         tracing::info!(

@@ -212,6 +212,7 @@ pub fn run(
     duration_s: Option<f64>,
     prefix: &str,
     daemon: &DaemonConfig,
+    on_ready: impl FnOnce(),
 ) -> Result<Vec<LoopReport>> {
     let stale = ipc::cleanup_dead_nodes();
     if stale > 0 {
@@ -253,6 +254,9 @@ pub fn run(
             keep_stages: daemon.keep_stages,
         });
     }
+    // Up: the state dir is ours and the loops run (a refused second daemon
+    // never gets here, so it prints no banner).
+    on_ready();
     supervise(&mut controls, prefix);
     controls
         .into_iter()
