@@ -1750,13 +1750,22 @@ fn stop(mut daemon: Daemon, signal: &str) -> (std::process::ExitStatus, String) 
 fn wait_status(prefix: &str, axis: &str, secs: f64, cond: impl Fn(&Value) -> bool) -> Value {
     let start = std::time::Instant::now();
     loop {
-        let s = axis_status(prefix, axis);
-        if cond(&s) {
+        // A daemon still starting (restoring and checking its stored state on
+        // a loaded machine) does not answer yet: that is waited for too.
+        let out = run(&["ctl", "status", axis, "--prefix", prefix, "--json"]);
+        let s = if out.status.success() {
+            serde_json::from_slice::<Value>(&out.stdout)
+                .map_or(Value::Null, |v| v["axes"][0].clone())
+        } else {
+            Value::Null
+        };
+        if !s.is_null() && cond(&s) {
             return s;
         }
         assert!(
             start.elapsed().as_secs_f64() < secs,
-            "condition not met within {secs} s: {s}"
+            "condition not met within {secs} s: {s} {}",
+            String::from_utf8_lossy(&out.stderr)
         );
         std::thread::sleep(std::time::Duration::from_millis(50));
     }

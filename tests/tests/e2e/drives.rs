@@ -547,8 +547,11 @@ fn vcan_bench_drive_measures_two_cia402_axes() {
     ]);
     for a in v["axes"].as_array().expect("axes") {
         assert_eq!(f(a, "ticks"), 400.0, "{v}");
-        // RPDO + SYNC → TPDO inside the 5 ms period, even in an emulated guest.
-        assert!(f(a, "missed") <= 40.0, "{v}");
+        // RPDO + SYNC → TPDO inside the 5 ms period, even in an emulated
+        // guest: 10 % may miss, plus every tick that overran its own period
+        // (the measured timing of this run, not a fixed guess).
+        let overran = f(&a["period_error"], "overruns");
+        assert!(f(a, "missed") <= 40.0 + overran, "{v}");
         assert!(f(a, "round_trip_p50_us") < 4000.0, "{v}");
     }
 }
