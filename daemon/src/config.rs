@@ -2,7 +2,7 @@
 //! key names), parsed, then validated as a whole so that `check-config`
 //! reports every problem with file, line, column and key path.
 
-use crate::files::{line_col, load_plant, parse_toml};
+use crate::files::{config_plant, line_col, parse_toml};
 use anyhow::{Result, anyhow};
 use fractune_drivers::modbus::{LinkSettings, Register, StatusWord, Table, Transport, ValueType};
 use fractune_tuning::discrete::auto::{self};
@@ -740,10 +740,10 @@ pub fn load(text: &str, source: &str) -> Result<Loaded> {
                         );
                     }
                 }
-                match load_plant(plant) {
+                match config_plant(plant) {
                     Ok(p) => (Some(Some(p)), None),
                     Err(e) => {
-                        bad("plant", e.to_string());
+                        bad("drive.plant", e.to_string());
                         (None, None)
                     }
                 }
@@ -984,11 +984,11 @@ fn setpoint_range(
 
 /// A real drive's optional model: `Some(model)` or `None` on an error.
 fn load_model(name: Option<&str>, bad: &mut dyn FnMut(&str, String)) -> Option<Option<Plant>> {
-    match name.map(load_plant) {
+    match name.map(config_plant) {
         None => Some(None),
         Some(Ok(p)) => Some(Some(p)),
         Some(Err(e)) => {
-            bad("model", e.to_string());
+            bad("drive.model", e.to_string());
             None
         }
     }
@@ -1213,6 +1213,8 @@ fn find_daemon_key(text: &str, key: &str) -> String {
 
 /// Line and column of `key =` inside the `index`-th `[[axis]]` block.
 fn locate(text: &str, index: usize, key: &str) -> Option<(usize, usize)> {
+    // `drive.plant` is `plant = …` under `[axis.drive]`.
+    let key = key.rsplit('.').next().unwrap_or(key);
     let mut seen = None;
     let mut offset = 0;
     for line in text.split_inclusive('\n') {
@@ -1316,7 +1318,7 @@ mod tests {
             )),
             "{e}"
         );
-        assert!(e.contains("axis[1].plant"), "{e}");
+        assert!(e.contains("axis[1].drive.plant"), "{e}");
         // Unknown keys are parse errors with their position.
         let e = load(
             &DEFAULT_CONFIG.replace("setpoint = 1.0", "setpiont = 1.0"),

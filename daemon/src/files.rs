@@ -24,14 +24,26 @@ pub fn parse_toml<T: DeserializeOwned>(text: &str, source: &str) -> Result<T> {
         match e.span() {
             Some(span) => {
                 let (line, col) = line_col(text, span.start);
-                anyhow!("{source}:{line}:{col}: {msg}")
+                // A wrong type inside a tagged table (`[axis.controller]`) is
+                // spanned at its header: point at the key under it instead.
+                match key_holding_value(text, &msg, line) {
+                    Some((key, line, col)) if key_named_in(&msg).is_none() => {
+                        anyhow!("{source}:{line}:{col}: `{key}`: {msg}")
+                    }
+                    _ => anyhow!("{source}:{line}:{col}: {msg}"),
+                }
             }
             // Tagged enums buffer their input, so serde errors lose the span:
             // locate the key the message names instead.
-            None => match key_named_in(&msg).and_then(|k| find_key(text, k)) {
-                Some((line, col)) => anyhow!("{source}:{line}:{col}: {msg}"),
-                None => anyhow!("{source}: {msg}"),
-            },
+            None => {
+                if let Some((line, col)) = key_named_in(&msg).and_then(|k| find_key(text, k)) {
+                    anyhow!("{source}:{line}:{col}: {msg}")
+                } else if let Some((key, line, col)) = key_holding_value(text, &msg, 1) {
+                    anyhow!("{source}:{line}:{col}: `{key}`: {msg}")
+                } else {
+                    anyhow!("{source}: {msg}")
+                }
+            }
         }
     })
 }
@@ -45,9 +57,70 @@ fn key_named_in(msg: &str) -> Option<&str> {
     Some(key.rsplit('.').next().unwrap_or(key))
 }
 
+/// The key whose value a serde type error quotes
+/// (`invalid type: string "two", expected f64`), with its line and column:
+/// tagged enums lose the span and the message names no key.
+fn key_holding_value(text: &str, msg: &str, from_line: usize) -> Option<(String, usize, usize)> {
+    let rest = msg
+        .strip_prefix("invalid type: ")
+        .or_else(|| msg.strip_prefix("invalid value: "))?;
+    let quoted = &rest[..rest.find(", expected")?];
+    let table: toml::Table = text.parse().ok()?;
+    let mut leaves = Vec::new();
+    find_leaves(
+        &toml::Value::Table(table),
+        String::new(),
+        quoted,
+        &mut leaves,
+    );
+    // The first such key at or after the line serde pointed at.
+    leaves.into_iter().find_map(|key| {
+        let leaf = key.rsplit('.').next().unwrap_or(&key);
+        let (line, col) = find_key_from(text, leaf, from_line)?;
+        Some((key, line, col))
+    })
+}
+
+/// Every leaf (by key path, `axis[0].controller.k_prime`) that serde would
+/// describe as `quoted`, in document order.
+fn find_leaves(v: &toml::Value, path: String, quoted: &str, out: &mut Vec<String>) {
+    let described = match v {
+        toml::Value::String(s) => format!("string {s:?}"),
+        toml::Value::Integer(i) => format!("integer `{i}`"),
+        toml::Value::Float(f) => format!("floating point `{f:?}`"),
+        toml::Value::Boolean(b) => format!("boolean `{b}`"),
+        toml::Value::Datetime(d) => format!("string \"{d}\""),
+        toml::Value::Array(items) => {
+            for (i, item) in items.iter().enumerate() {
+                find_leaves(item, format!("{path}[{i}]"), quoted, out);
+            }
+            "sequence".to_string()
+        }
+        toml::Value::Table(t) => {
+            for (k, item) in t {
+                let p = if path.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{path}.{k}")
+                };
+                find_leaves(item, p, quoted, out);
+            }
+            "map".to_string()
+        }
+    };
+    if described == quoted && !path.is_empty() {
+        out.push(path);
+    }
+}
+
 /// 1-based line and column of `key = …` in TOML text.
 fn find_key(text: &str, key: &str) -> Option<(usize, usize)> {
-    text.lines().enumerate().find_map(|(i, l)| {
+    find_key_from(text, key, 1)
+}
+
+/// [`find_key`] from 1-based line `from` on.
+fn find_key_from(text: &str, key: &str, from: usize) -> Option<(usize, usize)> {
+    text.lines().enumerate().skip(from - 1).find_map(|(i, l)| {
         let trimmed = l.trim_start();
         let rest = trimmed.strip_prefix(key)?;
         rest.trim_start()
@@ -68,20 +141,36 @@ fn read(path: &Path) -> Result<String> {
     std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))
 }
 
-/// A plant from a file path, or a built-in name (`servo`, `vtol`, `ur10-joint`).
+/// A plant from a file path, or a built-in name (`servo`, `vtol`,
+/// `ur10-joint`), for the CLI's `--plant`.
 pub fn load_plant(arg: &str) -> Result<Plant> {
+    find_plant(arg)?.ok_or_else(|| anyhow!("--plant {arg}: {}", not_a_plant()))
+}
+
+/// A plant named in a configuration file (`plant = "…"`, `model = "…"`):
+/// the same lookup as [`load_plant`], with an error that names no CLI flag.
+pub fn config_plant(arg: &str) -> Result<Plant> {
+    find_plant(arg)?.ok_or_else(|| anyhow!("\"{arg}\": {}", not_a_plant()))
+}
+
+/// `Ok(None)` when `arg` is neither a file nor a built-in name.
+fn find_plant(arg: &str) -> Result<Option<Plant>> {
     let path = Path::new(arg);
     if path.exists() {
-        return parse_toml(&read(path)?, arg);
+        return parse_toml(&read(path)?, arg).map(Some);
     }
-    if let Some((_, text)) = BUILTIN_PLANTS.iter().find(|(n, _)| *n == arg) {
-        return parse_toml(text, &format!("built-in plant `{arg}`"));
+    match BUILTIN_PLANTS.iter().find(|(n, _)| *n == arg) {
+        Some((_, text)) => parse_toml(text, &format!("built-in plant `{arg}`")).map(Some),
+        None => Ok(None),
     }
+}
+
+fn not_a_plant() -> String {
     let names: Vec<&str> = BUILTIN_PLANTS.iter().map(|(n, _)| *n).collect();
-    Err(anyhow!(
-        "--plant {arg}: no such file, and not a built-in plant (built-ins: {})",
+    format!(
+        "no such file, and not a built-in plant (built-ins: {})",
         names.join(", ")
-    ))
+    )
 }
 
 /// A controller from a TOML file with the keys of the `controller` JSON object.
@@ -112,5 +201,20 @@ mod tests {
             .to_string();
         assert!(e.contains("`tau`") && e.starts_with("p.toml:"), "{e}");
         assert!(!e.contains('\n'));
+        // A wrong type names no key in serde's message: the file's key is found.
+        let e = parse_toml::<Plant>("kind = \"fopdt\"\ntau = 2.0\nk = \"two\"\n", "p.toml")
+            .expect_err("must be rejected")
+            .to_string();
+        assert!(e.starts_with("p.toml:3:1: `k`: invalid type"), "{e}");
+        let e = parse_toml::<Controller>(
+            "kind = \"fo-pi\"\nkp = 1\nki = true\nlambda = 0.5\n",
+            "c.toml",
+        )
+        .expect_err("must be rejected")
+        .to_string();
+        assert!(
+            e.starts_with("c.toml:3:1: `ki`: invalid type: boolean"),
+            "{e}"
+        );
     }
 }

@@ -105,12 +105,43 @@ pub enum TuningError {
 /// Result alias for this crate.
 pub type Result<T> = core::result::Result<T, TuningError>;
 
-/// Checks that `value` is finite, naming it in the error.
+/// The largest magnitude a parameter may have: products of a few of them
+/// (a gain times a gain times `ω^λ`) must stay finite in `f64`.
+pub const MAX_MAGNITUDE: f64 = 1e100;
+
+/// The highest design or analysis frequency accepted (rad/s): far above any
+/// drive loop, low enough that `ω^λ` and `e^{-jωθ}` keep their meaning.
+pub const MAX_FREQUENCY: f64 = 1e9;
+
+/// Checks that `value` is finite and at most [`MAX_MAGNITUDE`] in size,
+/// naming it in the error.
 pub(crate) fn finite(name: &'static str, value: f64) -> Result<f64> {
-    if value.is_finite() {
+    if !value.is_finite() {
+        Err(TuningError::NonFinite { name, value })
+    } else if value.abs() > MAX_MAGNITUDE {
+        Err(TuningError::OutOfRange {
+            name,
+            value,
+            expected: "|value| <= 1e100",
+        })
+    } else {
+        Ok(value)
+    }
+}
+
+/// Checks that a frequency (rad/s) is positive and at most [`MAX_FREQUENCY`].
+pub(crate) fn frequency(name: &'static str, value: f64) -> Result<f64> {
+    if !value.is_finite() {
+        return Err(TuningError::NonFinite { name, value });
+    }
+    if value > 0.0 && value <= MAX_FREQUENCY {
         Ok(value)
     } else {
-        Err(TuningError::NonFinite { name, value })
+        Err(TuningError::OutOfRange {
+            name,
+            value,
+            expected: "0 < value <= 1e9 rad/s",
+        })
     }
 }
 
@@ -193,5 +224,28 @@ pub(crate) fn in_open(
             value,
             expected,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn absurd_magnitudes_and_frequencies_name_the_parameter() {
+        let e = finite("k", 1e308).expect_err("too large").to_string();
+        assert_eq!(e, "parameter `k` = 1e308 is out of range: |value| <= 1e100");
+        assert_eq!(finite("k", -1e100), Ok(-1e100));
+        let e = frequency("wc", 1e300).expect_err("too high").to_string();
+        assert_eq!(
+            e,
+            "parameter `wc` = 1e300 is out of range: 0 < value <= 1e9 rad/s"
+        );
+        assert!(frequency("wc", 0.0).is_err());
+        assert!(matches!(
+            frequency("wc", f64::NAN),
+            Err(TuningError::NonFinite { name: "wc", .. })
+        ));
+        assert_eq!(frequency("wc", 1e9), Ok(1e9));
     }
 }

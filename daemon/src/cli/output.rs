@@ -68,6 +68,38 @@ pub fn describe(c: &Controller) -> String {
     }
 }
 
+/// A scalar for people: numbers to 6 significant digits (`5.05273`,
+/// `1.5e-9`), strings without JSON quotes. `--json` keeps every digit.
+pub fn readable(v: &Value) -> String {
+    match v {
+        Value::Number(n) if n.is_f64() => n.as_f64().map_or(n.to_string(), significant),
+        Value::String(s) => s.clone(),
+        other => other.to_string(),
+    }
+}
+
+/// `x` to 6 significant digits, trailing zeros dropped.
+pub fn significant(x: f64) -> String {
+    if x == 0.0 || !x.is_finite() {
+        return x.to_string();
+    }
+    let magnitude = x.abs().log10().floor();
+    let trim = |m: &str| -> String {
+        if m.contains('.') {
+            m.trim_end_matches('0').trim_end_matches('.').to_string()
+        } else {
+            m.to_string()
+        }
+    };
+    if !(-4.0..7.0).contains(&magnitude) {
+        let e = format!("{x:.5e}");
+        let (mantissa, exponent) = e.split_once('e').unwrap_or((&e, "0"));
+        return format!("{}e{exponent}", trim(mantissa));
+    }
+    let decimals = (5.0 - magnitude).max(0.0) as usize;
+    trim(&format!("{x:.decimals$}"))
+}
+
 /// Prints the readable form of a result object: the controller, then the
 /// scalar keys in order.
 pub fn print_human(obj: &Map<String, Value>, controller: &Controller) {
@@ -75,7 +107,7 @@ pub fn print_human(obj: &Map<String, Value>, controller: &Controller) {
     for (k, v) in obj {
         let scalar = matches!(v, Value::Number(_) | Value::Bool(_) | Value::String(_));
         if scalar && k != "method" {
-            println!("  {k} = {v}");
+            println!("  {k} = {}", readable(v));
         }
     }
 }
@@ -102,6 +134,19 @@ pub fn num(v: Option<f64>) -> Value {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn readable_numbers_have_six_significant_digits() {
+        use super::significant;
+        assert_eq!(significant(5.05272788973786), "5.05273");
+        assert_eq!(significant(58.349432901023434), "58.3494");
+        assert_eq!(significant(0.000123456789), "0.000123457");
+        assert_eq!(significant(1.5e-9), "1.5e-9");
+        assert_eq!(significant(-2.5e12), "-2.5e12");
+        assert_eq!(significant(1234567.0), "1234567");
+        assert_eq!(significant(60.0), "60");
+        assert_eq!(significant(0.0), "0");
+    }
+
     use super::*;
 
     #[test]

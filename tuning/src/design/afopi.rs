@@ -2,7 +2,7 @@
 //! (afopi-step-identification-fopi-toolbox.txt, section 3, eq. 18-24).
 
 use crate::controller::Controller;
-use crate::error::{Result, TuningError, in_open, positive};
+use crate::error::{Result, TuningError, frequency, in_open};
 use crate::frequency::FrequencyResponse;
 use crate::margins::base_grid;
 use crate::numeric::{golden_min, illinois};
@@ -204,7 +204,7 @@ impl<'a> GmScanner<'a> {
 /// Returns [`TuningError::NoStabilisingSolution`] when the best GM is ≤ 0 dB,
 /// as the paper prescribes.
 pub fn afopi(plant: &Plant, spec: &AfopiSpec) -> Result<AfopiDesign> {
-    positive("wc", spec.wc)?;
+    frequency("wc", spec.wc)?;
     in_open("pm", spec.pm_deg, 0.0, 180.0, "0 < pm < 180 degrees")?;
     in_open(
         "lambda_step",

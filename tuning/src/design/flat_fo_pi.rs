@@ -10,7 +10,7 @@
 
 use super::afopi::gains;
 use crate::controller::Controller;
-use crate::error::{Result, TuningError, finite, in_open, positive};
+use crate::error::{Result, TuningError, finite, frequency, in_open};
 use crate::frequency::{FrequencyResponse, wrap_pi};
 use crate::numeric::golden_min;
 use num_complex::Complex64;
@@ -39,7 +39,7 @@ pub fn flat_fo_pi(
     plant_response: Complex64,
     phase_slope: f64,
 ) -> Result<FlatFoPiDesign> {
-    positive("wc", wc)?;
+    frequency("wc", wc)?;
     in_open("pm", pm_deg, 0.0, 180.0, "0 < pm < 180 degrees")?;
     finite("plant_response.re", plant_response.re)?;
     finite("plant_response.im", plant_response.im)?;

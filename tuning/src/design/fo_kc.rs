@@ -3,7 +3,7 @@
 
 use super::relay_fopid::Relaxation;
 use crate::controller::Controller;
-use crate::error::{Result, TuningError, finite, in_open, positive};
+use crate::error::{Result, TuningError, finite, frequency, in_open};
 use crate::frequency::FrequencyResponse;
 use crate::numeric::{golden_min, illinois};
 use num_complex::Complex64;
@@ -85,7 +85,7 @@ struct Candidate {
 
 /// FO-KC design (eq. 2-8, eq. 8 read as `kp = x/sin(λπ/2)`, see errata).
 pub fn fo_kc(spec: &FoKcSpec) -> Result<FoKcDesign> {
-    positive("wc", spec.wc)?;
+    frequency("wc", spec.wc)?;
     in_open("pm", spec.pm_deg, 0.0, 90.0, "0 < pm < 90 degrees")?;
     finite("plant_response.re", spec.plant_response.re)?;
     finite("plant_response.im", spec.plant_response.im)?;

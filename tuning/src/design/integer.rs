@@ -1,7 +1,7 @@
 //! Integer-order baselines: Ziegler–Nichols, Åström–Hägglund, SIMC.
 
 use crate::controller::Controller;
-use crate::error::{Result, TuningError, finite, in_open, non_negative, positive};
+use crate::error::{Result, TuningError, finite, frequency, in_open, non_negative, positive};
 use crate::plant::{Plant, PlantSpec};
 use num_complex::Complex64;
 use serde::Serialize;
@@ -79,7 +79,7 @@ pub fn astrom_hagglund_pid(
 pub fn astrom_hagglund_pi(plant_point: Complex64, w: f64, pm_deg: f64) -> Result<Controller> {
     finite("plant_response.re", plant_point.re)?;
     finite("plant_response.im", plant_point.im)?;
-    positive("wc", w)?;
+    frequency("wc", w)?;
     in_open("pm", pm_deg, 0.0, 180.0, "0 < pm < 180 degrees")?;
     let phi_c = crate::frequency::wrap_pi(-PI + pm_deg.to_radians() - plant_point.arg());
     if !(phi_c < 0.0 && phi_c > -PI / 2.0) {

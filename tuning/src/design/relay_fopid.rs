@@ -2,7 +2,7 @@
 //! (relay-autotuning-fo-pid.txt, section 3, eq. 1-13).
 
 use crate::controller::Controller;
-use crate::error::{Result, TuningError, finite, in_closed_open, in_open, positive};
+use crate::error::{Result, TuningError, finite, frequency, in_closed_open, in_open};
 use crate::frequency::FrequencyResponse;
 use num_complex::Complex64;
 use serde::Serialize;
@@ -91,7 +91,7 @@ const LAMBDA_RANGE: (f64, f64) = (0.05, 1.95);
 ///    lead solution (eq. 10-11) has `x ≥ x_min`; `(a1 + jb1)^{1/μ}` is taken
 ///    with phase `arg(C')/μ ∈ (0, π/2)` (errata).
 pub fn relay_fopid(spec: &RelayFopidSpec) -> Result<RelayFopidDesign> {
-    positive("wc", spec.wc)?;
+    frequency("wc", spec.wc)?;
     in_open("pm", spec.pm_deg, 0.0, 180.0, "0 < pm < 180 degrees")?;
     finite("plant_response.re", spec.plant_response.re)?;
     finite("plant_response.im", spec.plant_response.im)?;

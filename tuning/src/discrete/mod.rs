@@ -12,7 +12,7 @@ pub use runtime::{DiscreteCoefficients, DiscreteState};
 pub use sos::{Recurrence, Section, recurrence};
 
 use crate::controller::Controller;
-use crate::error::{Result, TuningError, in_open, in_unit_interval, positive};
+use crate::error::{Result, TuningError, frequency, in_open, in_unit_interval, positive};
 use crate::frequency::{FrequencyResponse, logspace, wrap_pi};
 use serde::Serialize;
 use std::f64::consts::PI;
@@ -176,7 +176,7 @@ pub fn band_error(
 /// Discretises `c` and reports its band error.
 pub fn discretize(c: &Controller, spec: &DiscretizeSpec) -> Result<Discretization> {
     positive("ts", spec.ts)?;
-    positive("wc", spec.wc)?;
+    frequency("wc", spec.wc)?;
     in_open("order", spec.order as f64, 0.5, 12.5, "1 <= order <= 12")?;
     let nyquist = PI / spec.ts;
     in_open(

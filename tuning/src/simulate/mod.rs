@@ -11,7 +11,7 @@ pub use zoh::ZohPlant;
 
 use crate::controller::Controller;
 use crate::discrete::{DiscreteCoefficients, DiscretizeSpec, Method, discretize};
-use crate::error::{Result, TuningError, positive};
+use crate::error::{Result, TuningError, frequency, positive};
 use crate::plant::Plant;
 use crate::rng::Rng;
 use serde::Serialize;
@@ -114,7 +114,7 @@ pub fn continuous_reference(
     spec: &SimulationSpec,
 ) -> Result<Trace> {
     positive("ts", ts)?;
-    positive("wc", wc)?;
+    frequency("wc", wc)?;
     let m = ((ts * 1000.0 * wc / PI).ceil() as usize).max(10);
     let h = ts / m as f64;
     let fine_spec = |method| DiscretizeSpec {
