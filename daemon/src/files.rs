@@ -137,7 +137,24 @@ pub fn line_col(text: &str, offset: usize) -> (usize, usize) {
     (line, col)
 }
 
-fn read(path: &Path) -> Result<String> {
+/// The largest plant or controller file read (a few hundred bytes is usual).
+const MAX_FILE_BYTES: u64 = 1 << 20;
+
+/// Reads a small regular file: a device (`/dev/zero`), a FIFO or a huge file
+/// named by mistake is refused instead of read without end.
+pub fn read(path: &Path) -> Result<String> {
+    let meta =
+        std::fs::metadata(path).with_context(|| format!("cannot read {}", path.display()))?;
+    if !meta.is_file() {
+        return Err(anyhow!("{} is not a regular file", path.display()));
+    }
+    if meta.len() > MAX_FILE_BYTES {
+        return Err(anyhow!(
+            "{} is {} bytes: larger than a plant or controller file can be (1 MiB)",
+            path.display(),
+            meta.len()
+        ));
+    }
     std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))
 }
 

@@ -1,15 +1,6 @@
 //! The `fractune` binary: the daemon, its client and the offline tools.
 
-mod autotune;
-mod cli;
-mod config;
-mod csv;
-mod files;
-mod ipc;
-mod plot;
-mod robot;
-mod rt;
-mod supervisor;
+use fractune_daemon::cli;
 
 use clap::error::ErrorKind;
 use clap::{CommandFactory, FromArgMatches};

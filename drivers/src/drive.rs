@@ -9,6 +9,10 @@ use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::sync::{Arc, OnceLock};
 use std::time::{Duration, Instant};
 
+/// The largest `|scale|` and `|offset|` of a register or CAN field: any raw
+/// value (at most 2³², or an f32's 3.4e38) then scales to a finite number.
+pub const MAX_SCALE: f64 = 1e30;
+
 /// Link health counters of a drive.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct Health {

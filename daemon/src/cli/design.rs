@@ -71,6 +71,7 @@ pub struct FoKcArgs {
     /// Coarse λ grid step (refined locally afterwards).
     #[arg(long, default_value_t = 1e-3, value_parser = parse_finite)]
     pub lambda_step: f64,
+    /// The output flags every design takes.
     #[command(flatten)]
     pub common: Common,
 }
@@ -102,6 +103,7 @@ pub struct AfopiArgs {
     /// Include the GM(λ) curve as `sweep: [[lambda, gm_db|null], …]`.
     #[arg(long)]
     pub sweep: bool,
+    /// The output flags every design takes.
     #[command(flatten)]
     pub common: Common,
 }
@@ -139,6 +141,7 @@ pub struct RelayFopidArgs {
     /// Smallest accepted x (0 = the paper's rule "first x > 0").
     #[arg(long, default_value_t = 1e-3, value_parser = parse_finite)]
     pub x_min: f64,
+    /// The output flags every design takes.
     #[command(flatten)]
     pub common: Common,
 }
@@ -172,6 +175,7 @@ pub struct ZnArgs {
     /// Evaluate the design on this plant model (margins, stability).
     #[arg(long)]
     pub plant: Option<String>,
+    /// The output flags every design takes.
     #[command(flatten)]
     pub common: Common,
 }
@@ -206,6 +210,7 @@ pub struct AhArgs {
     /// Evaluate the design on this plant model.
     #[arg(long)]
     pub plant: Option<String>,
+    /// The output flags every design takes.
     #[command(flatten)]
     pub common: Common,
 }
@@ -222,6 +227,7 @@ pub struct SimcArgs {
     /// Derivative filter: tf = Td/N (0: none).
     #[arg(long, default_value_t = 10.0, value_parser = parse_finite)]
     pub filter_n: f64,
+    /// The output flags every design takes.
     #[command(flatten)]
     pub common: Common,
 }

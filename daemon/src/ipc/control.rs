@@ -296,6 +296,120 @@ impl Default for Response {
     }
 }
 
+/// What a [`Request`] asks, decoded once from the wire: every later step
+/// matches on this, never on raw kinds, methods or bytes.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ControlRequest {
+    /// Names of all axes.
+    List,
+    /// One axis's status.
+    Status(String),
+    /// A new setpoint for an axis (its range is the axis's to check).
+    Setpoint(String, f64),
+    /// A retune experiment.
+    Tune(String, TuneParams),
+    /// Abort the running experiment.
+    Abort(String),
+    /// Apply the staged controller.
+    Apply(String),
+    /// Return to the previous controller.
+    Rollback(String),
+    /// Where the latest stage's report is.
+    Report(String),
+    /// Leave the safe state.
+    Rearm(String),
+}
+
+/// The retune parameters of a [`ControlRequest::Tune`]; `None`: the axis's
+/// configured value.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TuneParams {
+    /// The experiment; `None`: `tuning.method`.
+    pub method: Option<crate::autotune::Method>,
+    /// Crossover (rad/s).
+    pub wc_rad_s: Option<f64>,
+    /// Phase margin (deg).
+    pub pm_deg: Option<f64>,
+    /// Excitation amplitude.
+    pub amplitude: Option<f64>,
+}
+
+/// Why a request could not be decoded: always [`code::INVALID`], with the
+/// field that is wrong.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Malformed(pub String);
+
+impl ControlRequest {
+    /// The axis the request is about (`None` for [`ControlRequest::List`]).
+    pub fn axis(&self) -> Option<&str> {
+        use ControlRequest::*;
+        match self {
+            List => None,
+            Status(a)
+            | Setpoint(a, _)
+            | Tune(a, _)
+            | Abort(a)
+            | Apply(a)
+            | Rollback(a)
+            | Report(a)
+            | Rearm(a) => Some(a),
+        }
+    }
+}
+
+impl TryFrom<&Request> for ControlRequest {
+    type Error = Malformed;
+
+    fn try_from(r: &Request) -> Result<Self, Malformed> {
+        use crate::autotune::Method;
+        if r.kind == kind::LIST {
+            return Ok(ControlRequest::List);
+        }
+        let end = r.axis.iter().position(|&b| b == 0).unwrap_or(NAME_LEN);
+        let axis = std::str::from_utf8(&r.axis[..end])
+            .map_err(|_| Malformed("the axis name is not UTF-8".into()))?
+            .to_string();
+        if axis.is_empty() {
+            return Err(Malformed("no axis named".into()));
+        }
+        // NaN: the axis default; anything else is the caller's value, checked
+        // against the axis by the supervisor.
+        let given = |v: f64| (!v.is_nan()).then_some(v);
+        Ok(match r.kind {
+            kind::STATUS => ControlRequest::Status(axis),
+            kind::SETPOINT => ControlRequest::Setpoint(axis, r.value),
+            kind::TUNE => {
+                let method = match r.method {
+                    method::DEFAULT => None,
+                    method::RELAY => Some(Method::Relay),
+                    method::SINE => Some(Method::Sine),
+                    method::STEP => Some(Method::Step),
+                    other => {
+                        return Err(Malformed(format!(
+                            "unknown method {other} (1 relay, 2 sine, 3 step)"
+                        )));
+                    }
+                };
+                ControlRequest::Tune(
+                    axis,
+                    TuneParams {
+                        method,
+                        wc_rad_s: given(r.wc_rad_s),
+                        pm_deg: given(r.pm_deg),
+                        amplitude: given(r.amplitude),
+                    },
+                )
+            }
+            kind::ABORT => ControlRequest::Abort(axis),
+            kind::APPLY => ControlRequest::Apply(axis),
+            kind::ROLLBACK => ControlRequest::Rollback(axis),
+            kind::REPORT => ControlRequest::Report(axis),
+            kind::REARM => ControlRequest::Rearm(axis),
+            other => return Err(Malformed(format!("unknown request kind {other}"))),
+        })
+    }
+}
+
 /// Copies `text` into a NUL-padded buffer (truncated on a char boundary).
 pub fn pack<const N: usize>(text: &str) -> [u8; N] {
     let mut out = [0u8; N];
@@ -370,5 +484,62 @@ pub fn call(prefix: &str, request: Request, timeout: std::time::Duration) -> Res
                 timeout.as_secs_f64()
             ));
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::autotune::Method;
+
+    #[test]
+    fn requests_are_decoded_once_with_the_wrong_field_named() {
+        let mut r = Request::new(kind::TUNE, "servo");
+        r.method = method::SINE;
+        r.wc_rad_s = 2.0;
+        assert_eq!(
+            ControlRequest::try_from(&r),
+            Ok(ControlRequest::Tune(
+                "servo".into(),
+                TuneParams {
+                    method: Some(Method::Sine),
+                    wc_rad_s: Some(2.0),
+                    pm_deg: None,
+                    amplitude: None,
+                }
+            ))
+        );
+        r.method = 9;
+        assert_eq!(
+            ControlRequest::try_from(&r),
+            Err(Malformed(
+                "unknown method 9 (1 relay, 2 sine, 3 step)".into()
+            ))
+        );
+        let r = Request::new(77, "servo");
+        assert_eq!(
+            ControlRequest::try_from(&r),
+            Err(Malformed("unknown request kind 77".into()))
+        );
+        let mut r = Request::new(kind::STATUS, "");
+        assert_eq!(
+            ControlRequest::try_from(&r),
+            Err(Malformed("no axis named".into()))
+        );
+        r.axis[0] = 0xff;
+        assert_eq!(
+            ControlRequest::try_from(&r),
+            Err(Malformed("the axis name is not UTF-8".into()))
+        );
+        // A name that fills the field has no NUL.
+        let r = Request::new(kind::APPLY, &"a".repeat(NAME_LEN));
+        assert_eq!(
+            ControlRequest::try_from(&r).map(|c| c.axis().map(str::len)),
+            Ok(Some(NAME_LEN))
+        );
+        assert_eq!(
+            ControlRequest::try_from(&Request::new(kind::LIST, "")),
+            Ok(ControlRequest::List)
+        );
     }
 }

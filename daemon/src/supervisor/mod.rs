@@ -12,6 +12,7 @@ pub mod store;
 
 use crate::autotune::margin_text;
 use crate::config::{DaemonConfig, ReadyAxis};
+use crate::ipc::control::{ControlRequest, TuneParams};
 use crate::ipc::{self, control, event};
 use crate::rt::command::{Active, Command, Event, RollbackReason, Validation};
 use crate::rt::{self, LoopHandle, LoopReport, flag, mode, systemd};
@@ -19,7 +20,7 @@ use anyhow::Result;
 use fractune_tuning::discrete::DiscreteCoefficients;
 use fractune_tuning::discrete::auto;
 use fractune_tuning::experiment::{Experiment, Progress};
-use retune::{DesignJob, Staged, TuneParams};
+use retune::{DesignJob, Staged};
 use std::path::PathBuf;
 use std::sync::atomic::Ordering;
 use std::sync::mpsc;
@@ -125,21 +126,50 @@ fn coefficients_of(
     ))
 }
 
-/// Checks a stored controller: its sections must be what its controller
-/// discretises to. Their in-band response against the exact `C(jω)` must be
-/// within the error of a fresh discretisation at the same `Ts` and ωc
-/// (1.5 × its error + 2 % in magnitude, + 2° in phase): a file whose
-/// sections were edited, or belong to another controller, is refused.
-fn verify_stored(a: &AppliedController) -> Result<(), String> {
+/// The structural checks of a stored controller, before its response is
+/// compared: a valid controller, a positive `ts` and `wc_rad_s` below the
+/// Nyquist frequency, finite coefficients, at most 64 sections and 4096 FIR
+/// taps (a discretisation has far fewer; a file with more is not ours).
+pub fn check_stored_shape(a: &AppliedController) -> Result<(), String> {
     if !(a.ts.is_finite() && a.ts > 0.0 && a.wc_rad_s.is_finite() && a.wc_rad_s > 0.0) {
         return Err(format!(
             "ts {} s and wc_rad_s {} must be positive",
             a.ts, a.wc_rad_s
         ));
     }
+    if a.wc_rad_s >= std::f64::consts::PI / a.ts {
+        return Err(format!(
+            "wc_rad_s {} is not below the Nyquist frequency π/ts",
+            a.wc_rad_s
+        ));
+    }
+    a.controller
+        .validate()
+        .map_err(|e| format!("its controller: {e}"))?;
     if a.sections.is_empty() && a.fir.is_empty() {
         return Err("no sections and no FIR taps".into());
     }
+    if a.sections.len() > 64 || a.fir.len() > 4096 {
+        return Err(format!(
+            "{} sections and {} FIR taps: more than a discretisation has (64 / 4096)",
+            a.sections.len(),
+            a.fir.len()
+        ));
+    }
+    let coefficients = a.sections.iter().flat_map(|s| s.b.iter().chain(&s.a));
+    if !coefficients.chain(&a.fir).all(|c| c.is_finite()) {
+        return Err("a coefficient is not finite".into());
+    }
+    Ok(())
+}
+
+/// Checks a stored controller: its sections must be what its controller
+/// discretises to. Their in-band response against the exact `C(jω)` must be
+/// within the error of a fresh discretisation at the same `Ts` and ωc
+/// (1.5 × its error + 2 % in magnitude, + 2° in phase): a file whose
+/// sections were edited, or belong to another controller, is refused.
+pub fn verify_stored(a: &AppliedController) -> Result<(), String> {
+    check_stored_shape(a)?;
     let fresh = auto::select(&a.controller, a.ts, a.wc_rad_s, None)
         .map_err(|e| format!("its controller cannot be discretised: {e}"))?
         .chosen
@@ -1009,17 +1039,21 @@ impl Refusal {
     }
 }
 
-/// Answers one request: validated; every refusal is a typed code with a message.
+/// Answers one request: decoded once ([`ControlRequest`]), then checked
+/// against the axis; every refusal is a typed code with a message.
 fn answer(req: &control::Request, controls: &mut [AxisControl]) -> control::Response {
-    use control::{code, kind, unpack};
+    use control::code;
+    let req = match ControlRequest::try_from(req) {
+        Ok(r) => r,
+        Err(control::Malformed(m)) => return fail(code::INVALID, m).reply(),
+    };
     let names: Vec<&str> = controls.iter().map(|c| c.name()).collect();
-    if req.kind == kind::LIST {
+    let Some(axis) = req.axis().map(str::to_string) else {
         return control::Response {
             message: control::pack(&names.join(",")),
             ..control::Response::default()
         };
-    }
-    let axis = unpack(&req.axis);
+    };
     let Some(c) = controls.iter_mut().find(|c| c.axis.config.name == axis) else {
         let names: Vec<&str> = controls.iter().map(|c| c.name()).collect();
         return fail(
@@ -1028,21 +1062,22 @@ fn answer(req: &control::Request, controls: &mut [AxisControl]) -> control::Resp
         )
         .reply();
     };
-    let done = match req.kind {
-        kind::STATUS => Ok(String::new()),
-        kind::SETPOINT => {
+    let done = match req {
+        ControlRequest::List => Ok(String::new()),
+        ControlRequest::Status(_) => Ok(String::new()),
+        ControlRequest::Setpoint(_, value) => {
             let [lo, hi] = c.axis.setpoint_range;
-            if !req.value.is_finite() {
+            if !value.is_finite() {
                 Err(fail(
                     code::INVALID,
-                    format!("setpoint {} is not finite", req.value),
+                    format!("setpoint {value} is not finite"),
                 ))
-            } else if !(lo..=hi).contains(&req.value) {
+            } else if !(lo..=hi).contains(&value) {
                 Err(fail(
                     code::INVALID,
                     format!(
                         "setpoint {} is outside [{lo}, {hi}] (setpoint_min / setpoint_max of `{axis}`)",
-                        short(req.value)
+                        short(value)
                     ),
                 ))
             } else if matches!(c.retune, Retune::Running { .. }) {
@@ -1054,17 +1089,12 @@ fn answer(req: &control::Request, controls: &mut [AxisControl]) -> control::Resp
                 c.handle
                     .shared
                     .setpoint
-                    .store(req.value.to_bits(), Ordering::Relaxed);
+                    .store(value.to_bits(), Ordering::Relaxed);
                 Ok(String::new())
             }
         }
-        kind::TUNE => c.tune(&TuneParams {
-            method: req.method,
-            wc_rad_s: req.wc_rad_s,
-            pm_deg: req.pm_deg,
-            amplitude: req.amplitude,
-        }),
-        kind::ABORT => match &c.retune {
+        ControlRequest::Tune(_, params) => c.tune(&params),
+        ControlRequest::Abort(_) => match &c.retune {
             Retune::Running { id, .. } => {
                 let id = *id;
                 c.send(Command::Abort)
@@ -1075,8 +1105,8 @@ fn answer(req: &control::Request, controls: &mut [AxisControl]) -> control::Resp
                 format!("no experiment runs on `{axis}`"),
             )),
         },
-        kind::APPLY => c.apply(),
-        kind::ROLLBACK => match &c.previous {
+        ControlRequest::Apply(_) => c.apply(),
+        ControlRequest::Rollback(_) => match &c.previous {
             Some(p) if c.installing.is_none() => {
                 let to = p.id;
                 c.send(Command::Rollback)
@@ -1088,7 +1118,7 @@ fn answer(req: &control::Request, controls: &mut [AxisControl]) -> control::Resp
                 format!("`{axis}` has no previous controller"),
             )),
         },
-        kind::REARM => {
+        ControlRequest::Rearm(_) => {
             let drive = &c.handle.shared.drive;
             if matches!(
                 c.handle.shared.fault.load(Ordering::Relaxed),
@@ -1130,14 +1160,13 @@ fn answer(req: &control::Request, controls: &mut [AxisControl]) -> control::Resp
                     .map(|()| format!("re-arming `{axis}`"))
             }
         }
-        kind::REPORT => match &c.last_stage {
+        ControlRequest::Report(_) => match &c.last_stage {
             Some(dir) => Ok(dir.display().to_string()),
             None => Err(fail(
                 code::NOTHING,
                 format!("no retune of `{axis}` since the daemon started"),
             )),
         },
-        other => Err(fail(code::INVALID, format!("unknown request kind {other}"))),
     };
     match done {
         Ok(m) => c.status(m),

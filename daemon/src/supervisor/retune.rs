@@ -7,25 +7,12 @@ use super::gate::{Gate, SaturatedCheck, judge};
 use super::store::AppliedController;
 use crate::autotune::{self, Finished, Method, Request, report};
 use crate::config::ReadyAxis;
-use crate::ipc::control::method;
+use crate::ipc::control::TuneParams;
 use fractune_tuning::Plant;
 use fractune_tuning::error::Compact;
 use fractune_tuning::experiment::{Abort, Envelope};
 use serde_json::{Value, json};
 use std::path::PathBuf;
-
-/// What a client may set in a tune request (NaN: the axis default).
-#[derive(Debug, Clone, Copy)]
-pub struct TuneParams {
-    /// One of [`method`].
-    pub method: u32,
-    /// Crossover (rad/s).
-    pub wc_rad_s: f64,
-    /// Phase margin (deg).
-    pub pm_deg: f64,
-    /// Excitation amplitude.
-    pub amplitude: f64,
-}
 
 /// The full experiment request for `axis`, or why it is refused.
 /// `(u0, y_measured, setpoint)` is the operating point now; `noise_sigma`
@@ -41,19 +28,14 @@ pub fn request(
 ) -> Result<(Request, f64, f64), String> {
     let c = &axis.config;
     let t = &c.tuning;
-    let method = match p.method {
-        method::DEFAULT => match t.method.as_str() {
-            "sine" => Method::Sine,
-            "step" => Method::Step,
-            _ => Method::Relay,
-        },
-        method::RELAY => Method::Relay,
-        method::SINE => Method::Sine,
-        method::STEP => Method::Step,
-        other => return Err(format!("unknown method {other} (1 relay, 2 sine, 3 step)")),
-    };
-    let or = |v: f64, d: Option<f64>| if v.is_nan() { d } else { Some(v) };
-    let wc = or(p.wc_rad_s, t.wc_rad_s)
+    let method = p.method.unwrap_or(match t.method.as_str() {
+        "sine" => Method::Sine,
+        "step" => Method::Step,
+        _ => Method::Relay,
+    });
+    let wc = p
+        .wc_rad_s
+        .or(t.wc_rad_s)
         .ok_or_else(|| format!("axis `{}` has no tuning.wc_rad_s: give --wc", c.name))?;
     let ts = 1.0 / c.rate_hz;
     if !(wc.is_finite() && wc > 0.0 && wc < 0.5 * std::f64::consts::PI / ts) {
@@ -63,12 +45,12 @@ pub fn request(
             0.5 * std::f64::consts::PI / ts
         ));
     }
-    let pm = or(p.pm_deg, Some(t.pm_deg)).unwrap_or(t.pm_deg);
+    let pm = p.pm_deg.unwrap_or(t.pm_deg);
     if !(pm > 0.0 && pm < 90.0) {
         return Err(format!("pm {}° must be in (0, 90)", Compact(pm)));
     }
     let s = &c.safety;
-    let amplitude = or(p.amplitude, t.amplitude).unwrap_or(0.5 * s.max_amplitude);
+    let amplitude = p.amplitude.or(t.amplitude).unwrap_or(0.5 * s.max_amplitude);
     if !(amplitude.is_finite() && amplitude != 0.0) {
         return Err(format!(
             "amplitude {} must be finite and non-zero",

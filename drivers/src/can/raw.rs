@@ -87,9 +87,14 @@ impl Field {
                 "dlc {d} must hold bytes ..{end} and be at most 8"
             )));
         }
-        if !(self.scale.is_finite() && self.scale != 0.0 && self.value_offset.is_finite()) {
+        if !(self.scale.is_finite()
+            && self.scale != 0.0
+            && self.scale.abs() <= crate::drive::MAX_SCALE
+            && self.value_offset.is_finite()
+            && self.value_offset.abs() <= crate::drive::MAX_SCALE)
+        {
             return Err(bad(format!(
-                "scale {} must be finite and non-zero, value_offset {} finite",
+                "scale {} must be non-zero and value_offset {} finite, both within ±1e30",
                 self.scale, self.value_offset
             )));
         }
@@ -118,7 +123,14 @@ impl Field {
         } else {
             f64::from(raw)
         };
-        Ok(v * self.scale + self.value_offset)
+        let value = v * self.scale + self.value_offset;
+        if !value.is_finite() {
+            return Err(DriverError::Protocol {
+                what: format!("CAN frame {:#x}", self.id),
+                reason: "the field scales to a non-finite value".into(),
+            });
+        }
+        Ok(value)
     }
 
     /// Writes `value` into `data` (rounded; out of range is an error, never a
@@ -192,6 +204,25 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn a_scale_that_overflows_is_refused_up_front() {
+        // Found by the fuzzer: scale 1e308 decoded 0xFFFFFFFF to -inf.
+        let huge = Field {
+            scale: 1e308,
+            ..field(4, Endian::Little, false)
+        };
+        let e = huge.validate("feedback").expect_err("refused").to_string();
+        assert!(e.contains("within ±1e30"), "{e}");
+        let most = Field {
+            scale: -1e30,
+            value_offset: 1e30,
+            ..field(4, Endian::Little, false)
+        };
+        most.validate("feedback").expect("the bound itself is fine");
+        let v = most.decode(&[0xFF; 8]).expect("finite");
+        assert!(v.is_finite());
     }
 
     #[test]

@@ -96,9 +96,14 @@ impl Register {
             what: format!("register map {what}"),
             reason,
         };
-        if !(self.scale.is_finite() && self.scale != 0.0 && self.offset.is_finite()) {
+        if !(self.scale.is_finite()
+            && self.scale != 0.0
+            && self.scale.abs() <= crate::drive::MAX_SCALE
+            && self.offset.is_finite()
+            && self.offset.abs() <= crate::drive::MAX_SCALE)
+        {
             return Err(bad(format!(
-                "scale {} must be finite and non-zero, offset {} finite",
+                "scale {} must be non-zero and offset {} finite, both within ±1e30",
                 self.scale, self.offset
             )));
         }
