@@ -7,6 +7,8 @@ use serde_json::Value;
 mod drives;
 #[path = "e2e/live.rs"]
 mod live;
+#[path = "e2e/readme.rs"]
+mod readme;
 
 fn f(v: &Value, key: &str) -> f64 {
     v[key]

@@ -3,7 +3,7 @@
 use super::output::{controller_value, margin, num, obj, print_human, print_json};
 use super::{parse_complex, parse_finite};
 use crate::files::load_plant;
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand, ValueEnum};
 use fractune_tuning::design::{self, ControllerDerivative, PidType};
 use fractune_tuning::frequency::{FrequencyResponse, phase_slope, wrap_pi};
@@ -42,6 +42,10 @@ pub struct Common {
     /// Print one JSON object.
     #[arg(long)]
     pub json: bool,
+    /// Also write the controller as a controller file (TOML, the keys of the
+    /// `controller` object), for `analyze`, `discretize` and `simulate`.
+    #[arg(long, value_name = "FILE")]
+    pub save: Option<std::path::PathBuf>,
 }
 
 /// `design fo-kc`.
@@ -270,11 +274,16 @@ fn emit(
     mut out: Map<String, Value>,
     method: &str,
     controller: &Controller,
-    json_out: bool,
+    common: &Common,
 ) -> Result<()> {
     out.insert("method".into(), json!(method));
     out.insert("controller".into(), controller_value(controller)?);
-    if json_out {
+    if let Some(path) = &common.save {
+        let body = toml::to_string(controller)?;
+        let text = format!("# fractune design {method}\n{body}");
+        std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    if common.json {
         print_json(&out)
     } else {
         print_human(&out, controller);
@@ -331,7 +340,7 @@ fn fo_kc(a: FoKcArgs) -> Result<()> {
         Some(pl) => model_keys(&mut out, pl, &d.controller, a.wc)?,
         None => point_keys(&mut out, p, &d.controller, a.wc),
     }
-    emit(out, "fo-kc", &d.controller, a.common.json)
+    emit(out, "fo-kc", &d.controller, &a.common)
 }
 
 fn afopi(a: AfopiArgs) -> Result<()> {
@@ -369,7 +378,7 @@ fn afopi(a: AfopiArgs) -> Result<()> {
         let curve: Vec<Value> = d.sweep.iter().map(|(l, g)| json!([l, num(*g)])).collect();
         out.insert("sweep".into(), Value::Array(curve));
     }
-    emit(out, "afopi", &d.controller, a.common.json)
+    emit(out, "afopi", &d.controller, &a.common)
 }
 
 fn relay_fopid(a: RelayFopidArgs) -> Result<()> {
@@ -406,7 +415,7 @@ fn relay_fopid(a: RelayFopidArgs) -> Result<()> {
         Some(pl) => model_keys(&mut out, pl, &d.controller, a.wc)?,
         None => point_keys(&mut out, g, &d.controller, a.wc),
     }
-    emit(out, "relay-fopid", &d.controller, a.common.json)
+    emit(out, "relay-fopid", &d.controller, &a.common)
 }
 
 fn pid_type(s: Structure) -> PidType {
@@ -438,7 +447,7 @@ fn zn(a: ZnArgs) -> Result<()> {
         &c,
         2.0 * std::f64::consts::PI / a.tu,
     )?;
-    emit(out, "zn", &c, a.common.json)
+    emit(out, "zn", &c, &a.common)
 }
 
 fn ah(a: AhArgs) -> Result<()> {
@@ -462,7 +471,7 @@ fn ah(a: AhArgs) -> Result<()> {
     };
     let mut out = Map::new();
     evaluate_optional(&mut out, a.plant.as_deref(), &c, w)?;
-    emit(out, "ah", &c, a.common.json)
+    emit(out, "ah", &c, &a.common)
 }
 
 fn simc(a: SimcArgs) -> Result<()> {
@@ -474,5 +483,5 @@ fn simc(a: SimcArgs) -> Result<()> {
         _ => 1.0,
     };
     model_keys(&mut out, &plant, &c, w)?;
-    emit(out, "simc", &c, a.common.json)
+    emit(out, "simc", &c, &a.common)
 }
