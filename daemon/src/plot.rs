@@ -155,13 +155,28 @@ pub fn stacked(path: &str, panels: &[(&str, &str, &str, Vec<Curve>)]) -> Result<
     root.present().map_err(|e| anyhow!("plot {path}: {e}"))
 }
 
-/// Bode magnitude (dB) and phase (deg) panels over a log frequency axis.
-pub fn bode(path: &str, title: &str, magnitude: &[Curve], phase: &[Curve]) -> Result<()> {
+/// Bode magnitude (dB) and phase (deg) panels over a log frequency axis;
+/// `of` names the response (`C` for a controller, `L` for a loop).
+pub fn bode(path: &str, title: &str, of: &str, magnitude: &[Curve], phase: &[Curve]) -> Result<()> {
     let root = SVGBackend::new(path, (960, 720)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| anyhow!("plot {path}: {e}"))?;
     let (top, bottom) = root.split_vertically(360);
-    panel(&top, title, "ω (rad/s)", "|C| (dB)", magnitude, true)?;
-    panel(&bottom, "", "ω (rad/s)", "arg C (deg)", phase, true)?;
+    panel(
+        &top,
+        title,
+        "ω (rad/s)",
+        &format!("|{of}| (dB)"),
+        magnitude,
+        true,
+    )?;
+    panel(
+        &bottom,
+        "",
+        "ω (rad/s)",
+        &format!("arg {of} (deg)"),
+        phase,
+        true,
+    )?;
     root.present().map_err(|e| anyhow!("plot {path}: {e}"))
 }
 

@@ -155,17 +155,67 @@ pub fn write(
             (w, p.to_degrees())
         })
         .collect();
-    plot::bode(
-        &s(&path("bode.svg")),
-        "loop on the true plant",
-        &[Curve {
+    // References a control engineer reads margins against: 0 dB, −180°, ωc.
+    let m = &outcome.verified.margins;
+    let (w_lo, w_hi) = (ws[0], ws[ws.len() - 1]);
+    let span = |v: &[(f64, f64)]| {
+        v.iter()
+            .map(|p| p.1)
+            .filter(|y| y.is_finite())
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), y| {
+                (a.min(y), b.max(y))
+            })
+    };
+    let (mag_lo, mag_hi) = span(&mag);
+    let (ph_lo, ph_hi) = span(&phase);
+    let mut mags = vec![
+        Curve {
             name: "|L|",
             points: mag,
-        }],
-        &[Curve {
+        },
+        Curve {
+            name: "0 dB",
+            points: vec![(w_lo, 0.0), (w_hi, 0.0)],
+        },
+    ];
+    let critical = -180.0 + 360.0 * ((ph_lo + ph_hi) / 2.0 / 360.0 + 0.5).floor();
+    let mut phases = vec![
+        Curve {
             name: "arg L",
             points: phase,
-        }],
+        },
+        Curve {
+            name: "−180°",
+            points: vec![(w_lo, critical), (w_hi, critical)],
+        },
+    ];
+    if let Some(wc) = m.gain_crossover {
+        mags.push(Curve {
+            name: "ωc",
+            points: vec![(wc, mag_lo), (wc, mag_hi)],
+        });
+        phases.push(Curve {
+            name: "ωc",
+            points: vec![(wc, ph_lo.min(critical)), (wc, ph_hi.max(critical))],
+        });
+    }
+    let figure = |v: Option<f64>, unit: &str| match v {
+        Some(x) if x.is_finite() => format!("{x:.1}{unit}"),
+        Some(_) => "∞".to_string(),
+        None => "unknown".to_string(),
+    };
+    plot::bode(
+        &s(&path("bode.svg")),
+        &format!(
+            "loop L = C·G on the true plant: ωc = {}, PM = {}, GM = {}",
+            m.gain_crossover
+                .map_or("none".into(), |w| format!("{w:.3} rad/s")),
+            figure(m.phase_margin_deg, "°"),
+            figure(m.gain_margin_db, " dB"),
+        ),
+        "L",
+        &mags,
+        &phases,
     )?;
 
     let run = super::step_run(truth, &outcome.discrete, wc)?;

@@ -338,6 +338,7 @@ fn bode_plot(path: &str, c: &Controller, d: &Discretization, wc: f64) -> Result<
             d.order,
             d.ts
         ),
+        "C",
         &[
             Curve {
                 name: "exact C(jω)",
