@@ -130,9 +130,28 @@ pub fn write(
             points: circle(-centre, (centre * centre - 1.0).sqrt()),
         });
     }
+    // The critical point and where the loop crosses the unit circle.
+    nyquist.push(Curve {
+        name: "−1",
+        points: vec![(-1.0, 0.0)],
+    });
+    if let Some(w) = outcome.verified.margins.gain_crossover {
+        let l = loop_at(w);
+        nyquist.push(Curve {
+            name: "ωc",
+            points: vec![(l.re, l.im)],
+        });
+    }
     plot::lines(
         &s(&path("nyquist.svg")),
-        "Nyquist of the loop",
+        &format!(
+            "Nyquist of the loop L = C·G (PM {:.1}°)",
+            outcome
+                .verified
+                .margins
+                .phase_margin_deg
+                .unwrap_or(f64::NAN)
+        ),
         "Re L",
         "Im L",
         &nyquist,
@@ -178,7 +197,18 @@ pub fn write(
             points: vec![(w_lo, 0.0), (w_hi, 0.0)],
         },
     ];
-    let critical = -180.0 + 360.0 * ((ph_lo + ph_hi) / 2.0 / 360.0 + 0.5).floor();
+    // The −180° branch the phase margin is read against: the one nearest the
+    // phase at ωc (the loop's phase wraps with the dead time).
+    let phase_at_wc = m
+        .gain_crossover
+        .and_then(|wc| {
+            phase
+                .iter()
+                .min_by(|a, b| (a.0 - wc).abs().total_cmp(&(b.0 - wc).abs()))
+                .map(|p| p.1)
+        })
+        .unwrap_or((ph_lo + ph_hi) / 2.0);
+    let critical = -180.0 + 360.0 * ((phase_at_wc + 180.0) / 360.0).round();
     let mut phases = vec![
         Curve {
             name: "arg L",

@@ -10,7 +10,7 @@ pub mod design;
 pub mod discretize;
 pub mod identify;
 pub mod optimize;
-mod output;
+pub mod output;
 mod progress;
 pub mod run;
 pub mod sim_drive;

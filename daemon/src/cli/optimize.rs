@@ -46,15 +46,38 @@ pub struct Robot2linkArgs {
     /// Penalty zones.
     #[arg(long, value_enum, default_value = "both")]
     pub zones: ZonesArg,
-    /// Candidates per generation.
-    #[arg(long, default_value_t = 24, value_parser = super::parse_count)]
+    /// Candidates per generation (4 to 1000: differential evolution mixes
+    /// three others into each).
+    #[arg(long, default_value_t = 24, value_parser = parse_population)]
     pub population: usize,
-    /// Generations.
-    #[arg(long, default_value_t = 40, value_parser = super::parse_count)]
+    /// Generations (1 to 10000).
+    #[arg(long, default_value_t = 40, value_parser = parse_generations)]
     pub generations: usize,
     /// Print one JSON object.
     #[arg(long)]
     pub json: bool,
+}
+
+fn parse_in(s: &str, lo: usize, hi: usize, why: &str) -> Result<usize, String> {
+    let n = super::parse_count(s)?;
+    if (lo..=hi).contains(&n) {
+        Ok(n)
+    } else {
+        Err(format!("`{s}` must be in {lo}..={hi}{why}"))
+    }
+}
+
+fn parse_population(s: &str) -> Result<usize, String> {
+    parse_in(
+        s,
+        4,
+        1000,
+        " (differential evolution mixes three other candidates into each)",
+    )
+}
+
+fn parse_generations(s: &str) -> Result<usize, String> {
+    parse_in(s, 1, 10_000, "")
 }
 
 /// Runs `fractune optimize`.
