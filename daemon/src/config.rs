@@ -1019,6 +1019,29 @@ fn canopen_link(
             ),
         );
     }
+    // The target object's CiA 402 type must hold every output the loop may
+    // command (a torque is INTEGER16: ±32 767 counts of command_scale).
+    let target = fractune_drivers::can::pdo::target_of(c.mode);
+    let (lo, hi) = target.range();
+    let span = [a.output_min, a.output_max].map(|u| (u / c.command_scale).round());
+    if c.command_scale.is_finite()
+        && c.command_scale != 0.0
+        && span.iter().any(|&r| !(r >= lo as f64 && r <= hi as f64))
+    {
+        bad(
+            "drive.command_scale",
+            format!(
+                "output [{}, {}] / command_scale {} is [{}, {}] counts: beyond the {}-bit target object {:#06x} ([{lo}, {hi}]); raise command_scale",
+                a.output_min,
+                a.output_max,
+                c.command_scale,
+                span[0].min(span[1]),
+                span[0].max(span[1]),
+                target.bits,
+                target.object.index
+            ),
+        );
+    }
     let s = fractune_drivers::can::master::Cia402Settings {
         interface: c.interface.clone(),
         node: c.node_id,
@@ -1236,6 +1259,17 @@ fn locate(text: &str, index: usize, key: &str) -> Option<(usize, usize)> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_torque_command_scale_must_fit_the_integer16_target() {
+        let text = include_str!("../../configs/canopen.toml")
+            .replace("command_scale = 0.001", "command_scale = 0.0001");
+        let e = load(&text, "c.toml").expect_err("refused").to_string();
+        assert!(
+            e.contains("axis[0].drive.command_scale") && e.contains("object 0x6071"),
+            "{e}"
+        );
+    }
 
     #[test]
     fn every_shipped_config_loads() {

@@ -53,6 +53,10 @@ pub enum LinkError {
     Unencodable,
     /// A bus-level error (CAN error frame, error-passive, bus-off).
     Bus,
+    /// The drive refused or did not keep its configuration: this object
+    /// (index, sub-index) was aborted or reads back otherwise (the log has
+    /// the values).
+    Configuration(u16, u8),
 }
 
 impl LinkError {
@@ -66,6 +70,9 @@ impl LinkError {
             LinkError::Malformed => 4,
             LinkError::Unencodable => 5,
             LinkError::Bus => 6,
+            LinkError::Configuration(index, sub) => {
+                0x8000_0000 | (u32::from(index) << 8) | u32::from(sub)
+            }
         }
     }
 
@@ -77,6 +84,7 @@ impl LinkError {
             4 => LinkError::Malformed,
             5 => LinkError::Unencodable,
             6 => LinkError::Bus,
+            c if c & 0x8000_0000 != 0 => LinkError::Configuration((c >> 8) as u16, c as u8),
             c if c & 0x100 != 0 => LinkError::Exception(c as u8),
             _ => LinkError::None,
         }
@@ -92,6 +100,9 @@ impl LinkError {
             LinkError::Malformed => "malformed reply".into(),
             LinkError::Unencodable => "value out of range".into(),
             LinkError::Bus => "bus error".into(),
+            LinkError::Configuration(index, sub) => {
+                format!("configuration of object {index:#06x}:{sub} refused or not kept")
+            }
         }
     }
 }
@@ -115,6 +126,10 @@ pub trait Drive: Send {
     fn disable(&mut self) {}
     /// Power stage on again (after a re-arm).
     fn enable(&mut self) {}
+    /// Clear a latched drive fault (a CiA 402 fault reset: one rising edge
+    /// of controlword bit 7). An operator's decision: called on a re-arm
+    /// (`ctl rearm`, or `auto_rearm`) only, never by a backend on its own.
+    fn reset_fault(&mut self) {}
     /// Link health.
     fn health(&self) -> Health;
 }
@@ -163,8 +178,11 @@ pub struct ProcessImage {
     /// The backend, woken by each command (its exchange cycle follows the
     /// loop's tick instead of a free-running timer of its own).
     waker: OnceLock<Waker>,
-    /// The last EMCY error code (0: none, or reset).
+    /// The last EMCY error code (0: none); kept until a fault reset.
     emcy: AtomicU32,
+    /// Fault resets the loop asked for (a counter: the backend acts on each
+    /// new value once).
+    fault_resets: AtomicU64,
 }
 
 /// How a command wakes a backend: unparking its thread (a blocking cycle),
@@ -208,6 +226,16 @@ impl ProcessImage {
     /// Backend side: the last EMCY error code (0: none).
     pub fn set_emcy(&self, code: u16) {
         self.emcy.store(u32::from(code), Ordering::Relaxed);
+    }
+
+    /// Loop side: ask for one fault reset (see [`Drive::reset_fault`]).
+    pub fn request_fault_reset(&self) {
+        self.fault_resets.fetch_add(1, Ordering::Release);
+    }
+
+    /// Backend side: the number of fault resets asked for so far.
+    pub fn fault_reset_requests(&self) -> u64 {
+        self.fault_resets.load(Ordering::Acquire)
     }
 
     /// Backend side: waits (parked, woken by the loop's write) until a
@@ -331,6 +359,9 @@ impl Drive for ImageDrive {
     fn enable(&mut self) {
         self.image.enabled.store(true, Ordering::Relaxed);
     }
+    fn reset_fault(&mut self) {
+        self.image.request_fault_reset();
+    }
     fn health(&self) -> Health {
         self.image.health()
     }
@@ -425,6 +456,9 @@ impl Drive for BackendDrive {
     }
     fn enable(&mut self) {
         self.drive.enable();
+    }
+    fn reset_fault(&mut self) {
+        self.drive.reset_fault();
     }
     fn health(&self) -> Health {
         self.drive.health()

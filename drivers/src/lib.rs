@@ -10,6 +10,8 @@
 #![forbid(unsafe_code)]
 
 pub mod can;
+#[cfg(test)]
+mod cpu_time;
 pub mod drive;
 pub mod error;
 pub mod modbus;

@@ -5,7 +5,9 @@ Usage: can_observe.py IFACE NODE SECONDS
 Listens on IFACE for SECONDS and prints one JSON object: the SYNC count,
 the RPDO1 (0x200 + NODE) and TPDO1 (0x180 + NODE) counts, the last RPDO's
 controlword and target, the last TPDO's statusword and actual value, and
-whether every RPDO and TPDO had the 6 bytes CiA 402 PDO1 mapping gives.
+whether every RPDO and TPDO had the 4 bytes of the cyclic synchronous torque
+mapping (CiA 402: controlword UNSIGNED16 + target torque 0x6071 INTEGER16;
+statusword + torque actual 0x6077 INTEGER16).
 """
 
 import json
@@ -29,18 +31,18 @@ def main():
             seen["sync"] += 1
         elif m.arbitration_id == 0x200 + node:
             seen["rpdo"] += 1
-            if m.dlc != 6:
+            if m.dlc != 4:
                 seen["bad_length"] += 1
                 continue
-            cw, target = struct.unpack("<Hi", bytes(m.data))
+            cw, target = struct.unpack("<Hh", bytes(m.data))
             seen["controlword"] = cw
             seen["target"] = target
         elif m.arbitration_id == 0x180 + node:
             seen["tpdo"] += 1
-            if m.dlc != 6:
+            if m.dlc != 4:
                 seen["bad_length"] += 1
                 continue
-            sw, actual = struct.unpack("<Hi", bytes(m.data))
+            sw, actual = struct.unpack("<Hh", bytes(m.data))
             seen["statusword"] = sw
             seen["actual"] = actual
         elif m.arbitration_id == 0x700 + node:

@@ -2355,7 +2355,7 @@ fn absurd_input_answers_within_seconds_and_output_errors_are_one_line() {
                 "--w-max",
                 "1e300",
             ],
-            "5e6 frequency points",
+            "`w_max` = 1e300 is out of range",
         ),
         (
             vec![

@@ -17,7 +17,7 @@ use fractune_drivers::can::cia402::Mode;
 use fractune_drivers::can::master::Cia402Settings;
 use fractune_drivers::modbus::{LinkSettings, Register, Table, Transport};
 use fractune_drivers::sim::SimOptions;
-use fractune_drivers::sim::can_peer::{self, NODE_SCALE};
+use fractune_drivers::sim::can_peer::{self, TORQUE_SCALE};
 use fractune_drivers::sim::peer::{Faults, ModbusPeer, PeerState, PlantThread, address};
 use serde::Serialize;
 use serde_json::{Map, json};
@@ -114,8 +114,8 @@ pub fn run(a: &DriveArgs) -> Result<()> {
                     master_heartbeat_ms: 100,
                     master_node: 127,
                     sdo_timeout: Duration::from_millis(500),
-                    command_scale: NODE_SCALE,
-                    feedback_scale: NODE_SCALE,
+                    command_scale: TORQUE_SCALE,
+                    feedback_scale: TORQUE_SCALE,
                 })?)
             }
             BenchTransport::ModbusTcp => {

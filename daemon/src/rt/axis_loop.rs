@@ -144,6 +144,12 @@ pub(super) struct AxisLoop {
     /// Tick of the last fresh feedback.
     last_fresh: u64,
     auto_rearm: bool,
+    /// A re-arm waits for the drive's fault reset to take until this tick.
+    rearm_by: Option<u64>,
+    /// Tick of the last fault reset `auto_rearm` asked for.
+    last_auto_reset: Option<u64>,
+    /// Ticks in one second.
+    ticks_per_s: u64,
 }
 
 impl AxisLoop {
@@ -222,6 +228,9 @@ impl AxisLoop {
             comm_timeout_ticks: (c.safety.comm_timeout_ms * 1e-3 * c.rate_hz).ceil() as u64,
             last_fresh: 0,
             auto_rearm: c.safety.auto_rearm,
+            rearm_by: None,
+            last_auto_reset: None,
+            ticks_per_s: c.rate_hz.round().max(1.0) as u64,
         })
     }
 
@@ -312,7 +321,15 @@ impl AxisLoop {
         self.tell(shared, Event::Refused { why, command });
     }
 
-    fn handle(&mut self, command: Command, k: u64, e: f64, healthy: bool, shared: &AxisShared) {
+    fn handle(
+        &mut self,
+        command: Command,
+        k: u64,
+        e: f64,
+        fault: Option<FaultReason>,
+        shared: &AxisShared,
+    ) {
+        let healthy = fault.is_none();
         match (command, &self.phase) {
             (Command::Experiment { id, running }, Phase::Controlling(Handover::Steady)) => {
                 self.phase = Phase::Experimenting(Experimenting {
@@ -358,6 +375,13 @@ impl AxisLoop {
                 "an experiment, another apply or the safe state is in the way",
                 command,
             ),
+            // A latched drive fault: the operator's re-arm resets it (the
+            // only place a fault reset comes from), then re-arms once the
+            // drive reports healthy, within a second.
+            (Command::Rearm, Phase::Safe(_)) if fault == Some(FaultReason::DriveFault) => {
+                self.drive.reset_fault();
+                self.rearm_by = Some(k + self.ticks_per_s);
+            }
             (Command::Rearm, Phase::Safe(_)) if !healthy => {
                 self.refuse(shared, "the drive is not healthy yet", Command::Rearm)
             }
@@ -458,20 +482,47 @@ impl AxisLoop {
             None
         };
         shared.healthy.store(fault.is_none(), Ordering::Relaxed);
+        shared
+            .drive_faulted
+            .store(fault == Some(FaultReason::DriveFault), Ordering::Relaxed);
         let y = reading.value;
         let e = self.setpoint - y;
         if reading.fresh {
             self.abs_dy.push((y - self.measurement).abs());
         }
         while let Ok(command) = self.commands.try_recv() {
-            self.handle(command, k, e, fault.is_none(), shared);
+            self.handle(command, k, e, fault, shared);
         }
         match (fault, &self.phase) {
             (Some(reason), phase) if !matches!(phase, Phase::Safe(_)) => {
                 self.enter_safe(reason, shared)
             }
-            (None, Phase::Safe(_)) if self.auto_rearm => self.leave_safe(shared),
+            (None, Phase::Safe(_)) if self.auto_rearm || self.rearm_by.is_some() => {
+                self.rearm_by = None;
+                self.leave_safe(shared)
+            }
+            (Some(FaultReason::DriveFault), Phase::Safe(_))
+                if self.auto_rearm
+                    && self
+                        .last_auto_reset
+                        .is_none_or(|t| k >= t + self.ticks_per_s) =>
+            {
+                // `auto_rearm` is the operator's standing decision: a reset
+                // a second while the drive reports a fault.
+                self.drive.reset_fault();
+                self.last_auto_reset = Some(k);
+            }
             _ => {}
+        }
+        if let Some(by) = self.rearm_by
+            && k > by
+        {
+            self.rearm_by = None;
+            self.refuse(
+                shared,
+                "the drive stays faulted after a fault reset",
+                Command::Rearm,
+            );
         }
         let safe_code = match self.phase {
             Phase::Safe(reason) => reason.code(),

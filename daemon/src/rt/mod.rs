@@ -107,6 +107,9 @@ pub struct AxisShared {
     /// The drive was healthy on the last tick (fresh enough feedback, no
     /// fault reported): what a re-arm needs.
     pub healthy: AtomicBool,
+    /// The drive reported a fault on the last tick with fresh feedback: a
+    /// re-arm resets it ([`fractune_drivers::Drive::reset_fault`]).
+    pub drive_faulted: AtomicBool,
     /// The drive's link health, as of the last tick.
     pub drive: DriveHealth,
     /// The running experiment's [`Progress`](fractune_tuning::experiment::Progress), packed.
@@ -173,6 +176,7 @@ impl AxisShared {
             previous_output: AtomicU64::new(f64::NAN.to_bits()),
             mean_abs_dy: AtomicU64::new(0f64.to_bits()),
             healthy: AtomicBool::new(false),
+            drive_faulted: AtomicBool::new(false),
             drive: DriveHealth::default(),
             experiment_progress: AtomicU64::new(0),
         }

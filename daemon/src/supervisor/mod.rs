@@ -1002,7 +1002,18 @@ fn fault_text(code: u32, drive: &crate::rt::DriveHealth) -> String {
         }
         2 => "the drive reports a fault".into(),
         crate::rt::WAITING_FOR_DRIVE => {
-            "waiting for the drive's first feedback (it starts by itself)".into()
+            let last =
+                fractune_drivers::LinkError::from_code(drive.last_error.load(Ordering::Relaxed));
+            let errors = drive.errors.load(Ordering::Relaxed);
+            if errors == 0 {
+                "waiting for the drive's first feedback (it starts by itself)".into()
+            } else {
+                // Why it does not come: a refused configuration, timeouts, …
+                format!(
+                    "waiting for the drive's first feedback: {errors} failed exchanges, the last: {}",
+                    last.describe()
+                )
+            }
         }
         _ => "unknown fault".into(),
     }
@@ -1128,9 +1139,16 @@ fn answer(req: &control::Request, controls: &mut [AxisControl]) -> control::Resp
                     code::NOTHING,
                     format!("`{axis}` is not in its safe state"),
                 ))
+            } else if c.handle.shared.drive_faulted.load(Ordering::Relaxed)
+                && drive.connected.load(Ordering::Relaxed)
+            {
+                // The drive latched a fault: the re-arm is the operator's
+                // fault reset; the loop re-arms once the drive is healthy.
+                c.send(Command::Rearm)
+                    .map(|()| format!("resetting the drive's fault, then re-arming `{axis}`"))
             } else if !c.handle.shared.healthy.load(Ordering::Relaxed) {
                 let why = if drive.connected.load(Ordering::Relaxed) {
-                    "it reports a fault or its feedback is stale".to_string()
+                    "its feedback is stale".to_string()
                 } else {
                     format!(
                         "not connected, last error: {}",

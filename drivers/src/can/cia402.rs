@@ -4,6 +4,9 @@
 //! state machine (statusword states, controlword commands, the next
 //! controlword on the way to *Operation enabled* or out of a fault).
 //!
+//! The process data themselves (mapping, sizes per mode) are in
+//! [`super::pdo`].
+//!
 //! COB-IDs are the predefined connection set: NMT 0x000, SYNC 0x080,
 //! EMCY 0x080 + node, TPDO1 0x180 + node, RPDO1 0x200 + node, SDO
 //! 0x580 + node (server → client) and 0x600 + node (client → server),
@@ -493,8 +496,10 @@ impl PowerState {
 
     /// The controlword the master sends from this state: towards
     /// *Operation enabled* when `enable`, towards *Switch on disabled*
-    /// otherwise; a fault is reset (bit 7 rising: the caller alternates
-    /// 0 and [`control::FAULT_RESET`] via `reset_phase`).
+    /// otherwise. In *Fault* it sends 0, or [`control::FAULT_RESET`] when
+    /// `reset_phase`: the caller makes the rising edge of bit 7 (0, then
+    /// the reset) only when an operator asked for a reset (CiA 402 §10.1:
+    /// a fault reset is the application's decision, not the master's).
     pub fn next_controlword(self, enable: bool, reset_phase: bool) -> u16 {
         use control::*;
         match (self, enable) {
@@ -571,34 +576,6 @@ impl Mode {
             Mode::Torque => 10,
         }
     }
-}
-
-/// RPDO1: controlword (u16) + target (i32), little-endian, 6 bytes.
-pub fn rpdo(controlword: u16, target: i32) -> [u8; 6] {
-    let c = controlword.to_le_bytes();
-    let t = target.to_le_bytes();
-    [c[0], c[1], t[0], t[1], t[2], t[3]]
-}
-
-/// Decodes RPDO1.
-pub fn decode_rpdo(data: &[u8]) -> Result<(u16, i32)> {
-    let d: &[u8; 6] = data
-        .try_into()
-        .map_err(|_| protocol("RPDO1", format!("{} bytes, expected 6", data.len())))?;
-    Ok((
-        u16::from_le_bytes([d[0], d[1]]),
-        i32::from_le_bytes([d[2], d[3], d[4], d[5]]),
-    ))
-}
-
-/// TPDO1: statusword (u16) + actual value (i32), little-endian, 6 bytes.
-pub fn tpdo(statusword: u16, actual: i32) -> [u8; 6] {
-    rpdo(statusword, actual)
-}
-
-/// Decodes TPDO1.
-pub fn decode_tpdo(data: &[u8]) -> Result<(u16, i32)> {
-    decode_rpdo(data).map_err(|_| protocol("TPDO1", format!("{} bytes, expected 6", data.len())))
 }
 
 #[cfg(test)]
@@ -729,12 +706,6 @@ mod tests {
         assert_eq!(Emcy::decode(&f).expect("emcy"), e);
         assert_eq!(e.class(), "current");
         assert!(Emcy::decode(&f[..7]).is_err());
-        assert_eq!(
-            decode_rpdo(&rpdo(0x0F, -1234)).expect("rpdo"),
-            (0x0F, -1234)
-        );
-        assert_eq!(tpdo(0x0627, 7)[..2], [0x27, 0x06]);
-        assert!(decode_tpdo(&[1, 2, 3]).is_err());
         let ids = CobIds::of(5).expect("ids");
         assert_eq!(
             (ids.tpdo1, ids.rpdo1, ids.sdo_rx, ids.heartbeat),

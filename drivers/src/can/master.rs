@@ -3,23 +3,32 @@
 //! Start-up: NMT pre-operational; SDO downloads of the mode of operation
 //! (0x6060), the node's heartbeat producer time (0x1017), its consumer of
 //! our heartbeat (0x1016:1) and the abort connection option (0x6007: fault
-//! when the master goes silent); NMT start. Then, each command the loop
-//! writes: RPDO1 (controlword, target) and SYNC; the node answers TPDO1
-//! (statusword, actual value), published as feedback. The controlword walks
-//! the power state machine to *Operation enabled* while the loop enables
-//! the drive (to *Switch on disabled* otherwise) and resets faults with a
-//! rising bit 7. The node's heartbeat is watched (3 producer periods): a
-//! loss flags a fault and the link down; EMCY codes go to the health report;
-//! error frames count as bus errors (bus-off: link down); a boot-up or a
-//! broken socket (interface down) restarts the session from configuration.
+//! when the master goes silent); the PDO mapping the mode needs (RPDO1:
+//! controlword + target, TPDO1: statusword + actual value, at their CiA 402
+//! sizes, synchronous; [`super::pdo`]): read back first, written only where
+//! it differs (invalidate, clear, entries, count, type, validate) and then
+//! verified by upload, a refusal or a mismatch an error naming the object;
+//! NMT start. Then, each command the loop writes: RPDO1 and SYNC; the node
+//! answers TPDO1, published as feedback. Our heartbeat is produced by its own
+//! thread on absolute deadlines, whatever the exchange does. The controlword
+//! walks the power state machine to *Operation enabled* while the loop
+//! enables the drive (to *Switch on disabled* otherwise); a fault is reset
+//! (a rising bit 7) only when the loop asks ([`crate::Drive::reset_fault`]:
+//! an operator's re-arm), and its EMCY code stays in the health report until
+//! then. The node's heartbeat is watched (3 producer periods): a loss flags
+//! a fault and the link down; error frames count as bus errors (bus-off: link
+//! down); a boot-up or a broken socket (interface down) restarts the session
+//! from configuration.
 
 use super::cia402::{
     self, CobIds, Emcy, Mode, NmtCommand, NmtState, Object, PowerState, Sdo, objects,
 };
+use super::pdo::{self, PdoConfig};
 use super::{bus_condition, frame, id_of};
 use crate::drive::{BackendDrive, LinkError, ProcessImage};
 use crate::error::{DriverError, Result};
 use socketcan::{CanFrame, EmbeddedFrame};
+use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 use tokio::time::Instant;
@@ -140,8 +149,54 @@ async fn run(s: Cia402Settings, image: &ProcessImage, stop: &AtomicBool) {
     image.set_connected(false);
 }
 
-/// One SDO download, answered within the timeout; other frames meanwhile
-/// are ignored (the node is pre-operational: nothing cyclic flows).
+/// Why an SDO transfer failed.
+enum SdoFailure {
+    /// No answer, or the socket broke.
+    Link(LinkError),
+    /// The node aborted it with this CiA 301 code.
+    Abort(u32),
+}
+
+/// One expedited SDO request and the server's answer about the same object,
+/// within the timeout; other frames meanwhile are ignored (the node is
+/// pre-operational: nothing cyclic flows).
+async fn sdo_exchange(
+    s: &Cia402Settings,
+    ids: &CobIds,
+    sock: &socketcan::tokio::CanSocket,
+    request: Sdo,
+    object: Object,
+) -> std::result::Result<Sdo, SdoFailure> {
+    let f = frame(ids.sdo_rx, &request.encode()).ok_or(SdoFailure::Link(LinkError::Malformed))?;
+    sock.write_frame(f)
+        .await
+        .map_err(|_| SdoFailure::Link(LinkError::Disconnected))?;
+    let deadline = Instant::now() + s.sdo_timeout;
+    loop {
+        let got = tokio::time::timeout_at(deadline, sock.read_frame()).await;
+        let f = match got {
+            Err(_) => return Err(SdoFailure::Link(LinkError::Timeout)),
+            Ok(Err(_)) => return Err(SdoFailure::Link(LinkError::Disconnected)),
+            Ok(Ok(f)) => f,
+        };
+        if id_of(&f) != (u32::from(ids.sdo_tx), false) {
+            continue;
+        }
+        match Sdo::decode(f.data(), true) {
+            Ok(Sdo::Abort { object: o, code }) if o == object => {
+                return Err(SdoFailure::Abort(code));
+            }
+            Ok(reply @ (Sdo::DownloadAck { object: o } | Sdo::UploadData { object: o, .. }))
+                if o == object =>
+            {
+                return Ok(reply);
+            }
+            _ => continue,
+        }
+    }
+}
+
+/// One SDO download.
 async fn sdo_write(
     s: &Cia402Settings,
     ids: &CobIds,
@@ -149,39 +204,186 @@ async fn sdo_write(
     object: Object,
     value: u32,
     len: u8,
-) -> std::result::Result<(), LinkError> {
-    let req = Sdo::Download { object, value, len }.encode();
-    let f = frame(ids.sdo_rx, &req).ok_or(LinkError::Malformed)?;
-    sock.write_frame(f)
-        .await
-        .map_err(|_| LinkError::Disconnected)?;
-    let deadline = Instant::now() + s.sdo_timeout;
-    loop {
-        let got = tokio::time::timeout_at(deadline, sock.read_frame()).await;
-        let f = match got {
-            Err(_) => return Err(LinkError::Timeout),
-            Ok(Err(_)) => return Err(LinkError::Disconnected),
-            Ok(Ok(f)) => f,
-        };
-        if id_of(&f) != (u32::from(ids.sdo_tx), false) {
-            continue;
+) -> std::result::Result<(), SdoFailure> {
+    let request = Sdo::Download { object, value, len };
+    match sdo_exchange(s, ids, sock, request, object).await? {
+        Sdo::DownloadAck { .. } => Ok(()),
+        _ => Err(SdoFailure::Link(LinkError::Malformed)),
+    }
+}
+
+/// One SDO upload.
+async fn sdo_read(
+    s: &Cia402Settings,
+    ids: &CobIds,
+    sock: &socketcan::tokio::CanSocket,
+    object: Object,
+) -> std::result::Result<u32, SdoFailure> {
+    match sdo_exchange(s, ids, sock, Sdo::Upload { object }, object).await? {
+        Sdo::UploadData { value, .. } => Ok(value),
+        _ => Err(SdoFailure::Link(LinkError::Malformed)),
+    }
+}
+
+/// Logs a refused write and turns it into the link error the status shows.
+fn refused(s: &Cia402Settings, what: &str, object: Object, value: u32, f: SdoFailure) -> LinkError {
+    match f {
+        SdoFailure::Link(e) => e,
+        SdoFailure::Abort(code) => {
+            tracing::error!(
+                "CiA 402 drive {} node {}: {what}: SDO write {:#06x}:{} = {value:#x} refused: {:#010x} ({})",
+                s.interface,
+                s.node,
+                object.index,
+                object.sub,
+                code,
+                cia402::abort::describe(code)
+            );
+            LinkError::Configuration(object.index, object.sub)
         }
-        return match Sdo::decode(f.data(), true) {
-            Ok(Sdo::DownloadAck { object: o }) if o == object => Ok(()),
-            Ok(Sdo::Abort { object: o, code }) if o == object => {
-                tracing::warn!(
-                    "CiA 402 drive {} node {}: SDO write {:#06x}:{} = {value} refused: {:#010x} ({})",
+    }
+}
+
+/// Sets one PDO as `want` says: read back; where it differs, write it in the
+/// CiA 301 order and read it back again. A node with a fixed mapping that is
+/// already right is left alone; one that refuses or does not keep it is an
+/// error naming the object.
+async fn configure_pdo(
+    s: &Cia402Settings,
+    ids: &CobIds,
+    sock: &socketcan::tokio::CanSocket,
+    want: &PdoConfig,
+) -> std::result::Result<(), LinkError> {
+    let mut matches = true;
+    for (object, value, mask) in want.readback() {
+        match sdo_read(s, ids, sock, object).await {
+            Ok(got) if got & mask == value & mask => {}
+            Ok(_) | Err(SdoFailure::Abort(_)) => {
+                matches = false;
+                break;
+            }
+            Err(SdoFailure::Link(e)) => return Err(e),
+        }
+    }
+    if matches {
+        tracing::debug!(
+            "CiA 402 drive {} node {}: {} already mapped",
+            s.interface,
+            s.node,
+            want.name
+        );
+        return Ok(());
+    }
+    for (object, value, len) in want.writes() {
+        sdo_write(s, ids, sock, object, value, len)
+            .await
+            .map_err(|f| refused(s, &want.describe(object), object, value, f))?;
+    }
+    for (object, value, mask) in want.readback() {
+        let got = sdo_read(s, ids, sock, object).await.map_err(|f| match f {
+            SdoFailure::Link(e) => e,
+            SdoFailure::Abort(code) => {
+                tracing::error!(
+                    "CiA 402 drive {} node {}: {}: SDO read {:#06x}:{} refused: {code:#010x} ({})",
                     s.interface,
                     s.node,
+                    want.describe(object),
                     object.index,
                     object.sub,
-                    code,
                     cia402::abort::describe(code)
                 );
-                Err(LinkError::Exception(0))
+                LinkError::Configuration(object.index, object.sub)
             }
-            _ => continue,
+        })?;
+        if got & mask != value & mask {
+            tracing::error!(
+                "CiA 402 drive {} node {}: {}: {:#06x}:{} reads {got:#x} after writing {value:#x}",
+                s.interface,
+                s.node,
+                want.describe(object),
+                object.index,
+                object.sub
+            );
+            return Err(LinkError::Configuration(object.index, object.sub));
+        }
+    }
+    tracing::info!(
+        "CiA 402 drive {} node {}: {} mapped ({})",
+        s.interface,
+        s.node,
+        want.name,
+        want.entries
+            .iter()
+            .map(|e| format!("{:#06x} {} bits", e.object.index, e.bits))
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    Ok(())
+}
+
+/// Our heartbeat, produced by its own thread on absolute deadlines (a late
+/// wake-up is caught up by the next deadline, never shifts the ones after
+/// it), whatever the exchange is doing; it stops when dropped.
+struct MasterHeartbeat {
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl MasterHeartbeat {
+    fn start(s: &Cia402Settings) -> Option<Self> {
+        if s.master_heartbeat_ms == 0 {
+            return None;
+        }
+        use socketcan::Socket as _;
+        let sock = match socketcan::CanSocket::open(&s.interface) {
+            Ok(sock) => sock,
+            Err(e) => {
+                tracing::warn!(
+                    "CiA 402 master heartbeat on {}: {}",
+                    s.interface,
+                    super::open_error(&s.interface, &e)
+                );
+                return None;
+            }
         };
+        let period = Duration::from_millis(u64::from(s.master_heartbeat_ms));
+        let beat = frame(
+            0x700 + u16::from(s.master_node),
+            &[NmtState::Operational.byte()],
+        )?;
+        let stop = Arc::new(AtomicBool::new(false));
+        let flag = Arc::clone(&stop);
+        // Spawned from the backend thread: it inherits its (real-time)
+        // scheduling.
+        let thread = std::thread::Builder::new()
+            .name(format!("can-hb-{}", s.master_node))
+            .spawn(move || {
+                let mut deadline = std::time::Instant::now();
+                while !flag.load(Ordering::Relaxed) {
+                    let _ = sock.write_frame(&beat);
+                    deadline += period;
+                    let now = std::time::Instant::now();
+                    if now > deadline {
+                        // Behind by more than a period: the next one is due now.
+                        deadline = now;
+                    }
+                    std::thread::sleep(deadline.saturating_duration_since(now));
+                }
+            })
+            .ok()?;
+        Some(MasterHeartbeat {
+            stop,
+            thread: Some(thread),
+        })
+    }
+}
+
+impl Drop for MasterHeartbeat {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
     }
 }
 
@@ -223,7 +425,17 @@ async fn session(
         writes.push((objects::ABORT_CONNECTION, 1, 2));
     }
     for (object, value, len) in writes {
-        if let Err(e) = sdo_write(s, &ids, sock, object, value, len).await {
+        if let Err(f) = sdo_write(s, &ids, sock, object, value, len).await {
+            image.count_error(refused(s, "configuration", object, value, f));
+            return End::Restart;
+        }
+    }
+    let (rpdo1, tpdo1) = (
+        PdoConfig::rpdo1(s.mode, &ids),
+        PdoConfig::tpdo1(s.mode, &ids),
+    );
+    for want in [&rpdo1, &tpdo1] {
+        if let Err(e) = configure_pdo(s, &ids, sock, want).await {
             image.count_error(e);
             return End::Restart;
         }
@@ -243,13 +455,18 @@ async fn session(
         s.heartbeat_ms
     );
     let hb_timeout = Duration::from_millis(u64::from(s.heartbeat_ms) * 3);
-    let master_period = Duration::from_millis(u64::from(s.master_heartbeat_ms.max(1)));
+    let _master_heartbeat = MasterHeartbeat::start(s);
     let mut last_heartbeat = Instant::now();
     let mut heartbeat_lost = false;
-    let mut next_master_heartbeat = Instant::now();
     let mut power = PowerState::SwitchOnDisabled;
-    let mut reset_phase = false;
-    let mut last_target = 0i32;
+    // Fault resets the loop asked for: each new request is one rising edge
+    // of bit 7 (0, then the reset bit), sent over the next two cycles.
+    let mut resets_seen = image.fault_reset_requests();
+    let mut reset_cycles = 0u8;
+    // The EMCY code stays until the drive leaves its fault after a reset.
+    let mut clear_emcy = false;
+    let target_range = pdo::target_of(s.mode).range();
+    let mut last_target = 0i64;
     // Without a command for two periods (the loop stopped writing) the
     // cycle runs anyway: a keep-alive, never an extra one between ticks.
     let idle = 2 * s.period;
@@ -258,16 +475,18 @@ async fn session(
     image.set_connected(true);
     loop {
         let stopping = stop.load(Ordering::Relaxed);
-        let next_tick = [cycle_due, last_heartbeat + hb_timeout]
-            .into_iter()
-            .chain((s.master_heartbeat_ms > 0).then_some(next_master_heartbeat))
-            .min()
-            .unwrap_or(cycle_due);
+        // Once the heartbeat is lost its deadline is in the past: waiting
+        // for it again would return at once and spin.
+        let next_tick = if heartbeat_lost {
+            cycle_due
+        } else {
+            cycle_due.min(last_heartbeat + hb_timeout)
+        };
         let mut cycle = stopping;
         tokio::select! {
             r = sock.read_frame() => match r {
                 Ok(f) => {
-                    if let Some(end) = on_frame(s, &ids, &f, image, &mut power, &mut last_heartbeat, heartbeat_lost) {
+                    if let Some(end) = on_frame(s, &ids, &tpdo1, &f, image, &mut power, &mut last_heartbeat, heartbeat_lost) {
                         return end;
                     }
                 }
@@ -302,37 +521,57 @@ async fn session(
             image.set_connected(true);
         }
         heartbeat_lost = lost;
-        if s.master_heartbeat_ms > 0 && now >= next_master_heartbeat {
-            let _ = send(
-                sock,
-                0x700 + u16::from(s.master_node),
-                &[NmtState::Operational.byte()],
-            )
-            .await;
-            next_master_heartbeat = now + master_period;
-        }
         if now >= cycle_due {
             cycle = true;
         }
         if cycle {
             cycle_due = now + idle;
-            reset_phase = !reset_phase;
+            let requests = image.fault_reset_requests();
+            if requests != resets_seen {
+                resets_seen = requests;
+                reset_cycles = 2;
+                clear_emcy = true;
+                tracing::info!(
+                    "CiA 402 drive {} node {}: fault reset requested",
+                    s.interface,
+                    s.node
+                );
+            }
+            if clear_emcy
+                && reset_cycles == 0
+                && !matches!(power, PowerState::Fault | PowerState::FaultReactionActive)
+            {
+                clear_emcy = false;
+                image.set_emcy(0);
+            }
+            let reset_phase = reset_cycles == 1;
+            reset_cycles = reset_cycles.saturating_sub(1);
             let enable = image.enabled() && !stopping;
             let cw = power.next_controlword(enable, reset_phase);
             let (u, _) = image.take_command();
             let raw = (u / s.command_scale).round();
-            let target =
-                if raw.is_finite() && raw >= f64::from(i32::MIN) && raw <= f64::from(i32::MAX) {
-                    raw as i32
-                } else {
-                    image.count_error(LinkError::Unencodable);
-                    last_target
-                };
+            // The target object's own type bounds it (INTEGER16 for a
+            // torque): out of range is an error and the last target stays.
+            let target = if raw.is_finite()
+                && raw >= target_range.0 as f64
+                && raw <= target_range.1 as f64
+            {
+                raw as i64
+            } else {
+                image.count_error(LinkError::Unencodable);
+                last_target
+            };
             last_target = target;
-            let ok = send(sock, ids.rpdo1, &cia402::rpdo(cw, target))
-                .await
-                .is_ok()
-                && (!s.sync || send(sock, cia402::SYNC, &[]).await.is_ok());
+            let ok = match pdo::encode(&rpdo1.entries, &[i64::from(cw), target]) {
+                Ok((data, n)) => {
+                    send(sock, ids.rpdo1, &data[..n]).await.is_ok()
+                        && (!s.sync || send(sock, cia402::SYNC, &[]).await.is_ok())
+                }
+                Err(_) => {
+                    image.count_error(LinkError::Unencodable);
+                    true
+                }
+            };
             if !ok {
                 // ENOBUFS (bus saturated or off) or the interface went down.
                 image.count_error(LinkError::Bus);
@@ -346,9 +585,11 @@ async fn session(
 }
 
 /// Handles one received frame; `Some` ends the session.
+#[allow(clippy::too_many_arguments)]
 fn on_frame(
     s: &Cia402Settings,
     ids: &CobIds,
+    tpdo1: &PdoConfig,
     f: &CanFrame,
     image: &ProcessImage,
     power: &mut PowerState,
@@ -374,13 +615,14 @@ fn on_frame(
     }
     let id = id as u16;
     if id == ids.tpdo1 {
-        match cia402::decode_tpdo(f.data()) {
-            Ok((sw, actual)) => {
+        match pdo::decode(&tpdo1.entries, f.data()) {
+            Ok([sw, actual, ..]) => {
+                let sw = sw as u16;
                 *power = PowerState::of(sw);
                 image.set_state(u32::from(sw));
                 let fault = matches!(*power, PowerState::Fault | PowerState::FaultReactionActive)
                     || heartbeat_lost;
-                image.publish_feedback(f64::from(actual) * s.feedback_scale, fault);
+                image.publish_feedback(actual as f64 * s.feedback_scale, fault);
             }
             Err(_) => image.count_error(LinkError::Malformed),
         }
@@ -400,7 +642,11 @@ fn on_frame(
     } else if id == ids.emcy {
         match Emcy::decode(f.data()) {
             Ok(e) => {
-                image.set_emcy(e.code);
+                // The code stays until a fault reset (an EMCY reset from
+                // the node does not erase what the operator must see).
+                if !e.is_reset() {
+                    image.set_emcy(e.code);
+                }
                 if e.is_reset() {
                     tracing::info!("CiA 402 drive {} node {}: EMCY reset", s.interface, s.node);
                 } else {

@@ -7,6 +7,7 @@
 
 pub mod cia402;
 pub mod master;
+pub mod pdo;
 pub mod raw;
 pub mod raw_drive;
 #[cfg(test)]

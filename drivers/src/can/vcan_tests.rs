@@ -7,9 +7,10 @@
 use super::cia402::{Mode, PowerState};
 use super::master::{Cia402Settings, start};
 use super::raw_drive::{self, RawSettings};
+use crate::cpu_time::cpu_over;
 use crate::drive::{Drive, LinkError};
 use crate::sim::SimOptions;
-use crate::sim::can_peer::{self, FAULT_EMCY, NODE_SCALE, RAW_COMMAND, RAW_FEEDBACK};
+use crate::sim::can_peer::{self, FAULT_EMCY, RAW_COMMAND, RAW_FEEDBACK, TORQUE_SCALE};
 use crate::sim::peer::{Faults, PeerState, PlantThread};
 use fractune_tuning::Plant;
 use std::sync::Arc;
@@ -101,8 +102,8 @@ fn settings(iface: &str, node: u8) -> Cia402Settings {
         master_heartbeat_ms: 50,
         master_node: 127,
         sdo_timeout: Duration::from_millis(500),
-        command_scale: NODE_SCALE,
-        feedback_scale: NODE_SCALE,
+        command_scale: TORQUE_SCALE,
+        feedback_scale: TORQUE_SCALE,
     }
 }
 
@@ -156,8 +157,22 @@ fn vcan_cia402_master_drives_the_simulated_node_through_its_states_and_faults() 
     );
     assert_eq!(drive.health().emcy, FAULT_EMCY);
     assert!(!state.enabled(), "the node switched its power stage off");
-    // It clears at 2.3 s; the master's reset edge brings the node back and
-    // the controlword walks it to operation enabled again.
+    // It clears at 2.3 s, but the node stays in Fault: only an operator's
+    // reset (a re-arm) clears it, and the EMCY code stays meanwhile.
+    let held = Instant::now();
+    while held.elapsed() < Duration::from_millis(1500) {
+        pump(&mut drive, 0.5);
+    }
+    assert!(drive.read().fault, "still faulted: {:?}", drive.health());
+    assert_eq!(
+        PowerState::of(drive.health().status as u16),
+        PowerState::Fault,
+        "no automatic fault reset"
+    );
+    assert_eq!(drive.health().emcy, FAULT_EMCY, "the EMCY code is kept");
+    drive.reset_fault();
+    // One rising edge of bit 7 brings the node back and the controlword
+    // walks it to operation enabled again.
     assert!(
         wait(5.0, || {
             pump(&mut drive, 0.5);
@@ -167,7 +182,23 @@ fn vcan_cia402_master_drives_the_simulated_node_through_its_states_and_faults() 
         "recovered: {:?}",
         drive.health()
     );
-    assert_eq!(drive.health().emcy, 0, "EMCY reset received");
+    assert_eq!(
+        drive.health().emcy,
+        0,
+        "cleared once the drive left its fault"
+    );
+    // A torque target beyond INTEGER16 (40 / 10⁻³ = 40 000 counts) is an
+    // error and the last target stays: never a wrap.
+    let before = state.command();
+    assert!(wait(2.0, || {
+        pump(&mut drive, 40.0);
+        drive.health().last_error == LinkError::Unencodable
+    }));
+    assert!(
+        (state.command() - before).abs() < 1e-9,
+        "{}",
+        state.command()
+    );
     // Disable: the node leaves operation enabled.
     drive.disable();
     assert!(wait(2.0, || {
@@ -186,18 +217,24 @@ fn vcan_a_lost_heartbeat_is_a_fault_and_the_link_goes_down() {
     let Some(iface) = iface() else { return };
     let plant = Plant::fopdt(1.0, 0.05, 0.0).expect("plant");
     let state = PeerState::new(Faults {
-        heartbeat_stop: Some(1.5),
+        heartbeat_stop: Some(3.0),
         ..Faults::default()
     });
     let _plant = plant_thread(&plant, &state);
     node(&iface, &state, 6);
+    let started = Instant::now();
     let mut drive = start(settings(&iface, 6)).expect("master starts");
     assert!(wait(5.0, || {
         drive.write(0.1);
         std::thread::sleep(Duration::from_millis(5));
         drive.health().connected && drive.read().fresh
     }));
-    // From 1.5 s on no heartbeat: within 3 × 50 ms (plus scheduling) the
+    let baseline = cpu_over(1.0, || drive.write(0.1));
+    assert!(
+        started.elapsed() < Duration::from_secs(3),
+        "the healthy baseline ran past the heartbeat's stop"
+    );
+    // From 3 s on no heartbeat: within 3 × 50 ms (plus scheduling) the
     // master flags a fault, though PDOs still flow.
     assert!(
         wait(5.0, || {
@@ -209,6 +246,69 @@ fn vcan_a_lost_heartbeat_is_a_fault_and_the_link_goes_down() {
         drive.health()
     );
     assert_eq!(drive.health().last_error, LinkError::Timeout);
+    // While the heartbeat stays lost the master sleeps between cycles: the
+    // process uses no more CPU than while the node was healthy (no busy
+    // loop on a deadline in the past).
+    let lost = cpu_over(1.0, || drive.write(0.1));
+    assert!(
+        lost <= 2.0 * baseline + 0.1,
+        "CPU over 1 s: {lost:.2} s with the heartbeat lost, {baseline:.2} s healthy"
+    );
+}
+
+#[test]
+fn vcan_the_master_heartbeat_keeps_its_period() {
+    let Some(iface) = iface() else { return };
+    let plant = Plant::fopdt(1.0, 0.05, 0.0).expect("plant");
+    let state = PeerState::new(Faults::default());
+    let _plant = plant_thread(&plant, &state);
+    node(&iface, &state, 10);
+    let mut drive = start(Cia402Settings {
+        master_node: 126,
+        ..settings(&iface, 10)
+    })
+    .expect("master starts");
+    // Listen as the node does, and time every master heartbeat (0x77E).
+    let (tx, rx) = std::sync::mpsc::channel();
+    {
+        let iface = iface.clone();
+        std::thread::spawn(move || {
+            use socketcan::{EmbeddedFrame as _, Socket as _};
+            let sock = socketcan::CanSocket::open(&iface).expect("opens");
+            let t0 = Instant::now();
+            while t0.elapsed() < Duration::from_secs(4) {
+                if let Ok(f) = sock.read_frame()
+                    && super::id_of(&f) == (0x77E, false)
+                    && f.data() == [0x05]
+                {
+                    let _ = tx.send(Instant::now());
+                }
+            }
+        });
+    }
+    // The loop writes at an uneven pace meanwhile.
+    let t0 = Instant::now();
+    let mut k = 0u64;
+    while t0.elapsed() < Duration::from_secs(4) {
+        drive.write(0.1);
+        k += 1;
+        std::thread::sleep(Duration::from_millis(if k.is_multiple_of(7) {
+            40
+        } else {
+            3
+        }));
+    }
+    let times: Vec<Instant> = rx.try_iter().collect();
+    let mut gaps: Vec<f64> = times
+        .windows(2)
+        .map(|w| (w[1] - w[0]).as_secs_f64() * 1e3)
+        .collect();
+    assert!(gaps.len() >= 50, "{} heartbeats in 4 s", times.len());
+    gaps.sort_by(f64::total_cmp);
+    let p99 = gaps[(gaps.len() - 1) * 99 / 100];
+    let mean = gaps.iter().sum::<f64>() / gaps.len() as f64;
+    assert!(p99 <= 75.0, "p99 gap {p99:.1} ms for a 50 ms heartbeat");
+    assert!((mean - 50.0).abs() < 5.0, "mean gap {mean:.1} ms");
 }
 
 #[test]
@@ -326,6 +426,16 @@ fn vcan_the_master_survives_its_interface_going_down_and_up() {
         "reconnected: {:?}",
         drive.health()
     );
+    // The node saw its master fall silent while the interface was down (a
+    // heartbeat consumer fault, latched): the operator's re-arm resets it.
+    drive.reset_fault();
+    let mut pump_until = |secs: f64, cond: &dyn Fn(&dyn Drive) -> bool| {
+        wait(secs, || {
+            drive.write(0.1);
+            std::thread::sleep(Duration::from_millis(5));
+            cond(&drive)
+        })
+    };
     assert!(
         pump_until(5.0, &|_| state.enabled()),
         "operation enabled again"

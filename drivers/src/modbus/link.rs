@@ -574,6 +574,10 @@ mod tests {
         assert!(!h.connected);
         assert_eq!(h.last_error, LinkError::Disconnected);
         assert!(!drive.read().fresh);
+        // Retrying a dead peer backs off: no reconnect loop that spins (a
+        // busy backend would take a whole core, 1 s of CPU in 1 s).
+        let cpu = crate::cpu_time::cpu_over(1.0, || drive.write(0.1));
+        assert!(cpu < 0.3, "{cpu:.2} s of CPU in 1 s with the peer gone");
     }
 
     #[test]

@@ -6,10 +6,12 @@
 //! [`PeerState`]: a fault window puts the node in *Fault* with EMCY 0x2310,
 //! silence stops every frame, `heartbeat_stop` stops the heartbeat alone.
 
+use super::pdo_od::PdoObjects;
 use super::peer::PeerState;
 use crate::can::cia402::{
     self, CobIds, Emcy, NmtCommand, NmtState, Object, PowerState, Sdo, abort, objects,
 };
+use crate::can::pdo::{self, Entry};
 use crate::can::raw::{Endian, Field};
 use crate::can::{frame, id_of};
 use crate::error::Result;
@@ -18,8 +20,26 @@ use std::sync::Arc;
 use std::time::Duration;
 use tokio::time::Instant;
 
-/// Position units of the node's target and actual value (i32): 10⁻⁴.
+/// Units of the node's 32-bit targets and actual values (position,
+/// velocity): 10⁻⁴.
 pub const NODE_SCALE: f64 = 1e-4;
+/// Units of its 16-bit torque objects (0x6071, 0x6077): 10⁻³, CiA 402's
+/// per mille of the rated torque.
+pub const TORQUE_SCALE: f64 = 1e-3;
+/// EMCY code of an RPDO shorter than its mapping (PDO not processed due to
+/// a length error).
+pub const PDO_LENGTH_EMCY: u16 = 0x8210;
+/// EMCY code of an RPDO longer than its mapping (PDO length exceeded).
+pub const PDO_LONG_EMCY: u16 = 0x8220;
+
+/// The engineering unit of one raw count of `e`.
+fn unit(e: Entry) -> f64 {
+    if e.bits == 16 {
+        TORQUE_SCALE
+    } else {
+        NODE_SCALE
+    }
+}
 
 /// EMCY code of an injected fault (continuous over-current, device output side).
 pub const FAULT_EMCY: u16 = 0x2310;
@@ -55,6 +75,10 @@ struct Node {
     consumer: u32,
     abort_connection: i16,
     master_seen: Instant,
+    rpdo: PdoObjects,
+    tpdo: PdoObjects,
+    /// An EMCY for a bad RPDO length was sent (once, until a good one).
+    length_error: bool,
     state: Arc<PeerState>,
 }
 
@@ -65,6 +89,10 @@ impl Node {
         self.producer_ms = 0;
         self.consumer = 0;
         self.abort_connection = 1;
+        let ids = CobIds::of(self.node).expect("a valid node id");
+        self.rpdo = PdoObjects::rpdo1(ids.rpdo1);
+        self.tpdo = PdoObjects::tpdo1(ids.tpdo1);
+        self.length_error = false;
         self.state.set_enabled(false);
     }
 
@@ -85,6 +113,9 @@ impl Node {
                 );
             }
         };
+        if let Some(reply) = self.rpdo.sdo(&req).or_else(|| self.tpdo.sdo(&req)) {
+            return Some(reply.encode());
+        }
         let reply = match req {
             Sdo::Download { object, value, len } => match (object, len) {
                 (objects::MODES_OF_OPERATION, 1) => {
@@ -141,6 +172,29 @@ impl Node {
     }
 
     /// Enters *Fault* with `code` unless already there; the EMCY to send.
+    /// TPDO1 as mapped: the statusword, and the plant output as any actual
+    /// value (in that object's unit, saturated to its type).
+    fn tpdo_data(&self) -> Option<([u8; 8], usize)> {
+        if !self.tpdo.valid() {
+            return None;
+        }
+        let mapped = self.tpdo.mapped();
+        let values: Vec<i64> = mapped
+            .iter()
+            .map(|&e| {
+                if e.object.index == 0x6041 {
+                    i64::from(self.power.statusword() | cia402::status::REMOTE)
+                } else {
+                    let (lo, hi) = e.range();
+                    (self.state.y() / unit(e))
+                        .round()
+                        .clamp(lo as f64, hi as f64) as i64
+                }
+            })
+            .collect();
+        pdo::encode(&mapped, &values).ok()
+    }
+
     fn fault(&mut self, code: u16) -> Option<[u8; 8]> {
         if matches!(self.power, PowerState::Fault) {
             return None;
@@ -158,7 +212,44 @@ impl Node {
     }
 
     fn rpdo(&mut self, data: &[u8]) -> Option<[u8; 8]> {
-        let (cw, target) = cia402::decode_rpdo(data).ok()?;
+        if !self.rpdo.valid() {
+            return None;
+        }
+        let mapped = self.rpdo.mapped();
+        let values = match pdo::decode(&mapped, data) {
+            Ok(v) => {
+                self.length_error = false;
+                v
+            }
+            Err(_) if self.length_error => return None,
+            Err(_) => {
+                self.length_error = true;
+                let code = if data.len() < pdo::length(&mapped) {
+                    PDO_LENGTH_EMCY
+                } else {
+                    PDO_LONG_EMCY
+                };
+                return Some(
+                    Emcy {
+                        code,
+                        register: 0x11,
+                        vendor: [0; 5],
+                    }
+                    .encode(),
+                );
+            }
+        };
+        let find = |index: u16| {
+            mapped
+                .iter()
+                .position(|e| e.object.index == index)
+                .map(|i| (mapped[i], values[i]))
+        };
+        let (_, cw) = find(0x6040)?;
+        let cw = cw as u16;
+        let target = pdo::mode_of(self.mode)
+            .and_then(|m| find(pdo::target_of(m).object.index))
+            .map(|(e, v)| v as f64 * unit(e));
         let edge = cw & 0x80 != 0 && self.last_cw & 0x80 == 0;
         self.last_cw = cw;
         let mut emcy = None;
@@ -177,7 +268,9 @@ impl Node {
         } else {
             self.power = self.power.after(cw);
         }
-        self.state.set_command(f64::from(target) * NODE_SCALE);
+        if let Some(u) = target {
+            self.state.set_command(u);
+        }
         self.state
             .set_enabled(self.power == PowerState::OperationEnabled);
         emcy
@@ -201,6 +294,9 @@ pub async fn serve_cia402(
         consumer: 0,
         abort_connection: 1,
         master_seen: Instant::now(),
+        rpdo: PdoObjects::rpdo1(ids.rpdo1),
+        tpdo: PdoObjects::tpdo1(ids.tpdo1),
+        length_error: false,
         state,
     };
     let send = |id: u16, data: &[u8]| frame(id, data);
@@ -244,10 +340,9 @@ pub async fn serve_cia402(
                         out.extend(send(ids.sdo_tx, &reply));
                     }
                 } else if id == cia402::SYNC && n.nmt == NmtState::Operational {
-                    let actual = (n.state.y() / NODE_SCALE)
-                        .round()
-                        .clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32;
-                    out.extend(send(ids.tpdo1, &cia402::tpdo(n.power.statusword() | cia402::status::REMOTE, actual)));
+                    if let Some((data, len)) = n.tpdo_data() {
+                        out.extend(send(ids.tpdo1, &data[..len]));
+                    }
                 } else if id == ids.rpdo1 && n.nmt == NmtState::Operational {
                     if let Some(e) = n.rpdo(data) {
                         out.extend(send(ids.emcy, &e));

@@ -5,6 +5,7 @@
 
 pub mod arm;
 pub mod can_peer;
+pub mod pdo_od;
 pub mod peer;
 
 use crate::error::{DriverError, Result};

@@ -1,10 +1,11 @@
-//! Every CAN frame decoder: CiA 402 PDOs, SDO (both directions), EMCY,
+//! Every CAN frame decoder: CiA 402 PDOs of every mode and mapping, SDO (both directions), EMCY,
 //! heartbeat / NMT, and raw frame maps with a fuzzed layout. A decoder may
 //! refuse a frame; it may not panic, and what it accepts must re-encode.
 #![no_main]
 
 use arbitrary::Arbitrary;
-use fractune_drivers::can::cia402::{self, Emcy, NmtState, Sdo};
+use fractune_drivers::can::cia402::{Emcy, Mode, NmtState, Sdo};
+use fractune_drivers::can::pdo;
 use fractune_drivers::can::raw::{Endian, Field};
 use libfuzzer_sys::fuzz_target;
 
@@ -25,18 +26,25 @@ struct Input {
 
 fuzz_target!(|input: Input| {
     let data = &input.data[..input.data.len().min(64)];
-    if let Ok((sw, actual)) = cia402::decode_tpdo(data) {
-        assert_eq!(
-            cia402::decode_tpdo(&cia402::tpdo(sw, actual)).ok(),
-            Some((sw, actual))
-        );
+    // The PDOs of every mode, and of the predefined and any fuzzed mapping.
+    for mode in [Mode::Position, Mode::Velocity, Mode::Torque] {
+        for entries in [
+            [pdo::CONTROLWORD, pdo::target_of(mode)],
+            [pdo::STATUSWORD, pdo::actual_of(mode)],
+        ] {
+            if let Ok(values) = pdo::decode(&entries, data) {
+                let (frame, n) = pdo::encode(&entries, &values[..2]).expect("what decodes encodes");
+                assert_eq!(&frame[..n], data);
+            }
+        }
     }
-    if let Ok((cw, target)) = cia402::decode_rpdo(data) {
-        assert_eq!(
-            cia402::decode_rpdo(&cia402::rpdo(cw, target)).ok(),
-            Some((cw, target))
-        );
-    }
+    let fuzzed: Vec<pdo::Entry> = data
+        .chunks_exact(4)
+        .take(8)
+        .map(|c| pdo::Entry::decode(u32::from_le_bytes([c[0], c[1], c[2], c[3]])))
+        .filter(|e| pdo::MAPPABLE.contains(e))
+        .collect();
+    let _ = pdo::decode(&fuzzed, data);
     for from_server in [false, true] {
         if let Ok(sdo) = Sdo::decode(data, from_server) {
             assert_eq!(Sdo::decode(&sdo.encode(), from_server).ok(), Some(sdo));

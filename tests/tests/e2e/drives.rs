@@ -377,7 +377,7 @@ fn canopen_config(dir: &std::path::Path, prefix: &str, iface: &str, node: u8) ->
     let drive = format!(
         "[axis.drive]\nkind = \"canopen\"\ninterface = \"{iface}\"\nnode_id = {node}\n\
          mode = \"torque\"\nheartbeat_ms = 100\nmaster_heartbeat_ms = 100\n\
-         command_scale = 0.0001\nfeedback_scale = 0.0001\nmodel = \"{}\"\n\n",
+         command_scale = 0.001\nfeedback_scale = 0.001\nmodel = \"{}\"\n\n",
         model.display()
     );
     let text = format!("{}{drive}{}", &text[..start], &text[end..]);
@@ -409,34 +409,48 @@ fn vcan_cia402_drive_relay_tune_drive_loss_and_emcy() {
     // Tune, apply, lose the drive, get it back (as over Modbus).
     relay_tune_and_drive_loss(&prefix, &cfg, || node(&[]));
 
-    // A drive fault 3 s after the node starts: EMCY 0x2310 in the report,
-    // the safe state; once it clears the master resets it and a re-arm works.
+    // A drive fault 3 s after the node starts, 1 s long: EMCY 0x2310 in the
+    // report, the safe state. The fault is latched: long after the node's
+    // own condition cleared the axis is still safe, the drive still in
+    // Fault and the EMCY code still shown (no automatic fault reset); the
+    // operator's re-arm resets it and the axis runs its controller again.
     let daemon = spawn_daemon_ready(&cfg);
+    let node_start = std::time::Instant::now();
     let _sim = node(&["--fault", "3:1"]);
     wait_status(&prefix, "servo", 20.0, |s| s["drive"]["connected"] == true);
     let safe = wait_status(&prefix, "servo", 20.0, |s| s["mode"] == "safe");
     let message = safe["message"].as_str().expect("message");
     assert!(message.contains("EMCY 0x2310: current"), "{safe}");
     assert_eq!(f(&safe["drive"], "emcy"), f64::from(0x2310));
-    let start = std::time::Instant::now();
-    loop {
-        let out = run(&["ctl", "rearm", "servo", "--json", "--prefix", &prefix]);
-        if out.status.success() {
-            let s = wait_status(&prefix, "servo", 5.0, |s| s["mode"] == "controller");
-            // Fault reset: statusword back to operation enabled (0x27 in bits 0-6).
-            wait_status(&prefix, "servo", 10.0, |s| {
-                (f(&s["drive"], "status") as u32) & 0x6F == 0x27
-            });
-            assert_eq!(f(&s["drive"], "emcy"), 0.0, "EMCY reset: {s}");
-            break;
-        }
-        assert!(
-            start.elapsed().as_secs() < 20,
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        std::thread::sleep(std::time::Duration::from_millis(200));
+    let past_window = std::time::Duration::from_secs(7);
+    if let Some(rest) = past_window.checked_sub(node_start.elapsed()) {
+        std::thread::sleep(rest);
     }
+    let held = axis_status(&prefix, "servo");
+    assert_eq!(held["mode"], "safe", "held until a re-arm: {held}");
+    assert_eq!(
+        (f(&held["drive"], "status") as u32) & 0x4F,
+        0x08,
+        "the drive is still in Fault: {held}"
+    );
+    assert_eq!(f(&held["drive"], "emcy"), f64::from(0x2310), "{held}");
+    let out = run(&["ctl", "rearm", "servo", "--json", "--prefix", &prefix]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s = wait_status(&prefix, "servo", 5.0, |s| s["mode"] == "controller");
+    // Fault reset: statusword back to operation enabled (0x27 in bits 0-6).
+    wait_status(&prefix, "servo", 10.0, |s| {
+        (f(&s["drive"], "status") as u32) & 0x6F == 0x27
+    });
+    let s2 = axis_status(&prefix, "servo");
+    assert_eq!(
+        f(&s2["drive"], "emcy"),
+        0.0,
+        "EMCY cleared by the reset: {s} {s2}"
+    );
     let (status, log) = stop(daemon, "-TERM");
     assert!(status.success(), "{log}");
 }
@@ -486,13 +500,14 @@ fn vcan_python_can_sees_the_daemons_sync_and_rpdo() {
         0x27,
         "operation enabled: {v}"
     );
-    // The target is the loop's output in 10⁻⁴ units; the actual value its measurement.
-    let target = f(&v, "target") * 1e-4;
+    // The target torque is the loop's output in 10⁻³ units (INTEGER16); the
+    // actual value its measurement.
+    let target = f(&v, "target") * 1e-3;
     assert!(
         (target - f(&s, "output")).abs() < 0.05,
         "target {target}: {s}"
     );
-    let actual = f(&v, "actual") * 1e-4;
+    let actual = f(&v, "actual") * 1e-3;
     assert!(
         (actual - 1.0).abs() < 0.02,
         "actual {actual} at setpoint 1: {v}"
