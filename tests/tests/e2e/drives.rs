@@ -298,7 +298,7 @@ fn python_with(module: &str) -> bool {
         );
         fractune_e2e::skip(
             &format!("python3 cannot import {module}"),
-            "pip install pymodbus[serial]==3.16.1",
+            "pip install pymodbus[serial]==3.16.1 python-can==4.6.1 canopen==2.3.0",
         );
     } else {
         fractune_e2e::ran();
@@ -453,6 +453,193 @@ fn vcan_cia402_drive_relay_tune_drive_loss_and_emcy() {
     );
     let (status, log) = stop(daemon, "-TERM");
     assert!(status.success(), "{log}");
+}
+
+/// CPU seconds a process has used (utime + stime of /proc/PID/stat).
+fn cpu_seconds_of(pid: u32) -> f64 {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+    let rest = stat.rfind(')').map_or("", |i| &stat[i + 2..]);
+    let f: Vec<f64> = rest
+        .split_whitespace()
+        .map(|x| x.parse().unwrap_or(0.0))
+        .collect();
+    (f.get(11).copied().unwrap_or(0.0) + f.get(12).copied().unwrap_or(0.0)) / 100.0
+}
+
+/// The daemon's CPU share over `secs` (CPU seconds per second).
+fn cpu_share(daemon: &Daemon, secs: f64) -> f64 {
+    let pid = daemon.0.as_ref().expect("running").id();
+    let (c0, t0) = (cpu_seconds_of(pid), std::time::Instant::now());
+    std::thread::sleep(std::time::Duration::from_secs_f64(secs));
+    (cpu_seconds_of(pid) - c0) / t0.elapsed().as_secs_f64()
+}
+
+/// A CiA 402 node on the Python `canopen` stack (tests/python/canopen_node.py)
+/// for `seconds`; its report lands in `report`.
+fn canopen_node(
+    iface: &str,
+    node: u8,
+    seconds: f64,
+    report: &std::path::Path,
+    extra: &[&str],
+) -> std::process::Child {
+    std::process::Command::new("python3")
+        .arg(workspace_root().join("tests/python/canopen_node.py"))
+        .args([iface, &node.to_string(), &seconds.to_string()])
+        .arg(report)
+        .args(extra)
+        .stderr(std::process::Stdio::inherit())
+        .spawn()
+        .expect("python3")
+}
+
+fn node_report(mut node: std::process::Child, report: &std::path::Path) -> Value {
+    let status = node.wait().expect("the node ends");
+    assert!(status.success(), "the canopen node failed: {status}");
+    serde_json::from_str(&std::fs::read_to_string(report).expect("report")).expect("JSON")
+}
+
+#[test]
+fn vcan_a_third_party_node_is_mapped_held_in_fault_until_rearm_and_its_loss_costs_no_cpu() {
+    let Some(iface) = vcan() else { return };
+    if !python_with("canopen") {
+        return;
+    }
+    let dir = tempdir();
+    let prefix = format!("fractune-e2e-canopen-{}", std::process::id());
+    let cfg = canopen_config(&dir, &prefix, &iface, 11);
+    let daemon = spawn_daemon_ready(&cfg);
+    let report = dir.join("node.json");
+    // Predefined mapping (controlword / statusword only): the master must map it.
+    let node = canopen_node(
+        &iface,
+        11,
+        26.0,
+        &report,
+        &["--fault", "9:1", "--stop-heartbeat", "18"],
+    );
+    let t0 = std::time::Instant::now();
+    wait_status(&prefix, "servo", 20.0, |s| {
+        s["drive"]["connected"] == true && (f(&s["drive"], "status") as u32) & 0x6F == 0x27
+    });
+    let normal = cpu_share(&daemon, 2.0);
+    // The fault at 9 s: safe with its EMCY; held after its cause cleared at 10 s.
+    let safe = wait_status(&prefix, "servo", 15.0, |s| s["mode"] == "safe");
+    assert_eq!(f(&safe["drive"], "emcy"), f64::from(0x2310), "{safe}");
+    if let Some(rest) = std::time::Duration::from_secs(13).checked_sub(t0.elapsed()) {
+        std::thread::sleep(rest);
+    }
+    let held = axis_status(&prefix, "servo");
+    assert_eq!(held["mode"], "safe", "{held}");
+    assert_eq!((f(&held["drive"], "status") as u32) & 0x4F, 0x08, "{held}");
+    assert_eq!(f(&held["drive"], "emcy"), f64::from(0x2310), "{held}");
+    let out = run(&["ctl", "rearm", "servo", "--json", "--prefix", &prefix]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    wait_status(&prefix, "servo", 5.0, |s| {
+        s["mode"] == "controller" && (f(&s["drive"], "status") as u32) & 0x6F == 0x27
+    });
+    // Its heartbeat stops at 18 s: the daemon goes safe and its CPU share
+    // stays at most twice the normal one + 10 %.
+    let lost = wait_status(&prefix, "servo", 15.0, |s| s["drive"]["connected"] == false);
+    assert_eq!(lost["mode"], "safe", "{lost}");
+    let share = cpu_share(&daemon, 2.0);
+    assert!(
+        share <= 2.0 * normal + 0.10,
+        "CPU share {share:.3} with the node's heartbeat lost, {normal:.3} normally"
+    );
+    let r = node_report(node, &report);
+    let (status, log) = stop(daemon, "-TERM");
+    assert!(status.success(), "{log}");
+    assert_eq!(
+        r["rpdo_mapping"],
+        serde_json::json!([0x6040_0010, 0x6071_0010]),
+        "{r}"
+    );
+    assert_eq!(
+        r["tpdo_mapping"],
+        serde_json::json!([0x6041_0010, 0x6077_0010]),
+        "{r}"
+    );
+    assert_eq!(
+        (f(&r, "rpdo_transmission"), f(&r, "tpdo_transmission")),
+        (1.0, 1.0),
+        "{r}"
+    );
+    assert_eq!(f(&r, "length_errors"), 0.0, "{r}");
+    assert!(f(&r, "rpdos") > 100.0 && f(&r, "tpdos") > 100.0, "{r}");
+    // One fault reset: the re-arm's. No false heartbeat-consumer faults.
+    assert_eq!(f(&r, "resets"), 1.0, "{r}");
+    assert_eq!(r["emcy"], serde_json::json!([0x2310]), "{r}");
+    // The master heartbeat (100 ms) as the node's kernel stamped it.
+    let mut gaps: Vec<f64> = r["master_heartbeat_gaps_ms"]
+        .as_array()
+        .expect("gaps")
+        .iter()
+        .filter_map(Value::as_f64)
+        .collect();
+    assert!(gaps.len() > 100, "{} master heartbeats", gaps.len());
+    gaps.sort_by(f64::total_cmp);
+    let p99 = gaps[(gaps.len() - 1) * 99 / 100];
+    assert!(
+        p99 <= 150.0,
+        "master heartbeat p99 gap {p99:.1} ms (period 100 ms)"
+    );
+}
+
+#[test]
+fn vcan_third_party_nodes_in_position_and_velocity_mode_run_at_cia_402_sizes() {
+    let Some(iface) = vcan() else { return };
+    if !python_with("canopen") {
+        return;
+    }
+    for (mode, node, code, target, actual) in [
+        ("position", 12u8, 8.0, 0x607A_0020u32, 0x6064_0020u32),
+        ("velocity", 13, 9.0, 0x60FF_0020, 0x606C_0020),
+    ] {
+        let dir = tempdir();
+        let prefix = format!("fractune-e2e-canopen-{mode}-{}", std::process::id());
+        let cfg = canopen_config(&dir, &prefix, &iface, node);
+        let text = std::fs::read_to_string(&cfg)
+            .expect("config")
+            .replace("mode = \"torque\"", &format!("mode = \"{mode}\""))
+            .replace("command_scale = 0.001", "command_scale = 0.0001")
+            .replace("feedback_scale = 0.001", "feedback_scale = 0.0001");
+        std::fs::write(&cfg, text).expect("write");
+        let daemon = spawn_daemon_ready(&cfg);
+        let report = dir.join("node.json");
+        // The node boots with its mode's standard mapping: the master reads
+        // it back, finds it right and leaves it.
+        let node_child = canopen_node(
+            &iface,
+            node,
+            12.0,
+            &report,
+            &["--mode", mode, "--mapping", "standard"],
+        );
+        wait_status(&prefix, "servo", 20.0, |s| {
+            s["drive"]["connected"] == true && (f(&s["drive"], "status") as u32) & 0x6F == 0x27
+        });
+        let r = node_report(node_child, &report);
+        let (status, log) = stop(daemon, "-TERM");
+        assert!(status.success(), "{log}");
+        assert_eq!(f(&r, "mode"), code, "{mode}: {r}");
+        assert_eq!(
+            r["rpdo_mapping"],
+            serde_json::json!([0x6040_0010u32, target]),
+            "{r}"
+        );
+        assert_eq!(
+            r["tpdo_mapping"],
+            serde_json::json!([0x6041_0010u32, actual]),
+            "{r}"
+        );
+        assert_eq!(f(&r, "length_errors"), 0.0, "{mode}: {r}");
+        assert!(f(&r, "tpdos") > 50.0, "{mode}: {r}");
+    }
 }
 
 #[test]
