@@ -364,9 +364,10 @@ pub struct SafetyConfig {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TuningDefaults {
-    /// `relay`, `sine` or `step`.
+    /// `relay`, `sine` or `step` (anything else is a parse error with its
+    /// line).
     #[serde(default = "relay")]
-    pub method: String,
+    pub method: crate::autotune::Method,
     /// Crossover (rad/s).
     #[serde(default)]
     pub wc_rad_s: Option<f64>,
@@ -511,8 +512,8 @@ fn eight() -> u32 {
     8
 }
 
-fn relay() -> String {
-    "relay".into()
+fn relay() -> crate::autotune::Method {
+    crate::autotune::Method::Relay
 }
 fn sixty() -> f64 {
     60.0
@@ -611,12 +612,6 @@ pub fn load(text: &str, source: &str) -> Result<Loaded> {
         }
         if !(a.tuning.pm_deg > 0.0 && a.tuning.pm_deg < 90.0) {
             bad("pm_deg", format!("{} must be in (0, 90)", a.tuning.pm_deg));
-        }
-        if !["relay", "sine", "step"].contains(&a.tuning.method.as_str()) {
-            bad(
-                "method",
-                format!("`{}` is not relay, sine or step", a.tuning.method),
-            );
         }
         let t = &a.tuning;
         if let Some(amp) = t.amplitude
@@ -1193,7 +1188,8 @@ fn modbus_link(
         return None;
     }
     if let Transport::Rtu { baud, .. } = settings.transport {
-        let need = fractune_drivers::modbus::rtu::period_line_time(&settings, baud).as_secs_f64();
+        let need =
+            fractune_drivers::modbus::line_budget::period_line_time(&settings, baud).as_secs_f64();
         let share = need * a.rate_hz;
         let max_hz = 1.0 / need;
         if share > 1.0 {

@@ -4,7 +4,6 @@
 //! meets the loop in a [`ProcessImage`] of atomics; the simulator is stepped
 //! in place, in lock-step with the tick (it *is* the plant).
 
-use crate::sim::{Reading, SimulatedAxis};
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::sync::{Arc, OnceLock};
 use std::time::{Duration, Instant};
@@ -107,6 +106,17 @@ impl LinkError {
     }
 }
 
+/// What a drive's process image holds after a period.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Reading {
+    /// The latest measurement delivered.
+    pub value: f64,
+    /// Whether it arrived this period (false during a communication loss).
+    pub fresh: bool,
+    /// Whether the drive reports a fault.
+    pub fault: bool,
+}
+
 /// What the loop needs of a drive; called on the loop thread every tick, so
 /// no implementation may block, allocate or do I/O.
 pub trait Drive: Send {
@@ -132,28 +142,6 @@ pub trait Drive: Send {
     fn reset_fault(&mut self) {}
     /// Link health.
     fn health(&self) -> Health;
-}
-
-impl Drive for SimulatedAxis {
-    fn read(&mut self) -> Reading {
-        SimulatedAxis::read(self)
-    }
-    fn write(&mut self, u: f64) {
-        self.apply(u);
-    }
-    fn hold(&mut self, periods: u64) {
-        let u = self.applied();
-        for _ in 0..periods {
-            self.apply(u);
-        }
-    }
-    fn health(&self) -> Health {
-        Health {
-            connected: true,
-            samples: (self.time() / self.period()).round() as u64,
-            ..Health::default()
-        }
-    }
 }
 
 /// The meeting point of the loop and an I/O backend: the backend's tasks
@@ -400,13 +388,10 @@ impl BackendDrive {
     {
         let image = ProcessImage::new();
         let stop = Arc::new(AtomicBool::new(false));
-        let runtime = tokio::runtime::Builder::new_current_thread()
-            .enable_all()
-            .build()
-            .map_err(|e| crate::DriverError::Config {
-                what: what.into(),
-                reason: format!("cannot start its runtime: {e}"),
-            })?;
+        let runtime = crate::runtime::current_thread().map_err(|e| crate::DriverError::Config {
+            what: what.into(),
+            reason: format!("cannot start its runtime: {e}"),
+        })?;
         let (img, halt) = (Arc::clone(&image), Arc::clone(&stop));
         let thread_name = name.to_string();
         let thread = std::thread::Builder::new()

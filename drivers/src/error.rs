@@ -22,6 +22,25 @@ pub enum DriverError {
         /// What is wrong with it.
         reason: String,
     },
+    /// A frame or reply of the wrong length (in bytes, or registers for
+    /// Modbus).
+    #[error("bad {what}: {got} {unit}, expected {expected}")]
+    ReplyLength {
+        /// What was received (`EMCY`, `SDO`, `heartbeat`, `PDO`, `Modbus reply`).
+        what: &'static str,
+        /// The length the protocol or the mapping requires.
+        expected: usize,
+        /// The length received.
+        got: usize,
+        /// `bytes` or `registers`.
+        unit: &'static str,
+    },
+    /// A CANopen node id outside 1..=127.
+    #[error("invalid CANopen node id: {node} must be in 1..=127")]
+    NodeId {
+        /// The id given.
+        node: u8,
+    },
     /// A value cannot be represented on the wire.
     #[error("{what}: {value} cannot be sent ({reason})")]
     Range {

@@ -15,9 +15,11 @@ mod cpu_time;
 pub mod drive;
 pub mod error;
 pub mod modbus;
+pub mod runtime;
 pub mod sim;
 
 pub use drive::{
-    BackendDrive, Drive, Health, ImageDrive, LinkError, ProcessImage, on_backend_thread_start,
+    BackendDrive, Drive, Health, ImageDrive, LinkError, ProcessImage, Reading,
+    on_backend_thread_start,
 };
 pub use error::{DriverError, Result};

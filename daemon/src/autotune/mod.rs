@@ -26,10 +26,10 @@ use fractune_tuning::identify::{Identification, IdentifyOptions, identify};
 use fractune_tuning::simulate::{SimulationSpec, StepMetrics, closed_loop};
 use fractune_tuning::{Controller, MarginOptions, Plant, analyze};
 use num_complex::Complex64;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// Which experiment (and so which design method) to run.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Method {
     /// Relay search → Monje–Vinagre PI^λD^μ (baseline: Ziegler–Nichols PID).

@@ -232,9 +232,7 @@ fn tokio_loop(axis: &crate::config::ReadyAxis, rate: f64, ticks: u64) -> Result<
     })?;
     let mut sim = SimulatedAxis::new(plant, 1.0 / rate, SimOptions::default())?;
     let period_ns = (1e9 / rate).round() as u64;
-    let runtime = tokio::runtime::Builder::new_current_thread()
-        .enable_time()
-        .build()?;
+    let runtime = fractune_drivers::runtime::current_thread()?;
     let setpoint = axis.config.setpoint;
     Ok(runtime.block_on(async move {
         let mut stats = TimingStats::default();

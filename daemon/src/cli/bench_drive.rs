@@ -202,18 +202,15 @@ where
     F: FnOnce() -> Fut + Send + 'static,
     Fut: std::future::Future<Output = Result<()>>,
 {
-    std::thread::spawn(move || {
-        let rt = match tokio::runtime::Builder::new_current_thread()
-            .enable_all()
-            .build()
-        {
-            Ok(rt) => rt,
-            Err(e) => return eprintln!("{what}: {e}"),
-        };
-        if let Err(e) = rt.block_on(f()).context(what) {
+    let name = what.clone();
+    let started = fractune_drivers::runtime::spawn_on_own_thread(&name, move || async move {
+        if let Err(e) = f().await.context(what) {
             eprintln!("{e:#}");
         }
     });
+    if let Err(e) = started {
+        eprintln!("{name}: {e}");
+    }
 }
 
 /// The loop: at each absolute deadline write a command and wait (polling)

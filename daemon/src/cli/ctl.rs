@@ -391,7 +391,7 @@ fn tune(prefix: &str, t: &TuneArgs) -> Result<()> {
     let started = loop {
         let reply = control::call(prefix, req, CALL_TIMEOUT)?;
         let message = control::unpack(&reply.message);
-        let unsettled = reply.code == control::code::BUSY && message.contains("not settled");
+        let unsettled = reply.code == control::code::NOT_SETTLED;
         match &listener {
             Some(l) if unsettled && Instant::now() < deadline => {
                 wait_for(prefix, &t.axis, l, deadline - Instant::now(), |s| {

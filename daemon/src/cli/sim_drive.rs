@@ -141,10 +141,8 @@ pub fn run(a: SimDriveArgs) -> Result<()> {
         Arc::clone(&state),
     )?;
     crate::rt::systemd::install_signal_handlers();
-    let runtime = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .context("cannot start the runtime")?;
+    let runtime =
+        fractune_drivers::runtime::current_thread().context("cannot start the runtime")?;
     runtime.block_on(serve(&a, state))
 }
 

@@ -71,8 +71,9 @@ pub mod retune {
 
 /// [`Response::flags`] bits.
 pub mod flags {
-    /// A validation window after an apply runs.
-    pub const VALIDATING: u32 = 1 << 2;
+    /// A validation window after an apply runs (the loop's own flag, passed
+    /// through).
+    pub const VALIDATING: u32 = crate::rt::flag::VALIDATING;
     /// The staged design passes the apply gate.
     pub const GATE_PASSED: u32 = 1 << 8;
     /// A previous controller exists (rollback possible).
@@ -132,6 +133,9 @@ pub mod code {
     pub const REFUSED: u32 = 5;
     /// The daemon failed (I/O); the message says what.
     pub const FAILED: u32 = 6;
+    /// The loop is not settled yet (a retune waits for it): the request was
+    /// fine, waiting will cure it.
+    pub const NOT_SETTLED: u32 = 7;
     /// The name of a code.
     pub fn name(code: u32) -> &'static str {
         match code {
@@ -142,6 +146,7 @@ pub mod code {
             NOTHING => "nothing",
             REFUSED => "refused",
             FAILED => "failed",
+            NOT_SETTLED => "not-settled",
             _ => "unknown",
         }
     }

@@ -762,7 +762,7 @@ impl AxisControl {
         .map_err(|m| fail(code::INVALID, m))?;
         if !self.settled() {
             return Err(fail(
-                code::BUSY,
+                code::NOT_SETTLED,
                 format!(
                     "`{}` is not settled (mean |e| {mean_e:.4} over the last second, at most {settle}; output drifting): wait, or raise tuning.max_start_error",
                     self.name()

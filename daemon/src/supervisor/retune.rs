@@ -28,11 +28,7 @@ pub fn request(
 ) -> Result<(Request, f64, f64), String> {
     let c = &axis.config;
     let t = &c.tuning;
-    let method = p.method.unwrap_or(match t.method.as_str() {
-        "sine" => Method::Sine,
-        "step" => Method::Step,
-        _ => Method::Relay,
-    });
+    let method = p.method.unwrap_or(t.method);
     let wc = p
         .wc_rad_s
         .or(t.wc_rad_s)

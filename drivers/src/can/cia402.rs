@@ -40,10 +40,7 @@ impl CobIds {
     /// The predefined connection set of `node` (1-127).
     pub fn of(node: u8) -> Result<Self> {
         if !(1..=127).contains(&node) {
-            return Err(DriverError::Config {
-                what: "CANopen node id".into(),
-                reason: format!("{node} must be in 1..=127"),
-            });
+            return Err(DriverError::NodeId { node });
         }
         let n = u16::from(node);
         Ok(CobIds {
@@ -118,10 +115,7 @@ impl NmtState {
     /// Decodes a heartbeat's data (exactly one byte; the toggle bit ignored).
     pub fn decode(data: &[u8]) -> Result<Self> {
         let [b] = data else {
-            return Err(protocol(
-                "heartbeat",
-                format!("{} bytes, expected 1", data.len()),
-            ));
+            return Err(length("heartbeat", 1, data.len()));
         };
         Ok(match b & 0x7F {
             0x00 => NmtState::BootUp,
@@ -130,6 +124,16 @@ impl NmtState {
             0x7F => NmtState::PreOperational,
             other => return Err(protocol("heartbeat", format!("state byte {other:#04x}"))),
         })
+    }
+}
+
+/// A frame of the wrong length.
+pub(crate) fn length(what: &'static str, expected: usize, got: usize) -> DriverError {
+    DriverError::ReplyLength {
+        what,
+        expected,
+        got,
+        unit: "bytes",
     }
 }
 
@@ -161,9 +165,7 @@ impl Emcy {
 
     /// Decodes an EMCY frame (8 bytes).
     pub fn decode(data: &[u8]) -> Result<Self> {
-        let d: &[u8; 8] = data
-            .try_into()
-            .map_err(|_| protocol("EMCY", format!("{} bytes, expected 8", data.len())))?;
+        let d: &[u8; 8] = data.try_into().map_err(|_| length("EMCY", 8, data.len()))?;
         Ok(Emcy {
             code: u16::from_le_bytes([d[0], d[1]]),
             register: d[2],
@@ -335,9 +337,7 @@ impl Sdo {
     /// Decodes an SDO frame; `from_server` picks the direction (the command
     /// specifiers of the two directions overlap).
     pub fn decode(data: &[u8], from_server: bool) -> Result<Self> {
-        let d: &[u8; 8] = data
-            .try_into()
-            .map_err(|_| protocol("SDO", format!("{} bytes, expected 8", data.len())))?;
+        let d: &[u8; 8] = data.try_into().map_err(|_| length("SDO", 8, data.len()))?;
         let object = Object {
             index: u16::from_le_bytes([d[1], d[2]]),
             sub: d[3],

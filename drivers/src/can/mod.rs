@@ -176,10 +176,7 @@ mod tests {
         assert!(e.contains("no CAN support") && e.contains("can_raw"), "{e}");
         // The real call, on whatever this kernel has: an error naming the
         // interface (no such interface here or, in the vcan guest, too).
-        let rt = tokio::runtime::Builder::new_current_thread()
-            .enable_all()
-            .build()
-            .expect("runtime");
+        let rt = crate::runtime::current_thread().expect("runtime");
         let r = rt.block_on(async { open("fractune-none0").map(|_| ()) });
         let e = r.expect_err("no such interface").to_string();
         assert!(e.contains("CAN interface fractune-none0"), "{e}");

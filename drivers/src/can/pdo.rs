@@ -150,10 +150,7 @@ pub fn encode(entries: &[Entry], values: &[i64]) -> Result<([u8; 8], usize)> {
 pub fn decode(entries: &[Entry], data: &[u8]) -> Result<[i64; 8]> {
     let expected = length(entries);
     if data.len() != expected || entries.len() > 8 {
-        return Err(protocol(
-            "PDO",
-            format!("{} bytes, the mapping has {expected}", data.len()),
-        ));
+        return Err(super::cia402::length("PDO", expected, data.len()));
     }
     let mut out = [0i64; 8];
     let mut at = 0;

@@ -63,13 +63,7 @@ fn on_thread<F>(serve: impl FnOnce() -> F + Send + 'static)
 where
     F: Future<Output = crate::Result<()>>,
 {
-    std::thread::spawn(move || {
-        let rt = tokio::runtime::Builder::new_current_thread()
-            .enable_all()
-            .build()
-            .expect("runtime");
-        let _ = rt.block_on(serve());
-    });
+    crate::runtime::spawn_on_own_thread("vcan-peer", serve).expect("thread");
 }
 
 /// Steps `plant` into `state` every millisecond (until dropped).
@@ -343,10 +337,7 @@ fn vcan_raw_frames_carry_command_and_feedback_and_malformed_ones_are_counted() {
     );
     assert!((state.command() - 0.25).abs() < 1e-9);
     // A short frame with the feedback id from a third party: counted, no panic.
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .expect("runtime");
+    let rt = crate::runtime::current_thread().expect("runtime");
     rt.block_on(async {
         let sock = super::open(&iface).expect("opens");
         let f = super::frame(RAW_FEEDBACK.id as u16, &[1, 2]).expect("frame");
@@ -388,20 +379,17 @@ fn vcan_the_master_survives_its_interface_going_down_and_up() {
     // The node reopens its socket when the interface comes back.
     {
         let (iface, state) = (iface.clone(), Arc::clone(&state));
-        std::thread::spawn(move || {
-            let rt = tokio::runtime::Builder::new_current_thread()
-                .enable_all()
-                .build()
-                .expect("runtime");
-            rt.block_on(async move {
+        crate::runtime::spawn_on_own_thread("vcan-node", move || async move {
+            {
                 loop {
                     if let Ok(sock) = super::open(&iface) {
                         let _ = can_peer::serve_cia402(sock, Arc::clone(&state), 8).await;
                     }
                     tokio::time::sleep(Duration::from_millis(20)).await;
                 }
-            });
-        });
+            }
+        })
+        .expect("thread");
     }
     let mut drive = start(settings(&iface, 8)).expect("master starts");
     let mut pump_until = |secs: f64, cond: &dyn Fn(&dyn Drive) -> bool| {

@@ -367,13 +367,7 @@ mod tests {
     fn on_thread<F: Future<Output = std::io::Result<()>> + Send + 'static>(
         serve: impl FnOnce() -> F + Send + 'static,
     ) {
-        std::thread::spawn(move || {
-            let rt = tokio::runtime::Builder::new_current_thread()
-                .enable_all()
-                .build()
-                .expect("runtime");
-            let _ = rt.block_on(serve());
-        });
+        crate::runtime::spawn_on_own_thread("modbus-peer", serve).expect("thread");
     }
 
     /// Serves a peer over TCP on an ephemeral loopback port.

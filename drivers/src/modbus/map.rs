@@ -123,15 +123,11 @@ impl Register {
     /// The engineering value of `regs` (exactly [`words`](Self::words) registers).
     pub fn decode(&self, regs: &[u16]) -> Result<f64> {
         if regs.len() != usize::from(self.words()) {
-            return Err(DriverError::Protocol {
-                what: "Modbus reply".into(),
-                reason: format!(
-                    "{} register(s) for a {:?} at {}, expected {}",
-                    regs.len(),
-                    self.kind,
-                    self.address,
-                    self.words()
-                ),
+            return Err(DriverError::ReplyLength {
+                what: "Modbus reply",
+                expected: usize::from(self.words()),
+                got: regs.len(),
+                unit: "registers",
             });
         }
         let pair = || -> u32 {
@@ -262,11 +258,19 @@ mod tests {
         assert!(e.contains("register 10") && e.contains("outside"), "{e}");
         assert!(r.encode(-1.0).is_err());
         assert!(r.encode(f64::NAN).is_err());
-        let e = r.decode(&[1, 2]).expect_err("wrong length").to_string();
+        let e = r.decode(&[1, 2]).expect_err("wrong length");
         assert!(
-            e.contains("2 register(s)") && e.contains("expected 1"),
+            matches!(
+                e,
+                DriverError::ReplyLength {
+                    expected: 1,
+                    got: 2,
+                    ..
+                }
+            ),
             "{e}"
         );
+        assert_eq!(e.to_string(), "bad Modbus reply: 2 registers, expected 1");
         let f = reg(ValueType::F32, WordOrder::HighFirst, 1.0, 0.0);
         assert!(f.decode(&[0x7FC0, 0]).is_err(), "NaN on the wire");
         assert!(f.encode(1e300).is_err());

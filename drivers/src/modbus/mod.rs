@@ -3,6 +3,7 @@
 //! with the RTU line-time budget the configuration checks), and the servers
 //! that put a simulated drive on a real socket or serial line ([`server`]).
 
+pub mod line_budget;
 pub mod link;
 pub mod map;
 pub mod rtu;

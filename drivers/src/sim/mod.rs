@@ -8,6 +8,7 @@ pub mod can_peer;
 pub mod pdo_od;
 pub mod peer;
 
+use crate::drive::{Drive, Health, Reading};
 use crate::error::{DriverError, Result};
 use fractune_tuning::Plant;
 use fractune_tuning::rng::Rng;
@@ -37,17 +38,6 @@ pub struct SimOptions {
     pub dropout: Option<(f64, f64)>,
     /// A drive fault `(start, duration)` in seconds: [`SimulatedAxis::read`] flags it.
     pub fault: Option<(f64, f64)>,
-}
-
-/// What the drive's process image holds after a period.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Reading {
-    /// The latest measurement delivered.
-    pub value: f64,
-    /// Whether it arrived this period (false during a communication loss).
-    pub fresh: bool,
-    /// Whether the drive reports a fault.
-    pub fault: bool,
 }
 
 impl Default for SimOptions {
@@ -175,6 +165,29 @@ impl SimulatedAxis {
     /// The last input the plant received (after saturation).
     pub fn applied(&self) -> f64 {
         self.last_u
+    }
+}
+
+/// The simulator is stepped in place, on the loop thread: no I/O.
+impl Drive for SimulatedAxis {
+    fn read(&mut self) -> Reading {
+        SimulatedAxis::read(self)
+    }
+    fn write(&mut self, u: f64) {
+        self.apply(u);
+    }
+    fn hold(&mut self, periods: u64) {
+        let u = self.applied();
+        for _ in 0..periods {
+            self.apply(u);
+        }
+    }
+    fn health(&self) -> Health {
+        Health {
+            connected: true,
+            samples: (self.time() / self.period()).round() as u64,
+            ..Health::default()
+        }
     }
 }
 

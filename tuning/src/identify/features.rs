@@ -3,7 +3,6 @@
 //! estimate. Detection runs on a lightly smoothed copy under noise; the areas
 //! use the raw samples (errata).
 
-use super::record::mean;
 use serde::Serialize;
 
 /// What the detection steps found on the unit-step record.
@@ -169,6 +168,11 @@ fn argmin(v: &[f64], from: usize, to: usize) -> usize {
     (from..to)
         .min_by(|&a, &b| v[a].total_cmp(&v[b]))
         .unwrap_or(from)
+}
+
+/// The mean of `v`.
+pub(crate) fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len() as f64
 }
 
 #[cfg(test)]

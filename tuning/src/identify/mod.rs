@@ -167,7 +167,7 @@ pub fn identify(
     // built on it must not be.
     let sigma = features::noise_sigma(&rec.y).max(rec.pre_step_sigma.unwrap_or(0.0));
     let tail = (n / 20).max(10).min(n);
-    let raw_gain = record::mean(&rec.y[n - tail..]);
+    let raw_gain = features::mean(&rec.y[n - tail..]);
     if !(raw_gain.abs() > 3.0 * sigma && raw_gain.abs() > 1e-12) {
         return Err(TuningError::Unusable {
             reason: format!(
@@ -186,7 +186,7 @@ pub fn identify(
         if rec.step.index > 0 || f.quiet < 3 {
             break;
         }
-        let shift = record::mean(&ys[..f.quiet]);
+        let shift = features::mean(&ys[..f.quiet]);
         ys.iter_mut().for_each(|v| *v -= shift);
         rec.y.iter_mut().for_each(|v| *v -= sign * shift);
         rec.step.y0 += sign * shift * rec.step.amplitude;
@@ -348,7 +348,7 @@ pub fn identify(
             reason: "no area estimate was valid for any dead time".into(),
         })?;
 
-    let mean_y = record::mean(&ys);
+    let mean_y = features::mean(&ys);
     let sst = ys.iter().map(|v| (v - mean_y).powi(2)).sum::<f64>();
     let r2 = 1.0 - chosen.mse * n as f64 / sst.max(f64::MIN_POSITIVE);
     let unflip = |m: StepModel| match m {

@@ -2,6 +2,7 @@
 //! step detection, baseline removal (afopi section 2, "normalized to a unitary
 //! step response").
 
+use super::features::{mean, noise_sigma};
 use crate::error::{Result, TuningError};
 use serde::Serialize;
 
@@ -150,7 +151,7 @@ pub(crate) fn unit_step(t: &[f64], u: &[f64], y: &[f64]) -> Result<UnitStep> {
 /// of the leading samples that stay within 4σ of it (the dead-time stretch),
 /// so that one noisy first sample does not shift the whole record.
 fn initial_level(y: &[f64]) -> f64 {
-    let sigma = super::features::noise_sigma(y);
+    let sigma = noise_sigma(y);
     let mut level = y[0];
     for _ in 0..2 {
         let run = y
@@ -170,10 +171,6 @@ pub(crate) fn uniform_period(t: &[f64]) -> Option<f64> {
     t.windows(2)
         .all(|w| ((w[1] - w[0]) - h).abs() <= 1e-6 * h)
         .then_some(h)
-}
-
-pub(crate) fn mean(v: &[f64]) -> f64 {
-    v.iter().sum::<f64>() / v.len() as f64
 }
 
 #[cfg(test)]
