@@ -1,14 +1,17 @@
 //! The `fractune` daemon and tools as a library: the binary's modules, so
 //! that fuzz targets and benchmarks reach the decoders of outside input
 //! (configuration, step CSV, persisted state, IPC requests).
+//!
+//! The service: `rt` (the loops), `supervisor` (retunes, gate, persistence),
+//! `ipc`, `config`; the retune domain the service and the tools share:
+//! `autotune` (with its report and plots); the tools: `cli` (with `csv` and
+//! `robot` under the commands that use them); `files` (plant and controller
+//! files).
 
 pub mod autotune;
 pub mod cli;
 pub mod config;
-pub mod csv;
 pub mod files;
 pub mod ipc;
-pub mod plot;
-pub mod robot;
 pub mod rt;
 pub mod supervisor;

@@ -1,10 +1,10 @@
-//! The offline autotune pipeline: experiment (a sans-IO state machine driven
-//! against the simulated drive) → estimate → design → check on the estimate →
-//! discretise at the loop rate → verify on the true plant.
-//!
-//! The daemon will drive the same experiments against live drives; only
-//! [`drive`] knows that the axis here is simulated.
+//! The autotune pipeline: experiment (a sans-IO state machine) → estimate →
+//! design → check on the estimate → discretise at the loop rate → verify on
+//! the true plant. `fractune autotune` drives the experiment against a
+//! simulated axis ([`drive`]); the daemon runs the same state machines in its
+//! loops against live drives and the rest of the pipeline on a worker thread.
 
+pub mod plot;
 pub mod report;
 
 use anyhow::{Context, Result, anyhow, bail};

@@ -3,7 +3,7 @@
 //! loop, closed-loop step on the true plant).
 
 use super::{Method, Outcome};
-use crate::plot::{self, Curve};
+use crate::autotune::plot::{self, Curve};
 use anyhow::{Context, Result};
 use fractune_tuning::Plant;
 use fractune_tuning::experiment::Record;

@@ -2,8 +2,8 @@
 
 use super::output::{name_of, print_json};
 use super::parse_finite;
+use crate::autotune::plot::{self, Curve};
 use crate::files::{load_controller, load_plant};
-use crate::plot::{self, Curve};
 use anyhow::{Result, bail};
 use clap::{Args, ValueEnum};
 use fractune_tuning::discrete::auto::{self, AutoChoice, LoopCheck};

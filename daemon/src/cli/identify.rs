@@ -2,7 +2,7 @@
 
 use super::output::{name_of, print_json};
 use super::parse_finite;
-use crate::csv::parse_step_csv;
+use crate::cli::csv::parse_step_csv;
 use anyhow::{Context, Result, anyhow};
 use clap::Args;
 use fractune_tuning::TuningError;
@@ -61,7 +61,7 @@ pub fn run(a: IdentifyArgs) -> Result<()> {
         std::fs::write(path, header + &body).with_context(|| format!("cannot write {path}"))?;
     }
     if let Some(path) = &a.plot {
-        crate::plot::identification(path, &data, &id)?;
+        identification_plot(path, &data, &id)?;
     }
     if a.json {
         let mut obj = match serde_json::to_value(&id)? {
@@ -116,4 +116,79 @@ fn describe(m: &StepModel) -> String {
             _ => unreachable!("matched on Sopdt"),
         },
     }
+}
+
+/// Measured output against the identified model's response, in output
+/// units, and below it the residual (measured − model) with its ± 2σ band.
+fn identification_plot(
+    path: &str,
+    data: &crate::cli::csv::StepCsv,
+    id: &fractune_tuning::identify::Identification,
+) -> Result<()> {
+    let s = &id.step;
+    let measured: Vec<(f64, f64)> = data.t.iter().copied().zip(data.y.iter().copied()).collect();
+    let model: Vec<(f64, f64)> = data
+        .t
+        .iter()
+        .map(|&t| {
+            let m = if t >= s.time {
+                id.model.response(t - s.time)
+            } else {
+                0.0
+            };
+            (t, s.y0 + s.amplitude * m)
+        })
+        .collect();
+    let residual: Vec<(f64, f64)> = measured
+        .iter()
+        .zip(&model)
+        .map(|(m, f)| (m.0, m.1 - f.1))
+        .collect();
+    let n = residual.len().max(1) as f64;
+    let sigma = (residual.iter().map(|r| r.1 * r.1).sum::<f64>() / n).sqrt();
+    let (t0, t1) = (
+        data.t.first().copied().unwrap_or(0.0),
+        data.t.last().copied().unwrap_or(1.0),
+    );
+    let order = crate::cli::output::name_of(&id.quality.order);
+    crate::autotune::plot::stacked(
+        path,
+        &[
+            (
+                &format!("step identification: {order}, R² = {:.4}", id.r2),
+                "t (s)",
+                "y",
+                vec![
+                    crate::autotune::plot::Curve {
+                        name: "measured",
+                        points: measured,
+                    },
+                    crate::autotune::plot::Curve {
+                        name: "model",
+                        points: model,
+                    },
+                ],
+            ),
+            (
+                &format!("residual: RMS {sigma:.4}"),
+                "t (s)",
+                "measured − model",
+                vec![
+                    crate::autotune::plot::Curve {
+                        name: "residual",
+                        points: residual,
+                    },
+                    crate::autotune::plot::Curve {
+                        name: "± 2σ",
+                        points: vec![
+                            (t0, 2.0 * sigma),
+                            (t1, 2.0 * sigma),
+                            (t1, -2.0 * sigma),
+                            (t0, -2.0 * sigma),
+                        ],
+                    },
+                ],
+            ),
+        ],
+    )
 }

@@ -3,7 +3,7 @@
 //! integer PID optimised the same way (the shape of Table 5).
 
 use super::output::print_json;
-use crate::robot::{self, ArmDesign, GAIN_BOUNDS};
+use crate::cli::robot::{self, ArmDesign, GAIN_BOUNDS};
 use anyhow::{Result, bail};
 use clap::{Args, Subcommand, ValueEnum};
 use fractune_drivers::sim::arm::ArmParameters;

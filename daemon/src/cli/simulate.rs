@@ -5,8 +5,8 @@ use super::discretize::{
 };
 use super::output::{name_of, print_json};
 use super::parse_finite;
+use crate::autotune::plot::{self, Curve};
 use crate::files::{load_controller, load_plant};
-use crate::plot::{self, Curve};
 use anyhow::{Context, Result};
 use clap::Args;
 use fractune_tuning::discrete::auto::LoopCheck;

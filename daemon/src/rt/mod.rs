@@ -1,10 +1,10 @@
 //! The fixed-rate control loops: one OS thread per axis, absolute deadlines,
 //! no allocation, locking or I/O on the tick path.
 //!
-//! Each loop talks to its drive through `fractune_drivers::Drive`: today the
+//! Each loop talks to its drive through `fractune_drivers::Drive`: the
 //! embedded simulator, stepped in lock-step with the tick (it *is* the
-//! plant); real drives meet the loop in a `ProcessImage` served by their
-//! own I/O tasks (the drivers issue). The supervisor ([`crate::supervisor`])
+//! plant), or a real drive (Modbus, CiA 402, raw CAN) meeting the loop in a
+//! `ProcessImage` served by its backend thread. The supervisor ([`crate::supervisor`])
 //! talks to each loop through [`command`] channels and [`AxisShared`] atomics.
 
 mod axis_loop;

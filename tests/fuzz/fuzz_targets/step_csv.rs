@@ -2,7 +2,7 @@
 //! BOM), with and without `--ts`: parsed or refused with a line number.
 #![no_main]
 
-use fractune_daemon::csv::parse_step_csv;
+use fractune_daemon::cli::csv::parse_step_csv;
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {

@@ -1,9 +1,7 @@
 //! SVG plots (plotters): data against model, Bode of the exact against the
 //! discrete controller, closed-loop steps.
 
-use crate::csv::StepCsv;
 use anyhow::{Result, anyhow};
-use fractune_tuning::identify::Identification;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
@@ -325,77 +323,6 @@ pub fn bode(path: &str, title: &str, of: &str, magnitude: &[Curve], phase: &[Cur
         true,
     )?;
     root.present().map_err(|e| anyhow!("plot {path}: {e}"))
-}
-
-/// Measured output against the identified model's response, in output
-/// units, and below it the residual (measured − model) with its ± 2σ band.
-pub fn identification(path: &str, data: &StepCsv, id: &Identification) -> Result<()> {
-    let s = &id.step;
-    let measured: Vec<(f64, f64)> = data.t.iter().copied().zip(data.y.iter().copied()).collect();
-    let model: Vec<(f64, f64)> = data
-        .t
-        .iter()
-        .map(|&t| {
-            let m = if t >= s.time {
-                id.model.response(t - s.time)
-            } else {
-                0.0
-            };
-            (t, s.y0 + s.amplitude * m)
-        })
-        .collect();
-    let residual: Vec<(f64, f64)> = measured
-        .iter()
-        .zip(&model)
-        .map(|(m, f)| (m.0, m.1 - f.1))
-        .collect();
-    let n = residual.len().max(1) as f64;
-    let sigma = (residual.iter().map(|r| r.1 * r.1).sum::<f64>() / n).sqrt();
-    let (t0, t1) = (
-        data.t.first().copied().unwrap_or(0.0),
-        data.t.last().copied().unwrap_or(1.0),
-    );
-    let order = crate::cli::output::name_of(&id.quality.order);
-    stacked(
-        path,
-        &[
-            (
-                &format!("step identification: {order}, R² = {:.4}", id.r2),
-                "t (s)",
-                "y",
-                vec![
-                    Curve {
-                        name: "measured",
-                        points: measured,
-                    },
-                    Curve {
-                        name: "model",
-                        points: model,
-                    },
-                ],
-            ),
-            (
-                &format!("residual: RMS {sigma:.4}"),
-                "t (s)",
-                "measured − model",
-                vec![
-                    Curve {
-                        name: "residual",
-                        points: residual,
-                    },
-                    Curve {
-                        name: "± 2σ",
-                        points: vec![
-                            (t0, 2.0 * sigma),
-                            (t1, 2.0 * sigma),
-                            (t1, -2.0 * sigma),
-                            (t0, -2.0 * sigma),
-                        ],
-                    },
-                ],
-            ),
-        ],
-    )
 }
 
 #[cfg(test)]
