@@ -153,6 +153,22 @@ impl DriveHealth {
         self.status.store(h.status, Ordering::Relaxed);
         self.emcy.store(u32::from(h.emcy), Ordering::Relaxed);
     }
+
+    /// The health as of the last tick, as the drivers' one type.
+    pub fn load(&self) -> fractune_drivers::Health {
+        fractune_drivers::Health {
+            connected: self.connected.load(Ordering::Relaxed),
+            samples: self.samples.load(Ordering::Relaxed),
+            errors: self.errors.load(Ordering::Relaxed),
+            exceptions: self.exceptions.load(Ordering::Relaxed),
+            connects: self.connects.load(Ordering::Relaxed),
+            last_error: fractune_drivers::LinkError::from_code(
+                self.last_error.load(Ordering::Relaxed),
+            ),
+            status: self.status.load(Ordering::Relaxed),
+            emcy: self.emcy.load(Ordering::Relaxed) as u16,
+        }
+    }
 }
 
 impl AxisShared {

@@ -610,12 +610,12 @@ impl AxisControl {
                 tracing::warn!(
                     "axis {}: safe state ({}): output {}",
                     self.name(),
-                    fault_text(reason.code(), &self.handle.shared.drive),
+                    fault_text(reason.code(), &self.handle.shared.drive.load()),
                     self.axis.config.safety.safe_output
                 );
                 self.last_event = format!(
                     "safe state: {}",
-                    fault_text(reason.code(), &self.handle.shared.drive)
+                    fault_text(reason.code(), &self.handle.shared.drive.load())
                 );
                 if let Some(staged) = self.installing.take() {
                     tracing::warn!("axis {}: the apply in progress is cancelled", self.name());
@@ -879,6 +879,7 @@ impl AxisControl {
 
     fn status(&self, message: String) -> control::Response {
         let sh = &self.handle.shared;
+        let drive = sh.drive.load();
         let none = (f64::NAN, f64::NAN, f64::NAN);
         let progress = match &self.retune {
             Retune::Running { .. } => {
@@ -913,7 +914,7 @@ impl AxisControl {
         let message = if message.is_empty() && fault != 0 {
             format!(
                 "safe state: {} (`fractune ctl rearm {}` once healthy)",
-                fault_text(fault, &sh.drive),
+                fault_text(fault, &drive),
                 self.name()
             )
         } else if message.is_empty() {
@@ -957,14 +958,14 @@ impl AxisControl {
             staged_pm_deg: pm,
             staged_gm_db: gm,
             staged_gm_decrease_db: gm_down,
-            drive_samples: sh.drive.samples.load(Ordering::Relaxed),
-            drive_errors: sh.drive.errors.load(Ordering::Relaxed),
-            drive_exceptions: sh.drive.exceptions.load(Ordering::Relaxed),
-            drive_connects: sh.drive.connects.load(Ordering::Relaxed),
-            drive_connected: u32::from(sh.drive.connected.load(Ordering::Relaxed)),
-            drive_last_error: sh.drive.last_error.load(Ordering::Relaxed),
-            drive_status: sh.drive.status.load(Ordering::Relaxed),
-            drive_emcy: sh.drive.emcy.load(Ordering::Relaxed),
+            drive_samples: drive.samples,
+            drive_errors: drive.errors,
+            drive_exceptions: drive.exceptions,
+            drive_connects: drive.connects,
+            drive_connected: u32::from(drive.connected),
+            drive_last_error: drive.last_error.code(),
+            drive_status: drive.status,
+            drive_emcy: u32::from(drive.emcy),
             outcome: self.outcome.0,
             persisted: u32::from(self.persisted),
             outcome_id: self.outcome.1,
@@ -982,10 +983,10 @@ impl AxisControl {
 }
 
 /// What a fault code means, with the drive's EMCY code where it sent one.
-fn fault_text(code: u32, drive: &crate::rt::DriveHealth) -> String {
-    let emcy = drive.emcy.load(Ordering::Relaxed) as u16;
+fn fault_text(code: u32, drive: &fractune_drivers::Health) -> String {
+    let emcy = drive.emcy;
     match code {
-        1 if !drive.connected.load(Ordering::Relaxed) => {
+        1 if !drive.connected => {
             "no fresh feedback within safety.comm_timeout_ms (the drive link is down)".into()
         }
         1 => "no fresh feedback within safety.comm_timeout_ms".into(),
@@ -1002,9 +1003,7 @@ fn fault_text(code: u32, drive: &crate::rt::DriveHealth) -> String {
         }
         2 => "the drive reports a fault".into(),
         crate::rt::WAITING_FOR_DRIVE => {
-            let last =
-                fractune_drivers::LinkError::from_code(drive.last_error.load(Ordering::Relaxed));
-            let errors = drive.errors.load(Ordering::Relaxed);
+            let (last, errors) = (drive.last_error, drive.errors);
             if errors == 0 {
                 "waiting for the drive's first feedback (it starts by itself)".into()
             } else {
@@ -1130,7 +1129,7 @@ fn answer(req: &control::Request, controls: &mut [AxisControl]) -> control::Resp
             )),
         },
         ControlRequest::Rearm(_) => {
-            let drive = &c.handle.shared.drive;
+            let drive = c.handle.shared.drive.load();
             if matches!(
                 c.handle.shared.fault.load(Ordering::Relaxed),
                 0 | crate::rt::WAITING_FOR_DRIVE
@@ -1139,39 +1138,20 @@ fn answer(req: &control::Request, controls: &mut [AxisControl]) -> control::Resp
                     code::NOTHING,
                     format!("`{axis}` is not in its safe state"),
                 ))
-            } else if c.handle.shared.drive_faulted.load(Ordering::Relaxed)
-                && drive.connected.load(Ordering::Relaxed)
-            {
+            } else if c.handle.shared.drive_faulted.load(Ordering::Relaxed) && drive.connected {
                 // The drive latched a fault: the re-arm is the operator's
                 // fault reset; the loop re-arms once the drive is healthy.
                 c.send(Command::Rearm)
                     .map(|()| format!("resetting the drive's fault, then re-arming `{axis}`"))
-            } else if !c.handle.shared.healthy.load(Ordering::Relaxed) {
-                let why = if drive.connected.load(Ordering::Relaxed) {
+            } else if !c.handle.shared.healthy.load(Ordering::Relaxed) || !drive.connected {
+                let why = if drive.connected {
                     "its feedback is stale".to_string()
                 } else {
-                    format!(
-                        "not connected, last error: {}",
-                        fractune_drivers::LinkError::from_code(
-                            drive.last_error.load(Ordering::Relaxed)
-                        )
-                        .describe()
-                    )
+                    format!("not connected, last error: {}", drive.last_error.describe())
                 };
                 Err(fail(
                     code::BUSY,
                     format!("`{axis}`: the drive is not healthy ({why}): re-arm once it is back"),
-                ))
-            } else if !drive.connected.load(Ordering::Relaxed) {
-                let last = fractune_drivers::LinkError::from_code(
-                    drive.last_error.load(Ordering::Relaxed),
-                );
-                Err(fail(
-                    code::BUSY,
-                    format!(
-                        "`{axis}`: the drive is not healthy (not connected, last error: {}): re-arm once it is back",
-                        last.describe()
-                    ),
                 ))
             } else {
                 c.send(Command::Rearm)
