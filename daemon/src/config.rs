@@ -548,6 +548,155 @@ pub struct Loaded {
     pub warnings: Vec<String>,
 }
 
+/// A section's own checks: each reports its errors with the key's path in
+/// the axis (`safety.max_amplitude`), the caller adds `axis[i].` and the
+/// position.
+type Bad<'a> = dyn FnMut(&str, String) + 'a;
+
+impl SafetyConfig {
+    /// Checks the envelope; `limits` are the axis's output limits when they
+    /// are valid themselves.
+    fn check(&self, limits: Option<(f64, f64)>, bad: &mut Bad) {
+        let s = self;
+        if let Some((lo, hi)) = limits
+            && !(s.safe_output >= lo && s.safe_output <= hi)
+        {
+            bad(
+                "safety.safe_output",
+                format!("{} is outside [output_min, output_max]", s.safe_output),
+            );
+        }
+        for (key, v) in [
+            ("comm_timeout_ms", s.comm_timeout_ms),
+            ("max_amplitude", s.max_amplitude),
+            ("max_deviation", s.max_deviation),
+            ("max_duration_s", s.max_duration_s.unwrap_or(1.0)),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                bad(&format!("safety.{key}"), format!("{v} must be positive"));
+            }
+        }
+    }
+}
+
+impl TuningDefaults {
+    /// Checks the retune defaults against the envelope.
+    fn check(&self, s: &SafetyConfig, bad: &mut Bad) {
+        let t = self;
+        if !(t.pm_deg > 0.0 && t.pm_deg < 90.0) {
+            bad("tuning.pm_deg", format!("{} must be in (0, 90)", t.pm_deg));
+        }
+        if let Some(amp) = t.amplitude
+            && !(amp.is_finite() && amp != 0.0 && amp.abs() <= s.max_amplitude)
+        {
+            bad(
+                "tuning.amplitude",
+                format!(
+                    "{amp} must be non-zero and within safety.max_amplitude {}",
+                    s.max_amplitude
+                ),
+            );
+        }
+        if let Some(h) = t.hysteresis
+            && !(h.is_finite() && h >= 0.0)
+        {
+            bad("tuning.hysteresis", format!("{h} must be non-negative"));
+        }
+        if let Some(k) = t.sine_kp
+            && !(k.is_finite() && k > 0.0)
+        {
+            bad("tuning.sine_kp", format!("{k} must be positive"));
+        }
+        if t.sine_periods < 4 {
+            bad(
+                "tuning.sine_periods",
+                format!("{} must be at least 4", t.sine_periods),
+            );
+        }
+        if let Some(m) = t.max_start_error
+            && !(m.is_finite() && m > 0.0)
+        {
+            bad("tuning.max_start_error", format!("{m} must be positive"));
+        }
+        if !(t.settle_window_s.is_finite() && t.settle_window_s > 0.0) {
+            bad(
+                "tuning.settle_window_s",
+                format!("{} must be positive", t.settle_window_s),
+            );
+        }
+    }
+}
+
+impl ApplyConfig {
+    /// Checks the gate and the validation window.
+    fn check(&self, bad: &mut Bad) {
+        let ap = self;
+        if !(ap.min_pm_deg.is_finite() && ap.min_pm_deg >= 0.0 && ap.min_pm_deg < 90.0) {
+            bad(
+                "apply.min_pm_deg",
+                format!("{} must be in [0, 90)", ap.min_pm_deg),
+            );
+        }
+        if !(ap.min_gm_db.is_finite() && ap.min_gm_db >= 0.0) {
+            bad(
+                "apply.min_gm_db",
+                format!("{} must be non-negative", ap.min_gm_db),
+            );
+        }
+        if !(ap.warmup_s.is_finite() && (0.0..=60.0).contains(&ap.warmup_s)) {
+            bad(
+                "apply.warmup_s",
+                format!("{} must be in [0, 60]", ap.warmup_s),
+            );
+        }
+        if !(ap.transfer_s.is_finite() && ap.transfer_s > 0.0 && ap.transfer_s <= 60.0) {
+            bad(
+                "apply.transfer_s",
+                format!("{} must be in (0, 60]", ap.transfer_s),
+            );
+        }
+        if !(ap.validation_s.is_finite() && ap.validation_s >= 0.0) {
+            bad(
+                "apply.validation_s",
+                format!("{} must be non-negative", ap.validation_s),
+            );
+        } else if ap.validation_s > 0.0 && ap.max_error.is_none() {
+            bad(
+                "apply.validation_s",
+                "a validation window needs apply.max_error".into(),
+            );
+        }
+        if !(ap.check_step.is_finite() && ap.check_step != 0.0) {
+            bad(
+                "apply.check_step",
+                format!("{} must be finite and non-zero", ap.check_step),
+            );
+        }
+        if !(ap.max_kick_ratio.is_finite() && ap.max_kick_ratio > 0.0) {
+            bad(
+                "apply.max_kick_ratio",
+                format!("{} must be positive", ap.max_kick_ratio),
+            );
+        }
+        if !(ap.max_overshoot_pct.is_finite() && ap.max_overshoot_pct >= 0.0) {
+            bad(
+                "apply.max_overshoot_pct",
+                format!("{} must be non-negative", ap.max_overshoot_pct),
+            );
+        }
+        for (key, v) in [
+            ("max_error", ap.max_error),
+            ("oscillation_band", ap.oscillation_band),
+        ] {
+            if let Some(v) = v
+                && !(v.is_finite() && v > 0.0)
+            {
+                bad(&format!("apply.{key}"), format!("{v} must be positive"));
+            }
+        }
+    }
+}
+
 /// Parses and validates; every semantic problem is reported, each as
 /// `source:line:col: axis[i].key: message`.
 pub fn load(text: &str, source: &str) -> Result<Loaded> {
@@ -593,126 +742,10 @@ pub fn load(text: &str, source: &str) -> Result<Loaded> {
         if !a.setpoint.is_finite() {
             bad("setpoint", "must be finite".into());
         }
-        let s = &a.safety;
-        if limits_ok && !(s.safe_output >= a.output_min && s.safe_output <= a.output_max) {
-            bad(
-                "safe_output",
-                format!("{} is outside [output_min, output_max]", s.safe_output),
-            );
-        }
-        for (key, v) in [
-            ("comm_timeout_ms", s.comm_timeout_ms),
-            ("max_amplitude", s.max_amplitude),
-            ("max_deviation", s.max_deviation),
-            ("max_duration_s", s.max_duration_s.unwrap_or(1.0)),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                bad(key, format!("{v} must be positive"));
-            }
-        }
-        if !(a.tuning.pm_deg > 0.0 && a.tuning.pm_deg < 90.0) {
-            bad("pm_deg", format!("{} must be in (0, 90)", a.tuning.pm_deg));
-        }
-        let t = &a.tuning;
-        if let Some(amp) = t.amplitude
-            && !(amp.is_finite() && amp != 0.0 && amp.abs() <= s.max_amplitude)
-        {
-            bad(
-                "amplitude",
-                format!(
-                    "{amp} must be non-zero and within safety.max_amplitude {}",
-                    s.max_amplitude
-                ),
-            );
-        }
-        if let Some(h) = t.hysteresis
-            && !(h.is_finite() && h >= 0.0)
-        {
-            bad("hysteresis", format!("{h} must be non-negative"));
-        }
-        if let Some(k) = t.sine_kp
-            && !(k.is_finite() && k > 0.0)
-        {
-            bad("sine_kp", format!("{k} must be positive"));
-        }
-        if t.sine_periods < 4 {
-            bad(
-                "sine_periods",
-                format!("{} must be at least 4", t.sine_periods),
-            );
-        }
-        if let Some(m) = t.max_start_error
-            && !(m.is_finite() && m > 0.0)
-        {
-            bad("max_start_error", format!("{m} must be positive"));
-        }
-        if !(t.settle_window_s.is_finite() && t.settle_window_s > 0.0) {
-            bad(
-                "settle_window_s",
-                format!("{} must be positive", t.settle_window_s),
-            );
-        }
-        let ap = &a.apply;
-        if !(ap.min_pm_deg.is_finite() && ap.min_pm_deg >= 0.0 && ap.min_pm_deg < 90.0) {
-            bad(
-                "min_pm_deg",
-                format!("{} must be in [0, 90)", ap.min_pm_deg),
-            );
-        }
-        if !(ap.min_gm_db.is_finite() && ap.min_gm_db >= 0.0) {
-            bad(
-                "min_gm_db",
-                format!("{} must be non-negative", ap.min_gm_db),
-            );
-        }
-        if !(ap.warmup_s.is_finite() && (0.0..=60.0).contains(&ap.warmup_s)) {
-            bad("warmup_s", format!("{} must be in [0, 60]", ap.warmup_s));
-        }
-        if !(ap.transfer_s.is_finite() && ap.transfer_s > 0.0 && ap.transfer_s <= 60.0) {
-            bad(
-                "transfer_s",
-                format!("{} must be in (0, 60]", ap.transfer_s),
-            );
-        }
-        if !(ap.validation_s.is_finite() && ap.validation_s >= 0.0) {
-            bad(
-                "validation_s",
-                format!("{} must be non-negative", ap.validation_s),
-            );
-        } else if ap.validation_s > 0.0 && ap.max_error.is_none() {
-            bad(
-                "validation_s",
-                "a validation window needs apply.max_error".into(),
-            );
-        }
-        if !(ap.check_step.is_finite() && ap.check_step != 0.0) {
-            bad(
-                "check_step",
-                format!("{} must be finite and non-zero", ap.check_step),
-            );
-        }
-        if !(ap.max_kick_ratio.is_finite() && ap.max_kick_ratio > 0.0) {
-            bad(
-                "max_kick_ratio",
-                format!("{} must be positive", ap.max_kick_ratio),
-            );
-        }
-        if !(ap.max_overshoot_pct.is_finite() && ap.max_overshoot_pct >= 0.0) {
-            bad(
-                "max_overshoot_pct",
-                format!("{} must be non-negative", ap.max_overshoot_pct),
-            );
-        }
-        for (key, v) in [
-            ("max_error", ap.max_error),
-            ("oscillation_band", ap.oscillation_band),
-        ] {
-            if let Some(v) = v
-                && !(v.is_finite() && v > 0.0)
-            {
-                bad(key, format!("{v} must be positive"));
-            }
-        }
+        a.safety
+            .check(limits_ok.then_some((a.output_min, a.output_max)), &mut bad);
+        a.tuning.check(&a.safety, &mut bad);
+        a.apply.check(&mut bad);
         let (plant, link) = match &a.drive {
             DriveConfig::Sim {
                 plant,
@@ -720,7 +753,7 @@ pub fn load(text: &str, source: &str) -> Result<Loaded> {
                 fault_s,
                 ..
             } => {
-                for (key, w) in [("dropout_s", dropout_s), ("fault_s", fault_s)] {
+                for (key, w) in [("drive.dropout_s", dropout_s), ("drive.fault_s", fault_s)] {
                     if let Some([start, duration]) = w
                         && !(start.is_finite()
                             && *start >= 0.0
@@ -997,14 +1030,14 @@ fn canopen_link(
 ) -> Option<fractune_drivers::can::master::Cia402Settings> {
     if !(c.sdo_timeout_ms.is_finite() && c.sdo_timeout_ms > 0.0) {
         bad(
-            "sdo_timeout_ms",
+            "drive.sdo_timeout_ms",
             format!("{} must be positive", c.sdo_timeout_ms),
         );
         return None;
     }
     if f64::from(c.heartbeat_ms) * 3.0 > 10.0 * a.safety.comm_timeout_ms {
         bad(
-            "heartbeat_ms",
+            "drive.heartbeat_ms",
             format!(
                 "a heartbeat every {} ms is noticed lost only after {} ms, far beyond \
                  safety.comm_timeout_ms {}",
@@ -1115,13 +1148,13 @@ fn modbus_link(
     let transport = if tcp {
         if m.port.is_some() || m.baud.is_some() {
             bad(
-                "port",
+                "drive.port",
                 "port and baud belong to kind = \"modbus-rtu\"".into(),
             );
         }
         let Some(address) = &m.address else {
             bad(
-                "address",
+                "drive.address",
                 "a modbus-tcp drive needs address = \"host:port\"".into(),
             );
             return None;
@@ -1129,16 +1162,22 @@ fn modbus_link(
         match std::net::ToSocketAddrs::to_socket_addrs(address.as_str()).map(|mut it| it.next()) {
             Ok(Some(sa)) => Transport::Tcp(sa),
             Ok(None) | Err(_) => {
-                bad("address", format!("`{address}` is not a host:port"));
+                bad("drive.address", format!("`{address}` is not a host:port"));
                 return None;
             }
         }
     } else {
         if m.address.is_some() {
-            bad("address", "address belongs to kind = \"modbus-tcp\"".into());
+            bad(
+                "drive.address",
+                "address belongs to kind = \"modbus-tcp\"".into(),
+            );
         }
         let (Some(port), Some(baud)) = (&m.port, m.baud) else {
-            bad("port", "a modbus-rtu drive needs port and baud".into());
+            bad(
+                "drive.port",
+                "a modbus-rtu drive needs port and baud".into(),
+            );
             return None;
         };
         Transport::Rtu {
@@ -1147,7 +1186,10 @@ fn modbus_link(
         }
     };
     if !(m.timeout_ms.is_finite() && m.timeout_ms > 0.0) {
-        bad("timeout_ms", format!("{} must be positive", m.timeout_ms));
+        bad(
+            "drive.timeout_ms",
+            format!("{} must be positive", m.timeout_ms),
+        );
         return None;
     }
     let period_ms = 1e3 / a.rate_hz;
@@ -1299,15 +1341,20 @@ mod tests {
         let e = load(&text, "bad.toml").expect_err("invalid").to_string();
         assert!(e.starts_with("4 error(s)"), "{e}");
         assert!(
-            e.contains("axis[0].amplitude: 5 must be non-zero and within safety.max_amplitude 2"),
+            e.contains(
+                "axis[0].tuning.amplitude: 5 must be non-zero and within safety.max_amplitude 2"
+            ),
             "{e}"
         );
-        assert!(e.contains("axis[0].max_error: -1 must be positive"), "{e}");
         assert!(
-            e.contains("axis[0].warmup_s: 100 must be in [0, 60]"),
+            e.contains("axis[0].apply.max_error: -1 must be positive"),
             "{e}"
         );
-        assert!(e.contains("axis[1].dropout_s"), "{e}");
+        assert!(
+            e.contains("axis[0].apply.warmup_s: 100 must be in [0, 60]"),
+            "{e}"
+        );
+        assert!(e.contains("axis[1].drive.dropout_s"), "{e}");
         let e = load(
             &DEFAULT_CONFIG.replace("max_error = 1.5\n", ""),
             "novalidation.toml",

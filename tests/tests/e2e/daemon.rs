@@ -72,7 +72,7 @@ fn check_config_reports_every_error() {
     assert_eq!(code, 1);
     assert!(err.contains("2 error(s)"), "one error per cause: {err}");
     assert!(
-        err.contains("axis[0].output_max") && err.contains("axis[1].comm_timeout_ms"),
+        err.contains("axis[0].output_max") && err.contains("axis[1].safety.comm_timeout_ms"),
         "{err}"
     );
     // One error per line (issue #14).
