@@ -87,7 +87,7 @@ pub struct Gate {
     /// Closed-loop stability used.
     pub stable: Option<bool>,
     /// Where the margins come from.
-    pub basis: &'static str,
+    pub basis: String,
     /// The saturated step check, when a plant or model was available.
     pub saturated: Option<SaturatedCheck>,
     /// The control effort check.
@@ -97,22 +97,23 @@ pub struct Gate {
 }
 
 /// Judges `predicted` (from the experiment's data), completed by `plant_check`
-/// (the same design on the simulated drive's plant) where the data say nothing.
+/// (the same design on a plant, and which: the simulated drive's plant or a
+/// real drive's configured model) where the data say nothing.
 pub fn judge(
     cfg: &ApplyConfig,
     predicted: &LoopMargins,
-    plant_check: Option<&LoopMargins>,
+    plant_check: Option<(&LoopMargins, &str)>,
     saturated: Option<SaturatedCheck>,
     effort: Option<Effort>,
 ) -> Gate {
     let model_based = predicted.stable.is_some();
     let (source, basis) = match (model_based, plant_check) {
-        (true, _) => (Some(predicted), "identified model"),
-        (false, Some(p)) => (
+        (true, _) => (Some(predicted), "identified model".to_string()),
+        (false, Some((p, checked_on))) => (
             Some(p),
-            "measured point; gain margin and stability on the simulated drive's plant",
+            format!("measured point; gain margin and stability on the {checked_on}"),
         ),
-        (false, None) => (None, "measured point only"),
+        (false, None) => (None, "measured point only".to_string()),
     };
     let stable = source.and_then(|m| m.stable);
     // Both directions: the gain may rise (phase crossovers with |L| < 1) and,
@@ -260,7 +261,13 @@ mod tests {
         let g = judge(&cfg, &point, None, None, None);
         assert!(!g.passed && g.reasons.iter().any(|r| r.contains("stability unknown")));
         let on_plant = margins(71.0, Some(12.0), Some(true));
-        let g = judge(&cfg, &point, Some(&on_plant), None, None);
+        let g = judge(
+            &cfg,
+            &point,
+            Some((&on_plant, "simulated plant")),
+            None,
+            None,
+        );
         assert!(g.passed, "{g:?}");
         assert_eq!(g.phase_margin_deg, Some(70.0));
         let allow = ApplyConfig {

@@ -1073,8 +1073,8 @@ fn answer(req: &control::Request, controls: &mut [AxisControl]) -> control::Resp
         .reply();
     };
     let done = match req {
-        ControlRequest::List => Ok(String::new()),
-        ControlRequest::Status(_) => Ok(String::new()),
+        // (A list was answered above: it names no axis.)
+        ControlRequest::List | ControlRequest::Status(_) => Ok(String::new()),
         ControlRequest::Setpoint(_, value) => {
             let [lo, hi] = c.axis.setpoint_range;
             if !value.is_finite() {

@@ -220,17 +220,13 @@ pub fn run_design(job: DesignJob) -> Result<Staged, String> {
         u_limits,
         apply.max_kick_ratio,
     );
-    let mut gate = judge(
+    let gate = judge(
         &apply,
         &outcome.predicted,
-        Some(&outcome.verified.margins),
+        Some((&outcome.verified.margins, checked_on)),
         Some(saturated),
         Some(effort),
     );
-    if gate.basis.starts_with("measured point; gain margin") && plant_source != "simulated plant" {
-        // A real drive's completion comes from its `drive.model`.
-        gate.basis = "measured point; gain margin and stability on the drive's configured model";
-    }
     let mut v = serde_json::to_value(&outcome).map_err(|e| fail(e.to_string()))?;
     if let Value::Object(map) = &mut v {
         map.insert("id".into(), json!(id));

@@ -225,23 +225,32 @@ async fn sdo_read(
     }
 }
 
-/// Logs a refused write and turns it into the link error the status shows.
-fn refused(s: &Cia402Settings, what: &str, object: Object, value: u32, f: SdoFailure) -> LinkError {
+/// Logs a refused transfer (`action`: `write 0x6060:0 = 0xa`, `read
+/// 0x1a00:2`) and turns it into the link error the status shows.
+fn refused(
+    s: &Cia402Settings,
+    what: &str,
+    action: &str,
+    object: Object,
+    f: SdoFailure,
+) -> LinkError {
     match f {
         SdoFailure::Link(e) => e,
         SdoFailure::Abort(code) => {
             tracing::error!(
-                "CiA 402 drive {} node {}: {what}: SDO write {:#06x}:{} = {value:#x} refused: {:#010x} ({})",
+                "CiA 402 drive {} node {}: {what}: SDO {action} refused: {:#010x} ({})",
                 s.interface,
                 s.node,
-                object.index,
-                object.sub,
                 code,
                 cia402::abort::describe(code)
             );
             LinkError::Configuration(object.index, object.sub)
         }
     }
+}
+
+fn write_action(object: Object, value: u32) -> String {
+    format!("write {:#06x}:{} = {value:#x}", object.index, object.sub)
 }
 
 /// Sets one PDO as `want` says: read back; where it differs, write it in the
@@ -277,23 +286,20 @@ async fn configure_pdo(
     for (object, value, len) in want.writes() {
         sdo_write(s, ids, sock, object, value, len)
             .await
-            .map_err(|f| refused(s, &want.describe(object), object, value, f))?;
+            .map_err(|f| {
+                refused(
+                    s,
+                    &want.describe(object),
+                    &write_action(object, value),
+                    object,
+                    f,
+                )
+            })?;
     }
     for (object, value, mask) in want.readback() {
-        let got = sdo_read(s, ids, sock, object).await.map_err(|f| match f {
-            SdoFailure::Link(e) => e,
-            SdoFailure::Abort(code) => {
-                tracing::error!(
-                    "CiA 402 drive {} node {}: {}: SDO read {:#06x}:{} refused: {code:#010x} ({})",
-                    s.interface,
-                    s.node,
-                    want.describe(object),
-                    object.index,
-                    object.sub,
-                    cia402::abort::describe(code)
-                );
-                LinkError::Configuration(object.index, object.sub)
-            }
+        let got = sdo_read(s, ids, sock, object).await.map_err(|f| {
+            let action = format!("read {:#06x}:{}", object.index, object.sub);
+            refused(s, &want.describe(object), &action, object, f)
         })?;
         if got & mask != value & mask {
             tracing::error!(
@@ -426,7 +432,8 @@ async fn session(
     }
     for (object, value, len) in writes {
         if let Err(f) = sdo_write(s, &ids, sock, object, value, len).await {
-            image.count_error(refused(s, "configuration", object, value, f));
+            let action = write_action(object, value);
+            image.count_error(refused(s, "configuration", &action, object, f));
             return End::Restart;
         }
     }
