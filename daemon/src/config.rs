@@ -54,6 +54,13 @@ pub struct DaemonConfig {
     /// the running controller's are always kept).
     #[serde(default = "twenty")]
     pub keep_stages: usize,
+    /// Serve OpenMetrics for Prometheus on this `host:port` (off when absent;
+    /// `127.0.0.1:9464` is the usual choice).
+    #[serde(default)]
+    pub metrics_listen: Option<String>,
+    /// `metrics_listen` resolved by [`load`] (or set by `run --metrics`).
+    #[serde(skip)]
+    pub metrics_addr: Option<std::net::SocketAddr>,
 }
 
 impl Default for DaemonConfig {
@@ -66,6 +73,8 @@ impl Default for DaemonConfig {
             realtime_priority: None,
             lock_memory: false,
             keep_stages: twenty(),
+            metrics_listen: None,
+            metrics_addr: None,
         }
     }
 }
@@ -246,15 +255,46 @@ fn five_hundred() -> f64 {
     500.0
 }
 
-/// The I/O backend of a real drive, resolved from its config.
-#[derive(Debug, Clone, PartialEq)]
+/// The drive of an axis, resolved from its config: what [`Backend::open`]
+/// starts for the loop.
+#[derive(Debug, Clone)]
 pub enum Backend {
+    /// The simulated drive: this plant, sampled at the loop period.
+    Sim {
+        /// The simulated plant.
+        plant: Plant,
+        /// The loop period (s).
+        ts: f64,
+        /// Noise, dropouts, faults and the output limits.
+        options: fractune_drivers::sim::SimOptions,
+    },
     /// Modbus TCP or RTU.
     Modbus(LinkSettings),
     /// CiA 402 over CANopen.
     Cia402(fractune_drivers::can::master::Cia402Settings),
     /// Raw CAN frames.
     CanRaw(fractune_drivers::can::raw_drive::RawSettings),
+}
+
+impl Backend {
+    /// Starts the drive (a backend's I/O thread, or the simulator) and hands
+    /// the loop its `Drive`: the loop never sees which backend it is.
+    pub fn open(&self) -> Result<Box<dyn fractune_drivers::Drive>, fractune_drivers::DriverError> {
+        use fractune_drivers::{can, modbus, sim::SimulatedAxis};
+        Ok(match self {
+            Backend::Sim { plant, ts, options } => {
+                Box::new(SimulatedAxis::new(plant, *ts, *options)?)
+            }
+            Backend::Modbus(link) => Box::new(modbus::start(link.clone())?),
+            Backend::Cia402(link) => Box::new(can::master::start(link.clone())?),
+            Backend::CanRaw(link) => Box::new(can::raw_drive::start(link.clone())?),
+        })
+    }
+
+    /// Whether this is the simulated drive.
+    pub fn is_simulated(&self) -> bool {
+        matches!(self, Backend::Sim { .. })
+    }
 }
 
 /// `[axis.drive]` of a Modbus drive and its register map.
@@ -367,7 +407,7 @@ pub struct TuningDefaults {
     /// `relay`, `sine` or `step` (anything else is a parse error with its
     /// line).
     #[serde(default = "relay")]
-    pub method: crate::autotune::Method,
+    pub method: fractune_tuning::autotune::Method,
     /// Crossover (rad/s).
     #[serde(default)]
     pub wc_rad_s: Option<f64>,
@@ -512,8 +552,8 @@ fn eight() -> u32 {
     8
 }
 
-fn relay() -> crate::autotune::Method {
-    crate::autotune::Method::Relay
+fn relay() -> fractune_tuning::autotune::Method {
+    fractune_tuning::autotune::Method::Relay
 }
 fn sixty() -> f64 {
     60.0
@@ -527,8 +567,8 @@ pub struct ReadyAxis {
     /// The plant the gate checks designs on: the simulated drive's own, or
     /// the configured model of a real drive (none: not known).
     pub plant: Option<Plant>,
-    /// The I/O backend of a real drive (none: the simulator).
-    pub link: Option<Backend>,
+    /// The drive: the simulator or a real drive's I/O backend.
+    pub backend: Backend,
     /// The discrete controller at the loop rate.
     pub discrete: Discretization,
     /// Band centre it was discretised about (rad/s).
@@ -697,6 +737,140 @@ impl ApplyConfig {
     }
 }
 
+impl AxisConfig {
+    /// Checks the axis's own keys and its `safety`, `tuning` and `apply`
+    /// sections; `true` when a bad rate or bad limits end this axis's checks
+    /// (no cascading errors).
+    fn check(&self, bad: &mut Bad) -> bool {
+        // A bad rate or bad limits end this axis's checks: no cascading errors.
+        let mut fatal = false;
+        if !(self.rate_hz.is_finite() && self.rate_hz > 0.0 && self.rate_hz <= 20_000.0) {
+            bad("rate_hz", format!("{} must be in (0, 20000]", self.rate_hz));
+            fatal = true;
+        }
+        let limits_ok = self.output_min < self.output_max;
+        if !limits_ok {
+            bad(
+                "output_max",
+                format!(
+                    "{} must exceed output_min {}",
+                    self.output_max, self.output_min
+                ),
+            );
+            fatal = true;
+        }
+        if let Some(s) = self.slew_per_s
+            && !(s.is_finite() && s > 0.0)
+        {
+            bad("slew_per_s", format!("{s} must be positive"));
+        }
+        if !self.setpoint.is_finite() {
+            bad("setpoint", "must be finite".into());
+        }
+        self.safety
+            .check(limits_ok.then_some((self.output_min, self.output_max)), bad);
+        self.tuning.check(&self.safety, bad);
+        self.apply.check(bad);
+        fatal
+    }
+}
+
+impl DriveConfig {
+    /// Checks `[axis.drive]` of axis `a` and resolves it: the plant the gate
+    /// checks on (`Some(None)`: none known; `None`: refused) and the backend
+    /// that opens the drive (`None`: refused). A CiA 402 axis with a bit
+    /// rate adds its bus load to `bus_loads` for the whole-bus check.
+    fn resolve(
+        &self,
+        a: &AxisConfig,
+        bad: &mut Bad,
+        warnings: &mut Vec<String>,
+        bus_loads: &mut Vec<(String, u32, f64, String)>,
+    ) -> (Option<Option<Plant>>, Option<Backend>) {
+        match self {
+            &DriveConfig::Sim {
+                ref plant,
+                dropout_s,
+                fault_s,
+                noise_sigma,
+                seed,
+            } => {
+                for (key, w) in [("drive.dropout_s", &dropout_s), ("drive.fault_s", &fault_s)] {
+                    if let Some([start, duration]) = w
+                        && !(start.is_finite()
+                            && *start >= 0.0
+                            && duration.is_finite()
+                            && *duration > 0.0)
+                    {
+                        bad(
+                            key,
+                            format!(
+                                "[{start}, {duration}] must be [start ≥ 0, duration > 0] seconds"
+                            ),
+                        );
+                    }
+                }
+                match config_plant(plant) {
+                    Ok(p) => {
+                        let options = fractune_drivers::sim::SimOptions {
+                            noise_sigma,
+                            seed,
+                            u_min: a.output_min,
+                            u_max: a.output_max,
+                            dropout: dropout_s.map(|[a, d]| (a, d)),
+                            fault: fault_s.map(|[a, d]| (a, d)),
+                            ..fractune_drivers::sim::SimOptions::default()
+                        };
+                        let ts = 1.0 / a.rate_hz;
+                        let sim = Backend::Sim {
+                            plant: p.clone(),
+                            ts,
+                            options,
+                        };
+                        (Some(Some(p)), Some(sim))
+                    }
+                    Err(e) => {
+                        bad("drive.plant", e.to_string());
+                        (None, None)
+                    }
+                }
+            }
+            DriveConfig::ModbusTcp(m) | DriveConfig::ModbusRtu(m) => {
+                let tcp = matches!(self, DriveConfig::ModbusTcp(_));
+                let model = load_model(m.model.as_deref(), bad);
+                let link = modbus_link(m, tcp, a, bad, warnings);
+                (model, link.map(Backend::Modbus))
+            }
+            DriveConfig::Canopen(c) => {
+                let model = load_model(c.model.as_deref(), bad);
+                let link = canopen_link(c, a, bad);
+                if let (Some(rate), Some(_)) = (c.bitrate, &link) {
+                    bus_loads.push((c.interface.clone(), rate, a.rate_hz, a.name.clone()));
+                }
+                (model, link.map(Backend::Cia402))
+            }
+            DriveConfig::CanRaw(c) => {
+                let model = load_model(c.model.as_deref(), bad);
+                let settings = fractune_drivers::can::raw_drive::RawSettings {
+                    interface: c.interface.clone(),
+                    command: c.command,
+                    feedback: c.feedback,
+                    disabled_command: c.disabled_command.unwrap_or(a.safety.safe_output),
+                    period: std::time::Duration::from_secs_f64(1.0 / a.rate_hz),
+                };
+                let link = match settings.validate() {
+                    Ok(()) => Some(Backend::CanRaw(settings)),
+                    Err(e) => {
+                        bad("drive", e.to_string());
+                        None
+                    }
+                };
+                (model, link)
+            }
+        }
+    }
+}
+
 /// Parses and validates; every semantic problem is reported, each as
 /// `source:line:col: axis[i].key: message`.
 pub fn load(text: &str, source: &str) -> Result<Loaded> {
@@ -720,95 +894,8 @@ pub fn load(text: &str, source: &str) -> Result<Loaded> {
         if let Some(why) = crate::ipc::invalid_name(&a.name, crate::ipc::control::NAME_LEN) {
             bad("name", format!("`{}` {why}", a.name));
         }
-        // A bad rate or bad limits end this axis's checks: no cascading errors.
-        let mut fatal = false;
-        if !(a.rate_hz.is_finite() && a.rate_hz > 0.0 && a.rate_hz <= 20_000.0) {
-            bad("rate_hz", format!("{} must be in (0, 20000]", a.rate_hz));
-            fatal = true;
-        }
-        let limits_ok = a.output_min < a.output_max;
-        if !limits_ok {
-            bad(
-                "output_max",
-                format!("{} must exceed output_min {}", a.output_max, a.output_min),
-            );
-            fatal = true;
-        }
-        if let Some(s) = a.slew_per_s
-            && !(s.is_finite() && s > 0.0)
-        {
-            bad("slew_per_s", format!("{s} must be positive"));
-        }
-        if !a.setpoint.is_finite() {
-            bad("setpoint", "must be finite".into());
-        }
-        a.safety
-            .check(limits_ok.then_some((a.output_min, a.output_max)), &mut bad);
-        a.tuning.check(&a.safety, &mut bad);
-        a.apply.check(&mut bad);
-        let (plant, link) = match &a.drive {
-            DriveConfig::Sim {
-                plant,
-                dropout_s,
-                fault_s,
-                ..
-            } => {
-                for (key, w) in [("drive.dropout_s", dropout_s), ("drive.fault_s", fault_s)] {
-                    if let Some([start, duration]) = w
-                        && !(start.is_finite()
-                            && *start >= 0.0
-                            && duration.is_finite()
-                            && *duration > 0.0)
-                    {
-                        bad(
-                            key,
-                            format!(
-                                "[{start}, {duration}] must be [start ≥ 0, duration > 0] seconds"
-                            ),
-                        );
-                    }
-                }
-                match config_plant(plant) {
-                    Ok(p) => (Some(Some(p)), None),
-                    Err(e) => {
-                        bad("drive.plant", e.to_string());
-                        (None, None)
-                    }
-                }
-            }
-            DriveConfig::ModbusTcp(m) | DriveConfig::ModbusRtu(m) => {
-                let tcp = matches!(a.drive, DriveConfig::ModbusTcp(_));
-                let model = load_model(m.model.as_deref(), &mut bad);
-                let link = modbus_link(m, tcp, a, &mut bad, &mut warnings);
-                (model, link.map(Backend::Modbus))
-            }
-            DriveConfig::Canopen(c) => {
-                let model = load_model(c.model.as_deref(), &mut bad);
-                let link = canopen_link(c, a, &mut bad);
-                if let (Some(rate), Some(_)) = (c.bitrate, &link) {
-                    bus_loads.push((c.interface.clone(), rate, a.rate_hz, a.name.clone()));
-                }
-                (model, link.map(Backend::Cia402))
-            }
-            DriveConfig::CanRaw(c) => {
-                let model = load_model(c.model.as_deref(), &mut bad);
-                let settings = fractune_drivers::can::raw_drive::RawSettings {
-                    interface: c.interface.clone(),
-                    command: c.command,
-                    feedback: c.feedback,
-                    disabled_command: c.disabled_command.unwrap_or(a.safety.safe_output),
-                    period: std::time::Duration::from_secs_f64(1.0 / a.rate_hz),
-                };
-                let link = match settings.validate() {
-                    Ok(()) => Some(Backend::CanRaw(settings)),
-                    Err(e) => {
-                        bad("drive", e.to_string());
-                        None
-                    }
-                };
-                (model, link)
-            }
-        };
+        let fatal = a.check(&mut bad);
+        let (plant, link) = a.drive.resolve(a, &mut bad, &mut warnings, &mut bus_loads);
         if fatal {
             continue;
         }
@@ -856,7 +943,6 @@ pub fn load(text: &str, source: &str) -> Result<Loaded> {
             bad("controller", e.to_string());
             continue;
         }
-        let real = !matches!(a.drive, DriveConfig::Sim { .. });
         let Some(setpoint_range) = setpoint_range(
             a,
             plant.as_ref().and_then(Option::as_ref),
@@ -865,13 +951,11 @@ pub fn load(text: &str, source: &str) -> Result<Loaded> {
         ) else {
             continue;
         };
-        if let Some(plant) = plant
-            && (link.is_some() || !real)
-        {
+        if let (Some(plant), Some(backend)) = (plant, link) {
             ready.push(ReadyAxis {
                 config: a.clone(),
                 plant,
-                link,
+                backend,
                 discrete,
                 wc_rad_s: wc,
                 setpoint_range,
@@ -908,15 +992,43 @@ pub fn load(text: &str, source: &str) -> Result<Loaded> {
             "{source}:{at} daemon.realtime_priority: {p} must be in 1..=99"
         ));
     }
+    let mut daemon = config.daemon;
+    if let Some(listen) = &daemon.metrics_listen {
+        match metrics_address(listen) {
+            Ok(addr) => daemon.metrics_addr = Some(addr),
+            Err(why) => {
+                let at = find_daemon_key(text, "metrics_listen");
+                errors.push(format!("{source}:{at} daemon.metrics_listen: {why}"));
+            }
+        }
+    }
     if errors.is_empty() {
         Ok(Loaded {
-            daemon: config.daemon,
+            daemon,
             axes: ready,
             warnings,
         })
     } else {
         Err(anyhow!("{} error(s):\n{}", errors.len(), errors.join("\n")))
     }
+}
+
+/// A metrics listen address: `host:port` (an IP address or a name such as
+/// `localhost`), resolved to its first address.
+pub fn metrics_address(listen: &str) -> std::result::Result<std::net::SocketAddr, String> {
+    use std::net::ToSocketAddrs;
+    let hint = "expected host:port, e.g. 127.0.0.1:9464";
+    if listen
+        .rsplit_once(':')
+        .is_none_or(|(_, port)| port.parse::<u16>().is_err())
+    {
+        return Err(format!("`{listen}`: {hint}"));
+    }
+    listen
+        .to_socket_addrs()
+        .map_err(|e| format!("`{listen}`: {e} ({hint})"))?
+        .next()
+        .ok_or_else(|| format!("`{listen}`: no address ({hint})"))
 }
 
 /// The setpoints an axis accepts: `setpoint_min/max` where given, else what

@@ -3,15 +3,16 @@
 //! (configuration, step CSV, persisted state, IPC requests).
 //!
 //! The service: `rt` (the loops), `supervisor` (retunes, gate, persistence),
-//! `ipc`, `config`; the retune domain the service and the tools share:
-//! `autotune` (with its report and plots); the tools: `cli` (with `csv` and
-//! `robot` under the commands that use them); `files` (plant and controller
-//! files).
+//! `ipc`, `config`; what a retune leaves behind, shared by the service and
+//! the tools: `report` (stage files, JSON forms, plots; the pipeline itself
+//! is `fractune_tuning::autotune`); the tools: `cli` (with `csv` and `robot`
+//! under the commands that use them); `files` (plant and controller files).
 
-pub mod autotune;
 pub mod cli;
 pub mod config;
 pub mod files;
 pub mod ipc;
+pub mod metrics;
+pub mod report;
 pub mod rt;
 pub mod supervisor;

@@ -100,6 +100,14 @@ class Response(ctypes.Structure):
         ("experiment_stage", ctypes.c_uint32),
         ("experiment_done", ctypes.c_uint32),
         ("experiment_total", ctypes.c_uint32),
+        ("skipped", ctypes.c_uint64),
+        ("periods", ctypes.c_uint64),
+        ("period_p50_us", ctypes.c_double),
+        ("period_p99_us", ctypes.c_double),
+        ("period_max_us", ctypes.c_double),
+        ("validations_passed", ctypes.c_uint64),
+        ("validation_rollbacks", ctypes.c_uint64),
+        ("last_retune_s", ctypes.c_double),
         ("message", ctypes.c_uint8 * MESSAGE_LEN),
     ]
 

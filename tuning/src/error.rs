@@ -100,6 +100,54 @@ pub enum TuningError {
         /// Why not.
         reason: String,
     },
+    /// An autotune experiment's plan does not fit its duration limit.
+    #[error(
+        "the {method} experiment needs ≈ {needed_s:.0} s at ωc = {wc} rad/s ({basis}); {limit} is {max_duration_s}"
+    )]
+    PlanTooLong {
+        /// `relay`, `sine` or `step`.
+        method: &'static str,
+        /// The plan's duration (s).
+        needed_s: f64,
+        /// The design crossover (rad/s).
+        wc: f64,
+        /// How the plan was reckoned.
+        basis: &'static str,
+        /// The limit as the user spells it (a flag or a config key).
+        limit: String,
+        /// Its value (s).
+        max_duration_s: f64,
+    },
+    /// An autotune design fails its check on the estimate.
+    #[error("refused: {reason}")]
+    Refused {
+        /// Which check failed, with the figures.
+        reason: String,
+    },
+    /// No controller structure meets the specification on the data.
+    #[error("{reason}")]
+    NoController {
+        /// Why, with what would work instead.
+        reason: String,
+    },
+    /// Another error, with what was being done when it happened.
+    #[error("{context}: {inner}")]
+    Context {
+        /// What was being done.
+        context: String,
+        /// The error (not a `source`: the message already holds it).
+        inner: Box<TuningError>,
+    },
+}
+
+impl TuningError {
+    /// This error with what was being done in front of it.
+    pub fn context(self, context: impl Into<String>) -> Self {
+        TuningError::Context {
+            context: context.into(),
+            inner: Box::new(self),
+        }
+    }
 }
 
 /// Result alias for this crate.

@@ -4,13 +4,16 @@
 use super::output::{describe, margin_text, name_of, print_json};
 use super::parse_finite;
 use super::progress::ExperimentProgress;
-use crate::autotune::{self, Method, Request, overshoot_over_gains};
 use crate::files::load_plant;
-use anyhow::{Result, bail};
+use anyhow::{Result, anyhow, bail};
 use clap::{Args, ValueEnum};
 use fractune_drivers::sim::{SimOptions, SimulatedAxis};
+use fractune_tuning::Plant;
+use fractune_tuning::autotune::{
+    self, AnyExperiment, Method, Outcome, Request, overshoot_over_gains,
+};
 use fractune_tuning::error::Compact;
-use fractune_tuning::experiment::Envelope;
+use fractune_tuning::experiment::{Abort, Envelope, Experiment, Progress, Step};
 use serde_json::{Value, json};
 use std::path::PathBuf;
 
@@ -179,11 +182,11 @@ pub fn run(a: AutotuneArgs) -> Result<()> {
     // with --json or when stderr is not a terminal (the run takes a second).
     let mut shown = ExperimentProgress::new(format!("{} experiment", name_of(&method)), a.json);
     let outcome = if shown.is_bar() {
-        autotune::autotune(&req, &truth, &mut axis, &mut |t, p| {
+        autotune_on(&req, &truth, &mut axis, &mut |t, p| {
             shown.update(t, plan.duration_s, p)
         })
     } else {
-        autotune::autotune(&req, &truth, &mut axis, &mut |_, _| {})
+        autotune_on(&req, &truth, &mut axis, &mut |_, _| {})
     };
     shown.finish();
     let outcome = outcome?;
@@ -197,7 +200,7 @@ pub fn run(a: AutotuneArgs) -> Result<()> {
         );
         map.insert(
             "discrete".into(),
-            Value::Object(super::discretize::json_of(&outcome.discrete, a.wc)?),
+            Value::Object(crate::report::discrete_json(&outcome.discrete, a.wc)?),
         );
         if a.gain_sweep {
             let gains: Vec<f64> = (0..=6).map(|i| 0.7 + 0.1 * f64::from(i)).collect();
@@ -212,7 +215,7 @@ pub fn run(a: AutotuneArgs) -> Result<()> {
         }
     }
     if let Some(dir) = &a.report {
-        autotune::report::write(dir, &v, &outcome, &truth, a.pm)?;
+        crate::report::write(dir, &v, &outcome, &truth, a.pm)?;
     }
     if a.json
         && let Value::Object(map) = &v
@@ -264,4 +267,61 @@ fn spread(v: &[f64]) -> f64 {
             (a.min(x), b.max(x))
         });
     hi - lo
+}
+
+/// Drives `exp` against `axis` until it finishes (or `max_samples`).
+pub fn drive<E: Experiment>(
+    exp: &mut E,
+    axis: &mut SimulatedAxis,
+    max_samples: usize,
+    progress: &mut dyn FnMut(f64, Progress),
+) -> Result<E::Result> {
+    for k in 0..max_samples {
+        let t = axis.time();
+        if k % 1000 == 0 {
+            progress(t, exp.progress());
+        }
+        let y = axis.measure();
+        match exp.step(t, y) {
+            Step::Output(u) => axis.apply(u),
+            Step::Done(r) => {
+                axis.apply(exp.safe_output());
+                return Ok(r);
+            }
+            Step::Aborted(a) => {
+                axis.apply(exp.safe_output());
+                return Err(abort_error(&a));
+            }
+        }
+    }
+    bail!("experiment still running after {max_samples} samples")
+}
+
+fn abort_error(a: &Abort) -> anyhow::Error {
+    let reason = serde_json::to_value(&a.reason)
+        .map(|v| v.to_string())
+        .unwrap_or_else(|_| format!("{:?}", a.reason));
+    anyhow!(
+        "experiment aborted at t = {:.4} s after {} samples: {reason}",
+        a.at,
+        a.record.len()
+    )
+}
+
+/// Runs one autotune on `truth` (simulated as `axis`, from rest);
+/// `progress` sees the simulated time and the experiment's progress.
+pub fn autotune_on(
+    req: &Request,
+    truth: &Plant,
+    axis: &mut SimulatedAxis,
+    progress: &mut dyn FnMut(f64, Progress),
+) -> Result<Outcome> {
+    let max_samples = (req.envelope.max_duration / req.ts).ceil() as usize + 10;
+    let mut running = AnyExperiment::start(req, 0.0, 0.0)?;
+    let finished = drive(&mut running, axis, max_samples, progress)?;
+    Ok(autotune::verify_design(
+        req,
+        autotune::design(req, finished)?,
+        truth,
+    )?)
 }

@@ -195,7 +195,7 @@ fn bare_loop(rate: f64, ticks: u64, priority: Option<i32>) -> TimingSummary {
         },
     );
     let period_ns = (1e9 / rate).round() as u64;
-    let mut stats = TimingStats::default();
+    let stats = TimingStats::default();
     let start = clock::now_ns();
     let mut last = start;
     for k in 0..ticks {

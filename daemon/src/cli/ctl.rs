@@ -193,12 +193,12 @@ fn nan_null(v: f64) -> serde_json::Value {
 /// A margin off the wire (NaN: unknown) as JSON: the number, `"infinite"`
 /// or `null`.
 fn margin_json(v: f64) -> serde_json::Value {
-    crate::autotune::margin_value((!v.is_nan()).then_some(v))
+    crate::report::margin_value((!v.is_nan()).then_some(v))
 }
 
 /// A margin off the wire for people.
 fn margin_words(v: f64) -> String {
-    crate::autotune::margin_text((!v.is_nan()).then_some(v))
+    crate::report::margin_text((!v.is_nan()).then_some(v))
 }
 
 /// A margin in a JSON report (number, `"infinite"` or `null`) for people.
@@ -235,6 +235,10 @@ fn status_value(axis: &str, r: &control::Response) -> serde_json::Value {
            "settled": r.flags & control::flags::SETTLED != 0,
            "outcome": control::outcome::name(r.outcome), "outcome_id": r.outcome_id,
            "persisted": r.persisted != 0, "overruns": r.overruns,
+           "timing": {"periods": r.periods, "p50_us": r.period_p50_us, "p99_us": r.period_p99_us,
+                      "max_us": r.period_max_us, "overruns": r.overruns, "skipped": r.skipped},
+           "validations": {"passed": r.validations_passed, "rolled_back": r.validation_rollbacks},
+           "last_retune_s": nan_null(r.last_retune_s),
            "drive": {"connected": r.drive_connected != 0, "samples": r.drive_samples,
                      "errors": r.drive_errors, "exceptions": r.drive_exceptions,
                      "connects": r.drive_connects,

@@ -2,8 +2,8 @@
 
 use super::output::{name_of, print_json};
 use super::parse_finite;
-use crate::autotune::plot::{self, Curve};
 use crate::files::{load_controller, load_plant};
+use crate::report::plot::{self, Curve};
 use anyhow::{Result, bail};
 use clap::{Args, ValueEnum};
 use fractune_tuning::discrete::auto::{self, AutoChoice, LoopCheck};
@@ -15,7 +15,7 @@ use fractune_tuning::frequency::{FrequencyResponse, logspace};
 use fractune_tuning::margins::{MarginOptions, OpenLoop, margins};
 use fractune_tuning::simulate::{SimulationSpec, closed_loop, continuous_reference, output_mse};
 use fractune_tuning::{Controller, Plant};
-use serde_json::{Map, Value, json};
+use serde_json::json;
 
 /// Discretisation methods.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -207,38 +207,6 @@ pub fn coefficients(d: &Discretization, o: &DiscreteOptions) -> Result<DiscreteC
     )?)
 }
 
-/// The `discretize --json` object.
-pub fn json_of(d: &Discretization, wc: f64) -> Result<Map<String, Value>> {
-    let sos: Vec<Value> = d.sections.iter().map(|s| json!(s.row())).collect();
-    let mut out: Map<String, Value> = [
-        ("method", json!(d.method)),
-        ("order", json!(d.order)),
-        ("ts", json!(d.ts)),
-        ("wc", json!(wc)),
-        ("sos", Value::Array(sos)),
-        (
-            "recurrence",
-            d.recurrence
-                .as_ref()
-                .map_or(Value::Null, |r| json!({"a": r.a, "b": r.b})),
-        ),
-        ("band_error", serde_json::to_value(d.band_error)?),
-    ]
-    .into_iter()
-    .map(|(k, v)| (k.to_string(), v))
-    .collect();
-    if let Some(a) = d.alpha {
-        out.insert("alpha".into(), json!(a));
-    }
-    if let Some(why) = &d.recurrence_withheld {
-        out.insert("recurrence_withheld".into(), json!(why));
-    }
-    if !d.fir.is_empty() {
-        out.insert("fir".into(), json!(d.fir));
-    }
-    Ok(out)
-}
-
 /// Runs `fractune discretize`.
 pub fn run(a: DiscretizeArgs) -> Result<()> {
     let c = load_controller(&a.controller)?;
@@ -256,7 +224,7 @@ pub fn run(a: DiscretizeArgs) -> Result<()> {
         run,
     });
     let (d, choice) = build(&a.discrete, &c, a.ts, wc, check)?;
-    let mut out = json_of(&d, wc)?;
+    let mut out = crate::report::discrete_json(&d, wc)?;
     let mut loop_mse = choice.as_ref().and_then(|ch| ch.closed_loop_mse);
     if let (Some(p), None) = (&plant, loop_mse) {
         let coeffs = coefficients(&d, &a.discrete)?;

@@ -151,7 +151,7 @@ fn identification_plot(
         data.t.last().copied().unwrap_or(1.0),
     );
     let order = crate::cli::output::name_of(&id.quality.order);
-    crate::autotune::plot::stacked(
+    crate::report::plot::stacked(
         path,
         &[
             (
@@ -159,11 +159,11 @@ fn identification_plot(
                 "t (s)",
                 "y",
                 vec![
-                    crate::autotune::plot::Curve {
+                    crate::report::plot::Curve {
                         name: "measured",
                         points: measured,
                     },
-                    crate::autotune::plot::Curve {
+                    crate::report::plot::Curve {
                         name: "model",
                         points: model,
                     },
@@ -174,11 +174,11 @@ fn identification_plot(
                 "t (s)",
                 "measured − model",
                 vec![
-                    crate::autotune::plot::Curve {
+                    crate::report::plot::Curve {
                         name: "residual",
                         points: residual,
                     },
-                    crate::autotune::plot::Curve {
+                    crate::report::plot::Curve {
                         name: "± 2σ",
                         points: vec![
                             (t0, 2.0 * sigma),

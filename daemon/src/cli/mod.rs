@@ -67,6 +67,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             config: None,
             duration: None,
             json: false,
+            metrics: None,
         });
     };
     match command {

@@ -122,7 +122,7 @@ pub fn obj(pairs: Vec<(&str, Value)>) -> Map<String, Value> {
     pairs.into_iter().map(|(k, v)| (k.to_string(), v)).collect()
 }
 
-pub use crate::autotune::{margin_text, margin_value as margin};
+pub use crate::report::{margin_text, margin_value as margin};
 
 /// An optional number as JSON (`null` when absent or not finite).
 pub fn num(v: Option<f64>) -> Value {

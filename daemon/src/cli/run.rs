@@ -18,6 +18,14 @@ pub struct RunArgs {
     /// Print the reports as one JSON object.
     #[arg(long)]
     pub json: bool,
+    /// Serve OpenMetrics for Prometheus on ADDR (`host:port`; overrides
+    /// `[daemon] metrics_listen`).
+    #[arg(long, value_name = "ADDR", value_parser = parse_listen)]
+    pub metrics: Option<std::net::SocketAddr>,
+}
+
+fn parse_listen(s: &str) -> std::result::Result<std::net::SocketAddr, String> {
+    crate::config::metrics_address(s)
 }
 
 /// `fractune check-config`.
@@ -88,7 +96,10 @@ fn init_logging(format: crate::config::LogFormat) {
 /// Runs `fractune run`.
 pub fn run(a: RunArgs) -> Result<()> {
     let (text, source) = read(a.config.as_deref())?;
-    let loaded = load(&text, &source)?;
+    let mut loaded = load(&text, &source)?;
+    if let Some(addr) = a.metrics {
+        loaded.daemon.metrics_addr = Some(addr);
+    }
     let axes = loaded.axes;
     let banner = || {
         if a.json {

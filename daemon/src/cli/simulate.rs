@@ -1,12 +1,10 @@
 //! `fractune simulate`: the discrete closed loop against the continuous one.
 
-use super::discretize::{
-    DiscreteOptions, build, coefficients, crossover, default_duration, json_of,
-};
+use super::discretize::{DiscreteOptions, build, coefficients, crossover, default_duration};
 use super::output::{name_of, print_json};
 use super::parse_finite;
-use crate::autotune::plot::{self, Curve};
 use crate::files::{load_controller, load_plant};
+use crate::report::plot::{self, Curve};
 use anyhow::{Context, Result};
 use clap::Args;
 use fractune_tuning::discrete::auto::LoopCheck;
@@ -100,7 +98,7 @@ pub fn run(a: SimulateArgs) -> Result<()> {
         step_plot(path, a.step, &discrete, &reference)?;
     }
     if a.json {
-        let mut out = json_of(&d, wc)?;
+        let mut out = crate::report::discrete_json(&d, wc)?;
         out.insert("duration".into(), json!(spec.duration));
         out.insert("step".into(), json!(a.step));
         out.insert("samples".into(), json!(discrete.y.len()));

@@ -258,6 +258,22 @@ pub struct Response {
     pub experiment_done: u32,
     /// Of how many (0: no fixed count).
     pub experiment_total: u32,
+    /// Deadlines skipped after overruns since the start.
+    pub skipped: u64,
+    /// Periods measured since the start.
+    pub periods: u64,
+    /// Median period error |period − nominal| since the start (µs).
+    pub period_p50_us: f64,
+    /// Its 99th percentile (µs; the upper edge of its 1 µs bin).
+    pub period_p99_us: f64,
+    /// Its maximum (µs).
+    pub period_max_us: f64,
+    /// Applied controllers that passed their validation window.
+    pub validations_passed: u64,
+    /// Applied controllers the validation window rolled back.
+    pub validation_rollbacks: u64,
+    /// Seconds from the last retune's request to its stage or failure (NaN: none yet).
+    pub last_retune_s: f64,
     /// Human-readable message (NUL-padded UTF-8).
     pub message: [u8; MESSAGE_LEN],
 }
@@ -296,6 +312,14 @@ impl Default for Response {
             experiment_stage: 0,
             experiment_done: 0,
             experiment_total: 0,
+            skipped: 0,
+            periods: 0,
+            period_p50_us: 0.0,
+            period_p99_us: 0.0,
+            period_max_us: 0.0,
+            validations_passed: 0,
+            validation_rollbacks: 0,
+            last_retune_s: f64::NAN,
             message: [0; MESSAGE_LEN],
         }
     }
@@ -330,7 +354,7 @@ pub enum ControlRequest {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TuneParams {
     /// The experiment; `None`: `tuning.method`.
-    pub method: Option<crate::autotune::Method>,
+    pub method: Option<fractune_tuning::autotune::Method>,
     /// Crossover (rad/s).
     pub wc_rad_s: Option<f64>,
     /// Phase margin (deg).
@@ -366,7 +390,7 @@ impl TryFrom<&Request> for ControlRequest {
     type Error = Malformed;
 
     fn try_from(r: &Request) -> Result<Self, Malformed> {
-        use crate::autotune::Method;
+        use fractune_tuning::autotune::Method;
         if r.kind == kind::LIST {
             return Ok(ControlRequest::List);
         }
@@ -495,7 +519,7 @@ pub fn call(prefix: &str, request: Request, timeout: std::time::Duration) -> Res
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::autotune::Method;
+    use fractune_tuning::autotune::Method;
 
     #[test]
     fn requests_are_decoded_once_with_the_wrong_field_named() {

@@ -42,10 +42,10 @@ use super::command::{Active, Command, Event, FaultReason, RollbackReason, Valida
 use super::stats::TimingStats;
 use super::window::SlidingMean;
 use super::{AxisShared, mode};
-use crate::autotune::Running;
 use crate::config::ReadyAxis;
 use fractune_drivers::Drive;
-use fractune_drivers::sim::{SimOptions, SimulatedAxis};
+use fractune_tuning::autotune::AnyExperiment;
+
 use fractune_tuning::experiment::{Experiment, Step};
 use std::sync::atomic::Ordering;
 use std::sync::mpsc::{Receiver, SyncSender};
@@ -98,7 +98,7 @@ struct Warming {
 #[derive(Debug)]
 struct Experimenting {
     id: u64,
-    running: Box<Running>,
+    running: Box<AnyExperiment>,
     start_tick: u64,
 }
 
@@ -153,8 +153,10 @@ pub(super) struct AxisLoop {
 }
 
 impl AxisLoop {
+    /// The loop of `axis` on `drive` (opened by [`crate::config::Backend::open`]).
     pub(super) fn new(
         axis: &ReadyAxis,
+        drive: Box<dyn Drive>,
         active: Box<Active>,
         previous: Option<Box<Active>>,
         commands: Receiver<Command>,
@@ -162,41 +164,6 @@ impl AxisLoop {
     ) -> anyhow::Result<Self> {
         let c = &axis.config;
         let ts = 1.0 / c.rate_hz;
-        let drive: Box<dyn Drive> = match (&c.drive, &axis.plant, &axis.link) {
-            (
-                &crate::config::DriveConfig::Sim {
-                    noise_sigma,
-                    seed,
-                    dropout_s,
-                    fault_s,
-                    ..
-                },
-                Some(plant),
-                _,
-            ) => Box::new(SimulatedAxis::new(
-                plant,
-                ts,
-                SimOptions {
-                    noise_sigma,
-                    seed,
-                    u_min: c.output_min,
-                    u_max: c.output_max,
-                    dropout: dropout_s.map(|[a, d]| (a, d)),
-                    fault: fault_s.map(|[a, d]| (a, d)),
-                    ..SimOptions::default()
-                },
-            )?),
-            (_, _, Some(crate::config::Backend::Modbus(link))) => {
-                Box::new(fractune_drivers::modbus::start(link.clone())?)
-            }
-            (_, _, Some(crate::config::Backend::Cia402(link))) => {
-                Box::new(fractune_drivers::can::master::start(link.clone())?)
-            }
-            (_, _, Some(crate::config::Backend::CanRaw(link))) => {
-                Box::new(fractune_drivers::can::raw_drive::start(link.clone())?)
-            }
-            _ => anyhow::bail!("axis `{}`: its drive is not set up", c.name),
-        };
         let output = c.safety.safe_output;
         Ok(AxisLoop {
             name: c.name.clone(),
@@ -276,7 +243,7 @@ impl AxisLoop {
         &mut self,
         e: f64,
         shared: &AxisShared,
-        event: impl FnOnce(u64, Box<Running>) -> Event,
+        event: impl FnOnce(u64, Box<AnyExperiment>) -> Event,
     ) {
         let phase = std::mem::replace(&mut self.phase, Phase::Controlling(Handover::Steady));
         let Phase::Experimenting(x) = phase else {
@@ -743,9 +710,16 @@ mod tests {
             .expect("coefficients");
             let (ctx, crx) = sync_channel(CHANNEL_DEPTH);
             let (etx, erx) = sync_channel(CHANNEL_DEPTH);
-            let shared = AxisShared::new(&ready, 0);
-            let lp =
-                AxisLoop::new(&ready, Active::new(0, coefficients), None, crx, etx).expect("loop");
+            let lp = AxisLoop::new(
+                &ready,
+                ready.backend.open().expect("drive"),
+                Active::new(0, coefficients),
+                None,
+                crx,
+                etx,
+            )
+            .expect("loop");
+            let shared = AxisShared::new(&ready, 0, lp.stats.histogram());
             Harness {
                 lp,
                 shared,
@@ -878,7 +852,7 @@ mod tests {
     /// output moves by no more than one tick's slew.
     #[test]
     fn the_end_of_an_experiment_is_bumpless() {
-        use crate::autotune::{Method, Request, Running};
+        use fractune_tuning::autotune::{AnyExperiment, Method, Request};
         use fractune_tuning::experiment::Envelope;
         let mut h = Harness::new("vtol");
         let settle = h.run(154 * 120);
@@ -903,7 +877,7 @@ mod tests {
             noise_sigma: 0.01,
             output_span: 12.0,
         };
-        let mut running = Running::start(&req, u0, y0).expect("start");
+        let mut running = AnyExperiment::start(&req, u0, y0).expect("start");
         running.reserve(40_000);
         h.commands
             .send(Command::Experiment {

@@ -7,7 +7,7 @@
 //! controller, a finished experiment) is sent back to be freed there: the
 //! tick neither allocates nor frees.
 
-use crate::autotune::{Finished, Running};
+use fractune_tuning::autotune::{AnyExperiment, Finished};
 use fractune_tuning::discrete::{DiscreteCoefficients, DiscreteState};
 use fractune_tuning::experiment::Abort;
 
@@ -80,7 +80,7 @@ pub enum Command {
         /// Stage id it will produce.
         id: u64,
         /// The state machine (records reserved for its longest run).
-        running: Box<Running>,
+        running: Box<AnyExperiment>,
     },
     /// Stop the experiment; the controller resumes bumplessly.
     Abort,
@@ -125,7 +125,7 @@ pub enum Event {
         /// Its stage id.
         id: u64,
         /// The spent state machine (freed by the supervisor).
-        running: Box<Running>,
+        running: Box<AnyExperiment>,
         /// What it found.
         result: Finished,
     },
@@ -134,7 +134,7 @@ pub enum Event {
         /// Its stage id.
         id: u64,
         /// The spent state machine.
-        running: Box<Running>,
+        running: Box<AnyExperiment>,
         /// Reason and samples (`None` when aborted on request or by a fault).
         abort: Option<Abort>,
         /// Aborted because the axis went to its safe state.

@@ -114,6 +114,8 @@ pub struct AxisShared {
     pub drive: DriveHealth,
     /// The running experiment's [`Progress`](fractune_tuning::experiment::Progress), packed.
     pub experiment_progress: AtomicU64,
+    /// The loop's period-error histogram (the loop records, readers copy).
+    pub period: Arc<stats::PeriodHistogram>,
 }
 
 /// `AxisShared::fault` while the loop waits for a drive's first feedback
@@ -172,7 +174,7 @@ impl DriveHealth {
 }
 
 impl AxisShared {
-    fn new(axis: &ReadyAxis, active_id: u64) -> Self {
+    fn new(axis: &ReadyAxis, active_id: u64, period: Arc<stats::PeriodHistogram>) -> Self {
         AxisShared {
             rate_hz: axis.config.rate_hz,
             ticks: AtomicU64::new(0),
@@ -195,6 +197,7 @@ impl AxisShared {
             drive_faulted: AtomicBool::new(false),
             drive: DriveHealth::default(),
             experiment_progress: AtomicU64::new(0),
+            period,
         }
     }
     fn load(v: &AtomicU64) -> f64 {
@@ -410,8 +413,13 @@ pub fn spawn(
 ) -> anyhow::Result<LoopHandle> {
     let (command_tx, command_rx) = sync_channel(CHANNEL_DEPTH);
     let (event_tx, event_rx) = sync_channel(CHANNEL_DEPTH);
-    let shared = Arc::new(AxisShared::new(axis, active.id));
-    let lp = AxisLoop::new(axis, active, previous, command_rx, event_tx)?;
+    let drive = axis
+        .backend
+        .open()
+        .map_err(|e| anyhow::anyhow!("axis `{}`: its drive: {e}", axis.config.name))?;
+    let active_id = active.id;
+    let lp = AxisLoop::new(axis, drive, active, previous, command_rx, event_tx)?;
+    let shared = Arc::new(AxisShared::new(axis, active_id, lp.stats.histogram()));
     let prefix = prefix.to_string();
     let rt = realtime::ThreadSettings {
         priority: daemon.loop_priority(),

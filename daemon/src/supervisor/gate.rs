@@ -7,8 +7,8 @@
 //! A quantity nobody can check (gain margin and stability of a one-point
 //! design on a real drive) fails the gate unless `allow_unknown_gm` is set.
 
-use crate::autotune::LoopMargins;
 use crate::config::ApplyConfig;
+use fractune_tuning::autotune::LoopMargins;
 use fractune_tuning::simulate::StepMetrics;
 use serde::Serialize;
 
@@ -63,7 +63,7 @@ impl Effort {
         Effort {
             noise_gain,
             noise_sigma,
-            noise_limit: crate::autotune::NOISE_SHARE * (u_limits.1 - u_limits.0),
+            noise_limit: fractune_tuning::autotune::NOISE_SHARE * (u_limits.1 - u_limits.0),
             peak_output,
             peak_limit: max_kick_ratio * gain_at_wc * step.abs(),
         }
@@ -79,10 +79,10 @@ pub struct Gate {
     pub phase_margin_deg: Option<f64>,
     /// Gain margin used (dB): how far the loop gain may rise (`+∞`: no
     /// limit; `None`: unknown).
-    #[serde(serialize_with = "crate::autotune::opt_margin_db")]
+    #[serde(serialize_with = "fractune_tuning::autotune::serialize_margin_db")]
     pub gain_margin_db: Option<f64>,
     /// Gain decrease margin used (dB): how far it may fall.
-    #[serde(serialize_with = "crate::autotune::opt_margin_db")]
+    #[serde(serialize_with = "fractune_tuning::autotune::serialize_margin_db")]
     pub gain_decrease_margin_db: Option<f64>,
     /// Closed-loop stability used.
     pub stable: Option<bool>,

@@ -10,10 +10,10 @@ pub mod gate;
 pub mod retune;
 pub mod store;
 
-use crate::autotune::margin_text;
 use crate::config::{DaemonConfig, ReadyAxis};
 use crate::ipc::control::{ControlRequest, TuneParams};
 use crate::ipc::{self, control, event};
+use crate::report::margin_text;
 use crate::rt::command::{Active, Command, Event, RollbackReason, Validation};
 use crate::rt::{self, LoopHandle, LoopReport, flag, mode, systemd};
 use anyhow::Result;
@@ -23,7 +23,7 @@ use fractune_tuning::experiment::{Experiment, Progress};
 use retune::{DesignJob, Staged};
 use std::path::PathBuf;
 use std::sync::atomic::Ordering;
-use std::sync::mpsc;
+use std::sync::{Arc, mpsc};
 use std::time::{Duration, Instant};
 use store::{AppliedController, Store};
 
@@ -33,7 +33,7 @@ enum Retune {
     Idle,
     Running {
         id: u64,
-        request: crate::autotune::Request,
+        request: fractune_tuning::autotune::Request,
         started: Instant,
     },
     Designing {
@@ -69,6 +69,12 @@ struct AxisControl {
     last_event: String,
     /// `[daemon] keep_stages`.
     keep_stages: usize,
+    /// Applied controllers that passed / failed their validation window.
+    validations: (u64, u64),
+    /// When the retune in progress was requested.
+    retune_started: Option<Instant>,
+    /// How long the last retune took, request to stage or failure (s).
+    last_retune_s: Option<f64>,
 }
 
 /// A design job's answer.
@@ -282,12 +288,24 @@ pub fn run(
             persisted: true,
             last_event: String::new(),
             keep_stages: daemon.keep_stages,
+            validations: (0, 0),
+            retune_started: None,
+            last_retune_s: None,
         });
     }
+    // Metrics before READY: a taken port fails the start, naming it.
+    let board = match daemon.metrics_addr {
+        Some(addr) => {
+            let board = Arc::new(crate::metrics::Board::default());
+            crate::metrics::serve(addr, Arc::clone(&board))?;
+            Some(board)
+        }
+        None => None,
+    };
     // Up: the state dir is ours and the loops run (a refused second daemon
     // never gets here, so it prints no banner).
     on_ready();
-    supervise(&mut controls, prefix);
+    supervise(&mut controls, prefix, board.as_deref());
     controls
         .into_iter()
         .map(|c| {
@@ -347,7 +365,7 @@ fn notifier(node: &iceoryx2::node::Node<IpcService>, prefix: &str, axis: &str) -
 
 /// Serves requests, handles loop events and design results, and tells
 /// systemd READY, WATCHDOG (while every loop ticks) and STOPPING.
-fn supervise(controls: &mut [AxisControl], prefix: &str) {
+fn supervise(controls: &mut [AxisControl], prefix: &str, board: Option<&crate::metrics::Board>) {
     let server = control_server(prefix);
     let notifiers: Vec<Option<Notifier>> = match &server {
         Some((node, _, _)) => controls
@@ -379,6 +397,7 @@ fn supervise(controls: &mut [AxisControl], prefix: &str) {
     let mut warned_overruns = overruns(controls);
     let mut last_warning = Instant::now();
     let mut last_beat = Instant::now();
+    let mut last_board: Option<Instant> = None;
     while !controls.iter().all(|c| c.handle.thread.is_finished()) {
         std::thread::sleep(Duration::from_millis(5));
         if let Some((_, _, server)) = &server {
@@ -397,6 +416,20 @@ fn supervise(controls: &mut [AxisControl], prefix: &str) {
         while let Ok(done) = done_rx.try_recv() {
             let c = &mut controls[done.axis];
             notify(done.axis, c.on_design(done.id, done.result));
+        }
+        // The metrics board: every axis's status, at most 100 ms old.
+        if let Some(board) = board
+            && last_board.is_none_or(|t| t.elapsed() >= Duration::from_millis(100))
+        {
+            last_board = Some(Instant::now());
+            for (i, c) in controls.iter().enumerate() {
+                board.publish(
+                    i,
+                    c.name(),
+                    c.status(String::new()),
+                    &c.handle.shared.period,
+                );
+            }
         }
         if last_beat.elapsed() >= Duration::from_millis(200) {
             last_beat = Instant::now();
@@ -490,6 +523,7 @@ impl AxisControl {
                         });
                     });
                 if let Err(e) = spawned {
+                    self.retune_ended();
                     self.retune = Retune::Failed {
                         id,
                         message: format!("cannot start the design job: {e}"),
@@ -519,6 +553,7 @@ impl AxisControl {
                 );
                 self.last_stage = Some(dir);
                 self.last_event = format!("retune #{id} failed: {message}");
+                self.retune_ended();
                 self.retune = Retune::Failed { id, message };
                 Some(event::FAILED)
             }
@@ -556,6 +591,7 @@ impl AxisControl {
             }
             Event::Validated { id } => {
                 tracing::info!("axis {}: #{id} passed its validation window", self.name());
+                self.validations.0 += 1;
                 if self.outcome.1 == id && self.outcome.0 == control::outcome::APPLIED {
                     self.outcome = (control::outcome::VALIDATED, id);
                 }
@@ -579,6 +615,7 @@ impl AxisControl {
                 let (event_name, code) = if reason == RollbackReason::Requested {
                     ("rollback", control::outcome::ROLLED_BACK)
                 } else {
+                    self.validations.1 += 1;
                     ("validation-rollback", control::outcome::VALIDATION_ROLLBACK)
                 };
                 debug_assert_eq!(back.id, to);
@@ -633,6 +670,7 @@ impl AxisControl {
                 tracing::warn!("axis {}: the loop refused a command: {why}", self.name());
                 match command {
                     Command::Experiment { id, .. } => {
+                        self.retune_ended();
                         self.retune = Retune::Failed {
                             id,
                             message: format!("refused by the loop: {why}"),
@@ -675,6 +713,7 @@ impl AxisControl {
 
     fn on_design_result(&mut self, id: u64, result: Result<Staged, String>) -> usize {
         self.last_stage = Some(self.store.stage_dir(id));
+        self.retune_ended();
         match result {
             Ok(staged) => {
                 tracing::info!(
@@ -769,7 +808,7 @@ impl AxisControl {
                 ),
             ));
         }
-        let mut running = crate::autotune::Running::start(&request, u0, y0)
+        let mut running = fractune_tuning::autotune::AnyExperiment::start(&request, u0, y0)
             .map_err(|e| fail(code::INVALID, format!("{e:#}")))?;
         running.reserve((request.envelope.max_duration / request.ts).ceil() as usize + 16);
         let id = self.next_id;
@@ -789,10 +828,12 @@ impl AxisControl {
         );
         tracing::info!(retune_id = id, "axis {}: {message}", self.name());
         self.last_event = message.clone();
+        let started = Instant::now();
+        self.retune_started = Some(started);
         self.retune = Retune::Running {
             id,
             request,
-            started: Instant::now(),
+            started,
         };
         Ok(message)
     }
@@ -877,8 +918,16 @@ impl AxisControl {
         Ok(m)
     }
 
+    /// A retune ended (staged, failed or aborted): its duration.
+    fn retune_ended(&mut self) {
+        if let Some(t) = self.retune_started.take() {
+            self.last_retune_s = Some(t.elapsed().as_secs_f64());
+        }
+    }
+
     fn status(&self, message: String) -> control::Response {
         let sh = &self.handle.shared;
+        let period = sh.period.snapshot();
         let drive = sh.drive.load();
         let none = (f64::NAN, f64::NAN, f64::NAN);
         let progress = match &self.retune {
@@ -977,6 +1026,14 @@ impl AxisControl {
             experiment_stage: u32::from(progress.stage as u8),
             experiment_done: progress.done,
             experiment_total: progress.total,
+            skipped: sh.skipped.load(Ordering::Relaxed),
+            periods: period.count(),
+            period_p50_us: period.percentile_us(0.5),
+            period_p99_us: period.percentile_us(0.99),
+            period_max_us: period.max_ns as f64 / 1000.0,
+            validations_passed: self.validations.0,
+            validation_rollbacks: self.validations.1,
+            last_retune_s: self.last_retune_s.unwrap_or(f64::NAN),
             message: control::pack(&message),
         }
     }

@@ -5,10 +5,11 @@
 
 use super::gate::{Gate, SaturatedCheck, judge};
 use super::store::AppliedController;
-use crate::autotune::{self, Finished, Method, Request, report};
 use crate::config::ReadyAxis;
 use crate::ipc::control::TuneParams;
+use crate::report;
 use fractune_tuning::Plant;
+use fractune_tuning::autotune::{self, Finished, Method, Request};
 use fractune_tuning::error::Compact;
 use fractune_tuning::experiment::{Abort, Envelope};
 use serde_json::{Value, json};
@@ -235,7 +236,7 @@ pub fn run_design(job: DesignJob) -> Result<Staged, String> {
         map.insert("request".into(), request_json(&request));
         map.insert("gate".into(), json!(gate));
         map.insert("checked_on".into(), json!(checked_on));
-        match crate::cli::discretize::json_of(&outcome.discrete, request.wc) {
+        match crate::report::discrete_json(&outcome.discrete, request.wc) {
             Ok(d) => {
                 map.insert("discrete".into(), Value::Object(d));
             }
@@ -281,7 +282,7 @@ fn stage_unchecked(
     fail: impl Fn(String) -> String,
 ) -> Result<Staged, String> {
     let gate = judge(apply, &design.predicted, None, None, None);
-    let discrete = crate::cli::discretize::json_of(&design.discrete, request.wc)
+    let discrete = crate::report::discrete_json(&design.discrete, request.wc)
         .map_err(|e| fail(format!("{e:#}")))?;
     let v = json!({
         "id": id,

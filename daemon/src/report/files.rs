@@ -2,10 +2,10 @@
 //! (experiment trace, Nyquist with the FO-KC forbidden region, Bode of the
 //! loop, closed-loop step on the true plant).
 
-use super::{Method, Outcome};
-use crate::autotune::plot::{self, Curve};
+use crate::report::plot::{self, Curve};
 use anyhow::{Context, Result};
 use fractune_tuning::Plant;
+use fractune_tuning::autotune::{Method, Outcome, step_run};
 use fractune_tuning::experiment::Record;
 use fractune_tuning::frequency::{FrequencyResponse, logspace};
 use std::fmt::Write as _;
@@ -248,7 +248,7 @@ pub fn write(
         &phases,
     )?;
 
-    let run = super::step_run(truth, &outcome.discrete, wc)?;
+    let run = step_run(truth, &outcome.discrete, wc)?;
     let y: Vec<(f64, f64)> = run.times().zip(run.y.iter().copied()).collect();
     let u: Vec<(f64, f64)> = run.times().zip(run.u.iter().copied()).collect();
     plot::stacked(

@@ -1,0 +1,61 @@
+//! What a retune leaves behind for people and scripts: the stage's files
+//! (`report.json`, `experiment.csv`, SVG plots), the JSON forms of margins
+//! and discrete controllers they share with the CLI, and the plots.
+//! The pipeline itself is `fractune_tuning::autotune`.
+
+mod files;
+pub mod plot;
+
+pub use files::{write, write_samples};
+
+use anyhow::Result;
+use fractune_tuning::discrete::Discretization;
+use serde_json::{Map, Value, json};
+
+/// A margin in dB as JSON: the number, `"infinite"` (no crossover of that
+/// kind; never `null`), or `null` only when it is unknown.
+pub fn margin_value(v: Option<f64>) -> Value {
+    match v {
+        Some(x) if x.is_finite() => json!(x),
+        Some(x) if x > 0.0 => json!("infinite"),
+        Some(_) => json!("-infinite"),
+        None => Value::Null,
+    }
+}
+
+/// A margin for people: `21.35 dB`, `infinite`, or `unknown`.
+pub fn margin_text(v: Option<f64>) -> String {
+    v.map_or_else(|| "unknown".into(), fractune_tuning::margins::margin_text)
+}
+
+/// The `discretize --json` object.
+pub fn discrete_json(d: &Discretization, wc: f64) -> Result<Map<String, Value>> {
+    let sos: Vec<Value> = d.sections.iter().map(|s| json!(s.row())).collect();
+    let mut out: Map<String, Value> = [
+        ("method", json!(d.method)),
+        ("order", json!(d.order)),
+        ("ts", json!(d.ts)),
+        ("wc", json!(wc)),
+        ("sos", Value::Array(sos)),
+        (
+            "recurrence",
+            d.recurrence
+                .as_ref()
+                .map_or(Value::Null, |r| json!({"a": r.a, "b": r.b})),
+        ),
+        ("band_error", serde_json::to_value(d.band_error)?),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_string(), v))
+    .collect();
+    if let Some(a) = d.alpha {
+        out.insert("alpha".into(), json!(a));
+    }
+    if let Some(why) = &d.recurrence_withheld {
+        out.insert("recurrence_withheld".into(), json!(why));
+    }
+    if !d.fir.is_empty() {
+        out.insert("fir".into(), json!(d.fir));
+    }
+    Ok(out)
+}

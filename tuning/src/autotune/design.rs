@@ -1,0 +1,381 @@
+//! From a finished experiment to a checked, discretised design: the
+//! estimates each experiment yields, the method each feeds, its fall-backs,
+//! and the check on the estimate.
+
+use serde::Serialize;
+
+use crate::design::{
+    AfopiSpec, FoKcSpec, PidType, Relaxation, RelayFopidSpec, afopi, astrom_hagglund_pi,
+    flat_fo_pi, fo_kc, relay_fopid, simc, ziegler_nichols,
+};
+use crate::discrete::Discretization;
+use crate::discrete::auto::{self, LoopCheck};
+use crate::experiment::{Record, RelayResult, SineMode};
+use crate::frequency::{FrequencyResponse, phase_slope};
+use crate::identify::{self, IdentifyOptions, Quality, identify};
+use crate::{Controller, Plant, PlantSpec, Result, TuningError};
+
+use super::experiment::Finished;
+use super::loop_margins::LoopMargins;
+use super::request::Request;
+use super::verify::{ExperimentSummary, step_spec};
+
+/// What an experiment estimated, by experiment (serialised without a tag:
+/// the experiment's `kind` sits beside it).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(untagged)]
+pub enum Estimates {
+    /// Relay search.
+    Relay(RelayEstimates),
+    /// Sine test.
+    Sine(SineEstimates),
+    /// Step test and identification.
+    Step(StepEstimates),
+}
+
+/// The relay search's estimates (relay eq. 1-4).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RelayEstimates {
+    /// `P(jω)` at the target frequency as `[re, im]`.
+    pub plant_response: [f64; 2],
+    /// The plant's phase slope `s = d∠P/d ln ω` there.
+    pub phase_slope: f64,
+    /// The oscillation frequency of the test at the target (rad/s).
+    pub omega: f64,
+    /// The artificial delay of that test (s).
+    pub theta: f64,
+    /// The ultimate point (delay-free relay test).
+    pub ultimate: Ultimate,
+    /// Every relay test of the search.
+    pub tests: Vec<RelayResult>,
+}
+
+/// The ultimate gain and period (for the Ziegler–Nichols baseline).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Ultimate {
+    /// Ultimate gain.
+    pub ku: f64,
+    /// Ultimate period (s).
+    pub tu: f64,
+}
+
+/// The sine test's estimates (fo-kc eq. 9-10).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SineEstimates {
+    /// `P(jω)` as `[re, im]`.
+    pub plant_response: [f64; 2],
+    /// `dP/dω` as `[re, im]`.
+    pub plant_slope: [f64; 2],
+    /// The test frequency (rad/s).
+    pub omega: f64,
+    /// Open or closed loop.
+    pub mode: SineMode,
+}
+
+/// The step test's identified model (afopi eq. 1-8).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct StepEstimates {
+    /// The model.
+    pub model: PlantSpec,
+    /// How it was identified.
+    pub method: identify::Method,
+    /// Its mean squared error on the record.
+    pub mse: f64,
+    /// Its coefficient of determination.
+    pub r2: f64,
+    /// The data's quality figures and warnings.
+    pub quality: Quality,
+    /// When the step response settled (s after the step).
+    pub settled_after: f64,
+}
+
+/// A design from a finished experiment: everything known without the true
+/// plant (what the daemon stages for a live drive).
+#[derive(Debug, Clone)]
+pub struct Design {
+    /// Experiment summary.
+    pub experiment: ExperimentSummary,
+    /// The designed controller.
+    pub controller: Controller,
+    /// Margins predicted from the estimate (point or model).
+    pub predicted: LoopMargins,
+    /// The discrete controller at the loop rate.
+    pub discrete: Discretization,
+    /// The integer baseline rule and controller from the same experiment.
+    pub baseline: Option<(&'static str, Controller)>,
+    /// The model the experiment identified (step test), if any.
+    pub model: Option<Plant>,
+    /// What the design relaxed to exist.
+    pub relaxed: Vec<Relaxation>,
+    /// Plain-language warnings.
+    pub warnings: Vec<String>,
+    /// The experiment's samples.
+    pub record: Record,
+}
+
+/// What one experiment's branch of [`design()`] produces.
+struct Designed {
+    estimates: Estimates,
+    controller: Controller,
+    predicted: LoopMargins,
+    baseline: Option<(&'static str, Controller)>,
+    model: Option<Plant>,
+    record: Record,
+}
+
+/// Estimates, designs, checks on the estimate and discretises at `req.ts`:
+/// relay → PI^λD^μ (relay eq. 5-13, an FO-PI where the point admits none);
+/// sine → FO-KC FO-PI (fo-kc eq. 1-8, PI^λD^μ where the point needs lead);
+/// step → identification and AFOPI (afopi eq. 18-24, PI^λD^μ on the model
+/// where no FO-PI stabilises). Refused when the estimate's own margins miss
+/// the specified PM by 15° or more, or show an unstable loop.
+pub fn design(req: &Request, finished: Finished) -> Result<Design> {
+    let mut warnings = Vec::new();
+    let mut relaxed = Vec::new();
+    let d = match finished {
+        Finished::Relay(r) => from_relay(req, r, &mut relaxed)?,
+        Finished::Sine(r) => from_sine(req, r, &mut relaxed)?,
+        Finished::Step(r) => from_step(req, r, &mut relaxed, &mut warnings)?,
+    };
+    check_prediction(&d.predicted, req.pm)?;
+    for r in &relaxed {
+        warnings.push(format!("relaxed {}: {}", r.what, r.detail));
+    }
+    let check = d.model.as_ref().map(|p| LoopCheck {
+        plant: p,
+        u_limits: (f64::NEG_INFINITY, f64::INFINITY),
+        run: step_spec(p, req.wc),
+    });
+    let discrete = auto::select(&d.controller, req.ts, req.wc, check)?.chosen;
+    Ok(Design {
+        experiment: ExperimentSummary {
+            kind: req.method,
+            duration_s: d.record.duration(),
+            samples: d.record.len(),
+            estimates: d.estimates,
+        },
+        controller: d.controller,
+        predicted: d.predicted,
+        discrete,
+        baseline: d.baseline,
+        model: d.model,
+        relaxed,
+        warnings,
+        record: d.record,
+    })
+}
+
+fn from_relay(
+    req: &Request,
+    r: crate::experiment::RelaySearchResult,
+    relaxed: &mut Vec<Relaxation>,
+) -> Result<Designed> {
+    let spec = RelayFopidSpec {
+        max_hf_gain: req.max_hf_gain(1.0 / r.plant_point().norm()),
+        ..RelayFopidSpec::new(req.wc, req.pm, r.plant_point(), r.phase_slope)
+    };
+    let controller = match relay_fopid(&spec) {
+        Ok(design) => {
+            relaxed.extend(design.relaxed.iter().cloned());
+            design.controller
+        }
+        // The relay point supports an FO-PI where it admits no PI^λD^μ.
+        Err(TuningError::Infeasible { reason, .. }) => {
+            let fo_pi =
+                flat_fo_pi(req.wc, req.pm, r.plant_point(), r.phase_slope).map_err(|e| {
+                    e.context(format!(
+                        "no PI^λD^μ for the relay point ({reason}), and no FO-PI either"
+                    ))
+                })?;
+            relaxed.push(Relaxation {
+                what: "method",
+                detail: format!(
+                    "FO-PI at the relay point (flat-phase order, loop phase slope {:.4} left of the plant's {:.4}): the relay method has no PI^λD^μ here ({reason})",
+                    fo_pi.residual_phase_slope, fo_pi.plant_phase_slope
+                ),
+            });
+            fo_pi.controller
+        }
+        Err(e) => return Err(e),
+    };
+    let predicted = LoopMargins::at_point(&controller, r.plant_point(), req.wc);
+    let zn = ziegler_nichols(r.ultimate[0], r.ultimate[1], PidType::Pid, 10.0)?;
+    let at = &r.tests[r.at_target];
+    Ok(Designed {
+        estimates: Estimates::Relay(RelayEstimates {
+            plant_response: r.plant_response,
+            phase_slope: r.phase_slope,
+            omega: at.omega,
+            theta: at.theta,
+            ultimate: Ultimate {
+                ku: r.ultimate[0],
+                tu: r.ultimate[1],
+            },
+            tests: r.tests,
+        }),
+        controller,
+        predicted,
+        baseline: Some(("ziegler-nichols", zn)),
+        model: None,
+        record: r.record,
+    })
+}
+
+fn from_sine(
+    req: &Request,
+    r: crate::experiment::SineResult,
+    relaxed: &mut Vec<Relaxation>,
+) -> Result<Designed> {
+    let controller = match fo_kc(&FoKcSpec::new(req.wc, req.pm, r.response(), r.slope())) {
+        Ok(design) => {
+            relaxed.extend(design.relaxed.iter().cloned());
+            design.controller
+        }
+        // A point that needs phase lead has no FO-PI: the relay method's
+        // PI^λD^μ on the same point and phase slope.
+        Err(TuningError::Infeasible { reason, .. }) => {
+            let slope = phase_slope(r.response(), r.slope());
+            let spec = RelayFopidSpec {
+                max_hf_gain: req.max_hf_gain(1.0 / r.response().norm()),
+                ..RelayFopidSpec::new(req.wc, req.pm, r.response(), slope)
+            };
+            let design = relay_fopid(&spec).map_err(|e| {
+                e.context(format!(
+                    "no FO-PI by FO-KC for the sine point ({reason}), and no PI^λD^μ either"
+                ))
+            })?;
+            relaxed.push(Relaxation {
+                what: "method",
+                detail: format!(
+                    "PI^λD^μ (relay method) on the sine test's point: FO-KC has no FO-PI here ({reason})"
+                ),
+            });
+            relaxed.extend(design.relaxed.iter().cloned());
+            design.controller
+        }
+        Err(e) => return Err(e),
+    };
+    let predicted = LoopMargins::at_point(&controller, r.response(), req.wc);
+    // The baseline is a comparison, not a precondition: a point that needs
+    // lead has no PI either.
+    let pi = astrom_hagglund_pi(r.response(), req.wc, req.pm).ok();
+    Ok(Designed {
+        estimates: Estimates::Sine(SineEstimates {
+            plant_response: r.plant_response,
+            plant_slope: r.plant_slope,
+            omega: r.omega,
+            mode: req
+                .sine_kp
+                .map_or(SineMode::Open, |kp| SineMode::Closed { kp }),
+        }),
+        controller,
+        predicted,
+        baseline: pi.map(|pi| ("astrom-hagglund-pi", pi)),
+        model: None,
+        record: r.record,
+    })
+}
+
+fn from_step(
+    req: &Request,
+    r: crate::experiment::StepTestResult,
+    relaxed: &mut Vec<Relaxation>,
+    warnings: &mut Vec<String>,
+) -> Result<Designed> {
+    let id = identify(
+        &r.record.t,
+        &r.record.u,
+        &r.record.y,
+        &IdentifyOptions::default(),
+    )
+    .map_err(|e| e.context("identification of the step record"))?;
+    warnings.extend(id.quality.warnings.iter().cloned());
+    let model = Plant::new(id.plant_spec())?;
+    let controller = model_design(&model, req, relaxed)?;
+    let predicted = LoopMargins::on(&model, &controller, req.wc)?;
+    let baseline = simc(&model, None, 10.0).ok().map(|c| ("simc", c));
+    Ok(Designed {
+        estimates: Estimates::Step(StepEstimates {
+            model: id.plant_spec(),
+            method: id.method,
+            mse: id.mse,
+            r2: id.r2,
+            quality: id.quality,
+            settled_after: r.settled_after,
+        }),
+        controller,
+        predicted,
+        baseline,
+        model: Some(model),
+        record: r.record,
+    })
+}
+
+/// The design on an identified model: AFOPI (afopi eq. 18-24); where no
+/// FO-PI stabilises the loop at ωc, the relay method's PI^λD^μ on the
+/// model's point and exact phase slope, checked stable on the model. When
+/// neither exists the error names the highest ωc at which AFOPI has a
+/// stabilising FO-PI for the same PM.
+fn model_design(model: &Plant, req: &Request, relaxed: &mut Vec<Relaxation>) -> Result<Controller> {
+    let afopi_error = match afopi(model, &AfopiSpec::new(req.wc, req.pm)) {
+        Ok(d) => return Ok(d.controller),
+        Err(e @ (TuningError::Infeasible { .. } | TuningError::NoStabilisingSolution { .. })) => e,
+        Err(e) => return Err(e),
+    };
+    let g = model.response(req.wc);
+    let spec = RelayFopidSpec {
+        max_hf_gain: req.max_hf_gain(1.0 / g.norm()),
+        ..RelayFopidSpec::new(req.wc, req.pm, g, phase_slope(g, model.derivative(req.wc)))
+    };
+    if let Ok(d) = relay_fopid(&spec)
+        && LoopMargins::on(model, &d.controller, req.wc)?.stable == Some(true)
+    {
+        relaxed.push(Relaxation {
+            what: "method",
+            detail: format!(
+                "PI^λD^μ (relay method) on the identified model: AFOPI has no FO-PI here ({afopi_error})"
+            ),
+        });
+        relaxed.extend(d.relaxed);
+        return Ok(d.controller);
+    }
+    // Nothing meets the spec at ωc: name the highest ωc that works.
+    let highest = (1..=90)
+        .map(|k| req.wc * 0.95f64.powi(k))
+        .find(|&w| afopi(model, &AfopiSpec::new(w, req.pm)).is_ok());
+    let reason = match highest {
+        Some(w) => format!(
+            "no controller meets PM {}° at ωc = {} rad/s on the identified model ({afopi_error}; the relay method's PI^λD^μ is not stable there either): the highest ωc with a stabilising FO-PI at this PM is {w:.4} rad/s",
+            req.pm, req.wc
+        ),
+        None => format!(
+            "no controller meets PM {}° at ωc = {} rad/s on the identified model ({afopi_error}), nor at any ωc down to {:.4} rad/s",
+            req.pm,
+            req.wc,
+            req.wc * 0.95f64.powi(90)
+        ),
+    };
+    Err(TuningError::NoController { reason })
+}
+
+/// Refuses designs whose estimate-based check fails: unstable on the
+/// identified model, no crossover, or a phase margin 15° or more from the
+/// specification.
+fn check_prediction(p: &LoopMargins, pm_spec: f64) -> Result<()> {
+    if p.stable == Some(false) {
+        return Err(TuningError::Refused {
+            reason: "the design is unstable on the identified model".into(),
+        });
+    }
+    match p.phase_margin_deg {
+        Some(pm) if pm > 0.0 && (pm - pm_spec).abs() < 15.0 => Ok(()),
+        Some(pm) => Err(TuningError::Refused {
+            reason: format!(
+                "predicted phase margin {pm:.2}° (specified {pm_spec}°) on the estimated data"
+            ),
+        }),
+        None => Err(TuningError::Refused {
+            reason: "no gain crossover on the estimated data".into(),
+        }),
+    }
+}
