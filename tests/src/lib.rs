@@ -600,3 +600,33 @@ pub fn python_with_iceoryx2() -> bool {
     }
     ok
 }
+
+/// Busy processes, one pinned to each CPU, for as long as this lives (a cell
+/// controller is never idle).
+pub struct Load(Vec<std::process::Child>);
+
+impl Load {
+    /// Starts them.
+    pub fn on_every_core() -> Self {
+        let cpus = std::thread::available_parallelism().map_or(2, usize::from);
+        Load(
+            (0..cpus)
+                .map(|cpu| {
+                    std::process::Command::new("taskset")
+                        .args(["-c", &cpu.to_string(), "sh", "-c", "while :; do :; done"])
+                        .spawn()
+                        .expect("start a busy process (taskset)")
+                })
+                .collect(),
+        )
+    }
+}
+
+impl Drop for Load {
+    fn drop(&mut self) {
+        for c in &mut self.0 {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}

@@ -7,6 +7,8 @@ use serde_json::Value;
 mod daemon;
 #[path = "e2e/drives.rs"]
 mod drives;
+#[path = "e2e/fleet.rs"]
+mod fleet;
 #[path = "e2e/live.rs"]
 mod live;
 #[path = "e2e/offline.rs"]

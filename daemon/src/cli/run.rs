@@ -79,9 +79,29 @@ pub fn check(a: CheckConfigArgs) -> Result<()> {
     Ok(())
 }
 
-/// Logs to stderr (journald takes stderr under systemd) as text or JSON lines.
+/// Logs to the journal with structured fields when systemd connected
+/// stderr to it (`JOURNAL_STREAM` names stderr's device and inode), else to
+/// stderr as text or JSON lines.
+///
+/// In the journal every event field is a journal field: `AXIS=servo`,
+/// `RETUNE_ID=3`, `EVENT=applied`, with the level as `PRIORITY` (error 3,
+/// warn 4, info 6, debug and trace 7), so `journalctl -u fractune
+/// AXIS=servo EVENT=applied` finds one axis's applies.
 fn init_logging(format: crate::config::LogFormat) {
     use std::io::IsTerminal;
+    if stderr_is_journal()
+        && let Some(journal) = journald_layer()
+    {
+        use tracing_subscriber::layer::SubscriberExt as _;
+        use tracing_subscriber::util::SubscriberInitExt as _;
+        if tracing_subscriber::registry()
+            .with(journal)
+            .try_init()
+            .is_ok()
+        {
+            return;
+        }
+    }
     let builder = tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
         .with_target(false)
@@ -91,6 +111,40 @@ fn init_logging(format: crate::config::LogFormat) {
         crate::config::LogFormat::Text => builder.try_init(),
         crate::config::LogFormat::Json => builder.json().try_init(),
     };
+}
+
+/// Whether stderr is the journal's stream (systemd's `JOURNAL_STREAM` is
+/// `device:inode` of it; a child that inherited the variable but not the
+/// stream logs to stderr as usual).
+fn stderr_is_journal() -> bool {
+    use std::os::unix::fs::MetadataExt as _;
+    let Some(stream) = std::env::var_os("JOURNAL_STREAM") else {
+        return false;
+    };
+    let Some((dev, ino)) = stream.to_str().and_then(|s| s.split_once(':')) else {
+        return false;
+    };
+    let (Ok(dev), Ok(ino)) = (dev.parse::<u64>(), ino.parse::<u64>()) else {
+        return false;
+    };
+    std::fs::metadata("/proc/self/fd/2").is_ok_and(|m| m.dev() == dev && m.ino() == ino)
+}
+
+/// The journal's native protocol (structured fields, no prefix); `None`
+/// when its socket is not there (then stderr, which the journal takes anyway).
+fn journald_layer() -> Option<tracing_journald::Layer> {
+    use tracing_journald::{Priority, PriorityMappings};
+    let layer = tracing_journald::layer().ok()?;
+    Some(
+        layer
+            .with_field_prefix(None)
+            .with_syslog_identifier("fractune".into())
+            .with_priority_mappings(PriorityMappings {
+                info: Priority::Informational,
+                debug: Priority::Debug,
+                ..PriorityMappings::new()
+            }),
+    )
 }
 
 /// Runs `fractune run`.
@@ -143,6 +197,8 @@ pub fn run(a: RunArgs) -> Result<()> {
     let why = crate::rt::systemd::stop_signal().unwrap_or("the end of --duration");
     for r in &reports {
         tracing::info!(
+            axis = r.name.as_str(),
+            event = "stopped",
             "axis {}: stopped on {why} at its safe output {} after {} ticks",
             r.name,
             r.output,

@@ -367,12 +367,12 @@ impl Collector for BoardCollector {
                 .iter()
                 .zip(&cumulative)
                 .map(|(&le, &c)| {
-                    let b = (le as f64 * 1e-6, c - previous);
+                    let b = (le as f64 / 1e6, c - previous);
                     previous = c;
                     b
                 })
                 .collect();
-            buckets.push((f64::MAX, count - previous));
+            buckets.push((f64::INFINITY, count - previous));
             let labels = [("axis", a.name.as_str())];
             m.encode_family(&labels)?.encode_histogram::<NoLabelSet>(
                 s.sum_ns as f64 * 1e-9,

@@ -380,6 +380,20 @@ fn supervise(controls: &mut [AxisControl], prefix: &str, board: Option<&crate::m
         }
     };
     let (done_tx, done_rx) = mpsc::channel::<DesignDone>();
+    let publish = |controls: &[AxisControl]| {
+        if let Some(board) = board {
+            for (i, c) in controls.iter().enumerate() {
+                board.publish(
+                    i,
+                    c.name(),
+                    c.status(String::new()),
+                    &c.handle.shared.period,
+                );
+            }
+        }
+    };
+    // Every axis is on the board before READY: a first scrape sees them all.
+    publish(controls);
     systemd::notify("READY=1");
     let ticks = |c: &[AxisControl]| -> Vec<u64> {
         c.iter()
@@ -397,7 +411,7 @@ fn supervise(controls: &mut [AxisControl], prefix: &str, board: Option<&crate::m
     let mut warned_overruns = overruns(controls);
     let mut last_warning = Instant::now();
     let mut last_beat = Instant::now();
-    let mut last_board: Option<Instant> = None;
+    let mut last_board = Instant::now();
     while !controls.iter().all(|c| c.handle.thread.is_finished()) {
         std::thread::sleep(Duration::from_millis(5));
         if let Some((_, _, server)) = &server {
@@ -418,18 +432,9 @@ fn supervise(controls: &mut [AxisControl], prefix: &str, board: Option<&crate::m
             notify(done.axis, c.on_design(done.id, done.result));
         }
         // The metrics board: every axis's status, at most 100 ms old.
-        if let Some(board) = board
-            && last_board.is_none_or(|t| t.elapsed() >= Duration::from_millis(100))
-        {
-            last_board = Some(Instant::now());
-            for (i, c) in controls.iter().enumerate() {
-                board.publish(
-                    i,
-                    c.name(),
-                    c.status(String::new()),
-                    &c.handle.shared.period,
-                );
-            }
+        if last_board.elapsed() >= Duration::from_millis(100) {
+            last_board = Instant::now();
+            publish(controls);
         }
         if last_beat.elapsed() >= Duration::from_millis(200) {
             last_beat = Instant::now();
@@ -454,6 +459,9 @@ fn supervise(controls: &mut [AxisControl], prefix: &str, board: Option<&crate::m
                     let new = late[i] - warned_overruns[i];
                     if new > 0 {
                         tracing::warn!(
+                            axis = c.name(),
+                            event = "overruns",
+                            overruns = new,
                             "axis {}: {new} tick(s) overran their deadline in the last {:.0} s",
                             c.name(),
                             last_warning.elapsed().as_secs_f64()
@@ -547,7 +555,9 @@ impl AxisControl {
                     _ => "experiment aborted".into(),
                 };
                 tracing::info!(
+                    axis = self.name(),
                     retune_id = id,
+                    event = "aborted",
                     "axis {}: retune #{id}: {message}",
                     self.name()
                 );
@@ -586,11 +596,23 @@ impl AxisControl {
                         tracing::error!("axis {}: {}", self.name(), self.last_event);
                     }
                 }
-                tracing::info!(retune_id = id, "axis {}: applied #{id}", self.name());
+                tracing::info!(
+                    axis = self.name(),
+                    retune_id = id,
+                    event = "applied",
+                    "axis {}: applied #{id}",
+                    self.name()
+                );
                 Some(event::APPLIED)
             }
             Event::Validated { id } => {
-                tracing::info!("axis {}: #{id} passed its validation window", self.name());
+                tracing::info!(
+                    axis = self.name(),
+                    retune_id = id,
+                    event = "validated",
+                    "axis {}: #{id} passed its validation window",
+                    self.name()
+                );
                 self.validations.0 += 1;
                 if self.outcome.1 == id && self.outcome.0 == control::outcome::APPLIED {
                     self.outcome = (control::outcome::VALIDATED, id);
@@ -636,7 +658,13 @@ impl AxisControl {
                         tracing::error!("axis {}: {}", self.name(), self.last_event);
                     }
                 }
-                tracing::info!("axis {}: {what}: #{from} → #{to}", self.name());
+                tracing::info!(
+                    axis = self.name(),
+                    retune_id = from,
+                    event = event_name,
+                    "axis {}: {what}: #{from} → #{to}",
+                    self.name()
+                );
                 Some(event::ROLLED_BACK)
             }
             Event::Retired(active) => {
@@ -645,6 +673,8 @@ impl AxisControl {
             }
             Event::Fault { reason } => {
                 tracing::warn!(
+                    axis = self.name(),
+                    event = "safe-state",
                     "axis {}: safe state ({}): output {}",
                     self.name(),
                     fault_text(reason.code(), &self.handle.shared.drive.load()),
@@ -662,7 +692,12 @@ impl AxisControl {
                 Some(event::FAULT)
             }
             Event::Rearmed => {
-                tracing::info!("axis {}: re-armed, the controller runs again", self.name());
+                tracing::info!(
+                    axis = self.name(),
+                    event = "rearmed",
+                    "axis {}: re-armed, the controller runs again",
+                    self.name()
+                );
                 self.last_event = format!("re-armed: controller #{} runs again", self.current.id);
                 Some(event::REARMED)
             }
@@ -717,6 +752,10 @@ impl AxisControl {
         match result {
             Ok(staged) => {
                 tracing::info!(
+                    axis = self.name(),
+                    retune_id = id,
+                    event = "staged",
+                    gate_passed = staged.gate.passed,
                     "axis {}: retune #{id} staged (gate {}{})",
                     self.name(),
                     if staged.gate.passed {
@@ -739,7 +778,9 @@ impl AxisControl {
             }
             Err(message) => {
                 tracing::info!(
+                    axis = self.name(),
                     retune_id = id,
+                    event = "failed",
                     "axis {}: retune #{id} failed: {message}",
                     self.name()
                 );
@@ -826,7 +867,13 @@ impl AxisControl {
             request.amplitude,
             u0
         );
-        tracing::info!(retune_id = id, "axis {}: {message}", self.name());
+        tracing::info!(
+            axis = self.name(),
+            retune_id = id,
+            event = "tune-started",
+            "axis {}: {message}",
+            self.name()
+        );
         self.last_event = message.clone();
         let started = Instant::now();
         self.retune_started = Some(started);

@@ -7,35 +7,6 @@ use super::*;
 use std::io::BufRead as _;
 use std::sync::{Arc, Mutex};
 
-/// Busy processes, one pinned to each CPU, for as long as this lives (a cell
-/// controller is never idle).
-struct Load(Vec<std::process::Child>);
-
-impl Load {
-    fn on_every_core() -> Self {
-        let cpus = std::thread::available_parallelism().map_or(2, usize::from);
-        Load(
-            (0..cpus)
-                .map(|cpu| {
-                    std::process::Command::new("taskset")
-                        .args(["-c", &cpu.to_string(), "sh", "-c", "while :; do :; done"])
-                        .spawn()
-                        .expect("start a busy process (taskset)")
-                })
-                .collect(),
-        )
-    }
-}
-
-impl Drop for Load {
-    fn drop(&mut self) {
-        for c in &mut self.0 {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-    }
-}
-
 /// One telemetry sample as `ctl watch --json` prints it.
 #[derive(Debug, Clone, Copy)]
 struct Sample {

@@ -1,0 +1,431 @@
+//! Fleet visibility as operators use it: the metrics endpoint scraped by a
+//! real Prometheus (Debian's package) with busy processes on every core and
+//! checked by `promtool`, the shipped Prometheus config and rules, and the
+//! daemon's logs in a real `systemd-journald`.
+
+use super::*;
+
+/// A free TCP port on loopback (bound and released).
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .expect("a free port")
+        .port()
+}
+
+/// The first of `candidates` that exists.
+fn tool(candidates: &[&str]) -> Option<std::path::PathBuf> {
+    candidates
+        .iter()
+        .map(std::path::PathBuf::from)
+        .find(|p| p.exists())
+}
+
+/// `GET path` over HTTP/1.0: the status line and headers, and the body.
+fn http_get(port: u16, path: &str, accept: Option<&str>) -> (String, String) {
+    use std::io::{Read as _, Write as _};
+    let mut s = std::net::TcpStream::connect(("127.0.0.1", port)).expect("connect to /metrics");
+    s.set_read_timeout(Some(std::time::Duration::from_secs(10)))
+        .expect("timeout");
+    let accept = accept.map_or(String::new(), |a| format!("Accept: {a}\r\n"));
+    write!(s, "GET {path} HTTP/1.0\r\nHost: 127.0.0.1\r\n{accept}\r\n").expect("request");
+    let mut reply = String::new();
+    s.read_to_string(&mut reply).expect("reply");
+    let (head, body) = reply.split_once("\r\n\r\n").expect("headers end");
+    (head.to_string(), body.to_string())
+}
+
+/// A Prometheus instant query: each result's labels and value.
+fn query(web: u16, q: &str) -> Vec<(Value, f64)> {
+    let out = std::process::Command::new("curl")
+        .args(["-sfG", &format!("http://127.0.0.1:{web}/api/v1/query")])
+        .args(["--data-urlencode", &format!("query={q}")])
+        .output()
+        .expect("curl");
+    let v: Value = serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|e| panic!("query {q}: {e}: {}", String::from_utf8_lossy(&out.stdout)));
+    assert_eq!(v["status"], "success", "{q}: {v}");
+    v["data"]["result"]
+        .as_array()
+        .expect("vector")
+        .iter()
+        .map(|r| {
+            let x = r["value"][1]
+                .as_str()
+                .expect("value")
+                .parse::<f64>()
+                .expect("number");
+            (r["metric"].clone(), x)
+        })
+        .collect()
+}
+
+/// The value of `q` for `axis` (panics, naming it, when absent).
+fn query_axis(web: u16, q: &str, axis: &str) -> f64 {
+    let r = query(web, q);
+    r.iter()
+        .find(|(m, _)| m["axis"] == axis)
+        .map(|(_, x)| *x)
+        .unwrap_or_else(|| panic!("no {axis} in {q}: {r:?}"))
+}
+
+/// A child process killed when the test ends, however it ends.
+struct Killed(std::process::Child);
+
+impl Drop for Killed {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// The bucket (index into the 1-2-5 bounds, then +Inf) a period error of
+/// `us` microseconds falls in.
+fn bucket_of(us: f64) -> usize {
+    const BOUNDS_US: [f64; 10] = [
+        5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0, 1000.0, 2000.0, 5000.0,
+    ];
+    BOUNDS_US
+        .iter()
+        .position(|&b| us <= b + 1e-9)
+        .unwrap_or(BOUNDS_US.len())
+}
+
+/// `sim.toml` (both axes) with `[daemon] metrics_listen` on a free port.
+fn metrics_config(tag: &str) -> (String, String, u16) {
+    let (cfg, prefix) = sim_config(tag);
+    let port = free_port();
+    let text = std::fs::read_to_string(&cfg).expect("config").replacen(
+        "[daemon]\n",
+        &format!("[daemon]\nmetrics_listen = \"127.0.0.1:{port}\"\n"),
+        1,
+    );
+    std::fs::write(&cfg, text).expect("write config");
+    (cfg, prefix, port)
+}
+
+/// The endpoint as Prometheus and promtool see it, while both axes run with
+/// a busy process on every core: `promtool check metrics` passes (names,
+/// units, `_total`, help), OpenMetrics is served when asked for, and a real
+/// Prometheus scraping every second agrees with `ctl status` on each axis's
+/// tick rate (within 3 %) and period-error p99 (the same or the next bucket:
+/// Prometheus interpolates inside a bucket, `ctl status` has 1 µs bins).
+#[test]
+fn prometheus_scrapes_both_axes_under_load_and_agrees_with_ctl_status() {
+    let (Some(prometheus), Some(promtool)) =
+        (tool(&["/usr/bin/prometheus"]), tool(&["/usr/bin/promtool"]))
+    else {
+        fractune_e2e::skip(
+            "Prometheus is not installed",
+            "apt-get install prometheus (.ci/run installs it)",
+        );
+        return;
+    };
+    fractune_e2e::ran();
+    let _load = Load::on_every_core();
+    let (cfg, prefix, port) = metrics_config("metrics");
+    let daemon = spawn_daemon_ready(&cfg);
+
+    // The Prometheus text format by default, and it lints clean.
+    let (head, body) = http_get(port, "/metrics", None);
+    assert!(
+        head.starts_with("HTTP/1.0 200") || head.starts_with("HTTP/1.1 200"),
+        "{head}"
+    );
+    assert!(head.contains("text/plain; version=0.0.4"), "{head}");
+    for name in [
+        "fractune_loop_ticks_total{axis=\"servo\"}",
+        "fractune_loop_period_error_seconds_bucket{axis=\"vtol\",le=\"+Inf\"}",
+        "fractune_axis_mode{axis=\"servo\",mode=\"controller\"} 1",
+        "fractune_drive_connected{axis=\"vtol\"} 1",
+        "fractune_retune_state{axis=\"servo\",state=\"idle\"} 1",
+    ] {
+        assert!(body.contains(name), "{name} missing in:\n{body}");
+    }
+    let mut check = std::process::Command::new(&promtool)
+        .args(["check", "metrics"])
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("promtool");
+    {
+        use std::io::Write as _;
+        check
+            .stdin
+            .take()
+            .expect("stdin")
+            .write_all(body.as_bytes())
+            .expect("feed promtool");
+    }
+    let out = check.wait_with_output().expect("promtool");
+    assert!(
+        out.status.success() && out.stdout.is_empty() && out.stderr.is_empty(),
+        "promtool check metrics: {}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // OpenMetrics when asked for, as Prometheus asks.
+    let (head, om) = http_get(
+        port,
+        "/metrics",
+        Some("application/openmetrics-text;version=1.0.0,text/plain;version=0.0.4;q=0.5"),
+    );
+    assert!(
+        head.contains("application/openmetrics-text; version=1.0.0"),
+        "{head}"
+    );
+    assert!(om.ends_with("# EOF\n"), "{om}");
+    assert!(
+        om.contains("# UNIT fractune_loop_period_error_seconds seconds"),
+        "{om}"
+    );
+    let (head, _) = http_get(port, "/nothing", None);
+    assert!(head.contains(" 404 "), "{head}");
+
+    // A real Prometheus, scraping every second.
+    let dir = tempdir();
+    let web = free_port();
+    std::fs::write(
+        dir.join("prometheus.yml"),
+        format!(
+            "global:\n  scrape_interval: 1s\n  evaluation_interval: 1s\nscrape_configs:\n  - job_name: fractune\n    static_configs:\n      - targets: ['127.0.0.1:{port}']\n"
+        ),
+    )
+    .expect("prometheus.yml");
+    let _prom = Killed(
+        std::process::Command::new(&prometheus)
+            .arg(format!(
+                "--config.file={}",
+                dir.join("prometheus.yml").display()
+            ))
+            .arg(format!(
+                "--storage.tsdb.path={}",
+                dir.join("data").display()
+            ))
+            .arg(format!("--web.listen-address=127.0.0.1:{web}"))
+            .arg("--log.level=warn")
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .expect("start prometheus"),
+    );
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    let up_since = loop {
+        let up = std::process::Command::new("curl")
+            .args(["-sfG", &format!("http://127.0.0.1:{web}/api/v1/query")])
+            .args(["--data-urlencode", "query=up{job=\"fractune\"}"])
+            .output()
+            .ok()
+            .and_then(|o| serde_json::from_slice::<Value>(&o.stdout).ok())
+            .and_then(|v| {
+                v["data"]["result"][0]["value"][1]
+                    .as_str()
+                    .map(str::to_string)
+            });
+        if up.as_deref() == Some("1") {
+            break std::time::Instant::now();
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "Prometheus never scraped the daemon"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(300));
+    };
+    // Ten seconds of scrapes for a 10 s rate window.
+    std::thread::sleep(std::time::Duration::from_secs(12).saturating_sub(up_since.elapsed()));
+    for axis in ["servo", "vtol"] {
+        let s = axis_status(&prefix, axis);
+        let nominal = f(&s, "rate_hz");
+        let rate = query_axis(web, "rate(fractune_loop_ticks_total[10s])", axis);
+        assert!(
+            rel(rate, nominal) < 0.03,
+            "{axis}: Prometheus tick rate {rate:.2}/s, ctl status rate_hz {nominal}"
+        );
+        // The last scrape's tick count is at most ~1.2 s behind ctl status.
+        let ticks = query_axis(web, "fractune_loop_ticks_total", axis);
+        let lag = (f(&s, "ticks") - ticks) / nominal;
+        assert!(
+            (-0.1..1.5).contains(&lag),
+            "{axis}: ticks {ticks} vs ctl {} ({lag:.2} s)",
+            s["ticks"]
+        );
+        let p99_prom = 1e6
+            * query_axis(
+                web,
+                "histogram_quantile(0.99, fractune_loop_period_error_seconds_bucket)",
+                axis,
+            );
+        let p99_ctl = f(&s["timing"], "p99_us");
+        assert!(
+            bucket_of(p99_prom).abs_diff(bucket_of(p99_ctl)) <= 1,
+            "{axis}: period-error p99 {p99_prom:.1} µs (Prometheus) vs {p99_ctl} µs (ctl status)"
+        );
+        assert!(f(&s["timing"], "periods") > 0.0, "{s}");
+        eprintln!(
+            "{axis}: ticks {rate:.2}/s (nominal {nominal}), period-error p99 {p99_prom:.1} µs (Prometheus) / {p99_ctl} µs (ctl status)"
+        );
+        let mode = query(web, "fractune_axis_mode == 1");
+        assert!(
+            mode.iter()
+                .any(|(m, _)| m["axis"] == axis && m["mode"] == "controller"),
+            "{axis}: {mode:?}"
+        );
+        assert_eq!(query_axis(web, "fractune_drive_connected", axis), 1.0);
+        assert_eq!(query_axis(web, "fractune_axis_safe_state", axis), 0.0);
+    }
+    let (status, _) = stop(daemon, "-TERM");
+    assert!(status.success(), "{status}");
+}
+
+/// The shipped scrape config and rules are what promtool accepts, and the
+/// alert rules fire on the series that should fire them (and only then):
+/// `configs/prometheus/rules.test.yml`.
+#[test]
+fn the_shipped_prometheus_config_and_rules_pass_promtool() {
+    let Some(promtool) = tool(&["/usr/bin/promtool"]) else {
+        fractune_e2e::skip(
+            "promtool is not installed",
+            "apt-get install prometheus (.ci/run installs it)",
+        );
+        return;
+    };
+    fractune_e2e::ran();
+    let dir = workspace_root().join("configs/prometheus");
+    for args in [
+        vec!["check", "config", "prometheus.yml"],
+        vec!["check", "rules", "rules.yml"],
+        vec!["test", "rules", "rules.test.yml"],
+    ] {
+        let out = std::process::Command::new(&promtool)
+            .args(&args)
+            .current_dir(&dir)
+            .output()
+            .expect("promtool");
+        let text = format!(
+            "{}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(
+            out.status.success() && text.contains("SUCCESS"),
+            "promtool {args:?}: {text}"
+        );
+    }
+}
+
+/// Under systemd (stderr is the journal stream named by `JOURNAL_STREAM`)
+/// the daemon logs through the journal's native protocol: a real
+/// `systemd-journald` (in a private mount namespace, its own `/run`) stores
+/// entries with `AXIS`, `EVENT`, `RETUNE_ID` fields and a priority per
+/// level, so `journalctl AXIS=servo` selects one axis.
+#[test]
+fn under_systemd_the_logs_are_journal_entries_with_axis_and_event_fields() {
+    let journald = tool(&[
+        "/lib/systemd/systemd-journald",
+        "/usr/lib/systemd/systemd-journald",
+    ]);
+    let usable = journald.is_some()
+        && tool(&["/usr/bin/journalctl", "/bin/journalctl"]).is_some()
+        && tool(&["/usr/bin/systemd-cat", "/bin/systemd-cat"]).is_some()
+        && std::process::Command::new("unshare")
+            .args(["-m", "true"])
+            .status()
+            .is_ok_and(|s| s.success());
+    if !usable {
+        fractune_e2e::skip(
+            "systemd-journald, journalctl or a private mount namespace (unshare -m, root) is missing",
+            "run as root with Debian's systemd package (.ci/run does)",
+        );
+        return;
+    }
+    fractune_e2e::ran();
+    let journald = journald.expect("journald");
+    let (cfg, _prefix) = sim_config("journal");
+    // The servo's simulated drive faults for 0.3 s after 1 s: a warning.
+    let text = std::fs::read_to_string(&cfg).expect("config").replacen(
+        "plant = \"servo\"\n",
+        "plant = \"servo\"\nfault_s = [1.0, 0.3]\n",
+        1,
+    );
+    std::fs::write(&cfg, text).expect("write config");
+    let dir = tempdir();
+    let out = dir.join("journal.json");
+    let servo_only = dir.join("servo.json");
+    let script = format!(
+        r#"set -e
+mount -t tmpfs tmpfs /run
+mkdir -p /run/systemd/journal /run/log/journal
+{journald} &
+JP=$!
+trap 'kill $JP 2>/dev/null || true' EXIT
+for i in $(seq 100); do [ -S /run/systemd/journal/socket ] && [ -S /run/systemd/journal/stdout ] && break; sleep 0.05; done
+systemd-cat -t fractune sh -c 'export JOURNAL_STREAM=$(stat -L -c %d:%i /proc/self/fd/2); exec "$0" run --config "$1" --duration 3' {bin} {cfg}
+sleep 0.5
+journalctl -D /run/log/journal -o json --no-pager > {out}
+journalctl -D /run/log/journal -o json --no-pager AXIS=servo > {servo_only}
+"#,
+        journald = journald.display(),
+        bin = fractune_bin().display(),
+        cfg = cfg,
+        out = out.display(),
+        servo_only = servo_only.display(),
+    );
+    let run = std::process::Command::new("unshare")
+        .args(["-m", "--propagation", "private", "sh", "-c", &script])
+        .output()
+        .expect("unshare");
+    assert!(
+        run.status.success(),
+        "journal run: {}{}",
+        String::from_utf8_lossy(&run.stdout),
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let entries = |p: &std::path::Path| -> Vec<Value> {
+        std::fs::read_to_string(p)
+            .expect("journal export")
+            .lines()
+            .map(|l| serde_json::from_str(l).expect("journal JSON"))
+            .collect()
+    };
+    let all = entries(&out);
+    let ours: Vec<&Value> = all
+        .iter()
+        .filter(|e| e["SYSLOG_IDENTIFIER"] == "fractune" && e["_TRANSPORT"] == "journal")
+        .collect();
+    let find = |axis: &str, event: &str| {
+        ours.iter()
+            .find(|e| e["AXIS"] == axis && e["EVENT"] == event)
+            .unwrap_or_else(|| panic!("no {axis}/{event} entry in {ours:#?}"))
+    };
+    let fault = find("servo", "safe-state");
+    assert_eq!(fault["PRIORITY"], "4", "a warning: {fault}");
+    assert!(
+        fault["MESSAGE"]
+            .as_str()
+            .is_some_and(|m| m.contains("safe state")),
+        "{fault}"
+    );
+    for axis in ["servo", "vtol"] {
+        let stopped = find(axis, "stopped");
+        assert_eq!(stopped["PRIORITY"], "6", "info: {stopped}");
+    }
+    assert!(
+        !ours
+            .iter()
+            .any(|e| e["AXIS"] == "vtol" && e["EVENT"] == "safe-state"),
+        "only the servo faulted"
+    );
+    // The log lines went through the native protocol, not as stream text
+    // (stdout, the banner and reports, is the journal's stream as usual).
+    assert!(
+        !all.iter().any(|e| e["_TRANSPORT"] == "stdout"
+            && e["MESSAGE"]
+                .as_str()
+                .is_some_and(|m| m.contains("safe state"))),
+        "a log line reached the journal as text: {all:#?}"
+    );
+    let servo = entries(&servo_only);
+    assert!(servo.len() >= 2, "{servo:#?}");
+    assert!(servo.iter().all(|e| e["AXIS"] == "servo"), "{servo:#?}");
+}
