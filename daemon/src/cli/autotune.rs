@@ -193,6 +193,7 @@ pub fn run(a: AutotuneArgs) -> Result<()> {
     let mut v = serde_json::to_value(&outcome)?;
     if let Value::Object(map) = &mut v {
         map.insert("method".into(), json!(method));
+        map.insert("request".into(), crate::report::request_json(&req));
         map.insert(
             "plan".into(),
             json!({"duration_s": plan.duration_s, "max_duration_s": req.envelope.max_duration,

@@ -40,7 +40,7 @@ pub enum CtlCommand {
     /// Return to the previous controller (bumpless).
     Rollback(SwapArgs),
     /// The latest retune's report (summary, or the JSON with --json).
-    Report(AxisArgs),
+    Report(ReportArgs),
     /// Leave the safe state once the drive is healthy again.
     Rearm(AxisArgs),
     /// Live telemetry of an axis: one line per sample.
@@ -78,6 +78,20 @@ pub struct AxisArgs {
     /// Print one JSON object.
     #[arg(long)]
     pub json: bool,
+}
+
+/// `ctl report`.
+#[derive(Debug, Args)]
+pub struct ReportArgs {
+    /// Axis name.
+    pub axis: String,
+    /// Print one JSON object.
+    #[arg(long)]
+    pub json: bool,
+    /// Print the path of the stage's `report.html` (one page: spec,
+    /// experiment, estimate, design, Bode, Nyquist, steps, the gate's checks).
+    #[arg(long, conflicts_with = "json")]
+    pub html: bool,
 }
 
 /// `ctl apply` / `ctl rollback`.
@@ -552,10 +566,21 @@ fn swap(prefix: &str, a: &SwapArgs, kind: u32) -> Result<()> {
     }
 }
 
-fn report(prefix: &str, a: &AxisArgs) -> Result<()> {
+fn report(prefix: &str, a: &ReportArgs) -> Result<()> {
     let dir = std::path::PathBuf::from(control::unpack(
         &request(prefix, control::kind::REPORT, &a.axis, 0.0)?.message,
     ));
+    if a.html {
+        let page = dir.join(crate::report::html::FILE);
+        // A stage from before pages existed gets one now.
+        let page = if page.exists() {
+            page
+        } else {
+            crate::report::html::write(&dir)?
+        };
+        println!("{}", page.display());
+        return Ok(());
+    }
     let staged = dir.join("report.json");
     let path = if staged.exists() {
         staged

@@ -11,8 +11,8 @@ use fractune_tuning::frequency::{FrequencyResponse, logspace};
 use std::fmt::Write as _;
 use std::path::Path;
 
-/// Writes every sample of an experiment as `dir/experiment.csv` (`t,u,y`),
-/// compactly: `t` to the microsecond, `u` and `y` to 9 significant digits
+/// Writes every sample of an experiment as `dir/experiment.csv` (`t,u,y`)
+/// and its plot `experiment.svg`; the CSV compactly: `t` to the microsecond, `u` and `y` to 9 significant digits
 /// (far below any drive's resolution), trailing zeros dropped.
 pub fn write_samples(dir: &Path, r: &Record) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
@@ -24,7 +24,34 @@ pub fn write_samples(dir: &Path, r: &Record) -> Result<()> {
         let _ = writeln!(csv, ",{}", Compact(r.y[i], None));
     }
     let path = dir.join("experiment.csv");
-    std::fs::write(&path, csv).with_context(|| format!("cannot write {}", path.display()))
+    std::fs::write(&path, csv).with_context(|| format!("cannot write {}", path.display()))?;
+    let svg = dir.join("experiment.svg").to_string_lossy().into_owned();
+    let pts =
+        |v: &[f64]| -> Vec<(f64, f64)> { r.t.iter().copied().zip(v.iter().copied()).collect() };
+    plot::stacked(
+        &svg,
+        &[
+            (
+                "experiment: output",
+                "t (s)",
+                "y",
+                vec![Curve {
+                    name: "y",
+                    points: pts(&r.y),
+                }],
+            ),
+            (
+                "experiment: input",
+                "t (s)",
+                "u",
+                vec![Curve {
+                    name: "u",
+                    points: pts(&r.u),
+                }],
+            ),
+        ],
+    )?;
+    Ok(())
 }
 
 /// A number as short as its precision needs: `Some(d)` decimals, or (None)
@@ -68,34 +95,7 @@ pub fn write(
     std::fs::write(path("report.json"), serde_json::to_string_pretty(json)?)
         .context("cannot write report.json")?;
 
-    let r = &outcome.record;
-    write_samples(dir, r)?;
-
-    let pts =
-        |v: &[f64]| -> Vec<(f64, f64)> { r.t.iter().copied().zip(v.iter().copied()).collect() };
-    plot::stacked(
-        &s(&path("experiment.svg")),
-        &[
-            (
-                "experiment: output",
-                "t (s)",
-                "y",
-                vec![Curve {
-                    name: "y",
-                    points: pts(&r.y),
-                }],
-            ),
-            (
-                "experiment: input",
-                "t (s)",
-                "u",
-                vec![Curve {
-                    name: "u",
-                    points: pts(&r.u),
-                }],
-            ),
-        ],
-    )?;
+    write_samples(dir, &outcome.record)?;
 
     let wc = outcome.predicted.gain_crossover.unwrap_or(1.0);
     let ws = logspace(wc / 100.0, wc * 100.0, 400);
@@ -249,6 +249,18 @@ pub fn write(
     )?;
 
     let run = step_run(truth, &outcome.discrete, wc)?;
+    // The prediction a validation window's measured step is drawn over.
+    let mut csv = String::from("t,y,u\n");
+    for (t, (y, u)) in run.times().zip(run.y.iter().zip(&run.u)) {
+        let _ = writeln!(
+            csv,
+            "{},{},{}",
+            Compact(t, Some(6)),
+            Compact(*y, None),
+            Compact(*u, None)
+        );
+    }
+    std::fs::write(path("predicted-step.csv"), csv).context("cannot write predicted-step.csv")?;
     let y: Vec<(f64, f64)> = run.times().zip(run.y.iter().copied()).collect();
     let u: Vec<(f64, f64)> = run.times().zip(run.u.iter().copied()).collect();
     plot::stacked(
@@ -274,5 +286,6 @@ pub fn write(
             ),
         ],
     )?;
+    super::html::write(dir)?;
     Ok(())
 }

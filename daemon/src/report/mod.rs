@@ -4,11 +4,14 @@
 //! The pipeline itself is `fractune_tuning::autotune`.
 
 mod files;
+pub mod html;
 pub mod plot;
+pub mod validation;
 
 pub use files::{write, write_samples};
 
 use anyhow::Result;
+use fractune_tuning::autotune::Request;
 use fractune_tuning::discrete::Discretization;
 use serde_json::{Map, Value, json};
 
@@ -21,6 +24,14 @@ pub fn margin_value(v: Option<f64>) -> Value {
         Some(_) => json!("-infinite"),
         None => Value::Null,
     }
+}
+
+/// What was asked for, as a report's `request` object.
+pub fn request_json(r: &Request) -> Value {
+    json!({"method": r.method, "wc_rad_s": r.wc, "pm_deg": r.pm, "ts": r.ts,
+           "amplitude": r.amplitude, "hysteresis": r.hysteresis, "envelope": r.envelope,
+           "sine_kp": r.sine_kp, "sine_periods": r.sine_periods,
+           "settle_window_s": r.settle_window})
 }
 
 /// A margin for people: `21.35 dB`, `infinite`, or `unknown`.

@@ -94,6 +94,21 @@ pub struct Gate {
     pub effort: Option<Effort>,
     /// Why it failed (empty when passed).
     pub reasons: Vec<String>,
+    /// Every check made, passed or not, in order.
+    pub checks: Vec<Check>,
+}
+
+/// One check of the gate: what was compared with what.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Check {
+    /// What is checked (`phase margin`, `gain margin`, `stability`, …).
+    pub name: &'static str,
+    /// The figure found, for people (`62.3°`, `infinite`, `unknown`).
+    pub value: String,
+    /// What it must be (`≥ 45°`).
+    pub limit: String,
+    /// Whether it passed (an unknown figure the config allows passes).
+    pub passed: bool,
 }
 
 /// Judges `predicted` (from the experiment's data), completed by `plant_check`
@@ -123,71 +138,131 @@ pub fn judge(
     });
     let pm = predicted.phase_margin_deg;
     let mut reasons = Vec::new();
-    match pm {
-        Some(pm) if pm >= cfg.min_pm_deg => {}
-        Some(pm) => reasons.push(format!(
-            "phase margin {pm:.1}° is below the minimum {}°",
-            cfg.min_pm_deg
-        )),
-        None => reasons.push("no gain crossover: phase margin unknown".into()),
-    }
-    match stable {
-        Some(true) => {}
-        Some(false) => reasons.push("the closed loop is unstable".into()),
-        None if cfg.allow_unknown_gm => {}
-        None => reasons.push(
-            "stability unknown (one-point design, no model): run a step test or set apply.allow_unknown_gm"
-                .into(),
-        ),
-    }
+    let mut checks = Vec::new();
+    let mut check = |name: &'static str, value: String, limit: String, failure: Option<String>| {
+        checks.push(Check {
+            name,
+            value,
+            limit,
+            passed: failure.is_none(),
+        });
+        reasons.extend(failure);
+    };
+    let db = |v: Option<f64>| {
+        v.map_or("unknown".to_string(), |x| {
+            if x.is_finite() {
+                format!("{x:.1} dB")
+            } else {
+                "infinite".into()
+            }
+        })
+    };
+    check(
+        "phase margin",
+        pm.map_or("unknown".into(), |p| format!("{p:.1}°")),
+        format!("≥ {}°", cfg.min_pm_deg),
+        match pm {
+            Some(pm) if pm >= cfg.min_pm_deg => None,
+            Some(pm) => Some(format!(
+                "phase margin {pm:.1}° is below the minimum {}°",
+                cfg.min_pm_deg
+            )),
+            None => Some("no gain crossover: phase margin unknown".into()),
+        },
+    );
+    check(
+        "stability",
+        stable.map_or("unknown".into(), |s| if s { "stable".into() } else { "unstable".into() }),
+        if cfg.allow_unknown_gm {
+            "stable, or unknown (apply.allow_unknown_gm)".into()
+        } else {
+            "stable".into()
+        },
+        match stable {
+            Some(true) => None,
+            Some(false) => Some("the closed loop is unstable".into()),
+            None if cfg.allow_unknown_gm => None,
+            None => Some(
+                "stability unknown (one-point design, no model): run a step test or set apply.allow_unknown_gm"
+                    .into(),
+            ),
+        },
+    );
+    // Both directions: the gain may rise (phase crossovers with |L| < 1) and,
+    // in a conditionally stable loop, fall (crossovers with |L| > 1).
     for (margin, name, way) in [
         (up, "gain margin", "rise"),
         (down, "gain decrease margin", "fall"),
     ] {
-        match margin {
-            Some(m) if m >= cfg.min_gm_db => {}
-            Some(m) => reasons.push(format!(
+        let failure = match margin {
+            Some(m) if m >= cfg.min_gm_db => None,
+            Some(m) => Some(format!(
                 "{name} {m:.1} dB (how far the loop gain may {way}) is below the minimum {} dB",
                 cfg.min_gm_db
             )),
-            None if cfg.allow_unknown_gm => {}
-            None if way == "fall" && up.is_none() => {}
-            None => reasons.push(format!("{name} unknown")),
-        }
+            None if cfg.allow_unknown_gm => None,
+            None if way == "fall" && up.is_none() => None,
+            None => Some(format!("{name} unknown")),
+        };
+        check(name, db(margin), format!("≥ {} dB", cfg.min_gm_db), failure);
     }
     if let Some(s) = &saturated {
         let m = &s.metrics;
         let settled = (m.final_output - s.step).abs() <= 0.05 * s.step.abs();
-        if !settled || !m.final_output.is_finite() {
-            reasons.push(format!(
-                "with the output limited to [{}, {}], a step of {} ends at {:.4}: the saturated loop does not settle",
-                s.u_limits.0, s.u_limits.1, s.step, m.final_output
-            ));
-        } else if m.overshoot_pct > cfg.max_overshoot_pct {
-            reasons.push(format!(
-                "with the output limited to [{}, {}], a step of {} overshoots {:.1} % (maximum {} %)",
-                s.u_limits.0, s.u_limits.1, s.step, m.overshoot_pct, cfg.max_overshoot_pct
-            ));
+        let ends = !settled || !m.final_output.is_finite();
+        check(
+            "saturated step settles",
+            format!("ends at {:.4}", m.final_output),
+            format!("within 5 % of {}", s.step),
+            ends.then(|| {
+                format!(
+                    "with the output limited to [{}, {}], a step of {} ends at {:.4}: the saturated loop does not settle",
+                    s.u_limits.0, s.u_limits.1, s.step, m.final_output
+                )
+            }),
+        );
+        if !ends {
+            check(
+                "saturated step overshoot",
+                format!("{:.1} %", m.overshoot_pct),
+                format!("≤ {} %", cfg.max_overshoot_pct),
+                (m.overshoot_pct > cfg.max_overshoot_pct).then(|| {
+                    format!(
+                        "with the output limited to [{}, {}], a step of {} overshoots {:.1} % (maximum {} %)",
+                        s.u_limits.0, s.u_limits.1, s.step, m.overshoot_pct, cfg.max_overshoot_pct
+                    )
+                }),
+            );
         }
     }
     if let Some(f) = &effort {
-        if f.noise_sigma * f.noise_gain > f.noise_limit {
-            reasons.push(format!(
-                "noise gain {:.1}: measurement noise σ {:.3e} moves the output by {:.3} (σ × gain), above 5 % of the output span ({:.3})",
-                f.noise_gain,
-                f.noise_sigma,
-                f.noise_sigma * f.noise_gain,
-                f.noise_limit
-            ));
-        }
-        if f.peak_output.is_nan() || f.peak_output > f.peak_limit {
-            reasons.push(format!(
-                "control effort: a step of {} asks for a peak output of {:.1}, above apply.max_kick_ratio × |C(jωc)| × the step ({:.1}): a derivative kick that large is noise and late samples amplified",
-                saturated.as_ref().map_or(1.0, |s| s.step),
-                f.peak_output,
-                f.peak_limit
-            ));
-        }
+        check(
+            "noise gain",
+            format!("σ × gain = {:.3}", f.noise_sigma * f.noise_gain),
+            format!("≤ {:.3} (5 % of the output span)", f.noise_limit),
+            (f.noise_sigma * f.noise_gain > f.noise_limit).then(|| {
+                format!(
+                    "noise gain {:.1}: measurement noise σ {:.3e} moves the output by {:.3} (σ × gain), above 5 % of the output span ({:.3})",
+                    f.noise_gain,
+                    f.noise_sigma,
+                    f.noise_sigma * f.noise_gain,
+                    f.noise_limit
+                )
+            }),
+        );
+        check(
+            "control effort",
+            format!("peak output {:.1}", f.peak_output),
+            format!("≤ {:.1} (apply.max_kick_ratio × |C(jωc)| × step)", f.peak_limit),
+            (f.peak_output.is_nan() || f.peak_output > f.peak_limit).then(|| {
+                format!(
+                    "control effort: a step of {} asks for a peak output of {:.1}, above apply.max_kick_ratio × |C(jωc)| × the step ({:.1}): a derivative kick that large is noise and late samples amplified",
+                    saturated.as_ref().map_or(1.0, |s| s.step),
+                    f.peak_output,
+                    f.peak_limit
+                )
+            }),
+        );
     }
     Gate {
         passed: reasons.is_empty(),
@@ -199,6 +274,7 @@ pub fn judge(
         saturated,
         effort,
         reasons,
+        checks,
     }
 }
 

@@ -75,6 +75,9 @@ struct AxisControl {
     retune_started: Option<Instant>,
     /// How long the last retune took, request to stage or failure (s).
     last_retune_s: Option<f64>,
+    /// The validation window running: the applied id, its start, what the
+    /// loop did in it so far (sampled each supervisor cycle, for the page).
+    validation: Option<(u64, Instant, crate::report::validation::Trace)>,
 }
 
 /// A design job's answer.
@@ -291,6 +294,7 @@ pub fn run(
             validations: (0, 0),
             retune_started: None,
             last_retune_s: None,
+            validation: None,
         });
     }
     // Metrics before READY: a taken port fails the start, naming it.
@@ -431,6 +435,9 @@ fn supervise(controls: &mut [AxisControl], prefix: &str, board: Option<&crate::m
             let c = &mut controls[done.axis];
             notify(done.axis, c.on_design(done.id, done.result));
         }
+        for c in controls.iter_mut() {
+            c.sample_validation();
+        }
         // The metrics board: every axis's status, at most 100 ms old.
         if last_board.elapsed() >= Duration::from_millis(100) {
             last_board = Instant::now();
@@ -570,6 +577,9 @@ impl AxisControl {
             Event::Installed { id } => {
                 let staged = self.installing.take().filter(|s| s.id == id)?;
                 let validating = self.axis.config.apply.validation_s > 0.0;
+                if validating {
+                    self.validation = Some((id, Instant::now(), Default::default()));
+                }
                 match self.store.save(staged.applied.clone(), "apply") {
                     Ok(saved) => {
                         self.previous = Some(std::mem::replace(&mut self.current, saved));
@@ -614,6 +624,7 @@ impl AxisControl {
                     self.name()
                 );
                 self.validations.0 += 1;
+                self.write_validation(id, "validated", String::new());
                 if self.outcome.1 == id && self.outcome.0 == control::outcome::APPLIED {
                     self.outcome = (control::outcome::VALIDATED, id);
                 }
@@ -641,6 +652,7 @@ impl AxisControl {
                     ("validation-rollback", control::outcome::VALIDATION_ROLLBACK)
                 };
                 debug_assert_eq!(back.id, to);
+                self.write_validation(from, event_name, what.clone());
                 self.outcome = (code, from);
                 self.last_event = format!("{what}: #{from} → #{to}");
                 match self.store.save(back.clone(), event_name) {
@@ -672,6 +684,8 @@ impl AxisControl {
                 None
             }
             Event::Fault { reason } => {
+                // The loop ends a validation window in its safe state.
+                self.validation = None;
                 tracing::warn!(
                     axis = self.name(),
                     event = "safe-state",
@@ -963,6 +977,51 @@ impl AxisControl {
         self.last_event = m.clone();
         self.installing = Some(staged);
         Ok(m)
+    }
+
+    /// Samples the validation window running, if any.
+    fn sample_validation(&mut self) {
+        if let Some((_, start, trace)) = &mut self.validation {
+            let sh = &self.handle.shared;
+            trace.push(
+                start.elapsed().as_secs_f64(),
+                sh.setpoint(),
+                sh.measurement(),
+                sh.output(),
+            );
+        }
+    }
+
+    /// The validation window of `id` ended (`outcome`): its files and the
+    /// stage's page, written off the supervisor thread.
+    fn write_validation(&mut self, id: u64, outcome: &'static str, reason: String) {
+        let Some((window_id, _, trace)) = self.validation.take() else {
+            return;
+        };
+        if window_id != id {
+            return;
+        }
+        let dir = self.store.stage_dir(id);
+        let window_s = self.axis.config.apply.validation_s;
+        let axis = self.name().to_string();
+        let spawned = std::thread::Builder::new()
+            .name(format!("report-{axis}"))
+            .spawn(move || {
+                if let Err(e) =
+                    crate::report::validation::write(&dir, &trace, outcome, &reason, window_s)
+                {
+                    tracing::warn!(
+                        axis = axis.as_str(),
+                        "axis {axis}: the validation report of #{id}: {e:#}"
+                    );
+                }
+            });
+        if let Err(e) = spawned {
+            tracing::warn!(
+                "axis {}: no thread for the validation report: {e}",
+                self.name()
+            );
+        }
     }
 
     /// A retune ended (staged, failed or aborted): its duration.

@@ -180,10 +180,11 @@ pub fn run_design(job: DesignJob) -> Result<Staged, String> {
     let fail = |what: String| {
         let _ = super::store::write_atomic(
             &dir.join("failed.json"),
-            json!({"id": id, "status": "failed", "error": what, "request": request_json(&request)})
+            json!({"id": id, "status": "failed", "error": what, "request": report::request_json(&request)})
                 .to_string()
                 .as_bytes(),
         );
+        let _ = report::html::write(&dir);
         what
     };
     let design = autotune::design(&request, finished).map_err(|e| fail(format!("{e:#}")))?;
@@ -233,7 +234,7 @@ pub fn run_design(job: DesignJob) -> Result<Staged, String> {
         map.insert("id".into(), json!(id));
         map.insert("status".into(), json!("staged"));
         map.insert("method".into(), json!(request.method));
-        map.insert("request".into(), request_json(&request));
+        map.insert("request".into(), report::request_json(&request));
         map.insert("gate".into(), json!(gate));
         map.insert("checked_on".into(), json!(checked_on));
         match crate::report::discrete_json(&outcome.discrete, request.wc) {
@@ -288,7 +289,7 @@ fn stage_unchecked(
         "id": id,
         "status": "staged",
         "method": request.method,
-        "request": request_json(request),
+        "request": report::request_json(request),
         "experiment": design.experiment,
         "controller": design.controller,
         "predicted": design.predicted,
@@ -300,6 +301,7 @@ fn stage_unchecked(
     let text = serde_json::to_string_pretty(&v).map_err(|e| fail(e.to_string()))?;
     super::store::write_atomic(&dir.join("report.json"), text.as_bytes())
         .map_err(|e| fail(format!("{e:#}")))?;
+    report::html::write(dir).map_err(|e| fail(format!("{e:#}")))?;
     Ok(Staged {
         id,
         applied: applied_of(id, request, &design.controller, &design.discrete),
@@ -332,16 +334,10 @@ pub fn record_abort(
     }
     let _ = super::store::write_atomic(
         &dir.join("failed.json"),
-        json!({"id": id, "status": "failed", "error": message, "request": request_json(request)})
+        json!({"id": id, "status": "failed", "error": message, "request": report::request_json(request)})
             .to_string()
             .as_bytes(),
     );
+    let _ = report::html::write(dir);
     message
-}
-
-fn request_json(r: &Request) -> Value {
-    json!({"method": r.method, "wc_rad_s": r.wc, "pm_deg": r.pm, "ts": r.ts,
-           "amplitude": r.amplitude, "hysteresis": r.hysteresis, "envelope": r.envelope,
-           "sine_kp": r.sine_kp, "sine_periods": r.sine_periods,
-           "settle_window_s": r.settle_window})
 }

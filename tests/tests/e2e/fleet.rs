@@ -429,3 +429,154 @@ journalctl -D /run/log/journal -o json --no-pager AXIS=servo > {servo_only}
     assert!(servo.len() >= 2, "{servo:#?}");
     assert!(servo.iter().all(|e| e["AXIS"] == "servo"), "{servo:#?}");
 }
+
+/// Where the e2e tests keep what people look at after a run (screenshots).
+fn artifacts_dir() -> std::path::PathBuf {
+    let target = std::env::var_os("CARGO_TARGET_DIR")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| workspace_root().join("target"));
+    let dir = target.join("e2e-artifacts");
+    std::fs::create_dir_all(&dir).expect("artifacts dir");
+    dir
+}
+
+/// A live retune, as an operator would review it: the stage's `report.html`
+/// (found by `ctl report AXIS --html`) is one self-contained page that loads
+/// in headless Chromium with no console errors and draws every plot, the
+/// gate's checks one by one, and — after the apply, a setpoint step in the
+/// validation window and its pass — the measured step over the predicted
+/// one. Under a busy process on every core. The screenshot is kept in
+/// `target/e2e-artifacts/retune-report.png`.
+#[test]
+fn a_retune_leaves_one_page_that_chromium_shows_with_the_measured_step() {
+    let browser_ok = tool(&["/usr/bin/chromium"]).is_some()
+        && tool(&["/usr/bin/chromedriver"]).is_some()
+        && std::process::Command::new("python3")
+            .args(["-c", "import selenium"])
+            .output()
+            .is_ok_and(|o| o.status.success());
+    if !browser_ok {
+        fractune_e2e::skip(
+            "headless Chromium (chromium, chromium-driver) or Python's selenium is missing",
+            "apt-get install chromium chromium-driver; pip install selenium (.ci/run does)",
+        );
+        return;
+    }
+    fractune_e2e::ran();
+    let _load = Load::on_every_core();
+    let (cfg, prefix, _state) = retune_config("html");
+    let daemon = spawn_daemon_ready(&cfg);
+    wait_status(&prefix, "fast", 20.0, settled);
+    let staged = run_json(&[
+        "ctl", "tune", "fast", "--method", "step", "--wait", "--json", "--prefix", &prefix,
+    ]);
+    assert_eq!(staged["gate_passed"], true, "{staged}");
+    let dir = std::path::PathBuf::from(staged["report_dir"].as_str().expect("report dir"));
+    let staged_page = std::fs::read_to_string(dir.join("report.html")).expect("a page per stage");
+    assert!(
+        staged_page.contains("staged; the gate passed it"),
+        "{}",
+        dir.display()
+    );
+    // Apply, then step the setpoint inside the 2 s validation window.
+    run_json(&["ctl", "apply", "fast", "--json", "--prefix", &prefix]);
+    run_json(&[
+        "ctl", "setpoint", "fast", "1.2", "--json", "--prefix", &prefix,
+    ]);
+    let s = wait_status(&prefix, "fast", 30.0, |s| s["outcome"] == "validated");
+    assert_eq!(f(&s["validations"], "passed"), 1.0, "{s}");
+    // The page is rewritten off the supervisor thread: wait for it.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    while !dir.join("validation.json").exists() {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "no validation.json in {}",
+            dir.display()
+        );
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    let out = run(&["ctl", "report", "fast", "--html", "--prefix", &prefix]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let page = std::path::PathBuf::from(String::from_utf8_lossy(&out.stdout).trim());
+    assert_eq!(page, dir.join("report.html"));
+    let validation: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("validation.json")).expect("json"))
+            .expect("validation.json");
+    assert_eq!(validation["outcome"], "validated", "{validation}");
+    assert!(
+        (f(&validation, "setpoint_step") - 0.2).abs() < 1e-6,
+        "the step the window saw: {validation}"
+    );
+    // The measured loop ends where the setpoint went.
+    let csv = std::fs::read_to_string(dir.join("validation.csv")).expect("validation.csv");
+    let last: Vec<f64> = csv
+        .lines()
+        .last()
+        .expect("rows")
+        .split(',')
+        .map(|x| x.parse().expect("number"))
+        .collect();
+    assert!(
+        (last[2] - 1.2).abs() < 0.05,
+        "y at the window's end: {last:?}"
+    );
+    let text = std::fs::read_to_string(&page).expect("page");
+    assert!(text.contains("applied and validated"), "status");
+    assert!(
+        text.contains("measured over predicted"),
+        "the validation plot"
+    );
+
+    let shot = artifacts_dir().join("retune-report.png");
+    let out = std::process::Command::new("python3")
+        .arg(workspace_root().join("tests/python/page_check.py"))
+        .arg(&page)
+        .arg(&shot)
+        .output()
+        .expect("page_check.py");
+    assert!(
+        out.status.success(),
+        "page_check: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let seen: Value = serde_json::from_slice(&out.stdout).expect("page_check JSON");
+    eprintln!("page as Chromium saw it: {seen}");
+    assert_eq!(seen["ready_state"], "complete", "{seen}");
+    assert_eq!(
+        seen["console"],
+        serde_json::json!([]),
+        "console errors: {seen}"
+    );
+    assert_eq!(
+        seen["external"],
+        serde_json::json!([]),
+        "nothing fetched: {seen}"
+    );
+    // Experiment, Bode, Nyquist, predicted step, validation: all drawn.
+    assert!(f(&seen, "svg_drawn") >= 5.0, "{seen}");
+    assert!(
+        f(&seen, "check_rows") >= 6.0,
+        "a row per gate check: {seen}"
+    );
+    assert_eq!(f(&seen, "failed_checks"), 0.0, "{seen}");
+    assert_eq!(seen["gate"], "passed");
+    assert!(
+        seen["validation"]
+            .as_str()
+            .is_some_and(|v| v.contains("setpoint step of 0.2")),
+        "{seen}"
+    );
+    let sc = &seen["screenshot"];
+    assert!(
+        f(sc, "ink_share") > 0.05 && f(sc, "colors") > 50.0,
+        "a blank screenshot: {sc}"
+    );
+    assert!(shot.exists());
+    let (status, _) = stop(daemon, "-TERM");
+    assert!(status.success(), "{status}");
+}
