@@ -200,6 +200,36 @@ impl AxisShared {
             period,
         }
     }
+    /// The loop's part of a status reply: counters, values, drive health,
+    /// period timing (the supervisor adds the retune state).
+    pub fn loop_status(&self) -> crate::ipc::control::Response {
+        let drive = self.drive.load();
+        let period = self.period.snapshot();
+        crate::ipc::control::Response {
+            mode: self.mode.load(Ordering::Relaxed),
+            ticks: self.ticks.load(Ordering::Relaxed),
+            setpoint: self.setpoint(),
+            measurement: self.measurement(),
+            output: self.output(),
+            rate_hz: self.rate_hz,
+            active_id: self.active_id.load(Ordering::Relaxed),
+            drive_samples: drive.samples,
+            drive_errors: drive.errors,
+            drive_exceptions: drive.exceptions,
+            drive_connects: drive.connects,
+            drive_connected: u32::from(drive.connected),
+            drive_last_error: drive.last_error.code(),
+            drive_status: drive.status,
+            drive_emcy: u32::from(drive.emcy),
+            overruns: self.overruns.load(Ordering::Relaxed),
+            skipped: self.skipped.load(Ordering::Relaxed),
+            periods: period.count(),
+            period_p50_us: period.percentile_us(0.5),
+            period_p99_us: period.percentile_us(0.99),
+            period_max_us: period.max_ns as f64 / 1000.0,
+            ..Default::default()
+        }
+    }
     fn load(v: &AtomicU64) -> f64 {
         f64::from_bits(v.load(Ordering::Relaxed))
     }

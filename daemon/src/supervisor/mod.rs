@@ -1033,7 +1033,6 @@ impl AxisControl {
 
     fn status(&self, message: String) -> control::Response {
         let sh = &self.handle.shared;
-        let period = sh.period.snapshot();
         let drive = sh.drive.load();
         let none = (f64::NAN, f64::NAN, f64::NAN);
         let progress = match &self.retune {
@@ -1099,32 +1098,16 @@ impl AxisControl {
         }
         control::Response {
             code: control::code::OK,
-            mode: sh.mode.load(Ordering::Relaxed),
-            ticks: sh.ticks.load(Ordering::Relaxed),
-            setpoint: sh.setpoint(),
-            measurement: sh.measurement(),
-            output: sh.output(),
-            rate_hz: sh.rate_hz,
             retune,
             flags,
             stage_id,
-            active_id: sh.active_id.load(Ordering::Relaxed),
             elapsed_s: elapsed,
             staged_pm_deg: pm,
             staged_gm_db: gm,
             staged_gm_decrease_db: gm_down,
-            drive_samples: drive.samples,
-            drive_errors: drive.errors,
-            drive_exceptions: drive.exceptions,
-            drive_connects: drive.connects,
-            drive_connected: u32::from(drive.connected),
-            drive_last_error: drive.last_error.code(),
-            drive_status: drive.status,
-            drive_emcy: u32::from(drive.emcy),
             outcome: self.outcome.0,
             persisted: u32::from(self.persisted),
             outcome_id: self.outcome.1,
-            overruns: sh.overruns.load(Ordering::Relaxed),
             planned_s: match &self.retune {
                 Retune::Running { request, .. } => request.plan().duration_s,
                 _ => f64::NAN,
@@ -1132,15 +1115,11 @@ impl AxisControl {
             experiment_stage: u32::from(progress.stage as u8),
             experiment_done: progress.done,
             experiment_total: progress.total,
-            skipped: sh.skipped.load(Ordering::Relaxed),
-            periods: period.count(),
-            period_p50_us: period.percentile_us(0.5),
-            period_p99_us: period.percentile_us(0.99),
-            period_max_us: period.max_ns as f64 / 1000.0,
             validations_passed: self.validations.0,
             validation_rollbacks: self.validations.1,
             last_retune_s: self.last_retune_s.unwrap_or(f64::NAN),
             message: control::pack(&message),
+            ..sh.loop_status()
         }
     }
 }
