@@ -218,26 +218,30 @@ fn measure(
         let server = crate::metrics::serve("127.0.0.1:0".parse()?, Arc::clone(&board))?;
         let (shared, name) = (Arc::clone(&handle.shared), axis.config.name.clone());
         let done = Arc::clone(&stop);
-        helpers.push(std::thread::Builder::new().name("bench-board".into()).spawn(
-            move || {
-                while !done.load(Ordering::Relaxed) {
-                    board.publish(0, &name, shared.loop_status(), &shared.period);
-                    std::thread::sleep(std::time::Duration::from_millis(100));
-                }
-            },
-        )?);
+        helpers.push(
+            std::thread::Builder::new()
+                .name("bench-board".into())
+                .spawn(move || {
+                    while !done.load(Ordering::Relaxed) {
+                        board.publish(0, &name, shared.loop_status(), &shared.period);
+                        std::thread::sleep(std::time::Duration::from_millis(100));
+                    }
+                })?,
+        );
         let (done, count) = (Arc::clone(&stop), Arc::clone(&scrapes));
         let every = std::time::Duration::from_secs_f64(ms * 1e-3);
-        helpers.push(std::thread::Builder::new().name("bench-scrape".into()).spawn(
-            move || {
-                while !done.load(Ordering::Relaxed) {
-                    if scrape(server.addr).is_ok() {
-                        count.fetch_add(1, Ordering::Relaxed);
+        helpers.push(
+            std::thread::Builder::new()
+                .name("bench-scrape".into())
+                .spawn(move || {
+                    while !done.load(Ordering::Relaxed) {
+                        if scrape(server.addr).is_ok() {
+                            count.fetch_add(1, Ordering::Relaxed);
+                        }
+                        std::thread::sleep(every);
                     }
-                    std::thread::sleep(every);
-                }
-            },
-        )?);
+                })?,
+        );
     }
     let report = handle
         .thread

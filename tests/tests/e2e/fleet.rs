@@ -580,3 +580,101 @@ fn a_retune_leaves_one_page_that_chromium_shows_with_the_measured_step() {
     let (status, _) = stop(daemon, "-TERM");
     assert!(status.success(), "{status}");
 }
+
+/// A bad metrics address is a config error naming its key and line, a
+/// malformed `--metrics` a usage error, a port already taken fails the start
+/// (naming it, before READY), and a garbage request neither stops the
+/// endpoint nor the daemon.
+#[test]
+fn metrics_addresses_are_checked_and_bad_requests_are_answered() {
+    let (cfg, _prefix, _) = metrics_config("metrics-bad");
+    let text = std::fs::read_to_string(&cfg).expect("config");
+    for (bad, needle) in [
+        ("localhost", "expected host:port"),
+        ("127.0.0.1:99999", "expected host:port"),
+        ("no.such.host.invalid:9464", "no.such.host.invalid:9464"),
+    ] {
+        let broken = text
+            .lines()
+            .map(|l| {
+                if l.starts_with("metrics_listen") {
+                    format!("metrics_listen = \"{bad}\"")
+                } else {
+                    l.to_string()
+                }
+            })
+            .collect::<Vec<_>>()
+            .join("\n");
+        let path = tempdir().join("bad-metrics.toml");
+        std::fs::write(&path, broken).expect("write");
+        let (code, err) = run_err(&["check-config", path.to_str().expect("utf8")]);
+        assert_eq!(code, 1, "{err}");
+        assert!(
+            err.contains(":1: daemon.metrics_listen:") && err.contains(needle),
+            "{bad}: {err}"
+        );
+    }
+    let (code, err) = run_err(&["run", "--metrics", "nonsense", "--duration", "1"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("--metrics") && err.contains("host:port"),
+        "{err}"
+    );
+
+    // A port already taken: the start fails, naming it.
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
+    let port = taken.local_addr().expect("addr").port();
+    let (sim, _) = sim_config("metrics-taken");
+    let (code, err) = run_err(&[
+        "run",
+        "--config",
+        &sim,
+        "--metrics",
+        &format!("127.0.0.1:{port}"),
+        "--duration",
+        "2",
+    ]);
+    assert_eq!(code, 1, "{err}");
+    assert!(
+        err.contains(&format!(
+            "metrics endpoint: cannot listen on 127.0.0.1:{port}"
+        )),
+        "{err}"
+    );
+    drop(taken);
+
+    // Garbage on the socket: an HTTP error, then a good scrape still works.
+    let (cfg, prefix, port) = metrics_config("metrics-garbage");
+    let daemon = spawn_daemon_ready(&cfg);
+    {
+        use std::io::{Read as _, Write as _};
+        let mut s = std::net::TcpStream::connect(("127.0.0.1", port)).expect("connect");
+        s.set_read_timeout(Some(std::time::Duration::from_secs(10)))
+            .expect("timeout");
+        s.write_all(b"\x00\xffNOT HTTP AT ALL\r\n\r\n")
+            .expect("write");
+        let mut reply = Vec::new();
+        let _ = s.read_to_end(&mut reply);
+        let reply = String::from_utf8_lossy(&reply);
+        assert!(
+            reply.is_empty() || reply.starts_with("HTTP/1.1 400"),
+            "{reply}"
+        );
+    }
+    let (head, _) = http_get(port, "/metrics", None);
+    assert!(head.contains(" 200 "), "{head}");
+    let (head, _) = {
+        use std::io::{Read as _, Write as _};
+        let mut s = std::net::TcpStream::connect(("127.0.0.1", port)).expect("connect");
+        s.write_all(b"POST /metrics HTTP/1.0\r\n\r\n")
+            .expect("write");
+        let mut reply = String::new();
+        s.read_to_string(&mut reply).expect("reply");
+        let (h, b) = reply.split_once("\r\n\r\n").expect("headers");
+        (h.to_string(), b.to_string())
+    };
+    assert!(head.contains(" 405 "), "{head}");
+    assert!(axis_status(&prefix, "servo")["ticks"].as_u64() > Some(0));
+    let (status, _) = stop(daemon, "-TERM");
+    assert!(status.success(), "{status}");
+}

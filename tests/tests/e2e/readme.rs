@@ -164,6 +164,10 @@ const NOT_OFFLINE: &[(&str, &str)] = &[
         "fractune ctl tune servo",
         "live::live_retunes_on_both_axes_under_load_are_bumpless_and_validated",
     ),
+    (
+        "curl -s 127.0.0.1:9464/metrics",
+        "fleet::prometheus_scrapes_both_axes_under_load_and_agrees_with_ctl_status, fleet::the_shipped_prometheus_config_and_rules_pass_promtool, fleet::under_systemd_the_logs_are_journal_entries_with_axis_and_event_fields, fleet::a_retune_leaves_one_page_that_chromium_shows_with_the_measured_step",
+    ),
 ];
 
 #[test]
