@@ -49,8 +49,8 @@ pub struct LoopArgs {
     #[arg(long, default_value_t = 0)]
     pub load: usize,
     /// Scrape the metrics endpoint (`/metrics`, as Prometheus does) every MS
-    /// milliseconds beside the loops: the run is made twice, without and with
-    /// the scrape, and the two daemon loops compared.
+    /// milliseconds beside the loops, in alternate one-second segments: the
+    /// loops' period errors with and without the scrape, from the same run.
     #[arg(long, value_name = "MS", value_parser = super::parse_positive)]
     pub scrape: Option<f64>,
     /// Print one JSON object.
@@ -78,28 +78,27 @@ fn bench_loop(a: &LoopArgs) -> Result<()> {
     let text = DEFAULT_CONFIG.replacen("rate_hz = 1000.0", &format!("rate_hz = {:?}", a.rate), 1);
     let loaded = load(&text, "built-in sim.toml").context("the benchmark axis")?;
     let axis = loaded.axes[0].clone();
-    let quiet = measure(a, &axis, &loaded.daemon, None)?;
+    let quiet = measure(a, &axis, &loaded.daemon, a.scrape)?;
     let mut out = quiet.json(a);
     out.insert(
         "realtime_priority".into(),
         json!(loaded.daemon.loop_priority()),
     );
-    let scraped = match a.scrape {
-        Some(ms) => {
-            let run = measure(a, &axis, &loaded.daemon, Some(ms))?;
-            out.insert("scraped".into(), serde_json::Value::Object(run.json(a)));
-            out.insert("scrape_ms".into(), json!(ms));
-            out.insert("scrapes".into(), json!(run.scrapes));
-            let (q, s) = (quiet.daemon, run.daemon);
-            out.insert(
-                "scraped_over_quiet".into(),
-                json!({"p50": ratio(s.p50_us, q.p50_us), "p99": ratio(s.p99_us, q.p99_us),
-                       "max": ratio(s.max_us, q.max_us)}),
-            );
-            Some((ms, run))
-        }
-        None => None,
-    };
+    if let Some(seg) = &quiet.segments {
+        let (q, s) = (&seg.daemon[0], &seg.daemon[1]);
+        out.insert(
+            "scrape".into(),
+            json!({
+                "every_ms": a.scrape,
+                "scrapes": quiet.scrapes,
+                "segment_s": SEGMENT_S,
+                "daemon_quiet": q.summary(), "daemon_scraped": s.summary(),
+                "bare_quiet": seg.bare[0].summary(), "bare_scraped": seg.bare[1].summary(),
+                "scraped_over_quiet": {"p50": ratio(s.percentile_us(0.5), q.percentile_us(0.5)),
+                                        "p99": ratio(s.percentile_us(0.99), q.percentile_us(0.99))},
+            }),
+        );
+    }
     let daemon = &loaded.daemon;
     let (d, tokio, bare) = (quiet.daemon, quiet.tokio, quiet.bare);
     if a.json {
@@ -128,17 +127,16 @@ fn bench_loop(a: &LoopArgs) -> Result<()> {
         ratio(tokio.p99_us, d.p99_us),
         ratio(d.p99_us, bare.p99_us)
     );
-    if let Some((ms, run)) = scraped {
-        let s = run.daemon;
+    if let (Some(ms), Some(seg)) = (a.scrape, &quiet.segments) {
+        let (q, s) = (&seg.daemon[0], &seg.daemon[1]);
         println!(
-            "with a scrape every {ms} ms ({} scrapes): daemon loop p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs (bare p99 {:.1} µs); scraped / quiet p99 ×{:.2}, daemon / bare p99 ×{:.2}",
-            run.scrapes,
-            s.p50_us,
-            s.p99_us,
-            s.max_us,
-            run.bare.p99_us,
-            ratio(s.p99_us, d.p99_us),
-            ratio(s.p99_us, run.bare.p99_us)
+            "scrape every {ms} ms in alternate {SEGMENT_S} s segments ({} scrapes): daemon p99 {:.0} µs without / {:.0} µs with (×{:.2}); bare loop p99 {:.0} / {:.0} µs",
+            quiet.scrapes,
+            q.percentile_us(0.99),
+            s.percentile_us(0.99),
+            ratio(s.percentile_us(0.99), q.percentile_us(0.99)),
+            seg.bare[0].percentile_us(0.99),
+            seg.bare[1].percentile_us(0.99)
         );
     }
     Ok(())
@@ -155,6 +153,44 @@ struct Run {
     bare: TimingSummary,
     /// Scrapes of `/metrics` completed beside the loops.
     scrapes: u64,
+    /// With a scrape: the period errors of the quiet (0) and scraped (1) segments.
+    segments: Option<Segments>,
+}
+
+/// Length of the alternate quiet / scraped segments (s).
+const SEGMENT_S: f64 = 1.0;
+
+/// Period-error bins of the daemon and bare loops, split by segment kind.
+struct Segments {
+    daemon: [Bins; 2],
+    bare: [Bins; 2],
+}
+
+/// A histogram's bins summed over segments.
+#[derive(Clone)]
+struct Bins(crate::rt::stats::PeriodSnapshot);
+
+impl Bins {
+    fn empty(like: &crate::rt::stats::PeriodSnapshot) -> Self {
+        Bins(crate::rt::stats::PeriodSnapshot {
+            bins: vec![0; like.bins.len()],
+            sum_ns: 0,
+            max_ns: 0,
+        })
+    }
+    /// Adds what `now` counted since `before`.
+    fn add(&mut self, now: &crate::rt::stats::PeriodSnapshot, before: &crate::rt::stats::PeriodSnapshot) {
+        for ((acc, n), b) in self.0.bins.iter_mut().zip(&now.bins).zip(&before.bins) {
+            *acc += n - b;
+        }
+    }
+    fn percentile_us(&self, q: f64) -> f64 {
+        self.0.percentile_us(q)
+    }
+    fn summary(&self) -> serde_json::Value {
+        json!({"periods": self.0.count(), "p50_us": self.percentile_us(0.5),
+               "p99_us": self.percentile_us(0.99), "p999_us": self.percentile_us(0.999)})
+    }
 }
 
 impl Run {
@@ -202,9 +238,11 @@ fn measure(
     // clock_nanosleep loop with no work, at the loops' priority.
     let bare_priority = daemon.loop_priority();
     let bare_rate = a.rate;
+    let bare_stats = TimingStats::default();
+    let bare_hist = bare_stats.histogram();
     let bare_thread = std::thread::Builder::new()
         .name("bench-bare".into())
-        .spawn(move || bare_loop(bare_rate, ticks, bare_priority))?;
+        .spawn(move || bare_loop(bare_rate, ticks, bare_priority, bare_stats))?;
     let tokio_axis = axis.clone();
     let tokio_rate = a.rate;
     let tokio_thread = std::thread::Builder::new()
@@ -212,36 +250,57 @@ fn measure(
         .spawn(move || tokio_loop(&tokio_axis, tokio_rate, ticks))?;
     let handle = crate::rt::spawn(axis, active, None, Some(ticks), &prefix, daemon)?;
     let scrapes = Arc::new(AtomicU64::new(0));
+    let finished = Arc::new(AtomicBool::new(false));
+    let mut conductor = None;
     let mut helpers = Vec::new();
     if let Some(ms) = scrape_ms {
         let board = Arc::new(crate::metrics::Board::default());
         let server = crate::metrics::serve("127.0.0.1:0".parse()?, Arc::clone(&board))?;
+        let scraping = Arc::new(AtomicBool::new(false));
         let (shared, name) = (Arc::clone(&handle.shared), axis.config.name.clone());
-        let done = Arc::clone(&stop);
-        helpers.push(
-            std::thread::Builder::new()
-                .name("bench-board".into())
-                .spawn(move || {
-                    while !done.load(Ordering::Relaxed) {
-                        board.publish(0, &name, shared.loop_status(), &shared.period);
-                        std::thread::sleep(std::time::Duration::from_millis(100));
-                    }
-                })?,
-        );
-        let (done, count) = (Arc::clone(&stop), Arc::clone(&scrapes));
+        let (done, count, on) = (Arc::clone(&finished), Arc::clone(&scrapes), Arc::clone(&scraping));
         let every = std::time::Duration::from_secs_f64(ms * 1e-3);
-        helpers.push(
-            std::thread::Builder::new()
-                .name("bench-scrape".into())
-                .spawn(move || {
-                    while !done.load(Ordering::Relaxed) {
+        // As a daemon with metrics on: the board refreshed every 100 ms and
+        // a scrape every `ms`, during the scraped segments only.
+        helpers.push(std::thread::Builder::new().name("bench-scrape".into()).spawn(
+            move || {
+                let mut last_board = std::time::Instant::now() - std::time::Duration::from_secs(1);
+                while !done.load(Ordering::Relaxed) {
+                    if on.load(Ordering::Relaxed) {
+                        if last_board.elapsed() >= std::time::Duration::from_millis(100) {
+                            board.publish(0, &name, shared.loop_status(), &shared.period);
+                            last_board = std::time::Instant::now();
+                        }
                         if scrape(server.addr).is_ok() {
                             count.fetch_add(1, Ordering::Relaxed);
                         }
-                        std::thread::sleep(every);
                     }
-                })?,
-        );
+                    std::thread::sleep(every);
+                }
+            },
+        )?);
+        let (done, daemon_hist) = (Arc::clone(&finished), Arc::clone(&handle.shared.period));
+        let bare_hist = Arc::clone(&bare_hist);
+        conductor = Some(std::thread::Builder::new().name("bench-segments".into()).spawn(
+            move || {
+                let (mut d0, mut b0) = (daemon_hist.snapshot(), bare_hist.snapshot());
+                let mut seg = Segments {
+                    daemon: [Bins::empty(&d0), Bins::empty(&d0)],
+                    bare: [Bins::empty(&b0), Bins::empty(&b0)],
+                };
+                let mut kind = 0;
+                while !done.load(Ordering::Relaxed) {
+                    std::thread::sleep(std::time::Duration::from_secs_f64(SEGMENT_S));
+                    let (d1, b1) = (daemon_hist.snapshot(), bare_hist.snapshot());
+                    seg.daemon[kind].add(&d1, &d0);
+                    seg.bare[kind].add(&b1, &b0);
+                    (d0, b0) = (d1, b1);
+                    kind = 1 - kind;
+                    scraping.store(kind == 1, Ordering::Relaxed);
+                }
+                seg
+            },
+        )?);
     }
     let report = handle
         .thread
@@ -253,6 +312,11 @@ fn measure(
     let bare = bare_thread
         .join()
         .map_err(|_| anyhow::anyhow!("the bare loop panicked"))?;
+    finished.store(true, Ordering::Relaxed);
+    let segments = match conductor {
+        Some(c) => Some(c.join().map_err(|_| anyhow::anyhow!("the segment thread panicked"))?),
+        None => None,
+    };
     stop.store(true, Ordering::Relaxed);
     for b in busy.into_iter().chain(helpers) {
         let _ = b.join();
@@ -262,6 +326,7 @@ fn measure(
         tokio,
         bare,
         scrapes: scrapes.load(Ordering::Relaxed),
+        segments,
     })
 }
 
@@ -308,7 +373,7 @@ pub(super) fn busy_threads(
 
 /// A loop with no work: `clock_nanosleep` to absolute deadlines, the period
 /// error of each wake-up (what `../shared/tools/loopref.c` measures).
-fn bare_loop(rate: f64, ticks: u64, priority: Option<i32>) -> TimingSummary {
+fn bare_loop(rate: f64, ticks: u64, priority: Option<i32>, stats: TimingStats) -> TimingSummary {
     crate::rt::realtime::apply_to_current_thread(
         "bench-bare",
         crate::rt::realtime::ThreadSettings {
@@ -317,7 +382,6 @@ fn bare_loop(rate: f64, ticks: u64, priority: Option<i32>) -> TimingSummary {
         },
     );
     let period_ns = (1e9 / rate).round() as u64;
-    let stats = TimingStats::default();
     let start = clock::now_ns();
     let mut last = start;
     for k in 0..ticks {
