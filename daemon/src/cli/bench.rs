@@ -179,7 +179,11 @@ impl Bins {
         })
     }
     /// Adds what `now` counted since `before`.
-    fn add(&mut self, now: &crate::rt::stats::PeriodSnapshot, before: &crate::rt::stats::PeriodSnapshot) {
+    fn add(
+        &mut self,
+        now: &crate::rt::stats::PeriodSnapshot,
+        before: &crate::rt::stats::PeriodSnapshot,
+    ) {
         for ((acc, n), b) in self.0.bins.iter_mut().zip(&now.bins).zip(&before.bins) {
             *acc += n - b;
         }
@@ -258,49 +262,58 @@ fn measure(
         let server = crate::metrics::serve("127.0.0.1:0".parse()?, Arc::clone(&board))?;
         let scraping = Arc::new(AtomicBool::new(false));
         let (shared, name) = (Arc::clone(&handle.shared), axis.config.name.clone());
-        let (done, count, on) = (Arc::clone(&finished), Arc::clone(&scrapes), Arc::clone(&scraping));
+        let (done, count, on) = (
+            Arc::clone(&finished),
+            Arc::clone(&scrapes),
+            Arc::clone(&scraping),
+        );
         let every = std::time::Duration::from_secs_f64(ms * 1e-3);
         // As a daemon with metrics on: the board refreshed every 100 ms and
         // a scrape every `ms`, during the scraped segments only.
-        helpers.push(std::thread::Builder::new().name("bench-scrape".into()).spawn(
-            move || {
-                let mut last_board = std::time::Instant::now() - std::time::Duration::from_secs(1);
-                while !done.load(Ordering::Relaxed) {
-                    if on.load(Ordering::Relaxed) {
-                        if last_board.elapsed() >= std::time::Duration::from_millis(100) {
-                            board.publish(0, &name, shared.loop_status(), &shared.period);
-                            last_board = std::time::Instant::now();
+        helpers.push(
+            std::thread::Builder::new()
+                .name("bench-scrape".into())
+                .spawn(move || {
+                    let mut last_board =
+                        std::time::Instant::now() - std::time::Duration::from_secs(1);
+                    while !done.load(Ordering::Relaxed) {
+                        if on.load(Ordering::Relaxed) {
+                            if last_board.elapsed() >= std::time::Duration::from_millis(100) {
+                                board.publish(0, &name, shared.loop_status(), &shared.period);
+                                last_board = std::time::Instant::now();
+                            }
+                            if scrape(server.addr).is_ok() {
+                                count.fetch_add(1, Ordering::Relaxed);
+                            }
                         }
-                        if scrape(server.addr).is_ok() {
-                            count.fetch_add(1, Ordering::Relaxed);
-                        }
+                        std::thread::sleep(every);
                     }
-                    std::thread::sleep(every);
-                }
-            },
-        )?);
+                })?,
+        );
         let (done, daemon_hist) = (Arc::clone(&finished), Arc::clone(&handle.shared.period));
         let bare_hist = Arc::clone(&bare_hist);
-        conductor = Some(std::thread::Builder::new().name("bench-segments".into()).spawn(
-            move || {
-                let (mut d0, mut b0) = (daemon_hist.snapshot(), bare_hist.snapshot());
-                let mut seg = Segments {
-                    daemon: [Bins::empty(&d0), Bins::empty(&d0)],
-                    bare: [Bins::empty(&b0), Bins::empty(&b0)],
-                };
-                let mut kind = 0;
-                while !done.load(Ordering::Relaxed) {
-                    std::thread::sleep(std::time::Duration::from_secs_f64(SEGMENT_S));
-                    let (d1, b1) = (daemon_hist.snapshot(), bare_hist.snapshot());
-                    seg.daemon[kind].add(&d1, &d0);
-                    seg.bare[kind].add(&b1, &b0);
-                    (d0, b0) = (d1, b1);
-                    kind = 1 - kind;
-                    scraping.store(kind == 1, Ordering::Relaxed);
-                }
-                seg
-            },
-        )?);
+        conductor = Some(
+            std::thread::Builder::new()
+                .name("bench-segments".into())
+                .spawn(move || {
+                    let (mut d0, mut b0) = (daemon_hist.snapshot(), bare_hist.snapshot());
+                    let mut seg = Segments {
+                        daemon: [Bins::empty(&d0), Bins::empty(&d0)],
+                        bare: [Bins::empty(&b0), Bins::empty(&b0)],
+                    };
+                    let mut kind = 0;
+                    while !done.load(Ordering::Relaxed) {
+                        std::thread::sleep(std::time::Duration::from_secs_f64(SEGMENT_S));
+                        let (d1, b1) = (daemon_hist.snapshot(), bare_hist.snapshot());
+                        seg.daemon[kind].add(&d1, &d0);
+                        seg.bare[kind].add(&b1, &b0);
+                        (d0, b0) = (d1, b1);
+                        kind = 1 - kind;
+                        scraping.store(kind == 1, Ordering::Relaxed);
+                    }
+                    seg
+                })?,
+        );
     }
     let report = handle
         .thread
@@ -314,7 +327,10 @@ fn measure(
         .map_err(|_| anyhow::anyhow!("the bare loop panicked"))?;
     finished.store(true, Ordering::Relaxed);
     let segments = match conductor {
-        Some(c) => Some(c.join().map_err(|_| anyhow::anyhow!("the segment thread panicked"))?),
+        Some(c) => Some(
+            c.join()
+                .map_err(|_| anyhow::anyhow!("the segment thread panicked"))?,
+        ),
         None => None,
     };
     stop.store(true, Ordering::Relaxed);

@@ -1,0 +1,565 @@
+//! `[axis.drive]`: the simulator, Modbus TCP/RTU, CiA 402 over CANopen and
+//! raw CAN frames; each checked against the axis and resolved to the
+//! `Backend` that opens it, the model the gate checks on, the bus budgets.
+
+use super::*;
+
+/// The drive of an axis.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum DriveConfig {
+    /// The embedded simulator running a plant (built-in name or plant file).
+    Sim {
+        /// Plant.
+        plant: String,
+        /// Measurement noise σ.
+        #[serde(default)]
+        noise_sigma: f64,
+        /// Noise seed.
+        #[serde(default = "one")]
+        seed: u64,
+        /// A simulated communication loss `[start_s, duration_s]` (tests, demos).
+        #[serde(default)]
+        dropout_s: Option<[f64; 2]>,
+        /// A simulated drive fault `[start_s, duration_s]`.
+        #[serde(default)]
+        fault_s: Option<[f64; 2]>,
+    },
+    /// A drive on Modbus TCP (`address` is `host:port`).
+    ModbusTcp(ModbusConfig),
+    /// A drive on Modbus RTU (`port` and `baud`).
+    ModbusRtu(ModbusConfig),
+    /// A CiA 402 drive on CANopen over SocketCAN.
+    Canopen(CanopenConfig),
+    /// A drive spoken to in raw CAN frames.
+    CanRaw(CanRawConfig),
+}
+
+/// `[axis.drive]` of a CiA 402 drive.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CanopenConfig {
+    /// CAN interface (`can0`, `vcan0`).
+    pub interface: String,
+    /// The drive's node id (1-127).
+    pub node_id: u8,
+    /// `position`, `velocity` or `torque` (cyclic synchronous modes 8, 9, 10).
+    pub mode: fractune_drivers::can::cia402::Mode,
+    /// Produce SYNC after each RPDO (off: another master produces it).
+    #[serde(default = "yes")]
+    pub sync: bool,
+    /// The node's heartbeat period (ms); a loss is three periods without one.
+    #[serde(default = "hundred_u16")]
+    pub heartbeat_ms: u16,
+    /// Our heartbeat period (ms; 0: none); the node faults when it stops.
+    #[serde(default = "hundred_u16")]
+    pub master_heartbeat_ms: u16,
+    /// Our node id for that heartbeat.
+    #[serde(default = "master_node")]
+    pub master_node_id: u8,
+    /// SDO response timeout (ms).
+    #[serde(default = "five_hundred")]
+    pub sdo_timeout_ms: f64,
+    /// Target = round(output / command_scale).
+    pub command_scale: f64,
+    /// Measurement = actual · feedback_scale.
+    pub feedback_scale: f64,
+    /// Bus bit rate, for the bus budget check (none: not checked, e.g. vcan).
+    #[serde(default)]
+    pub bitrate: Option<u32>,
+    /// A model of the plant for the gate (as for Modbus drives).
+    #[serde(default)]
+    pub model: Option<String>,
+}
+
+/// `[axis.drive]` of a raw-frame CAN drive.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CanRawConfig {
+    /// CAN interface.
+    pub interface: String,
+    /// Where the command goes.
+    pub command: fractune_drivers::can::raw::Field,
+    /// Where the measurement comes from.
+    pub feedback: fractune_drivers::can::raw::Field,
+    /// Value sent while the drive is disabled (default: `safety.safe_output`).
+    #[serde(default)]
+    pub disabled_command: Option<f64>,
+    /// A model of the plant for the gate.
+    #[serde(default)]
+    pub model: Option<String>,
+}
+
+pub(super) fn yes() -> bool {
+    true
+}
+pub(super) fn hundred_u16() -> u16 {
+    100
+}
+pub(super) fn master_node() -> u8 {
+    127
+}
+pub(super) fn five_hundred() -> f64 {
+    500.0
+}
+
+/// The drive of an axis, resolved from its config: what [`Backend::open`]
+/// starts for the loop.
+#[derive(Debug, Clone)]
+pub enum Backend {
+    /// The simulated drive: this plant, sampled at the loop period.
+    Sim {
+        /// The simulated plant.
+        plant: Plant,
+        /// The loop period (s).
+        ts: f64,
+        /// Noise, dropouts, faults and the output limits.
+        options: fractune_drivers::sim::SimOptions,
+    },
+    /// Modbus TCP or RTU.
+    Modbus(LinkSettings),
+    /// CiA 402 over CANopen.
+    Cia402(fractune_drivers::can::master::Cia402Settings),
+    /// Raw CAN frames.
+    CanRaw(fractune_drivers::can::raw_drive::RawSettings),
+}
+
+impl Backend {
+    /// Starts the drive (a backend's I/O thread, or the simulator) and hands
+    /// the loop its `Drive`: the loop never sees which backend it is.
+    pub fn open(&self) -> Result<Box<dyn fractune_drivers::Drive>, fractune_drivers::DriverError> {
+        use fractune_drivers::{can, modbus, sim::SimulatedAxis};
+        Ok(match self {
+            Backend::Sim { plant, ts, options } => {
+                Box::new(SimulatedAxis::new(plant, *ts, *options)?)
+            }
+            Backend::Modbus(link) => Box::new(modbus::start(link.clone())?),
+            Backend::Cia402(link) => Box::new(can::master::start(link.clone())?),
+            Backend::CanRaw(link) => Box::new(can::raw_drive::start(link.clone())?),
+        })
+    }
+
+    /// Whether this is the simulated drive.
+    pub fn is_simulated(&self) -> bool {
+        matches!(self, Backend::Sim { .. })
+    }
+}
+
+/// `[axis.drive]` of a Modbus drive and its register map.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModbusConfig {
+    /// TCP: `host:port` of the drive.
+    #[serde(default)]
+    pub address: Option<String>,
+    /// RTU: the serial device.
+    #[serde(default)]
+    pub port: Option<PathBuf>,
+    /// RTU: baud rate (8N1).
+    #[serde(default)]
+    pub baud: Option<u32>,
+    /// Modbus unit id.
+    #[serde(default = "one_u8")]
+    pub unit_id: u8,
+    /// Per-request timeout (ms).
+    #[serde(default = "twenty_f")]
+    pub timeout_ms: f64,
+    /// Read the feedback every this many ticks.
+    #[serde(default = "one_u32")]
+    pub feedback_every: u32,
+    /// Where the measurement is.
+    pub feedback: Register,
+    /// Where the command goes.
+    pub command: Register,
+    /// The drive's status word and its fault bits.
+    #[serde(default)]
+    pub status: Option<StatusConfig>,
+    /// Coil that switches the power stage.
+    #[serde(default)]
+    pub enable_coil: Option<u16>,
+    /// A model of the plant behind the drive (built-in name or plant file):
+    /// the gate checks designs on it. None: only what the experiment itself
+    /// shows (a one-point design then needs `apply.allow_unknown_gm`).
+    #[serde(default)]
+    pub model: Option<String>,
+}
+
+/// `[axis.drive.status]`.
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StatusConfig {
+    /// Table (`input` or `holding`).
+    pub table: Table,
+    /// Address.
+    pub address: u16,
+    /// `u16` or `u32` (word order high first).
+    #[serde(rename = "type", default = "u16_type")]
+    pub kind: ValueType,
+    /// Bits that mean "fault".
+    pub fault_mask: u32,
+}
+
+pub(super) fn one_u8() -> u8 {
+    1
+}
+pub(super) fn one_u32() -> u32 {
+    1
+}
+pub(super) fn twenty_f() -> f64 {
+    20.0
+}
+pub(super) fn u16_type() -> ValueType {
+    ValueType::U16
+}
+
+pub(super) fn one() -> u64 {
+    1
+}
+
+impl DriveConfig {
+    /// Checks `[axis.drive]` of axis `a` and resolves it: the plant the gate
+    /// checks on (`Some(None)`: none known; `None`: refused) and the backend
+    /// that opens the drive (`None`: refused). A CiA 402 axis with a bit
+    /// rate adds its bus load to `bus_loads` for the whole-bus check.
+    pub(super) fn resolve(
+        &self,
+        a: &AxisConfig,
+        bad: &mut Bad,
+        warnings: &mut Vec<String>,
+        bus_loads: &mut Vec<(String, u32, f64, String)>,
+    ) -> (Option<Option<Plant>>, Option<Backend>) {
+        match self {
+            &DriveConfig::Sim {
+                ref plant,
+                dropout_s,
+                fault_s,
+                noise_sigma,
+                seed,
+            } => {
+                for (key, w) in [("drive.dropout_s", &dropout_s), ("drive.fault_s", &fault_s)] {
+                    if let Some([start, duration]) = w
+                        && !(start.is_finite()
+                            && *start >= 0.0
+                            && duration.is_finite()
+                            && *duration > 0.0)
+                    {
+                        bad(
+                            key,
+                            format!(
+                                "[{start}, {duration}] must be [start ≥ 0, duration > 0] seconds"
+                            ),
+                        );
+                    }
+                }
+                match config_plant(plant) {
+                    Ok(p) => {
+                        let options = fractune_drivers::sim::SimOptions {
+                            noise_sigma,
+                            seed,
+                            u_min: a.output_min,
+                            u_max: a.output_max,
+                            dropout: dropout_s.map(|[a, d]| (a, d)),
+                            fault: fault_s.map(|[a, d]| (a, d)),
+                            ..fractune_drivers::sim::SimOptions::default()
+                        };
+                        let ts = 1.0 / a.rate_hz;
+                        let sim = Backend::Sim {
+                            plant: p.clone(),
+                            ts,
+                            options,
+                        };
+                        (Some(Some(p)), Some(sim))
+                    }
+                    Err(e) => {
+                        bad("drive.plant", e.to_string());
+                        (None, None)
+                    }
+                }
+            }
+            DriveConfig::ModbusTcp(m) | DriveConfig::ModbusRtu(m) => {
+                let tcp = matches!(self, DriveConfig::ModbusTcp(_));
+                let model = load_model(m.model.as_deref(), bad);
+                let link = modbus_link(m, tcp, a, bad, warnings);
+                (model, link.map(Backend::Modbus))
+            }
+            DriveConfig::Canopen(c) => {
+                let model = load_model(c.model.as_deref(), bad);
+                let link = canopen_link(c, a, bad);
+                if let (Some(rate), Some(_)) = (c.bitrate, &link) {
+                    bus_loads.push((c.interface.clone(), rate, a.rate_hz, a.name.clone()));
+                }
+                (model, link.map(Backend::Cia402))
+            }
+            DriveConfig::CanRaw(c) => {
+                let model = load_model(c.model.as_deref(), bad);
+                let settings = fractune_drivers::can::raw_drive::RawSettings {
+                    interface: c.interface.clone(),
+                    command: c.command,
+                    feedback: c.feedback,
+                    disabled_command: c.disabled_command.unwrap_or(a.safety.safe_output),
+                    period: std::time::Duration::from_secs_f64(1.0 / a.rate_hz),
+                };
+                let link = match settings.validate() {
+                    Ok(()) => Some(Backend::CanRaw(settings)),
+                    Err(e) => {
+                        bad("drive", e.to_string());
+                        None
+                    }
+                };
+                (model, link)
+            }
+        }
+    }
+}
+
+/// A real drive's optional model: `Some(model)` or `None` on an error.
+pub(super) fn load_model(
+    name: Option<&str>,
+    bad: &mut dyn FnMut(&str, String),
+) -> Option<Option<Plant>> {
+    match name.map(config_plant) {
+        None => Some(None),
+        Some(Ok(p)) => Some(Some(p)),
+        Some(Err(e)) => {
+            bad("drive.model", e.to_string());
+            None
+        }
+    }
+}
+
+/// The master settings of a CiA 402 drive.
+pub(super) fn canopen_link(
+    c: &CanopenConfig,
+    a: &AxisConfig,
+    bad: &mut dyn FnMut(&str, String),
+) -> Option<fractune_drivers::can::master::Cia402Settings> {
+    if !(c.sdo_timeout_ms.is_finite() && c.sdo_timeout_ms > 0.0) {
+        bad(
+            "drive.sdo_timeout_ms",
+            format!("{} must be positive", c.sdo_timeout_ms),
+        );
+        return None;
+    }
+    if f64::from(c.heartbeat_ms) * 3.0 > 10.0 * a.safety.comm_timeout_ms {
+        bad(
+            "drive.heartbeat_ms",
+            format!(
+                "a heartbeat every {} ms is noticed lost only after {} ms, far beyond \
+                 safety.comm_timeout_ms {}",
+                c.heartbeat_ms,
+                3 * u32::from(c.heartbeat_ms),
+                a.safety.comm_timeout_ms
+            ),
+        );
+    }
+    // The target object's CiA 402 type must hold every output the loop may
+    // command (a torque is INTEGER16: ±32 767 counts of command_scale).
+    let target = fractune_drivers::can::pdo::target_of(c.mode);
+    let (lo, hi) = target.range();
+    let span = [a.output_min, a.output_max].map(|u| (u / c.command_scale).round());
+    if c.command_scale.is_finite()
+        && c.command_scale != 0.0
+        && span.iter().any(|&r| !(r >= lo as f64 && r <= hi as f64))
+    {
+        bad(
+            "drive.command_scale",
+            format!(
+                "output [{}, {}] / command_scale {} is [{}, {}] counts: beyond the {}-bit target object {:#06x} ([{lo}, {hi}]); raise command_scale",
+                a.output_min,
+                a.output_max,
+                c.command_scale,
+                span[0].min(span[1]),
+                span[0].max(span[1]),
+                target.bits,
+                target.object.index
+            ),
+        );
+    }
+    let s = fractune_drivers::can::master::Cia402Settings {
+        interface: c.interface.clone(),
+        node: c.node_id,
+        mode: c.mode,
+        sync: c.sync,
+        period: std::time::Duration::from_secs_f64(1.0 / a.rate_hz),
+        heartbeat_ms: c.heartbeat_ms,
+        master_heartbeat_ms: c.master_heartbeat_ms,
+        master_node: c.master_node_id,
+        sdo_timeout: std::time::Duration::from_secs_f64(c.sdo_timeout_ms * 1e-3),
+        command_scale: c.command_scale,
+        feedback_scale: c.feedback_scale,
+    };
+    match s.validate() {
+        Ok(()) => Some(s),
+        Err(e) => {
+            bad("drive", e.to_string());
+            None
+        }
+    }
+}
+
+/// Bits on the wire of a classic data frame with `bytes` of data: 47 of
+/// frame overhead (11-bit id) and the data, plus ~20 % worst-case stuffing.
+pub(super) fn frame_bits(bytes: u32) -> f64 {
+    f64::from(47 + 8 * bytes) * 1.2
+}
+
+/// The bus budget of the CiA 402 axes sharing an interface: per tick an
+/// RPDO (6 bytes), SYNC (0) and a TPDO (6). Above the bit rate is an error,
+/// above 70 % a warning (heartbeats, EMCY and SDO need the rest).
+pub(super) fn check_bus_loads(
+    loads: &[(String, u32, f64, String)],
+    source: &str,
+    errors: &mut Vec<String>,
+    warnings: &mut Vec<String>,
+) {
+    let mut interfaces: Vec<&str> = loads.iter().map(|l| l.0.as_str()).collect();
+    interfaces.sort_unstable();
+    interfaces.dedup();
+    for iface in interfaces {
+        let on: Vec<_> = loads.iter().filter(|l| l.0 == iface).collect();
+        let bitrate = on.iter().map(|l| l.1).min().unwrap_or(1).max(1);
+        let bits_per_s: f64 = on
+            .iter()
+            .map(|l| l.2 * (2.0 * frame_bits(6) + frame_bits(0)))
+            .sum();
+        let share = bits_per_s / f64::from(bitrate);
+        let names: Vec<&str> = on.iter().map(|l| l.3.as_str()).collect();
+        let text = format!(
+            "CAN {iface} at {bitrate} bit/s: axes {} need {:.0} kbit/s of cyclic frames ({:.0} %)",
+            names.join(", "),
+            bits_per_s / 1e3,
+            share * 100.0
+        );
+        if share > 1.0 {
+            errors.push(format!(
+                "{source}: {text}: lower rate_hz or spread the axes over buses"
+            ));
+        } else if share > 0.7 {
+            warnings.push(text);
+        }
+    }
+}
+
+/// The link settings of a Modbus drive, every problem reported through
+/// `bad`; an RTU line that cannot carry one period's exchanges in the period
+/// is an error with the figures, one above 60 % a warning.
+pub(super) fn modbus_link(
+    m: &ModbusConfig,
+    tcp: bool,
+    a: &AxisConfig,
+    bad: &mut dyn FnMut(&str, String),
+    warnings: &mut Vec<String>,
+) -> Option<LinkSettings> {
+    let transport = if tcp {
+        if m.port.is_some() || m.baud.is_some() {
+            bad(
+                "drive.port",
+                "port and baud belong to kind = \"modbus-rtu\"".into(),
+            );
+        }
+        let Some(address) = &m.address else {
+            bad(
+                "drive.address",
+                "a modbus-tcp drive needs address = \"host:port\"".into(),
+            );
+            return None;
+        };
+        match std::net::ToSocketAddrs::to_socket_addrs(address.as_str()).map(|mut it| it.next()) {
+            Ok(Some(sa)) => Transport::Tcp(sa),
+            Ok(None) | Err(_) => {
+                bad("drive.address", format!("`{address}` is not a host:port"));
+                return None;
+            }
+        }
+    } else {
+        if m.address.is_some() {
+            bad(
+                "drive.address",
+                "address belongs to kind = \"modbus-tcp\"".into(),
+            );
+        }
+        let (Some(port), Some(baud)) = (&m.port, m.baud) else {
+            bad(
+                "drive.port",
+                "a modbus-rtu drive needs port and baud".into(),
+            );
+            return None;
+        };
+        Transport::Rtu {
+            path: port.clone(),
+            baud,
+        }
+    };
+    if !(m.timeout_ms.is_finite() && m.timeout_ms > 0.0) {
+        bad(
+            "drive.timeout_ms",
+            format!("{} must be positive", m.timeout_ms),
+        );
+        return None;
+    }
+    let period_ms = 1e3 / a.rate_hz;
+    let feedback_period_ms = period_ms * f64::from(m.feedback_every.max(1));
+    if feedback_period_ms >= a.safety.comm_timeout_ms {
+        bad(
+            "feedback_every",
+            format!(
+                "feedback every {} ticks ({feedback_period_ms:.1} ms) is not faster than \
+                 safety.comm_timeout_ms {}",
+                m.feedback_every, a.safety.comm_timeout_ms
+            ),
+        );
+    }
+    let settings = LinkSettings {
+        transport,
+        unit_id: m.unit_id,
+        period: std::time::Duration::from_secs_f64(1.0 / a.rate_hz),
+        timeout: std::time::Duration::from_secs_f64(m.timeout_ms * 1e-3),
+        feedback_every: m.feedback_every,
+        feedback: m.feedback,
+        command: m.command,
+        status: m.status.map(|st| StatusWord {
+            register: Register {
+                table: st.table,
+                address: st.address,
+                kind: st.kind,
+                word_order: Default::default(),
+                scale: 1.0,
+                offset: 0.0,
+            },
+            fault_mask: st.fault_mask,
+        }),
+        enable_coil: m.enable_coil,
+    };
+    if let Err(e) = settings.validate() {
+        bad("drive", e.to_string());
+        return None;
+    }
+    if let Transport::Rtu { baud, .. } = settings.transport {
+        let need =
+            fractune_drivers::modbus::line_budget::period_line_time(&settings, baud).as_secs_f64();
+        let share = need * a.rate_hz;
+        let max_hz = 1.0 / need;
+        if share > 1.0 {
+            bad(
+                "rate_hz",
+                format!(
+                    "{} Hz needs {:.2} ms of RTU line time per tick at {baud} baud but a tick \
+                     is {period_ms:.2} ms: at most {max_hz:.0} Hz at this baud (or raise baud, \
+                     or read the feedback less often with feedback_every)",
+                    a.rate_hz,
+                    need * 1e3
+                ),
+            );
+        } else if share > 0.6 {
+            warnings.push(format!(
+                "axis `{}`: the RTU line at {baud} baud is {:.0} % busy at {} Hz ({:.2} of \
+                 {period_ms:.2} ms per tick, drive turnaround not counted)",
+                a.name,
+                share * 100.0,
+                a.rate_hz,
+                need * 1e3
+            ));
+        }
+    }
+    Some(settings)
+}

@@ -1,0 +1,474 @@
+//! The daemon's configuration: strict TOML (unknown keys are errors, units in
+//! key names), parsed, then validated as a whole so that `check-config`
+//! reports every problem with file, line, column and key path.
+
+use crate::files::{config_plant, line_col, parse_toml};
+use anyhow::{Result, anyhow};
+use fractune_drivers::modbus::{LinkSettings, Register, StatusWord, Table, Transport, ValueType};
+use fractune_tuning::discrete::auto::{self};
+use fractune_tuning::discrete::{DiscreteCoefficients, Discretization};
+use fractune_tuning::{Controller, Plant};
+use serde::Deserialize;
+use std::path::PathBuf;
+
+mod drive;
+mod locate;
+mod sections;
+mod setpoints;
+
+pub use drive::*;
+use locate::*;
+pub use sections::*;
+use setpoints::*;
+
+/// The default configuration (two axes on the simulator), used without `--config`.
+pub const DEFAULT_CONFIG: &str = include_str!("../../../configs/sim.toml");
+
+/// The whole file.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    /// Daemon-wide settings.
+    #[serde(default)]
+    pub daemon: DaemonConfig,
+    /// One entry per axis.
+    pub axis: Vec<AxisConfig>,
+}
+
+/// `[daemon]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DaemonConfig {
+    /// Where applied controllers and reports live.
+    #[serde(default = "default_state_dir")]
+    pub state_dir: PathBuf,
+    /// Prefix of the IPC service names.
+    #[serde(default = "default_prefix")]
+    pub ipc_prefix: String,
+    /// `text` or `json` logs.
+    #[serde(default)]
+    pub log_format: LogFormat,
+    /// Run the loop threads under SCHED_FIFO (on by default: a loaded cell
+    /// controller misses deadlines under normal scheduling). Where the OS
+    /// refuses it (no CAP_SYS_NICE / RLIMIT_RTPRIO) the loops run with normal
+    /// scheduling after one warning; `false` turns it off.
+    #[serde(default = "yes")]
+    pub realtime: bool,
+    /// SCHED_FIFO priority of the loop threads (1-99; default 80).
+    #[serde(default)]
+    pub realtime_priority: Option<i32>,
+    /// Lock the daemon's memory (`mlockall`) so a tick never page-faults.
+    #[serde(default)]
+    pub lock_memory: bool,
+    /// Retune stages kept per axis (older ones are pruned; the staged one and
+    /// the running controller's are always kept).
+    #[serde(default = "twenty")]
+    pub keep_stages: usize,
+    /// Serve OpenMetrics for Prometheus on this `host:port` (off when absent;
+    /// `127.0.0.1:9464` is the usual choice).
+    #[serde(default)]
+    pub metrics_listen: Option<String>,
+    /// `metrics_listen` resolved by [`load`] (or set by `run --metrics`).
+    #[serde(skip)]
+    pub metrics_addr: Option<std::net::SocketAddr>,
+}
+
+impl Default for DaemonConfig {
+    fn default() -> Self {
+        DaemonConfig {
+            state_dir: default_state_dir(),
+            ipc_prefix: default_prefix(),
+            log_format: LogFormat::Text,
+            realtime: true,
+            realtime_priority: None,
+            lock_memory: false,
+            keep_stages: twenty(),
+            metrics_listen: None,
+            metrics_addr: None,
+        }
+    }
+}
+
+/// The loop threads' SCHED_FIFO priority when none is configured.
+pub const DEFAULT_RT_PRIORITY: i32 = 80;
+
+impl DaemonConfig {
+    /// The SCHED_FIFO priority the loop threads ask for (none: normal scheduling).
+    pub fn loop_priority(&self) -> Option<i32> {
+        self.realtime
+            .then(|| self.realtime_priority.unwrap_or(DEFAULT_RT_PRIORITY))
+    }
+}
+
+fn default_state_dir() -> PathBuf {
+    PathBuf::from("/var/lib/fractune")
+}
+fn default_prefix() -> String {
+    "fractune".into()
+}
+
+/// Log format.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LogFormat {
+    /// Human-readable lines.
+    #[default]
+    Text,
+    /// One JSON object per line.
+    Json,
+}
+
+/// `[[axis]]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AxisConfig {
+    /// Unique name (used by `ctl` and in IPC service names).
+    pub name: String,
+    /// Loop rate (Hz).
+    pub rate_hz: f64,
+    /// The drive.
+    pub drive: DriveConfig,
+    /// Initial controller (the keys of a controller file).
+    pub controller: Controller,
+    /// How it is discretised at the loop rate.
+    #[serde(default)]
+    pub discretization: DiscretizationConfig,
+    /// Lowest output.
+    pub output_min: f64,
+    /// Highest output.
+    pub output_max: f64,
+    /// Largest output change per second (none: unlimited).
+    #[serde(default)]
+    pub slew_per_s: Option<f64>,
+    /// Setpoint at start.
+    #[serde(default)]
+    pub setpoint: f64,
+    /// Lowest setpoint `ctl setpoint` accepts (default: what the plant and
+    /// the output limits allow; required for a real drive without a model).
+    #[serde(default)]
+    pub setpoint_min: Option<f64>,
+    /// Highest setpoint `ctl setpoint` accepts (see `setpoint_min`).
+    #[serde(default)]
+    pub setpoint_max: Option<f64>,
+    /// The loop ramps a new setpoint at this rate (units per second; none: a step).
+    #[serde(default)]
+    pub setpoint_rate_per_s: Option<f64>,
+    /// Safety settings.
+    pub safety: SafetyConfig,
+    /// Defaults for retunes.
+    #[serde(default)]
+    pub tuning: TuningDefaults,
+    /// The gate a staged controller must pass, and the validation after apply.
+    #[serde(default)]
+    pub apply: ApplyConfig,
+    /// Pin the loop thread to this CPU.
+    #[serde(default)]
+    pub cpu: Option<usize>,
+}
+
+/// An axis ready to run: plant, discrete controller, limits.
+#[derive(Debug, Clone)]
+pub struct ReadyAxis {
+    /// Its configuration.
+    pub config: AxisConfig,
+    /// The plant the gate checks designs on: the simulated drive's own, or
+    /// the configured model of a real drive (none: not known).
+    pub plant: Option<Plant>,
+    /// The drive: the simulator or a real drive's I/O backend.
+    pub backend: Backend,
+    /// The discrete controller at the loop rate.
+    pub discrete: Discretization,
+    /// Band centre it was discretised about (rad/s).
+    pub wc_rad_s: f64,
+    /// The setpoints `ctl setpoint` accepts, `[min, max]`.
+    pub setpoint_range: [f64; 2],
+}
+
+/// A validated configuration.
+#[derive(Debug, Clone)]
+pub struct Loaded {
+    /// `[daemon]`.
+    pub daemon: DaemonConfig,
+    /// The axes, ready to run.
+    pub axes: Vec<ReadyAxis>,
+    /// What is allowed but close to a limit (e.g. an RTU line near full).
+    pub warnings: Vec<String>,
+}
+
+/// A section's own checks: each reports its errors with the key's path in
+/// the axis (`safety.max_amplitude`), the caller adds `axis[i].` and the
+/// position.
+type Bad<'a> = dyn FnMut(&str, String) + 'a;
+
+/// Parses and validates; every semantic problem is reported, each as
+/// `source:line:col: axis[i].key: message`.
+pub fn load(text: &str, source: &str) -> Result<Loaded> {
+    let config: Config = parse_toml(text, source)?;
+    let mut errors = Vec::new();
+    let mut warnings = Vec::new();
+    let mut ready = Vec::new();
+    // (interface, bit rate, loop rate, axis) of CiA 402 axes with a bit rate.
+    let mut bus_loads: Vec<(String, u32, f64, String)> = Vec::new();
+    if config.axis.is_empty() {
+        errors.push(format!("{source}: no [[axis]] entries"));
+    }
+    for (i, a) in config.axis.iter().enumerate() {
+        let mut bad = |key: &str, msg: String| {
+            let at = locate(text, i, key).map_or(String::new(), |(l, c)| format!("{l}:{c}:"));
+            errors.push(format!("{source}:{at} axis[{i}].{key}: {msg}"));
+        };
+        if config.axis[..i].iter().any(|b| b.name == a.name) {
+            bad("name", format!("`{}` is used by an earlier axis", a.name));
+        }
+        if let Some(why) = crate::ipc::invalid_name(&a.name, crate::ipc::control::NAME_LEN) {
+            bad("name", format!("`{}` {why}", a.name));
+        }
+        let fatal = a.check(&mut bad);
+        let (plant, link) = a.drive.resolve(a, &mut bad, &mut warnings, &mut bus_loads);
+        if fatal {
+            continue;
+        }
+        let ts = 1.0 / a.rate_hz;
+        let wc = a.discretization.wc_rad_s.or(match a.controller {
+            Controller::FoPi { ki, lambda, .. } | Controller::FoPid { ki, lambda, .. } => {
+                Some(ki.powf(1.0 / lambda))
+            }
+            _ => a.tuning.wc_rad_s,
+        });
+        let Some(wc) = wc else {
+            bad(
+                "wc_rad_s",
+                "set [axis.discretization] wc_rad_s for this controller kind".into(),
+            );
+            continue;
+        };
+        if !(wc > 0.0 && wc < std::f64::consts::PI / ts) {
+            bad(
+                "wc_rad_s",
+                format!(
+                    "{wc} rad/s must be positive and below the Nyquist frequency {:.1}",
+                    std::f64::consts::PI / ts
+                ),
+            );
+            continue;
+        }
+        let discrete = match auto::select(&a.controller, ts, wc, None) {
+            Ok(c) => c.chosen,
+            Err(e) => {
+                bad(
+                    "controller",
+                    format!("cannot be discretised at {} Hz: {e}", a.rate_hz),
+                );
+                continue;
+            }
+        };
+        if let Err(e) = DiscreteCoefficients::with_fir(
+            discrete.sections.clone(),
+            discrete.fir.clone(),
+            ts,
+            a.output_min,
+            a.output_max,
+        ) {
+            bad("controller", e.to_string());
+            continue;
+        }
+        let Some(setpoint_range) = setpoint_range(
+            a,
+            plant.as_ref().and_then(Option::as_ref),
+            &mut bad,
+            &mut warnings,
+        ) else {
+            continue;
+        };
+        if let (Some(plant), Some(backend)) = (plant, link) {
+            ready.push(ReadyAxis {
+                config: a.clone(),
+                plant,
+                backend,
+                discrete,
+                wc_rad_s: wc,
+                setpoint_range,
+            });
+        }
+    }
+    check_bus_loads(&bus_loads, source, &mut errors, &mut warnings);
+    if let Some(why) =
+        crate::ipc::invalid_name(&config.daemon.ipc_prefix, crate::ipc::MAX_PREFIX_LEN)
+    {
+        let at = find_daemon_key(text, "ipc_prefix");
+        errors.push(format!(
+            "{source}:{at} daemon.ipc_prefix: `{}` {why}",
+            config.daemon.ipc_prefix
+        ));
+    }
+    if config.daemon.state_dir.as_os_str().is_empty() {
+        let at = find_daemon_key(text, "state_dir");
+        errors.push(format!(
+            "{source}:{at} daemon.state_dir: must not be empty (it would write into the working directory); e.g. /var/lib/fractune"
+        ));
+    }
+    if config.daemon.keep_stages == 0 {
+        let at = find_daemon_key(text, "keep_stages");
+        errors.push(format!(
+            "{source}:{at} daemon.keep_stages: must be at least 1 (the newest stage is the report `ctl report` shows)"
+        ));
+    }
+    if let Some(p) = config.daemon.realtime_priority
+        && !(1..=99).contains(&p)
+    {
+        let at = find_daemon_key(text, "realtime_priority");
+        errors.push(format!(
+            "{source}:{at} daemon.realtime_priority: {p} must be in 1..=99"
+        ));
+    }
+    let mut daemon = config.daemon;
+    if let Some(listen) = &daemon.metrics_listen {
+        match metrics_address(listen) {
+            Ok(addr) => daemon.metrics_addr = Some(addr),
+            Err(why) => {
+                let at = find_daemon_key(text, "metrics_listen");
+                errors.push(format!("{source}:{at} daemon.metrics_listen: {why}"));
+            }
+        }
+    }
+    if errors.is_empty() {
+        Ok(Loaded {
+            daemon,
+            axes: ready,
+            warnings,
+        })
+    } else {
+        Err(anyhow!("{} error(s):\n{}", errors.len(), errors.join("\n")))
+    }
+}
+
+/// A metrics listen address: `host:port` (an IP address or a name such as
+/// `localhost`), resolved to its first address.
+pub fn metrics_address(listen: &str) -> std::result::Result<std::net::SocketAddr, String> {
+    use std::net::ToSocketAddrs;
+    let hint = "expected host:port, e.g. 127.0.0.1:9464";
+    if listen
+        .rsplit_once(':')
+        .is_none_or(|(_, port)| port.parse::<u16>().is_err())
+    {
+        return Err(format!("`{listen}`: {hint}"));
+    }
+    listen
+        .to_socket_addrs()
+        .map_err(|e| format!("`{listen}`: {e} ({hint})"))?
+        .next()
+        .ok_or_else(|| format!("`{listen}`: no address ({hint})"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_torque_command_scale_must_fit_the_integer16_target() {
+        let text = include_str!("../../../configs/canopen.toml")
+            .replace("command_scale = 0.001", "command_scale = 0.0001");
+        let e = load(&text, "c.toml").expect_err("refused").to_string();
+        assert!(
+            e.contains("axis[0].drive.command_scale") && e.contains("object 0x6071"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn every_shipped_config_loads() {
+        let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs");
+        let mut daemon_configs = 0;
+        for entry in std::fs::read_dir(dir).expect("configs/") {
+            let path = entry.expect("entry").path();
+            if path.extension().is_some_and(|e| e == "toml") {
+                let text = std::fs::read_to_string(&path).expect("read");
+                let loaded = load(&text, &path.display().to_string()).expect("valid config");
+                assert!(!loaded.axes.is_empty());
+                daemon_configs += 1;
+            }
+        }
+        assert!(daemon_configs >= 1);
+        let builtin = load(DEFAULT_CONFIG, "sim.toml").expect("default");
+        assert_eq!(builtin.axes.len(), 2);
+        assert_eq!(builtin.axes[0].config.name, "servo");
+    }
+
+    #[test]
+    fn retune_and_apply_keys_are_checked() {
+        let text = DEFAULT_CONFIG
+            .replace("amplitude = 1.0", "amplitude = 5.0")
+            .replace("max_error = 1.5", "max_error = -1.0")
+            .replace("warmup_s = 0.5", "warmup_s = 100.0")
+            .replace(
+                "plant = \"vtol\"",
+                "plant = \"vtol\"\ndropout_s = [-1.0, 0.0]",
+            );
+        let e = load(&text, "bad.toml").expect_err("invalid").to_string();
+        assert!(e.starts_with("4 error(s)"), "{e}");
+        assert!(
+            e.contains(
+                "axis[0].tuning.amplitude: 5 must be non-zero and within safety.max_amplitude 2"
+            ),
+            "{e}"
+        );
+        assert!(
+            e.contains("axis[0].apply.max_error: -1 must be positive"),
+            "{e}"
+        );
+        assert!(
+            e.contains("axis[0].apply.warmup_s: 100 must be in [0, 60]"),
+            "{e}"
+        );
+        assert!(e.contains("axis[1].drive.dropout_s"), "{e}");
+        let e = load(
+            &DEFAULT_CONFIG.replace("max_error = 1.5\n", ""),
+            "novalidation.toml",
+        )
+        .expect_err("a validation window needs a bound")
+        .to_string();
+        assert!(
+            e.contains("validation_s: a validation window needs apply.max_error"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn every_semantic_error_is_reported_with_line_and_key() {
+        let text = DEFAULT_CONFIG
+            .replace("output_max = 10.0", "output_max = -20.0")
+            .replace("rate_hz = 153.846", "rate_hz = -1.0")
+            .replace("plant = \"vtol\"", "plant = \"nosuch\"");
+        let e = load(&text, "bad.toml").expect_err("invalid").to_string();
+        assert!(e.starts_with("3 error(s)"), "{e}");
+        let line_of = |needle: &str| {
+            text.lines()
+                .position(|l| l.contains(needle))
+                .expect("present")
+                + 1
+        };
+        assert!(
+            e.contains(&format!(
+                "bad.toml:{}:1: axis[0].output_max",
+                line_of("output_max = -20.0")
+            )),
+            "{e}"
+        );
+        assert!(
+            e.contains(&format!(
+                "bad.toml:{}:1: axis[1].rate_hz",
+                line_of("rate_hz = -1.0")
+            )),
+            "{e}"
+        );
+        assert!(e.contains("axis[1].drive.plant"), "{e}");
+        // Unknown keys are parse errors with their position.
+        let e = load(
+            &DEFAULT_CONFIG.replace("setpoint = 1.0", "setpiont = 1.0"),
+            "typo.toml",
+        )
+        .expect_err("unknown key")
+        .to_string();
+        assert!(e.contains("typo.toml:") && e.contains("setpiont"), "{e}");
+    }
+}

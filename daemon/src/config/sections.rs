@@ -1,0 +1,377 @@
+//! The axis sections that check themselves: `[axis.discretization]`,
+//! `[axis.safety]`, `[axis.tuning]`, `[axis.apply]`, and the axis's own keys.
+
+use super::*;
+
+/// Discretisation of the axis controller.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DiscretizationConfig {
+    /// Band centre ωc (rad/s); default: the controller's corner frequency.
+    #[serde(default)]
+    pub wc_rad_s: Option<f64>,
+}
+
+/// `[axis.safety]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SafetyConfig {
+    /// Feedback older than this puts the axis in its safe state (ms).
+    pub comm_timeout_ms: f64,
+    /// Output in the safe state.
+    pub safe_output: f64,
+    /// Largest excitation an experiment may use.
+    pub max_amplitude: f64,
+    /// Largest deviation of the measurement an experiment may cause.
+    pub max_deviation: f64,
+    /// Longest experiment (s). Default: each experiment's plan (from ωc or
+    /// the step test's settling estimate) × 1.5; when set, an experiment whose
+    /// plan does not fit is refused up front with the figure.
+    #[serde(default)]
+    pub max_duration_s: Option<f64>,
+    /// Leave the safe state by itself once the drive is healthy again
+    /// (default: wait for `fractune ctl rearm`).
+    #[serde(default)]
+    pub auto_rearm: bool,
+}
+
+/// `[axis.tuning]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TuningDefaults {
+    /// `relay`, `sine` or `step` (anything else is a parse error with its
+    /// line).
+    #[serde(default = "relay")]
+    pub method: fractune_tuning::autotune::Method,
+    /// Crossover (rad/s).
+    #[serde(default)]
+    pub wc_rad_s: Option<f64>,
+    /// Phase margin (deg).
+    #[serde(default = "sixty")]
+    pub pm_deg: f64,
+    /// Excitation: relay amplitude, sine amplitude or step size (output
+    /// units); default: half of `safety.max_amplitude`.
+    #[serde(default)]
+    pub amplitude: Option<f64>,
+    /// Relay hysteresis (output units); default: 3 × the simulated noise σ.
+    #[serde(default)]
+    pub hysteresis: Option<f64>,
+    /// Sine test in closed loop around this P gain (none: open loop, or 1 for
+    /// a simulated plant with an integrator).
+    #[serde(default)]
+    pub sine_kp: Option<f64>,
+    /// Whole periods of the sine test.
+    #[serde(default = "twenty")]
+    pub sine_periods: usize,
+    /// Flat trailing window that ends a step test (s).
+    #[serde(default = "five")]
+    pub settle_window_s: f64,
+    /// An experiment starts only from a settled loop: mean |e| over the last
+    /// second at most this (default: a tenth of `safety.max_deviation`).
+    #[serde(default)]
+    pub max_start_error: Option<f64>,
+}
+
+impl Default for TuningDefaults {
+    fn default() -> Self {
+        TuningDefaults {
+            method: relay(),
+            wc_rad_s: None,
+            pm_deg: sixty(),
+            amplitude: None,
+            hysteresis: None,
+            sine_kp: None,
+            sine_periods: twenty(),
+            settle_window_s: five(),
+            max_start_error: None,
+        }
+    }
+}
+
+pub(super) fn twenty() -> usize {
+    20
+}
+pub(super) fn five() -> f64 {
+    5.0
+}
+
+/// `[axis.apply]`: what `ctl apply` requires of a staged controller, and the
+/// validation window that rolls a misbehaving one back.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ApplyConfig {
+    /// Smallest predicted phase margin (deg).
+    #[serde(default = "thirty")]
+    pub min_pm_deg: f64,
+    /// Smallest predicted gain margin (dB).
+    #[serde(default = "six")]
+    pub min_gm_db: f64,
+    /// Apply a design whose gain margin is unknown (a one-point design with no
+    /// model to check it on). Off: such a design is refused.
+    #[serde(default)]
+    pub allow_unknown_gm: bool,
+    /// Time a new controller tracks the loop's error before it takes over
+    /// (its output unused), so the switch keeps its dynamics (s).
+    #[serde(default = "half")]
+    pub warmup_s: f64,
+    /// Kept so that older configurations load; unused: the handover is exact
+    /// (the incoming controller's state is put at the operating point), so
+    /// there is no output offset left to fade out (s).
+    #[serde(default = "half")]
+    pub transfer_s: f64,
+    /// Validation window after apply (s); 0: none.
+    #[serde(default)]
+    pub validation_s: f64,
+    /// During validation, |setpoint − measurement| above this rolls back.
+    #[serde(default)]
+    pub max_error: Option<f64>,
+    /// During validation, more sign changes of the error than this (counting
+    /// only excursions beyond `oscillation_band`) roll back.
+    #[serde(default = "eight")]
+    pub max_oscillations: u32,
+    /// Error band below which sign changes do not count; default `max_error / 4`.
+    #[serde(default)]
+    pub oscillation_band: Option<f64>,
+    /// Setpoint step of the saturated check (the design's discrete loop with
+    /// the axis's output limits on the plant or model).
+    #[serde(default = "one_f")]
+    pub check_step: f64,
+    /// Largest overshoot of that check (%).
+    #[serde(default = "thirty")]
+    pub max_overshoot_pct: f64,
+    /// Largest peak output of the check step's linear loop, as a multiple of
+    /// the controller's gain at ωc times the step (a design that follows the
+    /// practical rule, |C(j∞)| ≤ 20 |C(jωc)|, kicks ~20×; the paper's relay
+    /// lead ~140×).
+    #[serde(default = "forty")]
+    pub max_kick_ratio: f64,
+}
+
+pub(super) fn forty() -> f64 {
+    40.0
+}
+
+pub(super) fn one_f() -> f64 {
+    1.0
+}
+
+impl Default for ApplyConfig {
+    fn default() -> Self {
+        ApplyConfig {
+            min_pm_deg: thirty(),
+            min_gm_db: six(),
+            allow_unknown_gm: false,
+            warmup_s: half(),
+            transfer_s: half(),
+            validation_s: 0.0,
+            max_error: None,
+            max_oscillations: eight(),
+            oscillation_band: None,
+            check_step: one_f(),
+            max_overshoot_pct: thirty(),
+            max_kick_ratio: forty(),
+        }
+    }
+}
+
+pub(super) fn half() -> f64 {
+    0.5
+}
+pub(super) fn thirty() -> f64 {
+    30.0
+}
+pub(super) fn six() -> f64 {
+    6.0
+}
+pub(super) fn eight() -> u32 {
+    8
+}
+
+pub(super) fn relay() -> fractune_tuning::autotune::Method {
+    fractune_tuning::autotune::Method::Relay
+}
+pub(super) fn sixty() -> f64 {
+    60.0
+}
+
+impl SafetyConfig {
+    /// Checks the envelope; `limits` are the axis's output limits when they
+    /// are valid themselves.
+    pub(super) fn check(&self, limits: Option<(f64, f64)>, bad: &mut Bad) {
+        let s = self;
+        if let Some((lo, hi)) = limits
+            && !(s.safe_output >= lo && s.safe_output <= hi)
+        {
+            bad(
+                "safety.safe_output",
+                format!("{} is outside [output_min, output_max]", s.safe_output),
+            );
+        }
+        for (key, v) in [
+            ("comm_timeout_ms", s.comm_timeout_ms),
+            ("max_amplitude", s.max_amplitude),
+            ("max_deviation", s.max_deviation),
+            ("max_duration_s", s.max_duration_s.unwrap_or(1.0)),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                bad(&format!("safety.{key}"), format!("{v} must be positive"));
+            }
+        }
+    }
+}
+
+impl TuningDefaults {
+    /// Checks the retune defaults against the envelope.
+    pub(super) fn check(&self, s: &SafetyConfig, bad: &mut Bad) {
+        let t = self;
+        if !(t.pm_deg > 0.0 && t.pm_deg < 90.0) {
+            bad("tuning.pm_deg", format!("{} must be in (0, 90)", t.pm_deg));
+        }
+        if let Some(amp) = t.amplitude
+            && !(amp.is_finite() && amp != 0.0 && amp.abs() <= s.max_amplitude)
+        {
+            bad(
+                "tuning.amplitude",
+                format!(
+                    "{amp} must be non-zero and within safety.max_amplitude {}",
+                    s.max_amplitude
+                ),
+            );
+        }
+        if let Some(h) = t.hysteresis
+            && !(h.is_finite() && h >= 0.0)
+        {
+            bad("tuning.hysteresis", format!("{h} must be non-negative"));
+        }
+        if let Some(k) = t.sine_kp
+            && !(k.is_finite() && k > 0.0)
+        {
+            bad("tuning.sine_kp", format!("{k} must be positive"));
+        }
+        if t.sine_periods < 4 {
+            bad(
+                "tuning.sine_periods",
+                format!("{} must be at least 4", t.sine_periods),
+            );
+        }
+        if let Some(m) = t.max_start_error
+            && !(m.is_finite() && m > 0.0)
+        {
+            bad("tuning.max_start_error", format!("{m} must be positive"));
+        }
+        if !(t.settle_window_s.is_finite() && t.settle_window_s > 0.0) {
+            bad(
+                "tuning.settle_window_s",
+                format!("{} must be positive", t.settle_window_s),
+            );
+        }
+    }
+}
+
+impl ApplyConfig {
+    /// Checks the gate and the validation window.
+    pub(super) fn check(&self, bad: &mut Bad) {
+        let ap = self;
+        if !(ap.min_pm_deg.is_finite() && ap.min_pm_deg >= 0.0 && ap.min_pm_deg < 90.0) {
+            bad(
+                "apply.min_pm_deg",
+                format!("{} must be in [0, 90)", ap.min_pm_deg),
+            );
+        }
+        if !(ap.min_gm_db.is_finite() && ap.min_gm_db >= 0.0) {
+            bad(
+                "apply.min_gm_db",
+                format!("{} must be non-negative", ap.min_gm_db),
+            );
+        }
+        if !(ap.warmup_s.is_finite() && (0.0..=60.0).contains(&ap.warmup_s)) {
+            bad(
+                "apply.warmup_s",
+                format!("{} must be in [0, 60]", ap.warmup_s),
+            );
+        }
+        if !(ap.transfer_s.is_finite() && ap.transfer_s > 0.0 && ap.transfer_s <= 60.0) {
+            bad(
+                "apply.transfer_s",
+                format!("{} must be in (0, 60]", ap.transfer_s),
+            );
+        }
+        if !(ap.validation_s.is_finite() && ap.validation_s >= 0.0) {
+            bad(
+                "apply.validation_s",
+                format!("{} must be non-negative", ap.validation_s),
+            );
+        } else if ap.validation_s > 0.0 && ap.max_error.is_none() {
+            bad(
+                "apply.validation_s",
+                "a validation window needs apply.max_error".into(),
+            );
+        }
+        if !(ap.check_step.is_finite() && ap.check_step != 0.0) {
+            bad(
+                "apply.check_step",
+                format!("{} must be finite and non-zero", ap.check_step),
+            );
+        }
+        if !(ap.max_kick_ratio.is_finite() && ap.max_kick_ratio > 0.0) {
+            bad(
+                "apply.max_kick_ratio",
+                format!("{} must be positive", ap.max_kick_ratio),
+            );
+        }
+        if !(ap.max_overshoot_pct.is_finite() && ap.max_overshoot_pct >= 0.0) {
+            bad(
+                "apply.max_overshoot_pct",
+                format!("{} must be non-negative", ap.max_overshoot_pct),
+            );
+        }
+        for (key, v) in [
+            ("max_error", ap.max_error),
+            ("oscillation_band", ap.oscillation_band),
+        ] {
+            if let Some(v) = v
+                && !(v.is_finite() && v > 0.0)
+            {
+                bad(&format!("apply.{key}"), format!("{v} must be positive"));
+            }
+        }
+    }
+}
+
+impl AxisConfig {
+    /// Checks the axis's own keys and its `safety`, `tuning` and `apply`
+    /// sections; `true` when a bad rate or bad limits end this axis's checks
+    /// (no cascading errors).
+    pub(super) fn check(&self, bad: &mut Bad) -> bool {
+        // A bad rate or bad limits end this axis's checks: no cascading errors.
+        let mut fatal = false;
+        if !(self.rate_hz.is_finite() && self.rate_hz > 0.0 && self.rate_hz <= 20_000.0) {
+            bad("rate_hz", format!("{} must be in (0, 20000]", self.rate_hz));
+            fatal = true;
+        }
+        let limits_ok = self.output_min < self.output_max;
+        if !limits_ok {
+            bad(
+                "output_max",
+                format!(
+                    "{} must exceed output_min {}",
+                    self.output_max, self.output_min
+                ),
+            );
+            fatal = true;
+        }
+        if let Some(s) = self.slew_per_s
+            && !(s.is_finite() && s > 0.0)
+        {
+            bad("slew_per_s", format!("{s} must be positive"));
+        }
+        if !self.setpoint.is_finite() {
+            bad("setpoint", "must be finite".into());
+        }
+        self.safety
+            .check(limits_ok.then_some((self.output_min, self.output_max)), bad);
+        self.tuning.check(&self.safety, bad);
+        self.apply.check(bad);
+        fatal
+    }
+}
