@@ -145,11 +145,11 @@ const CALL_TIMEOUT: Duration = Duration::from_secs(3);
 fn call(prefix: &str, req: control::Request) -> Result<control::Response> {
     let axis = control::unpack(&req.axis);
     let reply = control::call(prefix, req, CALL_TIMEOUT)?;
-    if reply.code != control::code::OK {
+    if reply.code() != Some(control::Code::Ok) {
         bail!(
             "{} ({}{})",
             control::unpack(&reply.message),
-            control::code::name(reply.code),
+            control::Code::name_of(reply.code),
             if axis.is_empty() {
                 String::new()
             } else {
@@ -409,16 +409,16 @@ fn tune(prefix: &str, t: &TuneArgs) -> Result<()> {
     let started = loop {
         let reply = control::call(prefix, req, CALL_TIMEOUT)?;
         let message = control::unpack(&reply.message);
-        let unsettled = reply.code == control::code::NOT_SETTLED;
+        let unsettled = reply.code() == Some(control::Code::NotSettled);
         match &listener {
             Some(l) if unsettled && Instant::now() < deadline => {
                 wait_for(prefix, &t.axis, l, deadline - Instant::now(), |s| {
                     s.flags & control::flags::SETTLED != 0
                 })?;
             }
-            _ if reply.code != control::code::OK => bail!(
+            _ if reply.code() != Some(control::Code::Ok) => bail!(
                 "{message} ({}, axis {})",
-                control::code::name(reply.code),
+                control::Code::name_of(reply.code),
                 t.axis
             ),
             _ => break reply,

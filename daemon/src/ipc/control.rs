@@ -117,38 +117,69 @@ pub mod outcome {
     }
 }
 
-/// Reply codes.
-pub mod code {
+/// A reply's code; the wire carries it as its `u32` ([`Code::wire`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum Code {
     /// Done.
-    pub const OK: u32 = 0;
+    Ok = 0,
     /// No axis of that name.
-    pub const UNKNOWN_AXIS: u32 = 1;
+    UnknownAxis = 1,
     /// The request is malformed or its value is refused.
-    pub const INVALID: u32 = 2;
+    Invalid = 2,
     /// The axis is busy (an experiment or validation runs).
-    pub const BUSY: u32 = 3;
+    Busy = 3,
     /// Nothing to act on (nothing staged, no previous controller, no report).
-    pub const NOTHING: u32 = 4;
+    Nothing = 4,
     /// The staged design fails the apply gate.
-    pub const REFUSED: u32 = 5;
+    Refused = 5,
     /// The daemon failed (I/O); the message says what.
-    pub const FAILED: u32 = 6;
+    Failed = 6,
     /// The loop is not settled yet (a retune waits for it): the request was
     /// fine, waiting will cure it.
-    pub const NOT_SETTLED: u32 = 7;
-    /// The name of a code.
-    pub fn name(code: u32) -> &'static str {
-        match code {
-            OK => "ok",
-            UNKNOWN_AXIS => "unknown-axis",
-            INVALID => "invalid",
-            BUSY => "busy",
-            NOTHING => "nothing",
-            REFUSED => "refused",
-            FAILED => "failed",
-            NOT_SETTLED => "not-settled",
-            _ => "unknown",
+    NotSettled = 7,
+}
+
+impl Code {
+    /// Every code, in wire order.
+    pub const ALL: [Code; 8] = [
+        Code::Ok,
+        Code::UnknownAxis,
+        Code::Invalid,
+        Code::Busy,
+        Code::Nothing,
+        Code::Refused,
+        Code::Failed,
+        Code::NotSettled,
+    ];
+
+    /// The code as the wire carries it.
+    pub fn wire(self) -> u32 {
+        self as u32
+    }
+
+    /// The code a wire value names (`None`: not one of ours).
+    pub fn from_wire(v: u32) -> Option<Code> {
+        Code::ALL.into_iter().find(|c| c.wire() == v)
+    }
+
+    /// The name users and scripts see (`ok`, `not-settled`, …).
+    pub fn name(self) -> &'static str {
+        match self {
+            Code::Ok => "ok",
+            Code::UnknownAxis => "unknown-axis",
+            Code::Invalid => "invalid",
+            Code::Busy => "busy",
+            Code::Nothing => "nothing",
+            Code::Refused => "refused",
+            Code::Failed => "failed",
+            Code::NotSettled => "not-settled",
         }
+    }
+
+    /// The name of a wire value (`unknown` for none of ours).
+    pub fn name_of(v: u32) -> &'static str {
+        Code::from_wire(v).map_or("unknown", Code::name)
     }
 }
 
@@ -193,7 +224,7 @@ impl Request {
 #[repr(C)]
 #[type_name("FractuneResponse")]
 pub struct Response {
-    /// One of [`code`].
+    /// A [`Code`] as its wire value ([`Response::code`] reads it).
     pub code: u32,
     /// Mode of the axis (0: controller).
     pub mode: u32,
@@ -278,10 +309,17 @@ pub struct Response {
     pub message: [u8; MESSAGE_LEN],
 }
 
+impl Response {
+    /// The reply's code (`None`: a value this build does not know).
+    pub fn code(&self) -> Option<Code> {
+        Code::from_wire(self.code)
+    }
+}
+
 impl Default for Response {
     fn default() -> Self {
         Response {
-            code: code::OK,
+            code: Code::Ok as u32,
             mode: 0,
             ticks: 0,
             setpoint: 0.0,
@@ -363,7 +401,7 @@ pub struct TuneParams {
     pub amplitude: Option<f64>,
 }
 
-/// Why a request could not be decoded: always [`code::INVALID`], with the
+/// Why a request could not be decoded: always [`Code::Invalid`], with the
 /// field that is wrong.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Malformed(pub String);
@@ -520,6 +558,18 @@ pub fn call(prefix: &str, request: Request, timeout: std::time::Duration) -> Res
 mod tests {
     use super::*;
     use fractune_tuning::autotune::Method;
+
+    #[test]
+    fn every_code_round_trips_through_the_wire_with_its_own_name() {
+        let mut names = std::collections::HashSet::new();
+        for c in Code::ALL {
+            assert_eq!(Code::from_wire(c.wire()), Some(c));
+            assert!(names.insert(c.name()), "{} twice", c.name());
+        }
+        assert_eq!(Code::from_wire(99), None);
+        assert_eq!(Code::name_of(99), "unknown");
+        assert_eq!(Code::NotSettled.wire(), 7, "the wire value scripts see");
+    }
 
     #[test]
     fn requests_are_decoded_once_with_the_wrong_field_named() {

@@ -7,30 +7,30 @@ impl AxisControl {
     pub(super) fn send(&self, command: Command) -> Result<(), Refusal> {
         self.handle.commands.try_send(command).map_err(|_| {
             fail(
-                control::code::FAILED,
+                control::Code::Failed,
                 format!("the loop of `{}` is not taking commands", self.name()),
             )
         })
     }
 
     pub(super) fn tune(&mut self, p: &TuneParams) -> Result<String, Refusal> {
-        use control::code;
+        use control::Code;
         let sh = &self.handle.shared;
         if let Retune::Running { id, .. } | Retune::Designing { id } = &self.retune {
             return Err(fail(
-                code::BUSY,
+                Code::Busy,
                 format!("retune #{id} of `{}` is still in progress", self.name()),
             ));
         }
         if sh.flags.load(Ordering::Relaxed) & flag::VALIDATING != 0 || self.installing.is_some() {
             return Err(fail(
-                code::BUSY,
+                Code::Busy,
                 format!("`{}` is validating an apply", self.name()),
             ));
         }
         if sh.mode.load(Ordering::Relaxed) != mode::CONTROLLER {
             return Err(fail(
-                code::BUSY,
+                Code::Busy,
                 format!("`{}` is not running its controller", self.name()),
             ));
         }
@@ -52,10 +52,10 @@ impl AxisControl {
             sh.setpoint(),
             sh.noise_sigma(),
         )
-        .map_err(|m| fail(code::INVALID, m))?;
+        .map_err(|m| fail(Code::Invalid, m))?;
         if !self.settled() {
             return Err(fail(
-                code::NOT_SETTLED,
+                Code::NotSettled,
                 format!(
                     "`{}` is not settled (mean |e| {mean_e:.4} over the last second, at most {settle}; output drifting): wait, or raise tuning.max_start_error",
                     self.name()
@@ -63,7 +63,7 @@ impl AxisControl {
             ));
         }
         let mut running = fractune_tuning::autotune::AnyExperiment::start(&request, u0, y0)
-            .map_err(|e| fail(code::INVALID, format!("{e:#}")))?;
+            .map_err(|e| fail(Code::Invalid, format!("{e:#}")))?;
         running.reserve((request.envelope.max_duration / request.ts).ceil() as usize + 16);
         let id = self.next_id;
         self.send(Command::Experiment {
@@ -112,16 +112,16 @@ impl AxisControl {
     }
 
     pub(super) fn apply(&mut self) -> Result<String, Refusal> {
-        use control::code;
+        use control::Code;
         if self.installing.is_some() {
-            return Err(fail(code::BUSY, "an apply is already in progress".into()));
+            return Err(fail(Code::Busy, "an apply is already in progress".into()));
         }
         let staged = match std::mem::replace(&mut self.retune, Retune::Idle) {
             Retune::Staged(s) => s,
             other => {
                 self.retune = other;
                 return Err(fail(
-                    code::NOTHING,
+                    Code::Nothing,
                     format!("nothing is staged on `{}`", self.name()),
                 ));
             }
@@ -135,13 +135,13 @@ impl AxisControl {
             self.outcome = (control::outcome::REFUSED, staged.id);
             self.last_event = m.clone();
             self.retune = Retune::Staged(staged);
-            return Err(fail(code::REFUSED, m));
+            return Err(fail(Code::Refused, m));
         }
         let coefficients = match coefficients_of(&staged.applied, &self.axis) {
             Ok((c, _)) => c,
             Err(e) => {
                 self.retune = Retune::Staged(staged);
-                return Err(fail(code::FAILED, e));
+                return Err(fail(Code::Failed, e));
             }
         };
         let a = &self.axis.config.apply;
@@ -244,7 +244,7 @@ impl AxisControl {
             flags |= control::flags::SETTLED;
         }
         control::Response {
-            code: control::code::OK,
+            code: control::Code::Ok.wire(),
             retune,
             flags,
             stage_id,
@@ -320,18 +320,18 @@ pub(super) fn short(v: f64) -> String {
 /// A refused request: its reply code and why.
 #[derive(Debug)]
 pub(super) struct Refusal {
-    code: u32,
+    code: control::Code,
     message: String,
 }
 
-pub(super) fn fail(code: u32, message: String) -> Refusal {
+pub(super) fn fail(code: control::Code, message: String) -> Refusal {
     Refusal { code, message }
 }
 
 impl Refusal {
     fn reply(self) -> control::Response {
         control::Response {
-            code: self.code,
+            code: self.code.wire(),
             message: control::pack(&self.message),
             ..control::Response::default()
         }
@@ -341,10 +341,10 @@ impl Refusal {
 /// Answers one request: decoded once ([`ControlRequest`]), then checked
 /// against the axis; every refusal is a typed code with a message.
 pub(super) fn answer(req: &control::Request, controls: &mut [AxisControl]) -> control::Response {
-    use control::code;
+    use control::Code;
     let req = match ControlRequest::try_from(req) {
         Ok(r) => r,
-        Err(control::Malformed(m)) => return fail(code::INVALID, m).reply(),
+        Err(control::Malformed(m)) => return fail(Code::Invalid, m).reply(),
     };
     let names: Vec<&str> = controls.iter().map(|c| c.name()).collect();
     let Some(axis) = req.axis().map(str::to_string) else {
@@ -356,7 +356,7 @@ pub(super) fn answer(req: &control::Request, controls: &mut [AxisControl]) -> co
     let Some(c) = controls.iter_mut().find(|c| c.axis.config.name == axis) else {
         let names: Vec<&str> = controls.iter().map(|c| c.name()).collect();
         return fail(
-            code::UNKNOWN_AXIS,
+            Code::UnknownAxis,
             format!("unknown axis `{axis}` (axes: {})", names.join(", ")),
         )
         .reply();
@@ -368,12 +368,12 @@ pub(super) fn answer(req: &control::Request, controls: &mut [AxisControl]) -> co
             let [lo, hi] = c.axis.setpoint_range;
             if !value.is_finite() {
                 Err(fail(
-                    code::INVALID,
+                    Code::Invalid,
                     format!("setpoint {value} is not finite"),
                 ))
             } else if !(lo..=hi).contains(&value) {
                 Err(fail(
-                    code::INVALID,
+                    Code::Invalid,
                     format!(
                         "setpoint {} is outside [{lo}, {hi}] (setpoint_min / setpoint_max of `{axis}`)",
                         short(value)
@@ -381,7 +381,7 @@ pub(super) fn answer(req: &control::Request, controls: &mut [AxisControl]) -> co
                 ))
             } else if matches!(c.retune, Retune::Running { .. }) {
                 Err(fail(
-                    code::BUSY,
+                    Code::Busy,
                     format!("an experiment runs on `{axis}`: abort it first"),
                 ))
             } else {
@@ -400,7 +400,7 @@ pub(super) fn answer(req: &control::Request, controls: &mut [AxisControl]) -> co
                     .map(|()| format!("aborting retune #{id}"))
             }
             _ => Err(fail(
-                code::NOTHING,
+                Code::Nothing,
                 format!("no experiment runs on `{axis}`"),
             )),
         },
@@ -411,9 +411,9 @@ pub(super) fn answer(req: &control::Request, controls: &mut [AxisControl]) -> co
                 c.send(Command::Rollback)
                     .map(|()| format!("rolling back to #{to}"))
             }
-            Some(_) => Err(fail(code::BUSY, "an apply is in progress".into())),
+            Some(_) => Err(fail(Code::Busy, "an apply is in progress".into())),
             None => Err(fail(
-                code::NOTHING,
+                Code::Nothing,
                 format!("`{axis}` has no previous controller"),
             )),
         },
@@ -424,7 +424,7 @@ pub(super) fn answer(req: &control::Request, controls: &mut [AxisControl]) -> co
                 0 | crate::rt::WAITING_FOR_DRIVE
             ) {
                 Err(fail(
-                    code::NOTHING,
+                    Code::Nothing,
                     format!("`{axis}` is not in its safe state"),
                 ))
             } else if c.handle.shared.drive_faulted.load(Ordering::Relaxed) && drive.connected {
@@ -439,7 +439,7 @@ pub(super) fn answer(req: &control::Request, controls: &mut [AxisControl]) -> co
                     format!("not connected, last error: {}", drive.last_error.describe())
                 };
                 Err(fail(
-                    code::BUSY,
+                    Code::Busy,
                     format!("`{axis}`: the drive is not healthy ({why}): re-arm once it is back"),
                 ))
             } else {
@@ -450,7 +450,7 @@ pub(super) fn answer(req: &control::Request, controls: &mut [AxisControl]) -> co
         ControlRequest::Report(_) => match &c.last_stage {
             Some(dir) => Ok(dir.display().to_string()),
             None => Err(fail(
-                code::NOTHING,
+                Code::Nothing,
                 format!("no retune of `{axis}` since the daemon started"),
             )),
         },
