@@ -154,7 +154,7 @@ impl Collector for BoardCollector {
                 .filter_map(|a| f(&a.status).map(|v| (vec![("axis", a.name.as_str())], v)))
                 .collect()
         };
-        let counters: [(Family, Read); 9] = [
+        let counters: [(Family, Read); 10] = [
             (
                 counter(
                     "fractune_loop_ticks",
@@ -200,6 +200,13 @@ impl Collector for BoardCollector {
                     "Times the drive link was established (the first connect and each reconnect)",
                 ),
                 |r| Some(Value::Count(r.drive_connects)),
+            ),
+            (
+                counter(
+                    "fractune_drive_reconnects",
+                    "Times the drive link was re-established after a loss",
+                ),
+                |r| Some(Value::Count(r.drive_connects.saturating_sub(1))),
             ),
             (
                 counter(

@@ -138,6 +138,7 @@ fn prometheus_scrapes_both_axes_under_load_and_agrees_with_ctl_status() {
         "fractune_loop_period_error_seconds_bucket{axis=\"vtol\",le=\"+Inf\"}",
         "fractune_axis_mode{axis=\"servo\",mode=\"controller\"} 1",
         "fractune_drive_connected{axis=\"vtol\"} 1",
+        "fractune_drive_reconnects_total{axis=\"servo\"} 0",
         "fractune_retune_state{axis=\"servo\",state=\"idle\"} 1",
     ] {
         assert!(body.contains(name), "{name} missing in:\n{body}");
