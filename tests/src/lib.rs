@@ -630,3 +630,50 @@ impl Drop for Load {
         }
     }
 }
+
+/// A free TCP port on loopback (bound and released).
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .expect("a free port")
+        .port()
+}
+
+/// `GET path` over HTTP/1.0: the status line and headers, and the body.
+pub fn http_get(port: u16, path: &str, accept: Option<&str>) -> (String, String) {
+    use std::io::{Read as _, Write as _};
+    let mut s = std::net::TcpStream::connect(("127.0.0.1", port)).expect("connect to /metrics");
+    s.set_read_timeout(Some(std::time::Duration::from_secs(10)))
+        .expect("timeout");
+    let accept = accept.map_or(String::new(), |a| format!("Accept: {a}\r\n"));
+    write!(s, "GET {path} HTTP/1.0\r\nHost: 127.0.0.1\r\n{accept}\r\n").expect("request");
+    let mut reply = String::new();
+    s.read_to_string(&mut reply).expect("reply");
+    let (head, body) = reply.split_once("\r\n\r\n").expect("headers end");
+    (head.to_string(), body.to_string())
+}
+
+/// The value of one sample (`name{labels}` exactly as the endpoint writes
+/// it) in the daemon's Prometheus text on `port`; `None` when absent.
+pub fn metric(port: u16, sample: &str) -> Option<f64> {
+    let (_, body) = http_get(port, "/metrics", None);
+    body.lines()
+        .find_map(|l| l.strip_prefix(sample)?.strip_prefix(' ')?.parse().ok())
+}
+
+/// Polls [`metric`] until `cond` holds on it (the board is refreshed every
+/// 100 ms), or panics after `secs` naming the sample and its last value.
+pub fn wait_metric(port: u16, sample: &str, secs: f64, cond: impl Fn(f64) -> bool) -> f64 {
+    let start = std::time::Instant::now();
+    loop {
+        let v = metric(port, sample);
+        if let Some(v) = v.filter(|&v| cond(v)) {
+            return v;
+        }
+        assert!(
+            start.elapsed().as_secs_f64() < secs,
+            "{sample} is {v:?} after {secs} s"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+}

@@ -59,6 +59,7 @@ fn modbus_config(
         r#"[daemon]
 state_dir = "{state}"
 ipc_prefix = "{prefix}"
+metrics_listen = "127.0.0.1:{metrics}"
 
 [[axis]]
 name = "servo"
@@ -119,6 +120,7 @@ min_pm_deg = 45.0
 min_gm_db = 6.0
 "#,
         state = dir.join("state").display(),
+        metrics = free_port(),
     );
     let cfg = dir.join("modbus.toml");
     std::fs::write(&cfg, text).expect("config");
@@ -130,6 +132,12 @@ min_gm_db = 6.0
 /// drive dies → the safe state within the comm timeout; it comes back → the
 /// link reconnects, a re-arm resumes control.
 fn relay_tune_and_drive_loss(prefix: &str, cfg: &str, restart: impl Fn() -> Daemon) {
+    // Where the config serves metrics, the drive's health shows there too.
+    let metrics_port = config_value(
+        &std::fs::read_to_string(cfg).expect("config"),
+        "metrics_listen",
+    )
+    .and_then(|a| a.rsplit_once(':').and_then(|(_, p)| p.parse::<u16>().ok()));
     let sim = restart();
     let daemon = spawn_daemon_ready(cfg);
     let s = wait_status(prefix, "servo", 20.0, settled);
@@ -176,6 +184,27 @@ fn relay_tune_and_drive_loss(prefix: &str, cfg: &str, restart: impl Fn() -> Daem
     );
     let down = wait_status(prefix, "servo", 2.0, |s| s["drive"]["connected"] == false);
     assert!(f(&down["drive"], "errors") > 0.0, "{down}");
+    if let Some(port) = metrics_port {
+        // What FractuneDriveDisconnected and FractuneAxisInSafeState alert on.
+        wait_metric(port, "fractune_drive_connected{axis=\"servo\"}", 2.0, |v| {
+            v == 0.0
+        });
+        wait_metric(port, "fractune_axis_safe_state{axis=\"servo\"}", 2.0, |v| {
+            v == 1.0
+        });
+        wait_metric(
+            port,
+            "fractune_axis_mode{axis=\"servo\",mode=\"safe\"}",
+            2.0,
+            |v| v == 1.0,
+        );
+        wait_metric(
+            port,
+            "fractune_drive_errors_total{axis=\"servo\"}",
+            2.0,
+            |v| v > 0.0,
+        );
+    }
     let (_, err) = run_err(&["ctl", "rearm", "servo", "--prefix", prefix]);
     assert!(err.contains("not healthy"), "{err}");
 
@@ -196,6 +225,17 @@ fn relay_tune_and_drive_loss(prefix: &str, cfg: &str, restart: impl Fn() -> Daem
         std::thread::sleep(std::time::Duration::from_millis(50));
     };
     assert_eq!(up["mode"], "safe", "no re-arm by itself: {up}");
+    if let Some(port) = metrics_port {
+        wait_metric(port, "fractune_drive_connected{axis=\"servo\"}", 2.0, |v| {
+            v == 1.0
+        });
+        wait_metric(
+            port,
+            "fractune_drive_reconnects_total{axis=\"servo\"}",
+            2.0,
+            |v| v >= 1.0,
+        );
+    }
     run_json(&["ctl", "rearm", "servo", "--json", "--prefix", prefix]);
     let back = wait_status(prefix, "servo", 20.0, settled);
     assert_eq!(back["mode"], "controller");

@@ -5,34 +5,12 @@
 
 use super::*;
 
-/// A free TCP port on loopback (bound and released).
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .expect("a free port")
-        .port()
-}
-
 /// The first of `candidates` that exists.
 fn tool(candidates: &[&str]) -> Option<std::path::PathBuf> {
     candidates
         .iter()
         .map(std::path::PathBuf::from)
         .find(|p| p.exists())
-}
-
-/// `GET path` over HTTP/1.0: the status line and headers, and the body.
-fn http_get(port: u16, path: &str, accept: Option<&str>) -> (String, String) {
-    use std::io::{Read as _, Write as _};
-    let mut s = std::net::TcpStream::connect(("127.0.0.1", port)).expect("connect to /metrics");
-    s.set_read_timeout(Some(std::time::Duration::from_secs(10)))
-        .expect("timeout");
-    let accept = accept.map_or(String::new(), |a| format!("Accept: {a}\r\n"));
-    write!(s, "GET {path} HTTP/1.0\r\nHost: 127.0.0.1\r\n{accept}\r\n").expect("request");
-    let mut reply = String::new();
-    s.read_to_string(&mut reply).expect("reply");
-    let (head, body) = reply.split_once("\r\n\r\n").expect("headers end");
-    (head.to_string(), body.to_string())
 }
 
 /// A Prometheus instant query: each result's labels and value.
