@@ -12,6 +12,7 @@ use fractune_tuning::{Controller, Plant, TuningError};
 use num_complex::Complex64;
 use proptest::prelude::*;
 
+mod autotune;
 mod closed_loop;
 mod experiments;
 mod identification;

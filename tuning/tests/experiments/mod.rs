@@ -1,5 +1,5 @@
 //! The experiments against exactly sampled plants (issue #4 acceptance for the
-//! state machines; the pipeline tests run the binary).
+//! state machines; the whole pipeline, pure, is in `autotune/`).
 
 use fractune_tuning::experiment::*;
 use fractune_tuning::frequency::FrequencyResponse;
