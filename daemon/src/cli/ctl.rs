@@ -39,7 +39,8 @@ pub enum CtlCommand {
     Apply(SwapArgs),
     /// Return to the previous controller (bumpless).
     Rollback(SwapArgs),
-    /// The latest retune's report (summary, or the JSON with --json).
+    /// The latest retune's report (summary, the JSON with --json, or the path
+    /// of its page with --html).
     Report(ReportArgs),
     /// Leave the safe state once the drive is healthy again.
     Rearm(AxisArgs),

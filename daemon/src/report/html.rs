@@ -391,6 +391,23 @@ mod tests {
     }
 
     #[test]
+    fn a_failed_stage_shows_its_error_and_its_trace() {
+        let report = json!({"id": 7, "status": "failed", "error": "experiment aborted at t = 3.1 s: deviation 2.5 > 2",
+                            "request": {"method": "relay", "wc_rad_s": 2.3, "envelope": {"u_min": -1.0, "u_max": 1.0}}});
+        let page = render(&report, None, &|name| {
+            (name == "experiment.svg").then(|| "<svg id=\"e\"></svg>".into())
+        });
+        assert!(page.contains("<span class=\"badge bad\" id=\"status\">failed</span>"));
+        assert!(page.contains("deviation 2.5 &gt; 2"));
+        assert!(page.contains("<svg id=\"e\"></svg>"));
+        assert!(page.contains("u min"), "the envelope table");
+        assert!(
+            !page.contains("<h2>Gate</h2>"),
+            "no gate for a failed stage"
+        );
+    }
+
+    #[test]
     fn a_validated_stage_says_so_and_shows_the_measured_plot() {
         let report = json!({"id": 4, "status": "staged", "method": "step", "controller": {"kind": "pid", "kp": 1.0, "ki": 0.5, "kd": 0.0},
                             "gate": {"passed": true, "basis": "identified model", "checks": [], "reasons": []}});
