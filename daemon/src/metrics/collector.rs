@@ -72,7 +72,6 @@ pub(super) struct BoardCollector(pub(super) Arc<Board>);
 struct Family<'a> {
     name: &'a str,
     help: &'a str,
-    unit: Option<Unit>,
     kind: MetricType,
 }
 
@@ -80,7 +79,6 @@ const fn counter(name: &'static str, help: &'static str) -> Family<'static> {
     Family {
         name,
         help,
-        unit: None,
         kind: MetricType::Counter,
     }
 }
@@ -89,7 +87,6 @@ const fn gauge(name: &'static str, help: &'static str) -> Family<'static> {
     Family {
         name,
         help,
-        unit: None,
         kind: MetricType::Gauge,
     }
 }
@@ -108,7 +105,7 @@ fn encode_family(
     if samples.is_empty() {
         return Ok(());
     }
-    let mut m = enc.encode_descriptor(f.name, f.help, f.unit.as_ref(), f.kind)?;
+    let mut m = enc.encode_descriptor(f.name, f.help, None, f.kind)?;
     for (labels, v) in samples {
         let mut s = m.encode_family(labels)?;
         match *v {
