@@ -1,7 +1,7 @@
 //! Loading plant and controller files, with errors that name file, line,
 //! column and key.
 
-use anyhow::{Context, Result, anyhow};
+use anyhow::{Result, anyhow};
 use fractune_tuning::{Controller, Plant};
 use serde::de::DeserializeOwned;
 use std::path::Path;
@@ -137,25 +137,11 @@ pub fn line_col(text: &str, offset: usize) -> (usize, usize) {
     (line, col)
 }
 
-/// The largest plant or controller file read (a few hundred bytes is usual).
-const MAX_FILE_BYTES: u64 = 1 << 20;
-
-/// Reads a small regular file: a device (`/dev/zero`), a FIFO or a huge file
-/// named by mistake is refused instead of read without end.
+/// Reads a small regular file (a plant or a controller) by the one rule of
+/// [`crate::inputs`]: a FIFO, a device, a directory, a dangling link or a
+/// huge file named by mistake is refused at once.
 pub fn read(path: &Path) -> Result<String> {
-    let meta =
-        std::fs::metadata(path).with_context(|| format!("cannot read {}", path.display()))?;
-    if !meta.is_file() {
-        return Err(anyhow!("{} is not a regular file", path.display()));
-    }
-    if meta.len() > MAX_FILE_BYTES {
-        return Err(anyhow!(
-            "{} is {} bytes: larger than a plant or controller file can be (1 MiB)",
-            path.display(),
-            meta.len()
-        ));
-    }
-    std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))
+    crate::inputs::read_text(path, crate::inputs::Limit::Small)
 }
 
 /// A plant from a file path, or a built-in name (`servo`, `vtol`,
@@ -173,7 +159,8 @@ pub fn config_plant(arg: &str) -> Result<Plant> {
 /// `Ok(None)` when `arg` is neither a file nor a built-in name.
 fn find_plant(arg: &str) -> Result<Option<Plant>> {
     let path = Path::new(arg);
-    if path.exists() {
+    // A dangling link is a file named by mistake, not a built-in name.
+    if crate::inputs::presence(path) != crate::inputs::Presence::Missing {
         return parse_toml(&read(path)?, arg).map(Some);
     }
     match BUILTIN_PLANTS.iter().find(|(n, _)| *n == arg) {

@@ -11,6 +11,8 @@
 pub mod cli;
 pub mod config;
 pub mod files;
+pub mod gate;
+pub mod inputs;
 pub mod ipc;
 pub mod metrics;
 pub mod report;

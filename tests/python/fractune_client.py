@@ -108,6 +108,8 @@ class Response(ctypes.Structure):
         ("validations_passed", ctypes.c_uint64),
         ("validation_rollbacks", ctypes.c_uint64),
         ("last_retune_s", ctypes.c_double),
+        ("checked", ctypes.c_uint32),
+        ("reserved", ctypes.c_uint32),
         ("message", ctypes.c_uint8 * MESSAGE_LEN),
     ]
 

@@ -322,10 +322,12 @@ setpoint = 1.0
 kind = "sim"
 plant = "{dir}/servo10.toml"
 
-# The relay paper's servo design, time-scaled for the 10x faster plant.
+# The servo design of configs/sim.toml, time-scaled for the 10x faster plant:
+# with G10(s) = G(s/10)/10, C10(s) = 10 C(s/10) keeps L10(s) = L(s/10) (PM 72° at
+# 23 rad/s): lambda1, lambda2 ÷ 10 and, as C = k'((λ1 s + 1)/s)^λ (…), k' × 10^(1+λ).
 [axis.controller]
 kind = "pi-lambda-d-mu"
-k_prime = 14.61
+k_prime = 146.148
 x = 0.0069646
 lambda1 = 0.0434783
 lambda = 1.1648
@@ -348,6 +350,11 @@ wc_rad_s = 23.0
 pm_deg = 72.0
 amplitude = 1.0
 
+# Its lead (|C(j∞)| ≈ 1400) saturates ±10 on any unit step: the door's check
+# step is one a 10x faster servo takes in its stride.
+[axis.apply]
+check_step = 0.1
+
 [[axis]]
 name = "fast"
 rate_hz = 1000.0
@@ -359,11 +366,13 @@ setpoint = 1.0
 kind = "sim"
 plant = "{dir}/fopdt.toml"
 
+# An integer PI in FO-PI form: with λ = 0.9 its step crept (97.8 % after 8
+# periods of 2π/ωc) and the door refuses a step that does not settle.
 [axis.controller]
 kind = "fo-pi"
 kp = 0.2
 ki = 10.0
-lambda = 0.9
+lambda = 1.0
 
 [axis.safety]
 comm_timeout_ms = 20.0

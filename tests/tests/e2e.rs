@@ -5,6 +5,8 @@ use serde_json::Value;
 
 #[path = "e2e/daemon.rs"]
 mod daemon;
+#[path = "e2e/door.rs"]
+mod door;
 #[path = "e2e/drives.rs"]
 mod drives;
 #[path = "e2e/fleet.rs"]

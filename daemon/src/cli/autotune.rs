@@ -93,6 +93,15 @@ pub struct AutotuneArgs {
 
 /// Runs `fractune autotune`.
 pub fn run(a: AutotuneArgs) -> Result<()> {
+    if let Some(dir) = &a.report {
+        let outputs: Vec<PathBuf> = crate::report::STAGE_FILES
+            .iter()
+            .map(|f| dir.join(f))
+            .collect();
+        let outputs: Vec<(&str, &std::path::Path)> =
+            outputs.iter().map(|p| ("--report", p.as_path())).collect();
+        crate::inputs::guard_outputs(&[("--plant", std::path::Path::new(&a.plant))], &outputs)?;
+    }
     let truth = load_plant(&a.plant)?;
     // The flags are checked by their own names (the experiment would report
     // its internal parameters: `target`, `hysteresis`, `plant_response.re`).

@@ -6,7 +6,7 @@
 //! an experiment, the largest per-tick |Δu| at a swap, overruns.
 
 use super::output::print_json;
-use crate::config::{DEFAULT_CONFIG, load};
+use crate::config::load;
 use crate::ipc::{self, Telemetry};
 use crate::rt::flag;
 use anyhow::{Context, Result, anyhow, bail};
@@ -73,13 +73,7 @@ pub fn run(a: &RetuneArgs) -> Result<()> {
     if a.rounds == 0 || a.rounds > 100 {
         bail!("--rounds {} must be in 1..=100", a.rounds);
     }
-    let (text, source) = match &a.config {
-        Some(p) => (
-            std::fs::read_to_string(p).with_context(|| format!("cannot read {p}"))?,
-            p.clone(),
-        ),
-        None => (DEFAULT_CONFIG.to_string(), "built-in sim.toml".to_string()),
-    };
+    let (text, source) = crate::config::source(a.config.as_deref())?;
     let loaded = load(&text, &source)?;
     let axes: Vec<(String, f64)> = loaded
         .axes

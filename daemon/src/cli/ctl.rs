@@ -2,7 +2,7 @@
 //! (tune, abort, apply, rollback, report) and live telemetry.
 
 use super::progress::{ExperimentProgress, describe as describe_progress};
-use crate::config::{DEFAULT_CONFIG, load};
+use crate::config::load;
 use crate::ipc::{self, Telemetry, control};
 use anyhow::{Context, Result, anyhow, bail};
 use clap::{Args, Subcommand};
@@ -240,6 +240,7 @@ fn status_value(axis: &str, r: &control::Response) -> serde_json::Value {
            "mode": mode_name(r.mode),
            "retune": control::retune::name(r.retune),
            "stage_id": r.stage_id, "active_id": r.active_id,
+           "checked": crate::gate::door::Standing::name_of(r.checked),
            "elapsed_s": r.elapsed_s, "planned_s": nan_null(r.planned_s),
            "experiment": experiment_value(r),
            "staged_pm_deg": nan_null(r.staged_pm_deg), "staged_gm_db": margin_json(r.staged_gm_db),
@@ -298,7 +299,10 @@ fn status(prefix: &str, s: &StatusArgs) -> Result<()> {
                     a["stage_id"], a["active_id"]
                 ),
                 "safe" => format!("safe (controller #{})", a["active_id"]),
-                m => format!("{m} #{}", a["active_id"]),
+                m => match a["checked"].as_str() {
+                    Some("passed") | None => format!("{m} #{}", a["active_id"]),
+                    Some(unchecked) => format!("{m} #{} ({unchecked})", a["active_id"]),
+                },
             },
             match (a["retune"].as_str().unwrap_or("?"), a["stage_id"].as_u64()) {
                 ("idle", _) | (_, Some(0) | None) =>
@@ -518,6 +522,12 @@ fn swap(prefix: &str, a: &SwapArgs, kind: u32) -> Result<()> {
     let timeout = Duration::from_secs_f64(a.timeout.max(0.1));
     let listener = listen(prefix, &a.axis)?;
     let before = request(prefix, control::kind::STATUS, &a.axis, 0.0)?;
+    if kind == control::kind::APPLY && before.retune != control::retune::STAGED {
+        // Nothing staged: the daemon refuses at once (`nothing-staged`); no
+        // wait may turn this apply into one of a design nobody has seen.
+        call(prefix, control::Request::new(kind, &a.axis))?;
+        bail!("{}: nothing is staged (nothing-staged)", a.axis);
+    }
     if kind == control::kind::APPLY && before.flags & control::flags::SETTLED == 0 {
         // A switch during a transient is bumpless but the validation window
         // would judge the transient: wait for the loop to settle.
@@ -529,7 +539,12 @@ fn swap(prefix: &str, a: &SwapArgs, kind: u32) -> Result<()> {
         })?;
     }
     let before = request(prefix, control::kind::STATUS, &a.axis, 0.0)?;
-    let sent = call(prefix, control::Request::new(kind, &a.axis))?;
+    let mut req = control::Request::new(kind, &a.axis);
+    if kind == control::kind::APPLY {
+        // The stage this client saw staged, and no other, is applied.
+        req.value = before.stage_id as f64;
+    }
+    let sent = call(prefix, req)?;
     let message = control::unpack(&sent.message);
     let end = wait_for(prefix, &a.axis, &listener, timeout, |s| {
         s.active_id != before.active_id
@@ -670,13 +685,7 @@ fn prefix(a: &CtlArgs) -> Result<String> {
         }
         return Ok(p.clone());
     }
-    let (text, source) = match &a.config {
-        Some(path) => (
-            std::fs::read_to_string(path).with_context(|| format!("cannot read {path}"))?,
-            path.clone(),
-        ),
-        None => (DEFAULT_CONFIG.to_string(), "built-in sim.toml".into()),
-    };
+    let (text, source) = crate::config::source(a.config.as_deref())?;
     Ok(load(&text, &source)?.daemon.ipc_prefix)
 }
 

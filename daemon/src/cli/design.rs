@@ -10,6 +10,7 @@ use fractune_tuning::frequency::{FrequencyResponse, phase_slope, wrap_pi};
 use fractune_tuning::{Controller, MarginOptions, Plant, analyze};
 use num_complex::Complex64;
 use serde_json::{Map, Value, json};
+use std::path::Path;
 
 /// `fractune design`.
 #[derive(Debug, Args)]
@@ -293,6 +294,21 @@ fn emit(
 
 /// Runs `fractune design`.
 pub fn run(args: DesignArgs) -> Result<()> {
+    let (plant, common) = match &args.method {
+        Method::FoKc(a) => (a.plant.as_deref(), &a.common),
+        Method::Afopi(a) => (Some(a.plant.as_str()), &a.common),
+        Method::RelayFopid(a) => (a.plant.as_deref(), &a.common),
+        Method::Zn(a) => (a.plant.as_deref(), &a.common),
+        Method::Ah(a) => (a.plant.as_deref(), &a.common),
+        Method::Simc(a) => (Some(a.plant.as_str()), &a.common),
+    };
+    if let Some(save) = &common.save {
+        let inputs: Vec<_> = plant
+            .map(|p| ("--plant", Path::new(p)))
+            .into_iter()
+            .collect();
+        crate::inputs::guard_outputs(&inputs, &[("--save", save.as_path())])?;
+    }
     match args.method {
         Method::FoKc(a) => fo_kc(a),
         Method::Afopi(a) => afopi(a),
@@ -359,8 +375,8 @@ fn afopi(a: AfopiArgs) -> Result<()> {
         ("required_lag_deg", json!(d.required_lag_rad.to_degrees())),
     ]);
     model_keys(&mut out, &plant, &d.controller, a.wc)?;
-    // AFOPI reads stability off the gain margin, which assumes a stable
-    // plant: an unstable plant's "design" is refused, not printed with rc 0.
+    // AFOPI keeps only λ whose closed loop is stable (argument principle);
+    // the wide-band check below must agree, or the design is refused.
     if out.get("stable") == Some(&Value::Bool(false)) {
         bail!(
             "the AFOPI FO-PI for this plant gives an unstable closed loop (argument principle): AFOPI's gain-margin criterion assumes a stable plant{}",
@@ -375,7 +391,13 @@ fn afopi(a: AfopiArgs) -> Result<()> {
     out.insert("gain_margin_db".into(), margin(Some(d.gain_margin_db)));
     out.insert("phase_crossover".into(), num(Some(d.phase_crossover)));
     if a.sweep {
-        let curve: Vec<Value> = d.sweep.iter().map(|(l, g)| json!([l, num(*g)])).collect();
+        // `null` marks an infeasible λ; a margin without a phase crossover in
+        // the band is `"infinite"`, never `null`.
+        let curve: Vec<Value> = d
+            .sweep
+            .iter()
+            .map(|(l, g)| json!([l, g.map_or(Value::Null, |g| margin(Some(g)))]))
+            .collect();
         out.insert("sweep".into(), Value::Array(curve));
     }
     emit(out, "afopi", &d.controller, &a.common)

@@ -209,6 +209,12 @@ pub fn coefficients(d: &Discretization, o: &DiscreteOptions) -> Result<DiscreteC
 
 /// Runs `fractune discretize`.
 pub fn run(a: DiscretizeArgs) -> Result<()> {
+    if let Some(plot) = &a.plot {
+        use std::path::Path;
+        let mut inputs = vec![("--controller", Path::new(&a.controller))];
+        inputs.extend(a.plant.as_deref().map(|p| ("--plant", Path::new(p))));
+        crate::inputs::guard_outputs(&inputs, &[("--plot", Path::new(plot))])?;
+    }
     let c = load_controller(&a.controller)?;
     let plant = a.plant.as_deref().map(load_plant).transpose()?;
     let wc = crossover(&a.discrete, &c, plant.as_ref())?;

@@ -36,7 +36,13 @@ pub struct IdentifyArgs {
 
 /// Runs `fractune identify`.
 pub fn run(a: IdentifyArgs) -> Result<()> {
-    let text = std::fs::read_to_string(&a.csv).with_context(|| format!("cannot read {}", a.csv))?;
+    let csv = std::path::Path::new(&a.csv);
+    let outputs: Vec<(&str, &std::path::Path)> = [("--save", &a.save), ("--plot", &a.plot)]
+        .into_iter()
+        .filter_map(|(flag, p)| Some((flag, std::path::Path::new(p.as_deref()?))))
+        .collect();
+    crate::inputs::guard_outputs(&[("the record", csv)], &outputs)?;
+    let text = crate::inputs::read_text(csv, crate::inputs::Limit::Record)?;
     let data = parse_step_csv(&text, &a.csv, a.ts)?;
     let options = IdentifyOptions {
         dead_time_max: a.dead_time_max,

@@ -1,8 +1,8 @@
 //! `fractune run` and `fractune check-config`.
 
 use super::output::{name_of, print_json};
-use crate::config::{DEFAULT_CONFIG, load};
-use anyhow::{Context, Result};
+use crate::config::load;
+use anyhow::Result;
 use clap::Args;
 use serde_json::{Map, json};
 
@@ -36,22 +36,17 @@ pub struct CheckConfigArgs {
 }
 
 fn read(config: Option<&str>) -> Result<(String, String)> {
-    match config {
-        Some(path) => Ok((
-            std::fs::read_to_string(path).with_context(|| format!("cannot read {path}"))?,
-            path.to_string(),
-        )),
-        None => Ok((
-            DEFAULT_CONFIG.to_string(),
-            "configs/sim.toml (built in)".into(),
-        )),
-    }
+    crate::config::source(config)
 }
 
 /// Runs `fractune check-config`.
 pub fn check(a: CheckConfigArgs) -> Result<()> {
     let (text, source) = read(Some(&a.file))?;
-    let loaded = match load(&text, &source) {
+    let checked = load(&text, &source).and_then(|l| {
+        let standings = crate::gate::door::admit_configured_all(&l.axes, &text, &source)?;
+        Ok((l, standings))
+    });
+    let (loaded, standings) = match checked {
         Ok(l) => l,
         // One error per line (the binary's edge folds a message to one line).
         Err(e) => {
@@ -73,6 +68,22 @@ pub fn check(a: CheckConfigArgs) -> Result<()> {
             .collect::<Vec<_>>()
             .join(", ")
     );
+    // What each configured controller is, through the door.
+    for (axis, (standing, gate)) in axes.iter().zip(&standings) {
+        let figures = gate.as_ref().map_or(String::new(), |g| {
+            format!(
+                ": PM {}, GM {}",
+                g.phase_margin_deg
+                    .map_or("unknown".into(), |p| format!("{p:.1}°")),
+                crate::report::margin_text(g.gain_margin_db)
+            )
+        });
+        println!(
+            "axis {}: controller {}{figures}",
+            axis.config.name,
+            standing.describe()
+        );
+    }
     for w in &loaded.warnings {
         println!("warning: {w}");
     }
@@ -154,6 +165,13 @@ pub fn run(a: RunArgs) -> Result<()> {
     if let Some(addr) = a.metrics {
         loaded.daemon.metrics_addr = Some(addr);
     }
+    // The door: every configured controller passes its axis's gate (or the
+    // config says to run it unchecked) before anything starts.
+    let standings: Vec<crate::gate::door::Standing> =
+        crate::gate::door::admit_configured_all(&loaded.axes, &text, &source)?
+            .into_iter()
+            .map(|(s, _)| s)
+            .collect();
     let axes = loaded.axes;
     let banner = || {
         if a.json {
@@ -187,8 +205,19 @@ pub fn run(a: RunArgs) -> Result<()> {
         tracing::warn!("{w}");
     }
     crate::rt::systemd::install_signal_handlers();
+    for (axis, standing) in axes.iter().zip(&standings) {
+        if !standing.passed() {
+            tracing::warn!(
+                axis = axis.config.name.as_str(),
+                "axis {}: the configured controller is {}",
+                axis.config.name,
+                standing.describe()
+            );
+        }
+    }
     let reports = crate::supervisor::run(
         &axes,
+        &standings,
         a.duration,
         &loaded.daemon.ipc_prefix,
         &loaded.daemon,

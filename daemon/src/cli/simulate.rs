@@ -54,6 +54,18 @@ pub struct SimulateArgs {
 
 /// Runs `fractune simulate`.
 pub fn run(a: SimulateArgs) -> Result<()> {
+    use std::path::Path;
+    let outputs: Vec<(&str, &Path)> = [("--csv", &a.csv), ("--plot", &a.plot)]
+        .into_iter()
+        .filter_map(|(flag, p)| Some((flag, Path::new(p.as_deref()?))))
+        .collect();
+    crate::inputs::guard_outputs(
+        &[
+            ("--plant", Path::new(&a.plant)),
+            ("--controller", Path::new(&a.controller)),
+        ],
+        &outputs,
+    )?;
     let plant = load_plant(&a.plant)?;
     let c = load_controller(&a.controller)?;
     let wc = crossover(&a.discrete, &c, Some(&plant))?;

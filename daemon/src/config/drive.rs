@@ -3,6 +3,7 @@
 //! `Backend` that opens it, the model the gate checks on, the bus budgets.
 
 use super::*;
+use std::path::Path;
 
 /// The drive of an axis.
 #[derive(Debug, Clone, Deserialize)]
@@ -251,6 +252,12 @@ impl DriveConfig {
                         );
                     }
                 }
+                if !(noise_sigma.is_finite() && noise_sigma >= 0.0) {
+                    bad(
+                        "drive.noise_sigma",
+                        format!("{noise_sigma} must be finite and ≥ 0"),
+                    );
+                }
                 match config_plant(plant) {
                     Ok(p) => {
                         let options = fractune_drivers::sim::SimOptions {
@@ -292,6 +299,19 @@ impl DriveConfig {
             }
             DriveConfig::CanRaw(c) => {
                 let model = load_model(c.model.as_deref(), bad);
+                // Sent whenever the drive is disabled: it must be a command
+                // the axis could send itself.
+                if let Some(d) = c.disabled_command
+                    && !(d.is_finite() && d >= a.output_min && d <= a.output_max)
+                {
+                    bad(
+                        "drive.disabled_command",
+                        format!(
+                            "{d} is outside [output_min, output_max] = [{}, {}]",
+                            a.output_min, a.output_max
+                        ),
+                    );
+                }
                 let settings = fractune_drivers::can::raw_drive::RawSettings {
                     interface: c.interface.clone(),
                     command: c.command,
@@ -308,6 +328,123 @@ impl DriveConfig {
                 };
                 (model, link)
             }
+        }
+    }
+}
+
+impl DriveConfig {
+    /// The drive's identity, as a stored controller records what it was
+    /// checked for: `sim`, `modbus-tcp 127.0.0.1:5020 unit 1`, `modbus-rtu
+    /// /dev/ttyUSB0 unit 3`, `canopen can0 node 5`, `can-raw can0 id 0x201`.
+    pub fn identity(&self) -> String {
+        match self {
+            DriveConfig::Sim { .. } => "sim".into(),
+            DriveConfig::ModbusTcp(m) => format!(
+                "modbus-tcp {} unit {}",
+                m.address.as_deref().unwrap_or("?"),
+                m.unit_id
+            ),
+            DriveConfig::ModbusRtu(m) => format!(
+                "modbus-rtu {} unit {}",
+                m.port.as_deref().unwrap_or(Path::new("?")).display(),
+                m.unit_id
+            ),
+            DriveConfig::Canopen(c) => format!("canopen {} node {}", c.interface, c.node_id),
+            DriveConfig::CanRaw(c) => format!(
+                "can-raw {} id {:#x}{}",
+                c.interface,
+                c.command.id,
+                if c.command.extended { " (29-bit)" } else { "" }
+            ),
+        }
+    }
+
+    /// What this drive takes for itself and no other axis may take too: a
+    /// Modbus unit's command registers and enable coil, a CANopen node's
+    /// COB-IDs on its interface, a raw command frame id. Each claim is a
+    /// phrase naming the resource (`modbus-tcp 127.0.0.1:5020 unit 1 holding
+    /// register 100`).
+    pub fn claims(&self) -> Vec<String> {
+        match self {
+            DriveConfig::Sim { .. } => Vec::new(),
+            DriveConfig::ModbusTcp(m) | DriveConfig::ModbusRtu(m) => {
+                let unit = match self {
+                    DriveConfig::ModbusTcp(_) => {
+                        // One endpoint however it is spelt (`localhost:502`, `127.0.0.1:502`).
+                        let address = m.address.as_deref().unwrap_or("?");
+                        let resolved = std::net::ToSocketAddrs::to_socket_addrs(address)
+                            .ok()
+                            .and_then(|mut it| it.next())
+                            .map_or(address.to_string(), |a| a.to_string());
+                        format!("modbus-tcp {resolved} unit {}", m.unit_id)
+                    }
+                    _ => {
+                        let port = m.port.clone().unwrap_or_default();
+                        let port = std::fs::canonicalize(&port).unwrap_or(port);
+                        format!("modbus-rtu {} unit {}", port.display(), m.unit_id)
+                    }
+                };
+                let table = match m.command.table {
+                    Table::Holding => "holding",
+                    Table::Input => "input",
+                };
+                let mut claims: Vec<String> = (0..m.command.words())
+                    .map(|w| {
+                        format!(
+                            "{unit} {table} register {}",
+                            u32::from(m.command.address) + u32::from(w)
+                        )
+                    })
+                    .collect();
+                claims.extend(m.enable_coil.map(|c| format!("{unit} enable coil {c}")));
+                claims
+            }
+            DriveConfig::Canopen(c) => vec![format!("CAN {} node {}", c.interface, c.node_id)]
+                .into_iter()
+                .chain(
+                    // The node's predefined COB-IDs (CiA 301): an RPDO1 or SDO
+                    // request on one of them reaches this node.
+                    [0x200u32, 0x600].map(|base| {
+                        format!(
+                            "CAN {} frame id {:#x}",
+                            c.interface,
+                            base + u32::from(c.node_id)
+                        )
+                    }),
+                )
+                .collect(),
+            DriveConfig::CanRaw(c) => vec![format!(
+                "CAN {} frame id {:#x}{}",
+                c.interface,
+                c.command.id,
+                if c.command.extended { " (29-bit)" } else { "" }
+            )],
+        }
+    }
+}
+
+/// One axis per drive: two axes whose drives claim one resource (see
+/// [`DriveConfig::claims`]) are refused, naming both and the resource.
+pub(super) fn check_drive_claims(
+    axes: &[AxisConfig],
+    text: &str,
+    source: &str,
+    errors: &mut Vec<String>,
+) {
+    let claims: Vec<Vec<String>> = axes.iter().map(|a| a.drive.claims()).collect();
+    for (j, b) in axes.iter().enumerate() {
+        let first_shared = (0..j).find_map(|i| {
+            claims[j]
+                .iter()
+                .find(|c| claims[i].contains(c))
+                .map(|c| (i, c))
+        });
+        if let Some((i, claim)) = first_shared {
+            let at = locate(text, j, "kind").map_or(String::new(), |(l, c)| format!("{l}:{c}:"));
+            errors.push(format!(
+                "{source}:{at} axis[{j}].drive: axis `{}` and axis `{}` both drive {claim}: one drive (node, unit and register, frame id) per axis",
+                axes[i].name, b.name
+            ));
         }
     }
 }
@@ -485,6 +622,24 @@ pub(super) fn modbus_link(
             );
             return None;
         };
+        // The port may appear later (a USB adapter plugged in): a warning
+        // here; `run` refuses to start while it cannot be opened.
+        match crate::inputs::presence(port) {
+            crate::inputs::Presence::Present => {
+                use std::os::unix::fs::FileTypeExt as _;
+                if std::fs::metadata(port).is_ok_and(|m| !m.file_type().is_char_device()) {
+                    bad(
+                        "drive.port",
+                        format!("{} is not a serial device", port.display()),
+                    );
+                }
+            }
+            _ => warnings.push(format!(
+                "axis `{}`: drive.port {} does not exist now: `fractune run` will not start until it does (plug the adapter in, or give its device: ls /dev/serial/by-id/)",
+                a.name,
+                port.display()
+            )),
+        }
         Transport::Rtu {
             path: port.clone(),
             baud,

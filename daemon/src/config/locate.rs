@@ -36,3 +36,24 @@ pub(super) fn locate(text: &str, index: usize, key: &str) -> Option<(usize, usiz
     }
     None
 }
+
+/// Line and column of a key or a table (`controller` is the
+/// `[axis.controller]` header) inside the `index`-th `[[axis]]` block: where
+/// an error about it points.
+pub fn key_position(text: &str, index: usize, key: &str) -> Option<(usize, usize)> {
+    locate(text, index, key).or_else(|| {
+        let header = format!("[axis.{key}]");
+        let mut seen = None;
+        let mut offset = 0;
+        for line in text.split_inclusive('\n') {
+            let t = line.trim_start();
+            if t.starts_with("[[axis]]") {
+                seen = Some(seen.map_or(0, |s: usize| s + 1));
+            } else if seen == Some(index) && t.starts_with(&header) {
+                return Some(line_col(text, offset + line.len() - t.len()));
+            }
+            offset += line.len();
+        }
+        None
+    })
+}

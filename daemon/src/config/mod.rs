@@ -17,12 +17,29 @@ mod sections;
 mod setpoints;
 
 pub use drive::*;
+pub use locate::key_position;
 use locate::*;
 pub use sections::*;
 use setpoints::*;
 
 /// The default configuration (two axes on the simulator), used without `--config`.
 pub const DEFAULT_CONFIG: &str = include_str!("../../../configs/sim.toml");
+
+/// The configuration's text and the name errors give it: the file at
+/// `path` (read by the one rule of [`crate::inputs`]: a FIFO, a device or a
+/// huge file is refused at once), or the embedded default.
+pub fn source(path: Option<&str>) -> Result<(String, String)> {
+    match path {
+        Some(p) => Ok((
+            crate::inputs::read_text(std::path::Path::new(p), crate::inputs::Limit::Config)?,
+            p.to_string(),
+        )),
+        None => Ok((
+            DEFAULT_CONFIG.to_string(),
+            "configs/sim.toml (built in)".into(),
+        )),
+    }
+}
 
 /// The whole file.
 #[derive(Debug, Clone, Deserialize)]
@@ -292,6 +309,7 @@ pub fn load(text: &str, source: &str) -> Result<Loaded> {
         }
     }
     check_bus_loads(&bus_loads, source, &mut errors, &mut warnings);
+    check_drive_claims(&config.axis, text, source, &mut errors);
     if let Some(why) =
         crate::ipc::invalid_name(&config.daemon.ipc_prefix, crate::ipc::MAX_PREFIX_LEN)
     {

@@ -110,6 +110,17 @@ pub struct ApplyConfig {
     /// model to check it on). Off: such a design is refused.
     #[serde(default)]
     pub allow_unknown_gm: bool,
+    /// Run the configured and restored controllers of an axis that has no
+    /// model to check them on (a real drive without `[axis.drive] model`);
+    /// they are marked `unchecked: no model`. Off: such an axis does not start.
+    #[serde(default)]
+    pub allow_unchecked_start: bool,
+    /// Run the configured controller even though it fails the gate on the
+    /// axis's model; it is marked `unchecked: forced`. Off: `check-config`
+    /// and `run` refuse it with the figures. (A restored controller that fails
+    /// is always set aside.)
+    #[serde(default)]
+    pub force_configured_controller: bool,
     /// Time a new controller tracks the loop's error before it takes over
     /// (its output unused), so the switch keeps its dynamics (s).
     #[serde(default = "half")]
@@ -145,6 +156,16 @@ pub struct ApplyConfig {
     /// lead ~140×).
     #[serde(default = "forty")]
     pub max_kick_ratio: f64,
+    /// Longest 2 % settling time of that check, in periods of the design's
+    /// crossover (2π/ωc): a step that creeps for longer is refused like one
+    /// that overshoots. At most 8 (the check runs 8 periods and 5 dead times).
+    #[serde(default = "default_max_settling_periods")]
+    pub max_settling_periods: f64,
+}
+
+/// The default `apply.max_settling_periods`: 6 periods of 2π/ωc.
+pub(super) fn default_max_settling_periods() -> f64 {
+    6.0
 }
 
 pub(super) fn forty() -> f64 {
@@ -161,6 +182,8 @@ impl Default for ApplyConfig {
             min_pm_deg: thirty(),
             min_gm_db: six(),
             allow_unknown_gm: false,
+            allow_unchecked_start: false,
+            force_configured_controller: false,
             warmup_s: half(),
             transfer_s: half(),
             validation_s: 0.0,
@@ -170,6 +193,7 @@ impl Default for ApplyConfig {
             check_step: one_f(),
             max_overshoot_pct: thirty(),
             max_kick_ratio: forty(),
+            max_settling_periods: default_max_settling_periods(),
         }
     }
 }
@@ -194,6 +218,11 @@ pub(super) fn sixty() -> f64 {
     60.0
 }
 
+/// The longest `safety.comm_timeout_ms`: 10 s.
+pub const MAX_COMM_TIMEOUT_MS: f64 = 10_000.0;
+/// The longest `apply.validation_s`: one hour.
+pub const MAX_VALIDATION_S: f64 = 3600.0;
+
 impl SafetyConfig {
     /// Checks the envelope; `limits` are the axis's output limits when they
     /// are valid themselves.
@@ -205,6 +234,15 @@ impl SafetyConfig {
             bad(
                 "safety.safe_output",
                 format!("{} is outside [output_min, output_max]", s.safe_output),
+            );
+        }
+        if s.comm_timeout_ms.is_finite() && s.comm_timeout_ms > MAX_COMM_TIMEOUT_MS {
+            bad(
+                "safety.comm_timeout_ms",
+                format!(
+                    "{} ms is beyond {MAX_COMM_TIMEOUT_MS} ms: a drive silent that long is lost",
+                    s.comm_timeout_ms
+                ),
             );
         }
         for (key, v) in [
@@ -296,10 +334,10 @@ impl ApplyConfig {
                 format!("{} must be in (0, 60]", ap.transfer_s),
             );
         }
-        if !(ap.validation_s.is_finite() && ap.validation_s >= 0.0) {
+        if !(ap.validation_s.is_finite() && (0.0..=MAX_VALIDATION_S).contains(&ap.validation_s)) {
             bad(
                 "apply.validation_s",
-                format!("{} must be non-negative", ap.validation_s),
+                format!("{} must be in [0, {MAX_VALIDATION_S}] s", ap.validation_s),
             );
         } else if ap.validation_s > 0.0 && ap.max_error.is_none() {
             bad(
@@ -317,6 +355,15 @@ impl ApplyConfig {
             bad(
                 "apply.max_kick_ratio",
                 format!("{} must be positive", ap.max_kick_ratio),
+            );
+        }
+        if !(ap.max_settling_periods > 0.0 && ap.max_settling_periods <= 8.0) {
+            bad(
+                "apply.max_settling_periods",
+                format!(
+                    "{} must be in (0, 8] (the check step runs 8 periods of 2π/ωc)",
+                    ap.max_settling_periods
+                ),
             );
         }
         if !(ap.max_overshoot_pct.is_finite() && ap.max_overshoot_pct >= 0.0) {
@@ -349,8 +396,21 @@ impl AxisConfig {
             bad("rate_hz", format!("{} must be in (0, 20000]", self.rate_hz));
             fatal = true;
         }
-        let limits_ok = self.output_min < self.output_max;
-        if !limits_ok {
+        let finite = self.output_min.is_finite() && self.output_max.is_finite();
+        for (key, v) in [
+            ("output_min", self.output_min),
+            ("output_max", self.output_max),
+        ] {
+            if !v.is_finite() {
+                bad(
+                    key,
+                    format!("{v} must be finite: the loop clamps its output to it"),
+                );
+                fatal = true;
+            }
+        }
+        let limits_ok = finite && self.output_min < self.output_max;
+        if finite && !limits_ok {
             bad(
                 "output_max",
                 format!(

@@ -22,7 +22,8 @@ pub mod kind {
     pub const TUNE: u32 = 4;
     /// Abort the running experiment.
     pub const ABORT: u32 = 5;
-    /// Apply the staged controller (through the gate).
+    /// Apply the staged controller (through the gate); `value`: the stage id
+    /// the client expects (0: whatever is staged).
     pub const APPLY: u32 = 6;
     /// Return to the previous controller.
     pub const ROLLBACK: u32 = 7;
@@ -138,11 +139,14 @@ pub enum Code {
     /// The loop is not settled yet (a retune waits for it): the request was
     /// fine, waiting will cure it.
     NotSettled = 7,
+    /// `apply` with nothing staged (nothing designed yet, an experiment
+    /// still running, or the last retune failed): refused at once.
+    NothingStaged = 8,
 }
 
 impl Code {
     /// Every code, in wire order.
-    pub const ALL: [Code; 8] = [
+    pub const ALL: [Code; 9] = [
         Code::Ok,
         Code::UnknownAxis,
         Code::Invalid,
@@ -151,6 +155,7 @@ impl Code {
         Code::Refused,
         Code::Failed,
         Code::NotSettled,
+        Code::NothingStaged,
     ];
 
     /// The code as the wire carries it.
@@ -174,6 +179,7 @@ impl Code {
             Code::Refused => "refused",
             Code::Failed => "failed",
             Code::NotSettled => "not-settled",
+            Code::NothingStaged => "nothing-staged",
         }
     }
 
@@ -305,6 +311,13 @@ pub struct Response {
     pub validation_rollbacks: u64,
     /// Seconds from the last retune's request to its stage or failure (NaN: none yet).
     pub last_retune_s: f64,
+    /// How the running controller got through the door: 0 passed the gate,
+    /// 1 unchecked (no model, `apply.allow_unchecked_start`), 2 unchecked
+    /// (forced, `apply.force_configured_controller`); names in
+    /// `fractune_daemon::gate::door::Standing::name_of`.
+    pub checked: u32,
+    /// Reserved (keeps the message 8-byte aligned); 0.
+    pub reserved: u32,
     /// Human-readable message (NUL-padded UTF-8).
     pub message: [u8; MESSAGE_LEN],
 }
@@ -358,6 +371,8 @@ impl Default for Response {
             validations_passed: 0,
             validation_rollbacks: 0,
             last_retune_s: f64::NAN,
+            checked: 0,
+            reserved: 0,
             message: [0; MESSAGE_LEN],
         }
     }
@@ -377,8 +392,10 @@ pub enum ControlRequest {
     Tune(String, TuneParams),
     /// Abort the running experiment.
     Abort(String),
-    /// Apply the staged controller.
-    Apply(String),
+    /// Apply the staged controller; `Some(id)`: only if stage `id` is the
+    /// one staged (the design the client read), from the request's `value`
+    /// (0: whatever is staged).
+    Apply(String, Option<u64>),
     /// Return to the previous controller.
     Rollback(String),
     /// Where the latest stage's report is.
@@ -416,7 +433,7 @@ impl ControlRequest {
             | Setpoint(a, _)
             | Tune(a, _)
             | Abort(a)
-            | Apply(a)
+            | Apply(a, _)
             | Rollback(a)
             | Report(a)
             | Rearm(a) => Some(a),
@@ -468,7 +485,19 @@ impl TryFrom<&Request> for ControlRequest {
                 )
             }
             kind::ABORT => ControlRequest::Abort(axis),
-            kind::APPLY => ControlRequest::Apply(axis),
+            kind::APPLY => {
+                let v = r.value;
+                let expected = if v == 0.0 || v.is_nan() {
+                    None
+                } else if v > 0.0 && v.fract() == 0.0 && v <= u32::MAX as f64 {
+                    Some(v as u64)
+                } else {
+                    return Err(Malformed(format!(
+                        "apply: value {v} must be the id of the stage to apply (a whole number), or 0 for the one staged"
+                    )));
+                };
+                ControlRequest::Apply(axis, expected)
+            }
             kind::ROLLBACK => ControlRequest::Rollback(axis),
             kind::REPORT => ControlRequest::Report(axis),
             kind::REARM => ControlRequest::Rearm(axis),

@@ -10,6 +10,23 @@ pub mod validation;
 
 pub use files::{write, write_samples};
 
+/// Every file a stage directory may hold, as the report writers name them:
+/// `autotune --report DIR` refuses an input that is one of them.
+pub const STAGE_FILES: &[&str] = &[
+    "report.json",
+    "failed.json",
+    "report.html",
+    "experiment.csv",
+    "experiment.svg",
+    "predicted-step.csv",
+    "step.svg",
+    "bode.svg",
+    "nyquist.svg",
+    "validation.csv",
+    "validation.json",
+    "validation.svg",
+];
+
 use anyhow::Result;
 use fractune_tuning::autotune::Request;
 use fractune_tuning::discrete::Discretization;

@@ -33,10 +33,8 @@ impl AxisControl {
                     request,
                     finished: result,
                     plant: self.axis.plant.clone(),
-                    plant_source: match self.axis.config.drive {
-                        crate::config::DriveConfig::Sim { .. } => "simulated plant",
-                        _ => "configured model",
-                    },
+                    plant_source: crate::gate::door::model_of(&self.axis)
+                        .map_or("configured model", |(_, what)| what),
                     apply: self.axis.config.apply.clone(),
                     u_limits: (self.axis.config.output_min, self.axis.config.output_max),
                     dir: self.store.stage_dir(id),
@@ -95,9 +93,26 @@ impl AxisControl {
                 if validating {
                     self.validation = Some((id, Instant::now(), Default::default()));
                 }
-                match self.store.save(staged.applied.clone(), "apply") {
+                // What it was checked for goes with it: a restart checks it
+                // against the config it then runs.
+                let standing = Standing::Passed {
+                    basis: staged.gate.basis.clone(),
+                };
+                let mut applied = staged.applied.clone();
+                applied.checked_for = Some(checked_for(
+                    &self.axis,
+                    &standing,
+                    staged.identified.as_ref(),
+                ));
+                let before = (
+                    std::mem::replace(&mut self.current, applied.clone()),
+                    std::mem::replace(&mut self.standing, standing),
+                );
+                self.previous = Some(before);
+                match self.store.save(applied, "apply") {
                     Ok(saved) => {
-                        self.previous = Some(std::mem::replace(&mut self.current, saved));
+                        self.current = saved;
+                        self.persisted_id = id;
                         self.persisted = true;
                         self.outcome = (control::outcome::APPLIED, id);
                         self.last_event = if validating {
@@ -110,13 +125,11 @@ impl AxisControl {
                         };
                     }
                     Err(e) => {
-                        self.previous =
-                            Some(std::mem::replace(&mut self.current, staged.applied.clone()));
                         self.persisted = false;
                         self.outcome = (control::outcome::NOT_PERSISTED, id);
                         self.last_event = format!(
                             "applied #{id} but NOT persisted ({e:#}): a restart would run #{}",
-                            self.previous.as_ref().map_or(0, |p| p.id)
+                            self.persisted_id
                         );
                         tracing::error!("axis {}: {}", self.name(), self.last_event);
                     }
@@ -150,7 +163,7 @@ impl AxisControl {
                 Some(event::VALIDATED)
             }
             Event::RolledBack { from, to, reason } => {
-                let back = self.previous.take()?;
+                let (back, back_standing) = self.previous.take()?;
                 let what = match reason {
                     RollbackReason::Requested => "rollback".to_string(),
                     RollbackReason::Error { error, limit } => format!(
@@ -170,17 +183,20 @@ impl AxisControl {
                 self.write_validation(from, event_name, what.clone());
                 self.outcome = (code, from);
                 self.last_event = format!("{what}: #{from} → #{to}");
+                self.standing = back_standing;
                 match self.store.save(back.clone(), event_name) {
                     Ok(saved) => {
                         self.current = saved;
+                        self.persisted_id = to;
                         self.persisted = true;
                     }
                     Err(e) => {
                         self.current = back;
-                        self.persisted = false;
+                        self.persisted = self.persisted_id == to;
                         self.outcome = (control::outcome::NOT_PERSISTED, to);
                         self.last_event = format!(
-                            "{what}: #{from} → #{to}, NOT persisted ({e:#}): a restart would run #{from}"
+                            "{what}: #{from} → #{to}, NOT persisted ({e:#}): a restart would run #{}",
+                            self.persisted_id
                         );
                         tracing::error!("axis {}: {}", self.name(), self.last_event);
                     }

@@ -7,7 +7,6 @@
 //! numerics and file writes) run on worker threads.
 
 mod events;
-pub mod gate;
 mod ports;
 mod requests;
 mod restore;
@@ -16,10 +15,11 @@ pub mod store;
 
 use ports::{Notifier, control_server, notifier};
 use requests::{answer, fault_text};
-use restore::{active_of, coefficients_of, restore};
 pub use restore::{check_stored_shape, verify_stored};
+use restore::{checked_for, coefficients_of, restore};
 
 use crate::config::{DaemonConfig, ReadyAxis};
+use crate::gate::door::Standing;
 use crate::ipc::control::{ControlRequest, TuneParams};
 use crate::ipc::{self, control, event};
 use crate::report::margin_text;
@@ -62,12 +62,17 @@ struct AxisControl {
     store: Store,
     /// The controller the loop runs (as stored).
     current: AppliedController,
-    /// The loop's rollback target.
-    previous: Option<AppliedController>,
+    /// How it got through the door.
+    standing: Standing,
+    /// The loop's rollback target, and how it got through the door.
+    previous: Option<(AppliedController, Standing)>,
+    /// The id a restart would run now (what `applied.json` holds).
+    persisted_id: u64,
     retune: Retune,
     /// An apply sent to the loop and not yet confirmed.
     installing: Option<Box<Staged>>,
-    next_id: u64,
+    /// The next stage id (`None`: every id up to `store::MAX_STAGE_ID` is used).
+    next_id: Option<u64>,
     /// Directory of the newest stage (for `report`).
     last_stage: Option<PathBuf>,
     /// What last happened to the controller (`control::outcome`) and its id.
@@ -97,9 +102,12 @@ struct DesignDone {
 }
 
 /// Runs every axis on its own thread for `duration_s` (forever if `None`,
-/// until SIGTERM/SIGINT), with the controllers persisted in the state dir.
+/// until SIGTERM/SIGINT), with the controllers persisted in the state dir;
+/// `configured` is how each axis's configured controller got through the
+/// door ([`crate::gate::door::admit_configured_all`]).
 pub fn run(
     axes: &[ReadyAxis],
+    configured: &[Standing],
     duration_s: Option<f64>,
     prefix: &str,
     daemon: &DaemonConfig,
@@ -121,27 +129,62 @@ pub fn run(
     }
     rt::realtime::prioritise_backends(daemon.loop_priority());
     let mut controls = Vec::new();
-    for axis in axes {
-        let store = Store::new(&daemon.state_dir, &axis.config.name);
-        let (current, previous) = restore(axis, &store);
-        let active = active_of(&current, axis)
-            .ok_or_else(|| anyhow::anyhow!("axis {}: no usable controller", axis.config.name))?;
-        let previous_active = previous.as_ref().and_then(|p| active_of(p, axis));
+    for (axis, configured) in axes.iter().zip(configured) {
+        let name = &axis.config.name;
+        let store = Store::new(&daemon.state_dir, name);
+        let start = restore(axis, &store, configured)
+            .map_err(|e| anyhow::anyhow!("axis {name}: no usable controller: {e}"))?;
+        for n in &start.notes {
+            tracing::warn!(axis = name.as_str(), "axis {name}: {n}");
+        }
+        let (current, admitted) = start.current;
+        tracing::info!(
+            axis = name.as_str(),
+            "axis {name}: running controller #{} ({}; {})",
+            current.id,
+            current.event,
+            admitted.standing.describe()
+        );
+        let active = Active::new(current.id, admitted.coefficients);
+        let previous_active = start
+            .previous
+            .as_ref()
+            .map(|(p, adm)| Active::new(p.id, adm.coefficients.clone()));
         let ticks = duration_s.map(|d| (d * axis.config.rate_hz).round() as u64);
         let handle = rt::spawn(axis, active, previous_active, ticks, prefix, daemon)?;
+        let (next_id, beyond) = store.next_id();
+        for id in beyond {
+            tracing::warn!(
+                axis = name.as_str(),
+                "axis {name}: stage or history id {id} is beyond the largest stage id {}: ignored (never reused or wrapped)",
+                store::MAX_STAGE_ID
+            );
+        }
+        let last_event = if start.notes.is_empty() {
+            String::new()
+        } else {
+            format!(
+                "started with #{} ({}): {}",
+                current.id,
+                admitted.standing.describe(),
+                start.notes.join("; ")
+            )
+        };
         controls.push(AxisControl {
             axis: axis.clone(),
             handle,
-            next_id: store.next_id(),
+            next_id,
             store,
+            persisted_id: current.id,
+            standing: admitted.standing,
             current,
-            previous,
+            previous: start.previous.map(|(p, adm)| (p, adm.standing)),
             retune: Retune::Idle,
             installing: None,
             last_stage: None,
             outcome: (control::outcome::NONE, 0),
             persisted: true,
-            last_event: String::new(),
+            last_event,
             keep_stages: daemon.keep_stages,
             validations: (0, 0),
             retune_started: None,

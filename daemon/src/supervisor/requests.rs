@@ -65,12 +65,21 @@ impl AxisControl {
         let mut running = fractune_tuning::autotune::AnyExperiment::start(&request, u0, y0)
             .map_err(|e| fail(Code::Invalid, format!("{e:#}")))?;
         running.reserve((request.envelope.max_duration / request.ts).ceil() as usize + 16);
-        let id = self.next_id;
+        let Some(id) = self.next_id else {
+            return Err(fail(
+                Code::Failed,
+                format!(
+                    "`{}` has used every stage id up to {}: move old stages out of the state dir",
+                    self.name(),
+                    super::store::MAX_STAGE_ID
+                ),
+            ));
+        };
         self.send(Command::Experiment {
             id,
             running: Box::new(running),
         })?;
-        self.next_id += 1;
+        self.next_id = Some(id + 1).filter(|&n| n <= super::store::MAX_STAGE_ID);
         let message = format!(
             "retune #{id} of `{}` started: {:?} at ωc {} rad/s, PM {}°, amplitude {} about u0 {:.4}",
             self.name(),
@@ -111,21 +120,48 @@ impl AxisControl {
             .settled(settle, 0.01 * c.safety.max_amplitude)
     }
 
-    pub(super) fn apply(&mut self) -> Result<String, Refusal> {
+    /// Installs the staged design (`expected`: only if it is that stage).
+    pub(super) fn apply(&mut self, expected: Option<u64>) -> Result<String, Refusal> {
         use control::Code;
         if self.installing.is_some() {
             return Err(fail(Code::Busy, "an apply is already in progress".into()));
         }
+        // An apply is a decision about a design the operator has seen: with
+        // nothing staged it is refused now, whatever runs or will stage.
         let staged = match std::mem::replace(&mut self.retune, Retune::Idle) {
             Retune::Staged(s) => s,
             other => {
+                let why = match &other {
+                    Retune::Running { id, .. } => format!(
+                        "nothing is staged on `{}`: retune #{id} is still running its experiment (apply once it is staged and you have read `fractune ctl report {}`)",
+                        self.name(),
+                        self.name()
+                    ),
+                    Retune::Designing { id } => format!(
+                        "nothing is staged on `{}`: retune #{id} is still being designed",
+                        self.name()
+                    ),
+                    Retune::Failed { id, .. } => format!(
+                        "nothing is staged on `{}`: retune #{id} failed",
+                        self.name()
+                    ),
+                    _ => format!("nothing is staged on `{}`", self.name()),
+                };
                 self.retune = other;
-                return Err(fail(
-                    Code::Nothing,
-                    format!("nothing is staged on `{}`", self.name()),
-                ));
+                return Err(fail(Code::NothingStaged, why));
             }
         };
+        if let Some(want) = expected
+            && want != staged.id
+        {
+            let m = format!(
+                "#{want} is not staged on `{}` (#{} is): read its report, then apply it",
+                self.name(),
+                staged.id
+            );
+            self.retune = Retune::Staged(staged);
+            return Err(fail(Code::NothingStaged, m));
+        }
         if !staged.gate.passed {
             let m = format!(
                 "#{} refused by the gate: {}",
@@ -240,6 +276,7 @@ impl AxisControl {
         if self.previous.is_some() {
             flags |= control::flags::CAN_ROLL_BACK;
         }
+        let standing = self.standing.wire();
         if self.settled() {
             flags |= control::flags::SETTLED;
         }
@@ -265,6 +302,7 @@ impl AxisControl {
             validations_passed: self.validations.0,
             validation_rollbacks: self.validations.1,
             last_retune_s: self.last_retune_s.unwrap_or(f64::NAN),
+            checked: standing,
             message: control::pack(&message),
             ..sh.loop_status()
         }
@@ -404,9 +442,9 @@ pub(super) fn answer(req: &control::Request, controls: &mut [AxisControl]) -> co
                 format!("no experiment runs on `{axis}`"),
             )),
         },
-        ControlRequest::Apply(_) => c.apply(),
+        ControlRequest::Apply(_, expected) => c.apply(expected),
         ControlRequest::Rollback(_) => match &c.previous {
-            Some(p) if c.installing.is_none() => {
+            Some((p, _)) if c.installing.is_none() => {
                 let to = p.id;
                 c.send(Command::Rollback)
                     .map(|()| format!("rolling back to #{to}"))

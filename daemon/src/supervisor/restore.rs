@@ -1,10 +1,73 @@
 //! What each axis starts with: the persisted controller and its rollback
-//! target, each checked against its own controller, or the configured one.
+//! target, each through the door ([`crate::gate::door`]) on this axis, or
+//! the configured one.
+//!
+//! A stored controller is admitted only if it reads, its sections are what
+//! its controller discretises to, it was checked for this axis (name,
+//! drive, rate, model: [`CheckedFor`]) and it passes the gate on the axis's
+//! model now. A file of an earlier release (no `checked_for`) is re-checked
+//! the same way and rewritten with what it was checked for, once.
 
+use super::store::{CheckedFor, ModelRecord, SetAside, fingerprint};
 use super::*;
+use crate::gate::door::{self, Candidate, Standing};
+use fractune_tuning::Plant;
+use fractune_tuning::discrete::Section;
+
+/// A controller admitted to run on an axis.
+#[derive(Debug, Clone)]
+pub(super) struct Admitted {
+    /// How it got through the door.
+    pub standing: Standing,
+    /// Its coefficients at the axis's rate and limits.
+    pub coefficients: DiscreteCoefficients,
+    /// Said once in the log (re-discretised, migrated).
+    pub notes: Vec<String>,
+}
+
+/// What an axis starts with.
+pub(super) struct Start {
+    /// The controller it runs, how it was admitted.
+    pub current: (AppliedController, Admitted),
+    /// Its rollback target.
+    pub previous: Option<(AppliedController, Admitted)>,
+    /// What the restore found (files set aside, fallbacks), for the log and
+    /// the status message.
+    pub notes: Vec<String>,
+}
+
+/// What `axis` is, for a stored controller's [`CheckedFor`]: its name,
+/// drive, rate, model (or `identified`, the model a design was checked on
+/// where the axis has none) and the door's verdict.
+pub(super) fn checked_for(
+    axis: &ReadyAxis,
+    standing: &Standing,
+    identified: Option<&Plant>,
+) -> CheckedFor {
+    let model = match (door::model_of(axis), identified) {
+        (Some((p, source)), _) => Some(ModelRecord {
+            source: source.into(),
+            fingerprint: fingerprint(p),
+            spec: None,
+        }),
+        (None, Some(p)) => Some(ModelRecord {
+            source: "identified model".into(),
+            fingerprint: fingerprint(p),
+            spec: Some(p.spec().clone()),
+        }),
+        (None, None) => None,
+    };
+    CheckedFor {
+        axis: axis.config.name.clone(),
+        drive: axis.config.drive.identity(),
+        rate_hz: axis.config.rate_hz,
+        model,
+        verdict: standing.describe(),
+    }
+}
 
 /// The stored form of the configured controller (id 0).
-pub(super) fn configured(axis: &ReadyAxis) -> AppliedController {
+pub(super) fn configured(axis: &ReadyAxis, standing: &Standing) -> AppliedController {
     AppliedController {
         id: 0,
         applied_unix_s: 0.0,
@@ -15,40 +78,154 @@ pub(super) fn configured(axis: &ReadyAxis) -> AppliedController {
         method: format!("{:?}", axis.discrete.method),
         sections: axis.discrete.sections.clone(),
         fir: axis.discrete.fir.clone(),
+        checked_for: Some(checked_for(axis, standing, None)),
     }
 }
 
-/// Runtime coefficients of a stored controller at the axis's rate and limits;
-/// re-discretised if the rate changed since it was stored.
-pub(super) fn coefficients_of(
-    a: &AppliedController,
-    axis: &ReadyAxis,
-) -> Result<(DiscreteCoefficients, Option<String>), String> {
+/// The recurrence a stored controller runs at the axis's rate.
+struct AtRate {
+    sections: Vec<Section>,
+    fir: Vec<f64>,
+    /// Set when it was re-discretised (stored at another rate).
+    note: Option<String>,
+}
+
+/// The recurrence a stored controller runs at the axis's rate (re-discretised
+/// if it was stored at another one, with a note saying so).
+fn recurrence_at_rate(a: &AppliedController, axis: &ReadyAxis) -> Result<AtRate, String> {
     let ts = 1.0 / axis.config.rate_hz;
-    let limits = (axis.config.output_min, axis.config.output_max);
     if (a.ts - ts).abs() <= 1e-9 * ts {
-        return DiscreteCoefficients::with_fir(
-            a.sections.clone(),
-            a.fir.clone(),
-            ts,
-            limits.0,
-            limits.1,
-        )
-        .map(|c| (c, None))
-        .map_err(|e| e.to_string());
+        return Ok(AtRate {
+            sections: a.sections.clone(),
+            fir: a.fir.clone(),
+            note: None,
+        });
     }
     let d = auto::select(&a.controller, ts, a.wc_rad_s, None)
         .map_err(|e| format!("cannot re-discretise at {} Hz: {e}", axis.config.rate_hz))?
         .chosen;
-    let c = DiscreteCoefficients::with_fir(d.sections, d.fir, ts, limits.0, limits.1)
-        .map_err(|e| e.to_string())?;
-    Ok((
-        c,
-        Some(format!(
+    Ok(AtRate {
+        sections: d.sections,
+        fir: d.fir,
+        note: Some(format!(
             "stored at Ts = {} s, re-discretised for {} Hz",
             a.ts, axis.config.rate_hz
         )),
+    })
+}
+
+/// Runtime coefficients of a stored controller at the axis's rate and limits.
+pub(super) fn coefficients_of(
+    a: &AppliedController,
+    axis: &ReadyAxis,
+) -> Result<(DiscreteCoefficients, Option<String>), String> {
+    let AtRate {
+        sections,
+        fir,
+        note,
+    } = recurrence_at_rate(a, axis)?;
+    let c = DiscreteCoefficients::with_fir(
+        sections,
+        fir,
+        1.0 / axis.config.rate_hz,
+        axis.config.output_min,
+        axis.config.output_max,
+    )
+    .map_err(|e| e.to_string())?;
+    Ok((c, note))
+}
+
+/// Where a stored controller's [`CheckedFor`] differs from `axis`: `was
+/// checked for axis vtol at 153.846 Hz, this is servo at 1000 Hz`.
+fn binding_mismatch(b: &CheckedFor, axis: &ReadyAxis) -> Option<String> {
+    let here = checked_for(axis, &Standing::NoModel, None);
+    let rate_differs = (b.rate_hz - here.rate_hz).abs() > 1e-9 * here.rate_hz;
+    let drive_differs = b.drive != here.drive;
+    // An identified model is what a design was checked on where the axis had
+    // none; the axis still has none: the controller is re-checked on it.
+    let model_differs = match (&b.model, &here.model) {
+        (Some(m), None) => m.source != "identified model",
+        (None, Some(_)) => true,
+        (Some(m), Some(h)) => m.fingerprint != h.fingerprint || m.source != h.source,
+        (None, None) => false,
+    };
+    if b.axis == here.axis && !rate_differs && !drive_differs && !model_differs {
+        return None;
+    }
+    let describe = |c: &CheckedFor| {
+        let mut s = format!("axis {} at {} Hz", c.axis, c.rate_hz);
+        if drive_differs {
+            s += &format!(" on drive {}", c.drive);
+        }
+        if model_differs {
+            s += &match &c.model {
+                Some(m) => format!(" with the {} {}", m.source, m.fingerprint),
+                None => " without a model".into(),
+            };
+        }
+        s
+    };
+    Some(format!(
+        "was checked for {}, this is {}",
+        describe(b),
+        describe(&here).trim_start_matches("axis ")
     ))
+}
+
+/// The door for a stored controller on `axis` (see the module doc).
+pub(super) fn admit_stored(a: &AppliedController, axis: &ReadyAxis) -> Result<Admitted, SetAside> {
+    verify_stored(a).map_err(SetAside::Corrupt)?;
+    if let Some(b) = &a.checked_for
+        && let Some(why) = binding_mismatch(b, axis)
+    {
+        return Err(SetAside::Refused(why));
+    }
+    let AtRate {
+        sections,
+        fir,
+        note: rate_note,
+    } = recurrence_at_rate(a, axis).map_err(SetAside::Refused)?;
+    let identified = a
+        .checked_for
+        .as_ref()
+        .and_then(|b| b.model.as_ref()?.spec.clone())
+        .map(Plant::new)
+        .transpose()
+        .map_err(|e| SetAside::Corrupt(format!("its identified model: {e}")))?;
+    let candidate = Candidate {
+        controller: &a.controller,
+        wc: a.wc_rad_s,
+        sections: &sections,
+        fir: &fir,
+        ts: 1.0 / axis.config.rate_hz,
+    };
+    let (standing, _) = door::admit(
+        axis,
+        &candidate,
+        identified.as_ref().map(|p| (p, "identified model")),
+    )
+    .map_err(|door::Refused(why)| SetAside::Refused(why))?;
+    let coefficients = DiscreteCoefficients::with_fir(
+        sections,
+        fir,
+        1.0 / axis.config.rate_hz,
+        axis.config.output_min,
+        axis.config.output_max,
+    )
+    .map_err(|e| SetAside::Refused(e.to_string()))?;
+    let mut notes: Vec<String> = rate_note.into_iter().collect();
+    if a.checked_for.is_none() {
+        notes.push(format!(
+            "#{} was stored by an earlier release without what it was checked for: re-checked ({})",
+            a.id,
+            standing.describe()
+        ));
+    }
+    Ok(Admitted {
+        standing,
+        coefficients,
+        notes,
+    })
 }
 
 /// The structural checks of a stored controller, before its response is
@@ -66,6 +243,13 @@ pub fn check_stored_shape(a: &AppliedController) -> Result<(), String> {
         return Err(format!(
             "wc_rad_s {} is not below the Nyquist frequency π/ts",
             a.wc_rad_s
+        ));
+    }
+    if a.id > store::MAX_STAGE_ID {
+        return Err(format!(
+            "id {} is beyond the largest stage id {}",
+            a.id,
+            store::MAX_STAGE_ID
         ));
     }
     a.controller
@@ -117,48 +301,76 @@ pub fn verify_stored(a: &AppliedController) -> Result<(), String> {
     Ok(())
 }
 
-/// The controller a restart runs, and the one before it (the rollback target).
+/// The configured controller as admitted at start-up (`standing` from
+/// [`door::admit_configured`]).
+fn configured_admitted(
+    axis: &ReadyAxis,
+    standing: &Standing,
+) -> Result<(AppliedController, Admitted), String> {
+    let a = configured(axis, standing);
+    let (coefficients, _) = coefficients_of(&a, axis)?;
+    Ok((
+        a,
+        Admitted {
+            standing: standing.clone(),
+            coefficients,
+            notes: Vec::new(),
+        },
+    ))
+}
+
+/// The controller a restart runs and its rollback target, every one through
+/// the door; `configured` is the configured controller's standing.
 pub(super) fn restore(
     axis: &ReadyAxis,
     store: &Store,
-) -> (AppliedController, Option<AppliedController>) {
-    let name = &axis.config.name;
-    let restored = store.restore(&verify_stored);
-    for w in &restored.warnings {
-        tracing::warn!("axis {name}: {w}");
-    }
-    let Some(current) = restored.applied else {
-        return (configured(axis), None);
+    configured: &Standing,
+) -> Result<Start, String> {
+    let restored = store.restore(&|a| admit_stored(a, axis));
+    let mut notes = restored.warnings;
+    let Some((stored, admitted)) = restored.applied else {
+        return Ok(Start {
+            current: configured_admitted(axis, configured)?,
+            previous: None,
+            notes,
+        });
     };
-    match coefficients_of(&current, axis) {
-        Ok((_, note)) => {
-            if let Some(n) = note {
-                tracing::warn!("axis {name}: {n}");
-            }
-            tracing::info!(
-                "axis {name}: running the applied controller #{} ({})",
-                current.id,
-                current.event
-            );
-            let previous = store
-                .rollback_target()
-                .map(|p| p.unwrap_or_else(|| configured(axis)))
-                .filter(|p| p.id == 0 || verify_stored(p).is_ok())
-                .filter(|p| coefficients_of(p, axis).is_ok());
-            (current, previous)
-        }
-        Err(e) => {
-            tracing::warn!(
-                "axis {name}: the applied controller #{} is unusable ({e}); running the configured one",
-                current.id
-            );
-            (configured(axis), None)
+    notes.extend(admitted.notes.iter().cloned());
+    if stored.checked_for.is_none() {
+        // Migrated once: the file now says what it was checked for.
+        let mut bound = stored.clone();
+        bound.checked_for = Some(checked_for(axis, &admitted.standing, None));
+        match store.rewrite_applied(&bound) {
+            Ok(()) => notes.push(format!(
+                "migrated applied.json (#{}) to this release's format: checked for axis {}",
+                bound.id, axis.config.name
+            )),
+            Err(e) => notes.push(format!("cannot migrate applied.json: {e:#}")),
         }
     }
-}
-
-pub(super) fn active_of(a: &AppliedController, axis: &ReadyAxis) -> Option<Box<Active>> {
-    coefficients_of(a, axis)
-        .ok()
-        .map(|(c, _)| Active::new(a.id, c))
+    // The rollback target after an apply: the controller before it, through
+    // the same door (id 0: the configured one).
+    let previous = match store.rollback_target() {
+        None => None,
+        Some(None) => configured_admitted(axis, configured).ok(),
+        Some(Some(p)) if p.id == 0 => configured_admitted(axis, configured).ok(),
+        Some(Some(p)) => match admit_stored(&p, axis) {
+            Ok(adm) => Some((p, adm)),
+            Err(why) => {
+                notes.push(format!(
+                    "the rollback target #{} is not usable: {}",
+                    p.id,
+                    match why {
+                        SetAside::Corrupt(r) | SetAside::Refused(r) => r,
+                    }
+                ));
+                None
+            }
+        },
+    };
+    Ok(Start {
+        current: (stored, admitted),
+        previous,
+        notes,
+    })
 }

@@ -3,9 +3,10 @@
 //! design job that runs on a worker thread when the experiment finishes:
 //! design, check, discretise, judge the gate, write the stage's report.
 
-use super::gate::{Gate, SaturatedCheck, judge};
 use super::store::AppliedController;
 use crate::config::ReadyAxis;
+use crate::gate::door::{self, Candidate};
+use crate::gate::{Evidence, Gate, judge};
 use crate::ipc::control::TuneParams;
 use crate::report;
 use fractune_tuning::Plant;
@@ -137,6 +138,10 @@ pub struct Staged {
     pub applied: AppliedController,
     /// The gate's verdict.
     pub gate: Gate,
+    /// The model it was checked on when the axis has none of its own (the
+    /// identified model of a step test): stored with it, so that a restart
+    /// can check it again.
+    pub identified: Option<Plant>,
 }
 
 /// A finished experiment to design from.
@@ -188,47 +193,25 @@ pub fn run_design(job: DesignJob) -> Result<Staged, String> {
         what
     };
     let design = autotune::design(&request, finished).map_err(|e| fail(format!("{e:#}")))?;
-    let (plant, checked_on) = match (plant, &design.model) {
-        (Some(p), _) => (p, plant_source),
-        (None, Some(m)) => (m.clone(), "identified model"),
+    let (plant, checked_on, identified) = match (plant, &design.model) {
+        (Some(p), _) => (p, plant_source, None),
+        (None, Some(m)) => (m.clone(), "identified model", Some(m.clone())),
         (None, None) => return stage_unchecked(id, &request, design, &apply, &dir, fail),
     };
     let outcome =
         autotune::verify_design(&request, design, &plant).map_err(|e| fail(format!("{e:#}")))?;
-    let saturated = autotune::limited_step(
-        &plant,
-        &outcome.discrete,
-        request.wc,
-        apply.check_step,
+    // The door's checks on the model (the axis's own, else the identified
+    // one, which is then the design's own prediction).
+    let predicted = identified.is_none().then_some(&outcome.predicted);
+    let gate = door::examine(
+        &apply,
+        (&plant, checked_on),
+        &Candidate::of(&outcome.controller, request.wc, &outcome.discrete),
+        predicted,
+        request.noise_sigma,
         u_limits,
     )
-    .map(|metrics| SaturatedCheck {
-        step: apply.check_step,
-        u_limits,
-        metrics,
-    })
-    .map_err(|e| fail(format!("saturated check: {e:#}")))?;
-    let effort = super::gate::Effort::of(
-        &outcome.discrete,
-        request.noise_sigma,
-        (
-            outcome.verified.step.peak_control * apply.check_step.abs(),
-            apply.check_step,
-        ),
-        {
-            use fractune_tuning::frequency::FrequencyResponse as _;
-            outcome.controller.response(request.wc).norm()
-        },
-        u_limits,
-        apply.max_kick_ratio,
-    );
-    let gate = judge(
-        &apply,
-        &outcome.predicted,
-        Some((&outcome.verified.margins, checked_on)),
-        Some(saturated),
-        Some(effort),
-    );
+    .map_err(|e| fail(format!("the gate's checks: {e}")))?;
     let mut v = serde_json::to_value(&outcome).map_err(|e| fail(e.to_string()))?;
     if let Value::Object(map) = &mut v {
         map.insert("id".into(), json!(id));
@@ -249,6 +232,7 @@ pub fn run_design(job: DesignJob) -> Result<Staged, String> {
         id,
         applied: applied_of(id, &request, &outcome.controller, &outcome.discrete),
         gate,
+        identified,
     })
 }
 
@@ -268,6 +252,7 @@ fn applied_of(
         method: format!("{:?}", d.method),
         sections: d.sections.clone(),
         fir: d.fir.clone(),
+        checked_for: None,
     }
 }
 
@@ -282,7 +267,15 @@ fn stage_unchecked(
     dir: &std::path::Path,
     fail: impl Fn(String) -> String,
 ) -> Result<Staged, String> {
-    let gate = judge(apply, &design.predicted, None, None, None);
+    let gate = judge(
+        apply,
+        Evidence::Experiment {
+            predicted: &design.predicted,
+            on: None,
+        },
+        None,
+        None,
+    );
     let discrete = crate::report::discrete_json(&design.discrete, request.wc)
         .map_err(|e| fail(format!("{e:#}")))?;
     let v = json!({
@@ -306,6 +299,7 @@ fn stage_unchecked(
         id,
         applied: applied_of(id, request, &design.controller, &design.discrete),
         gate,
+        identified: None,
     })
 }
 

@@ -6,8 +6,14 @@
 //!
 //! Every file is written atomically (temp file, fsync, rename, fsync of the
 //! directory), so a crash leaves the old file or the new one, never half of
-//! one. A corrupt `applied.json` is kept aside (`applied.json.corrupt-*`),
-//! reported, and replaced by the newest readable history entry.
+//! one. Each stored controller records what it was checked for
+//! ([`CheckedFor`]: axis, drive, rate, model, verdict). On a restart every
+//! candidate goes through the caller's admission (the door); one that cannot
+//! be read (corrupt, a FIFO, a dangling link) is kept aside as
+//! `NAME.corrupt-UNIX`, one that reads but is refused as `NAME.refused-UNIX`,
+//! each with a `.why` file beside it, and the newest history entry that is
+//! admitted runs instead. Files are read by the one rule of
+//! [`crate::inputs`]: nothing here blocks or reads without end.
 
 use anyhow::{Context, Result, anyhow};
 use fractune_tuning::Controller;
@@ -39,6 +45,66 @@ pub struct AppliedController {
     /// FIR taps in parallel.
     #[serde(default)]
     pub fir: Vec<f64>,
+    /// What it was checked for: absent in the files of releases before the
+    /// door (those are re-checked on restore and rewritten with it once).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub checked_for: Option<CheckedFor>,
+}
+
+/// What a stored controller was checked for: a restore compares every field
+/// with the running config and sets a file aside that was checked for
+/// another axis, drive, rate or model.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CheckedFor {
+    /// The axis's name.
+    pub axis: String,
+    /// The drive (`DriveConfig::identity`: `sim`, `canopen can0 node 5`, …).
+    pub drive: String,
+    /// The loop rate (Hz).
+    pub rate_hz: f64,
+    /// The model it was checked on (none: the axis had none).
+    pub model: Option<ModelRecord>,
+    /// The door's verdict, in words (`passed the gate on the simulated plant`).
+    pub verdict: String,
+}
+
+/// The model a stored controller was checked on.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelRecord {
+    /// `simulated plant`, `configured model` or `identified model`.
+    pub source: String,
+    /// [`fingerprint`] of its plant.
+    pub fingerprint: String,
+    /// The plant itself, for an identified model (the axis has none of its
+    /// own to re-check the controller on after a restart).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub spec: Option<fractune_tuning::PlantSpec>,
+}
+
+/// A short fingerprint of a plant (FNV-1a 64 of its plant-file form): equal
+/// for the same model, different for any change of a coefficient.
+pub fn fingerprint(plant: &fractune_tuning::Plant) -> String {
+    let text = serde_json::to_string(plant.spec()).unwrap_or_default();
+    let hash = text.bytes().fold(0xcbf2_9ce4_8422_2325_u64, |h, b| {
+        (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3)
+    });
+    format!("{hash:016x}")
+}
+
+/// The largest stage id: ids are decimal directory names, and one past this
+/// is refused rather than wrapped (id 0 is the configured controller).
+pub const MAX_STAGE_ID: u64 = 999_999_999;
+
+/// Why a stored file was not used: unreadable (corrupt, not a regular file,
+/// a dangling link) or read and refused (another axis, failing the gate).
+#[derive(Debug, Clone, PartialEq)]
+pub enum SetAside {
+    /// It cannot be read as a stored controller.
+    Corrupt(String),
+    /// It reads, but may not run here.
+    Refused(String),
 }
 
 /// The files of one axis.
@@ -104,11 +170,18 @@ fn unix_now() -> f64 {
         .map_or(0.0, |d| d.as_secs_f64())
 }
 
+fn why_text(why: &SetAside) -> String {
+    match why {
+        SetAside::Corrupt(r) | SetAside::Refused(r) => r.clone(),
+    }
+}
+
 /// What a restart found on disk.
 #[derive(Debug)]
-pub struct Restored {
-    /// The controller to run (none: the configured one).
-    pub applied: Option<AppliedController>,
+pub struct Restored<T> {
+    /// The controller to run and what its admission returned (none: the
+    /// configured one).
+    pub applied: Option<(AppliedController, T)>,
     /// Problems met (corrupt files), each naming the file.
     pub warnings: Vec<String>,
 }
@@ -139,7 +212,12 @@ impl Store {
         a.applied_unix_s = unix_now();
         a.event = event.to_string();
         let text = serde_json::to_vec_pretty(&a)?;
-        let seq = self.history().last().map_or(1, |(n, _)| n + 1);
+        let seq = match self.history().last() {
+            None => 1,
+            Some((n, _)) => n
+                .checked_add(1)
+                .ok_or_else(|| anyhow!("the history's sequence number {n} cannot grow"))?,
+        };
         write_atomic(&self.history_dir().join(format!("{seq:06}.json")), &text)?;
         write_atomic(&self.applied_path(), &text)?;
         Ok(a)
@@ -161,68 +239,92 @@ impl Store {
         v
     }
 
+    /// Reads a stored controller (a FIFO, a device, a dangling link or a
+    /// huge file is refused at once, see [`crate::inputs`]).
     fn read(path: &Path) -> Result<AppliedController> {
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("cannot read {}", path.display()))?;
+        let text = crate::inputs::read_text(path, crate::inputs::Limit::State)?;
         serde_json::from_str(&text).with_context(|| format!("{} is corrupt", path.display()))
     }
 
-    /// Moves a corrupt or unverifiable file aside (`NAME.corrupt-UNIX`),
-    /// noting what happened in `warnings`.
-    fn set_aside(path: &Path, warnings: &mut Vec<String>) {
+    /// Moves a file that was not used aside (`NAME.corrupt-UNIX` or
+    /// `NAME.refused-UNIX`, with the reason in `… .why` beside it), noting
+    /// what happened in `warnings`.
+    fn set_aside(path: &Path, why: &SetAside, warnings: &mut Vec<String>) {
         let name = path
             .file_name()
             .map(|n| n.to_string_lossy().into_owned())
             .unwrap_or_default();
-        let aside = path.with_file_name(format!("{name}.corrupt-{}", unix_now() as u64));
+        let (tag, reason) = match why {
+            SetAside::Corrupt(r) => ("corrupt", r),
+            SetAside::Refused(r) => ("refused", r),
+        };
+        let aside = path.with_file_name(format!("{name}.{tag}-{}", unix_now() as u64));
         match std::fs::rename(path, &aside) {
-            Ok(()) => warnings.push(format!("kept it as {}", aside.display())),
+            Ok(()) => {
+                let why_file = aside.with_file_name(format!(
+                    "{}.why",
+                    aside
+                        .file_name()
+                        .map(|n| n.to_string_lossy())
+                        .unwrap_or_default()
+                ));
+                let _ = write_atomic(&why_file, format!("{reason}\n").as_bytes());
+                warnings.push(format!("kept it as {}", aside.display()));
+            }
             Err(e) => warnings.push(format!("cannot move it aside: {e}")),
         }
     }
 
-    /// Reads `path` and checks it with `verify` (the sections against the
-    /// controller they claim to discretise).
-    fn read_checked(
+    /// Reads `path` and passes it through `admit`.
+    fn read_admitted<T>(
         path: &Path,
-        verify: &dyn Fn(&AppliedController) -> std::result::Result<(), String>,
-    ) -> Result<AppliedController> {
-        let a = Self::read(path)?;
-        verify(&a).map_err(|e| anyhow!("{} does not check out: {e}", path.display()))?;
-        Ok(a)
+        admit: &dyn Fn(&AppliedController) -> std::result::Result<T, SetAside>,
+    ) -> std::result::Result<(AppliedController, T), SetAside> {
+        let a = Self::read(path).map_err(|e| SetAside::Corrupt(format!("{e:#}")))?;
+        let t = admit(&a).map_err(|why| match why {
+            SetAside::Corrupt(e) => {
+                SetAside::Corrupt(format!("{} does not check out: {e}", path.display()))
+            }
+            SetAside::Refused(e) => SetAside::Refused(format!("{} {e}", path.display())),
+        })?;
+        Ok((a, t))
     }
 
-    /// The controller to run after a restart: `applied.json`, or, if it is
-    /// corrupt or fails `verify`, the newest history entry that reads and
-    /// verifies. Every corrupt or unverifiable file is moved aside (kept,
-    /// never deleted) and named in the warnings.
-    pub fn restore(
+    /// The controller to run after a restart: `applied.json`, or, if it
+    /// cannot be read or `admit` refuses it, the newest history entry that
+    /// reads and is admitted (then written back as `applied.json`). Every
+    /// file not used is moved aside (kept, never deleted) with its reason,
+    /// and named in the warnings; a dangling link is such a file, not
+    /// "nothing there".
+    pub fn restore<T>(
         &self,
-        verify: &dyn Fn(&AppliedController) -> std::result::Result<(), String>,
-    ) -> Restored {
+        admit: &dyn Fn(&AppliedController) -> std::result::Result<T, SetAside>,
+    ) -> Restored<T> {
         let mut warnings = Vec::new();
         let path = self.applied_path();
-        if !path.exists() {
+        if crate::inputs::presence(&path) == crate::inputs::Presence::Missing {
             return Restored {
                 applied: None,
                 warnings,
             };
         }
-        match Self::read_checked(&path, verify) {
+        match Self::read_admitted(&path, admit) {
             Ok(a) => {
                 return Restored {
                     applied: Some(a),
                     warnings,
                 };
             }
-            Err(e) => warnings.push(format!("{e:#}")),
+            Err(why) => {
+                warnings.push(why_text(&why));
+                Self::set_aside(&path, &why, &mut warnings);
+            }
         }
-        Self::set_aside(&path, &mut warnings);
         for (_, entry) in self.history().into_iter().rev() {
-            match Self::read_checked(&entry, verify) {
+            match Self::read_admitted(&entry, admit) {
                 Ok(a) => {
                     warnings.push(format!("using the last good one, {}", entry.display()));
-                    if let Ok(text) = serde_json::to_vec_pretty(&a)
+                    if let Ok(text) = serde_json::to_vec_pretty(&a.0)
                         && let Err(e) = write_atomic(&path, &text)
                     {
                         warnings.push(format!("cannot rewrite {}: {e:#}", path.display()));
@@ -232,17 +334,23 @@ impl Store {
                         warnings,
                     };
                 }
-                Err(e) => {
-                    warnings.push(format!("{e:#}"));
-                    Self::set_aside(&entry, &mut warnings);
+                Err(why) => {
+                    warnings.push(why_text(&why));
+                    Self::set_aside(&entry, &why, &mut warnings);
                 }
             }
         }
-        warnings.push("no readable history: using the configured controller".into());
+        warnings.push("no usable history: running the configured controller".into());
         Restored {
             applied: None,
             warnings,
         }
+    }
+
+    /// Rewrites `applied.json` with `a` (a file of an earlier release,
+    /// migrated once with what it was checked for).
+    pub fn rewrite_applied(&self, a: &AppliedController) -> Result<()> {
+        write_atomic(&self.applied_path(), &serde_json::to_vec_pretty(a)?)
     }
 
     /// The rollback target after a restart, as the loop had it: when the
@@ -254,11 +362,10 @@ impl Store {
         if Self::read(newest).ok()?.event != "apply" {
             return None;
         }
-        Some(
-            h.len()
-                .checked_sub(2)
-                .and_then(|i| Self::read(&h[i].1).ok()),
-        )
+        h.len()
+            .checked_sub(2)
+            .map(|i| Self::read(&h[i].1).ok())
+            .or(Some(None))
     }
 
     /// Removes the oldest stage directories so that at most `keep` remain,
@@ -280,8 +387,10 @@ impl Store {
             .count()
     }
 
-    /// The next free stage id (1 + the largest used by stages or history).
-    pub fn next_id(&self) -> u64 {
+    /// The next free stage id (1 + the largest used by stages or history),
+    /// and the ids found beyond [`MAX_STAGE_ID`] (not ours: ignored, never
+    /// wrapped to 0). `None` when every id up to the maximum is used.
+    pub fn next_id(&self) -> (Option<u64>, Vec<u64>) {
         let stages = std::fs::read_dir(self.dir.join("stages"))
             .into_iter()
             .flatten()
@@ -291,7 +400,10 @@ impl Store {
             .history()
             .into_iter()
             .filter_map(|(_, p)| Self::read(&p).ok().map(|a| a.id));
-        stages.chain(applied).max().unwrap_or(0) + 1
+        let (ours, beyond): (Vec<u64>, Vec<u64>) =
+            stages.chain(applied).partition(|&id| id <= MAX_STAGE_ID);
+        let next = ours.into_iter().max().unwrap_or(0) + 1;
+        ((next <= MAX_STAGE_ID).then_some(next), beyond)
     }
 }
 
@@ -317,6 +429,7 @@ mod tests {
                 a: [-1.0, 0.0],
             }],
             fir: vec![],
+            checked_for: None,
         }
     }
 
@@ -326,7 +439,7 @@ mod tests {
         d
     }
 
-    fn ok(_: &AppliedController) -> std::result::Result<(), String> {
+    fn ok(_: &AppliedController) -> std::result::Result<(), SetAside> {
         Ok(())
     }
 
@@ -345,7 +458,7 @@ mod tests {
             .collect();
         left.sort_unstable();
         assert_eq!(left, vec![2, 5, 6]);
-        assert_eq!(store.next_id(), 7);
+        assert_eq!(store.next_id().0, Some(7));
         let _ = std::fs::remove_dir_all(&root);
     }
 
@@ -357,14 +470,14 @@ mod tests {
         store.save(sample(3), "apply").expect("save");
         store.save(sample(5), "apply").expect("save");
         let r = store.restore(&ok);
-        assert_eq!(r.applied.as_ref().map(|a| a.id), Some(5));
+        assert_eq!(r.applied.as_ref().map(|(a, _)| a.id), Some(5));
         assert!(r.warnings.is_empty());
-        assert_eq!(store.next_id(), 6);
+        assert_eq!(store.next_id().0, Some(6));
         // Corrupt the current file: the newest history entry (id 5) is used and
         // the corrupt file is kept aside.
         std::fs::write(root.join("axes/x/applied.json"), "{ half a file").expect("write");
         let r = store.restore(&ok);
-        assert_eq!(r.applied.as_ref().map(|a| a.id), Some(5));
+        assert_eq!(r.applied.as_ref().map(|(a, _)| a.id), Some(5));
         assert!(
             r.warnings[0].contains("applied.json is corrupt"),
             "{:?}",
@@ -384,7 +497,7 @@ mod tests {
         // A corrupt newest history entry falls back to the one before.
         std::fs::write(root.join("axes/x/applied.json"), "x").expect("write");
         std::fs::write(root.join("axes/x/history/000002.json"), "y").expect("write");
-        assert_eq!(store.restore(&ok).applied.map(|a| a.id), Some(3));
+        assert_eq!(store.restore(&ok).applied.map(|(a, _)| a.id), Some(3));
         let _ = std::fs::remove_dir_all(&root);
     }
 
@@ -399,14 +512,14 @@ mod tests {
         store.save(sample(5), "apply").expect("save");
         let verify = |a: &AppliedController| {
             if a.id == 5 {
-                Err("sections do not match".to_string())
+                Err(SetAside::Corrupt("sections do not match".to_string()))
             } else {
                 Ok(())
             }
         };
         let r = store.restore(&verify);
         assert_eq!(
-            r.applied.as_ref().map(|a| a.id),
+            r.applied.as_ref().map(|(a, _)| a.id),
             Some(3),
             "{:?}",
             r.warnings
@@ -422,6 +535,66 @@ mod tests {
             "{names:?}"
         );
         assert!(!names.iter().any(|n| n == "000002.json"), "{names:?}");
+        let _ = std::fs::remove_dir_all(&root);
+    }
+
+    /// A FIFO or a dangling link at applied.json is set aside like a corrupt
+    /// file (with its reason beside it) and the history's newest entry runs;
+    /// nothing blocks.
+    #[test]
+    fn a_fifo_or_a_dangling_link_is_set_aside_without_blocking() {
+        for special in ["fifo", "dangling"] {
+            let root = temp_dir(special);
+            let store = Store::new(&root, "x");
+            store.save(sample(3), "apply").expect("save");
+            let applied = root.join("axes/x/applied.json");
+            std::fs::remove_file(&applied).expect("rm");
+            if special == "fifo" {
+                let ok = std::process::Command::new("mkfifo")
+                    .arg(&applied)
+                    .status()
+                    .expect("mkfifo")
+                    .success();
+                assert!(ok);
+            } else {
+                std::os::unix::fs::symlink(root.join("nowhere"), &applied).expect("link");
+            }
+            let started = std::time::Instant::now();
+            let r = store.restore(&ok);
+            assert!(started.elapsed() < std::time::Duration::from_secs(2));
+            assert_eq!(r.applied.map(|(a, _)| a.id), Some(3), "{:?}", r.warnings);
+            let says = if special == "fifo" {
+                "FIFO"
+            } else {
+                "dangling"
+            };
+            assert!(r.warnings[0].contains(says), "{:?}", r.warnings);
+            let names: Vec<String> = std::fs::read_dir(root.join("axes/x"))
+                .expect("dir")
+                .flatten()
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .collect();
+            assert!(
+                names
+                    .iter()
+                    .any(|n| n.starts_with("applied.json.corrupt-") && n.ends_with(".why")),
+                "{names:?}"
+            );
+            let _ = std::fs::remove_dir_all(&root);
+        }
+    }
+
+    /// An id past the maximum is ignored, never wrapped to 0; a full range
+    /// gives no next id.
+    #[test]
+    fn stage_ids_past_the_maximum_are_never_wrapped() {
+        let root = temp_dir("ids");
+        let store = Store::new(&root, "x");
+        std::fs::create_dir_all(store.stage_dir(u64::MAX)).expect("dir");
+        std::fs::create_dir_all(store.stage_dir(4)).expect("dir");
+        assert_eq!(store.next_id(), (Some(5), vec![u64::MAX]));
+        std::fs::create_dir_all(store.stage_dir(MAX_STAGE_ID)).expect("dir");
+        assert_eq!(store.next_id().0, None);
         let _ = std::fs::remove_dir_all(&root);
     }
 }

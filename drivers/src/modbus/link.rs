@@ -116,6 +116,9 @@ impl LinkSettings {
 /// Starts the backend for `settings` (checked first).
 pub fn start(settings: LinkSettings) -> Result<ModbusDrive> {
     settings.validate()?;
+    if let Transport::Rtu { path, .. } = &settings.transport {
+        super::rtu::probe(path)?;
+    }
     let name = match &settings.transport {
         Transport::Tcp(a) => format!("modbus-{a}"),
         Transport::Rtu { path, .. } => format!("modbus-{}", path.display()),
@@ -149,16 +152,36 @@ enum Outcome {
 async fn run(s: LinkSettings, image: &ProcessImage, stop: &AtomicBool) {
     image.register_waker();
     let mut backoff = Duration::from_millis(10);
+    let mut last_failure: Option<String> = None;
     while !stop.load(Ordering::Relaxed) {
         let connected = tokio::time::timeout(s.timeout * 10, connect(&s)).await;
-        let Ok(Ok(mut ctx)) = connected else {
-            image.set_connected(false);
-            image.count_error(LinkError::Disconnected);
-            tokio::time::sleep(backoff).await;
-            backoff = (backoff * 2).min(Duration::from_secs(1));
-            continue;
+        let why = match connected {
+            Ok(Ok(ctx)) => Ok(ctx),
+            Ok(Err(e)) => Err(match &s.transport {
+                Transport::Rtu { path, .. } => super::rtu::open_error(path, &e).to_string(),
+                Transport::Tcp(a) => format!("Modbus drive {a}: cannot connect: {e}"),
+            }),
+            Err(_) => Err(format!("Modbus drive {}: connect timed out", s.transport)),
+        };
+        let mut ctx = match why {
+            Ok(ctx) => ctx,
+            Err(why) => {
+                // Said once per distinct failure, not once per retry.
+                if last_failure.as_deref() != Some(why.as_str()) {
+                    tracing::warn!("{why}; retrying");
+                    last_failure = Some(why);
+                }
+                image.set_connected(false);
+                image.count_error(LinkError::Disconnected);
+                tokio::time::sleep(backoff).await;
+                backoff = (backoff * 2).min(Duration::from_secs(1));
+                continue;
+            }
         };
         image.set_connected(true);
+        if last_failure.take().is_some() {
+            tracing::info!("Modbus drive {}: connected", s.transport);
+        }
         backoff = Duration::from_millis(10);
         if exchange(&s, &mut ctx, image, stop).await {
             return;

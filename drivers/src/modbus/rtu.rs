@@ -21,6 +21,38 @@ pub(super) fn connect(path: &Path, baud: u32, unit_id: u8) -> std::io::Result<Co
     ))
 }
 
+/// What went wrong opening the serial port `path`, and what to do about it.
+pub fn open_error(path: &Path, e: &std::io::Error) -> crate::DriverError {
+    let reason = match e.raw_os_error() {
+        Some(libc::ENOENT) => format!(
+            "it does not exist ({e}): plug the adapter in, or give its device in [axis.drive] port              (ls /dev/serial/by-id/)"
+        ),
+        Some(libc::EACCES) => format!(
+            "permission denied ({e}): add the daemon's user to the port's group (ls -l {};              usually `usermod -aG dialout USER`)",
+            path.display()
+        ),
+        Some(libc::EBUSY) => format!("it is in use by another program ({e})"),
+        _ => e.to_string(),
+    };
+    crate::DriverError::Config {
+        what: format!("Modbus RTU port {}", path.display()),
+        reason,
+    }
+}
+
+/// Opens and closes `path` once, so that a port that cannot be opened stops
+/// the start with [`open_error`] instead of a silent retry loop.
+pub fn probe(path: &Path) -> Result<(), crate::DriverError> {
+    use std::os::unix::fs::OpenOptionsExt as _;
+    std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .custom_flags(libc::O_NOCTTY | libc::O_NONBLOCK)
+        .open(path)
+        .map(drop)
+        .map_err(|e| open_error(path, &e))
+}
+
 /// Bits on the line per character: start, 8 data, parity or a second stop
 /// bit, stop (the Modbus serial line specification counts 11 either way).
 const BITS_PER_CHAR: f64 = 11.0;

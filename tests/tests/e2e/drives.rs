@@ -814,7 +814,7 @@ fn vcan_raw_frame_drive_runs_the_loop() {
         )
     };
     let drive = format!(
-        "[axis.drive]\nkind = \"can-raw\"\ninterface = \"{iface}\"\n\n[axis.drive.command]\n{}\n[axis.drive.feedback]\n{}\n",
+        "[axis.drive]\nkind = \"can-raw\"\ninterface = \"{iface}\"\nmodel = \"{plant}\"\n\n[axis.drive.command]\n{}\n[axis.drive.feedback]\n{}\n",
         field(0x201),
         field(0x181)
     );

@@ -3,6 +3,7 @@
 use num_complex::Complex64;
 use serde::Serialize;
 
+use crate::analysis::Check;
 use crate::{Controller, FrequencyResponse, MarginOptions, Plant, Result, analyze};
 
 /// Margins of a loop.
@@ -28,6 +29,10 @@ pub struct LoopMargins {
     /// `|L(jωc)|` when only the measured point is known.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub loop_magnitude_at_wc: Option<f64>,
+    /// Closed-loop poles in the right half-plane, from the stability test
+    /// that decided `stable` (with a model only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub unstable_poles: Option<usize>,
 }
 
 /// Serialises a margin in dB: the number, `"infinite"` / `"-infinite"` (no
@@ -48,6 +53,11 @@ impl LoopMargins {
     /// The margins of `c` on `plant` (searched around `wc`), with stability.
     pub fn on(plant: &Plant, c: &Controller, wc: f64) -> Result<Self> {
         let an = analyze(plant, c, &MarginOptions::around(wc, 3.0))?;
+        let unstable_poles = match (&an.argument_principle, &an.matignon) {
+            (Check::Ran(a), _) => Some(a.unstable_poles),
+            (_, Check::Ran(m)) => Some(m.unstable_poles),
+            _ => None,
+        };
         Ok(LoopMargins {
             phase_margin_deg: an.margins.phase_margin_deg,
             gain_crossover: an.margins.gain_crossover,
@@ -55,6 +65,7 @@ impl LoopMargins {
             gain_decrease_margin_db: Some(an.margins.gain_decrease_margin_db),
             stable: Some(an.stable),
             loop_magnitude_at_wc: None,
+            unstable_poles,
         })
     }
 
@@ -69,6 +80,7 @@ impl LoopMargins {
             gain_decrease_margin_db: None,
             stable: None,
             loop_magnitude_at_wc: Some(l.norm()),
+            unstable_poles: None,
         }
     }
 }

@@ -22,6 +22,6 @@ pub use request::{
     HF_RATIO, Method, NOISE_SHARE, PLAN_MARGIN, Plan, RELAY_PLAN_PERIODS, Request, STEP_BASELINE_S,
 };
 pub use verify::{
-    Baseline, ExperimentSummary, Outcome, Verified, limited_step, overshoot_over_gains, step_run,
-    verify_design,
+    Baseline, ExperimentSummary, Outcome, Verified, limited_step, limited_step_of,
+    overshoot_over_gains, step_run, step_run_of, verify_design,
 };

@@ -5,7 +5,7 @@ use serde::Serialize;
 
 use crate::design::Relaxation;
 use crate::discrete::auto;
-use crate::discrete::{DiscreteCoefficients, Discretization};
+use crate::discrete::{DiscreteCoefficients, Discretization, Section};
 use crate::experiment::Record;
 use crate::simulate::{SimulationSpec, StepMetrics, Trace, closed_loop};
 use crate::{Controller, Plant, Result};
@@ -85,10 +85,20 @@ pub(super) fn step_spec(plant: &Plant, wc: f64) -> SimulationSpec {
 
 /// The unit-step run of `d` on `plant` (no output limits).
 pub fn step_run(plant: &Plant, d: &Discretization, wc: f64) -> Result<Trace> {
+    step_run_of(plant, (&d.sections, &d.fir, d.ts), wc)
+}
+
+/// [`step_run`] of the recurrence `(sections, fir, ts)` the loop runs (a
+/// stored controller has those, not a whole [`Discretization`]).
+pub fn step_run_of(
+    plant: &Plant,
+    (sections, fir, ts): (&[Section], &[f64], f64),
+    wc: f64,
+) -> Result<Trace> {
     let coeffs = DiscreteCoefficients::with_fir(
-        d.sections.clone(),
-        d.fir.clone(),
-        d.ts,
+        sections.to_vec(),
+        fir.to_vec(),
+        ts,
         f64::NEG_INFINITY,
         f64::INFINITY,
     )?;
@@ -103,10 +113,20 @@ pub fn limited_step(
     d: &Discretization,
     wc: f64,
     step: f64,
+    limits: (f64, f64),
+) -> Result<StepMetrics> {
+    limited_step_of(plant, (&d.sections, &d.fir, d.ts), wc, step, limits)
+}
+
+/// [`limited_step`] of the recurrence `(sections, fir, ts)` the loop runs.
+pub fn limited_step_of(
+    plant: &Plant,
+    (sections, fir, ts): (&[Section], &[f64], f64),
+    wc: f64,
+    step: f64,
     (u_min, u_max): (f64, f64),
 ) -> Result<StepMetrics> {
-    let coeffs =
-        DiscreteCoefficients::with_fir(d.sections.clone(), d.fir.clone(), d.ts, u_min, u_max)?;
+    let coeffs = DiscreteCoefficients::with_fir(sections.to_vec(), fir.to_vec(), ts, u_min, u_max)?;
     let spec = SimulationSpec {
         step,
         ..step_spec(plant, wc)

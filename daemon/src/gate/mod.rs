@@ -1,11 +1,17 @@
-//! The apply gate: a staged design goes on a drive only if its margins pass
-//! the axis's `[axis.apply]` minimums and its loop is known to be stable.
+//! The gate: a controller drives an axis only if its margins pass the
+//! axis's `[axis.apply]` minimums and its loop is known to be stable
+//! ([`judge`]); [`door`] is the one function every controller goes through
+//! on its way to an axis (the configured one, a restored one, a staged
+//! design, a rollback target).
 //!
-//! The margins come from the best check available: the identified model
+//! The margins come from the best evidence available: an identified model
 //! (step test), else the one measured point (relay, sine: phase margin only),
-//! completed by the drive's own plant when the drive is the simulator.
-//! A quantity nobody can check (gain margin and stability of a one-point
-//! design on a real drive) fails the gate unless `allow_unknown_gm` is set.
+//! completed and checked by the axis's own model (the simulator's plant or a
+//! real drive's configured `model`). A quantity nobody can check (gain margin
+//! and stability of a one-point design on a real drive without a model)
+//! fails the gate unless `allow_unknown_gm` is set.
+
+pub mod door;
 
 use crate::config::ApplyConfig;
 use fractune_tuning::autotune::LoopMargins;
@@ -21,6 +27,9 @@ pub struct SaturatedCheck {
     pub u_limits: (f64, f64),
     /// What it did.
     pub metrics: StepMetrics,
+    /// Longest settling time allowed (s): `apply.max_settling_periods` ×
+    /// 2π/ωc.
+    pub settling_limit_s: f64,
 }
 
 /// The control effort of a design: what noise and a setpoint step make the
@@ -46,19 +55,17 @@ impl Effort {
     /// `gain_at_wc`) with the linear peak output `peak_output` of a check
     /// step `step`, on an axis with `u_limits`.
     pub fn of(
-        d: &fractune_tuning::discrete::Discretization,
+        (sections, fir, ts): (&[fractune_tuning::discrete::Section], &[f64], f64),
         noise_sigma: f64,
         (peak_output, step): (f64, f64),
         gain_at_wc: f64,
         u_limits: (f64, f64),
         max_kick_ratio: f64,
     ) -> Self {
-        let nyquist = std::f64::consts::PI / d.ts;
+        let nyquist = std::f64::consts::PI / ts;
         let noise_gain = (0..=400)
             .map(|i| nyquist * 10f64.powf(-4.0 * (1.0 - f64::from(i) / 400.0)))
-            .map(|w| {
-                fractune_tuning::discrete::structure_response(&d.sections, &d.fir, w, d.ts).norm()
-            })
+            .map(|w| fractune_tuning::discrete::structure_response(sections, fir, w, ts).norm())
             .fold(0.0, f64::max);
         Effort {
             noise_gain,
@@ -101,8 +108,9 @@ pub struct Gate {
 /// One check of the gate: what was compared with what.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Check {
-    /// What is checked (`phase margin`, `gain margin`, `stability`, …).
-    pub name: &'static str,
+    /// What is checked (`phase margin`, `gain margin`, `stability`,
+    /// `stability on the simulated plant`, …).
+    pub name: String,
     /// The figure found, for people (`62.3°`, `infinite`, `unknown`).
     pub value: String,
     /// What it must be (`≥ 45°`).
@@ -111,24 +119,73 @@ pub struct Check {
     pub passed: bool,
 }
 
-/// Judges `predicted` (from the experiment's data), completed by `plant_check`
-/// (the same design on a plant, and which: the simulated drive's plant or a
-/// real drive's configured model) where the data say nothing.
+/// What the margins of a controller are known from.
+#[derive(Debug, Clone, Copy)]
+pub enum Evidence<'a> {
+    /// An experiment's estimate (`predicted`: an identified model's margins,
+    /// or one measured point's), checked again on the axis's model when
+    /// there is one (`on`: its margins and what it is, e.g. `simulated plant`).
+    Experiment {
+        /// Margins the experiment's data predict.
+        predicted: &'a LoopMargins,
+        /// The same controller on the axis's model.
+        on: Option<(&'a LoopMargins, &'a str)>,
+    },
+    /// No experiment (a configured or restored controller): the axis's
+    /// model alone.
+    Model(&'a LoopMargins, &'a str),
+}
+
+/// Which figures of an independent model the gate checks as well.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Also {
+    /// Its stability, gain margins and phase margin (an identified model's
+    /// design on the axis's model).
+    Everything,
+    /// Its phase margin (a measured point's design: stability and the gain
+    /// margins already come from the model).
+    PhaseMargin,
+}
+
+/// `unstable (2 RHP poles)`, or `unstable` where the count is not known.
+fn unstable_text(m: &LoopMargins) -> String {
+    match m.unstable_poles {
+        Some(n) => format!("unstable ({n} RHP pole{})", if n == 1 { "" } else { "s" }),
+        None => "unstable".into(),
+    }
+}
+
+/// Judges a controller on `evidence` with the saturated step and the effort
+/// checks where a plant or model was available; every check is recorded.
 pub fn judge(
     cfg: &ApplyConfig,
-    predicted: &LoopMargins,
-    plant_check: Option<(&LoopMargins, &str)>,
+    evidence: Evidence,
     saturated: Option<SaturatedCheck>,
     effort: Option<Effort>,
 ) -> Gate {
-    let model_based = predicted.stable.is_some();
-    let (source, basis) = match (model_based, plant_check) {
-        (true, _) => (Some(predicted), "identified model".to_string()),
-        (false, Some((p, checked_on))) => (
+    // `source`: where stability and the gain margins come from; `also`: an
+    // independent model whose figures must pass too, and which of them.
+    let (predicted, source, basis, also) = match evidence {
+        Evidence::Experiment { predicted, on } if predicted.stable.is_some() => (
+            predicted,
+            Some(predicted),
+            "identified model".to_string(),
+            on.map(|on| (on, Also::Everything)),
+        ),
+        Evidence::Experiment {
+            predicted,
+            on: Some((p, checked_on)),
+        } => (
+            predicted,
             Some(p),
             format!("measured point; gain margin and stability on the {checked_on}"),
+            Some(((p, checked_on), Also::PhaseMargin)),
         ),
-        (false, None) => (None, "measured point only".to_string()),
+        Evidence::Experiment {
+            predicted,
+            on: None,
+        } => (predicted, None, "measured point only".to_string(), None),
+        Evidence::Model(m, name) => (m, Some(m), name.to_string(), None),
     };
     let stable = source.and_then(|m| m.stable);
     // Both directions: the gain may rise (phase crossovers with |L| < 1) and,
@@ -139,9 +196,9 @@ pub fn judge(
     let pm = predicted.phase_margin_deg;
     let mut reasons = Vec::new();
     let mut checks = Vec::new();
-    let mut check = |name: &'static str, value: String, limit: String, failure: Option<String>| {
+    let mut check = |name: &str, value: String, limit: String, failure: Option<String>| {
         checks.push(Check {
-            name,
+            name: name.to_string(),
             value,
             limit,
             passed: failure.is_none(),
@@ -180,7 +237,10 @@ pub fn judge(
         },
         match stable {
             Some(true) => None,
-            Some(false) => Some("the closed loop is unstable".into()),
+            Some(false) => Some(format!(
+                "the closed loop is {}",
+                source.map_or("unstable".into(), unstable_text)
+            )),
             None if cfg.allow_unknown_gm => None,
             None => Some(
                 "stability unknown (one-point design, no model): run a step test or set apply.allow_unknown_gm"
@@ -206,6 +266,53 @@ pub fn judge(
         };
         check(name, db(margin), format!("≥ {} dB", cfg.min_gm_db), failure);
     }
+    if let Some(((m, name), what)) = also {
+        if what == Also::Everything {
+            check(
+                &format!("stability on the {name}"),
+                match m.stable {
+                    Some(true) => "stable".into(),
+                    Some(false) => unstable_text(m),
+                    None => "unknown".into(),
+                },
+                "stable".into(),
+                (m.stable != Some(true))
+                    .then(|| format!("on the {name} the closed loop is {}", unstable_text(m))),
+            );
+            for (margin, label, way) in [
+                (m.gain_margin_db, "gain margin", "rise"),
+                (m.gain_decrease_margin_db, "gain decrease margin", "fall"),
+            ] {
+                check(
+                    &format!("{label} on the {name}"),
+                    db(margin),
+                    format!("≥ {} dB", cfg.min_gm_db),
+                    margin.filter(|g| *g < cfg.min_gm_db).map(|g| {
+                        format!(
+                            "on the {name}, the {label} {g:.1} dB (how far the loop gain may {way}) is below the minimum {} dB",
+                            cfg.min_gm_db
+                        )
+                    }),
+                );
+            }
+        }
+        check(
+            &format!("phase margin on the {name}"),
+            m.phase_margin_deg
+                .map_or("unknown".into(), |p| format!("{p:.1}°")),
+            format!("≥ {}°", cfg.min_pm_deg),
+            match m.phase_margin_deg {
+                Some(p) if p >= cfg.min_pm_deg => None,
+                Some(p) => Some(format!(
+                    "on the {name}, the phase margin {p:.1}° is below the minimum {}°",
+                    cfg.min_pm_deg
+                )),
+                None => Some(format!(
+                    "on the {name}, no gain crossover: phase margin unknown"
+                )),
+            },
+        );
+    }
     if let Some(s) = &saturated {
         let m = &s.metrics;
         let settled = (m.final_output - s.step).abs() <= 0.05 * s.step.abs();
@@ -222,6 +329,26 @@ pub fn judge(
             }),
         );
         if !ends {
+            check(
+                "saturated step settling time",
+                m.settling_time
+                    .map_or("never (2 % band)".into(), |t| format!("{t:.3} s")),
+                format!(
+                    "≤ {:.3} s (apply.max_settling_periods {} × 2π/ωc)",
+                    s.settling_limit_s, cfg.max_settling_periods
+                ),
+                match m.settling_time {
+                    Some(t) if t <= s.settling_limit_s => None,
+                    Some(t) => Some(format!(
+                        "a step of {} settles (2 %) only after {t:.3} s, beyond {:.3} s (apply.max_settling_periods {} × 2π/ωc)",
+                        s.step, s.settling_limit_s, cfg.max_settling_periods
+                    )),
+                    None => Some(format!(
+                        "a step of {} does not settle into its 2 % band within the check's window (8 periods of 2π/ωc; it ends at {:.4})",
+                        s.step, m.final_output
+                    )),
+                },
+            );
             check(
                 "saturated step overshoot",
                 format!("{:.1} %", m.overshoot_pct),
@@ -282,6 +409,10 @@ pub fn judge(
 mod tests {
     use super::*;
 
+    fn exp<'a>(predicted: &'a LoopMargins, on: Option<(&'a LoopMargins, &'a str)>) -> Evidence<'a> {
+        Evidence::Experiment { predicted, on }
+    }
+
     fn margins(pm: f64, gm: Option<f64>, stable: Option<bool>) -> LoopMargins {
         LoopMargins {
             phase_margin_deg: Some(pm),
@@ -290,6 +421,7 @@ mod tests {
             gain_decrease_margin_db: gm.map(|_| f64::INFINITY),
             stable,
             loop_magnitude_at_wc: None,
+            unstable_poles: None,
         }
     }
 
@@ -299,8 +431,7 @@ mod tests {
         assert!(
             judge(
                 &cfg,
-                &margins(60.0, Some(10.0), Some(true)),
-                None,
+                exp(&margins(60.0, Some(10.0), Some(true)), None),
                 None,
                 None
             )
@@ -308,16 +439,14 @@ mod tests {
         );
         let low_pm = judge(
             &cfg,
-            &margins(20.0, Some(10.0), Some(true)),
-            None,
+            exp(&margins(20.0, Some(10.0), Some(true)), None),
             None,
             None,
         );
         assert!(!low_pm.passed && low_pm.reasons[0].contains("phase margin 20.0°"));
         let low_gm = judge(
             &cfg,
-            &margins(60.0, Some(3.0), Some(true)),
-            None,
+            exp(&margins(60.0, Some(3.0), Some(true)), None),
             None,
             None,
         );
@@ -325,8 +454,7 @@ mod tests {
         assert!(
             !judge(
                 &cfg,
-                &margins(60.0, Some(10.0), Some(false)),
-                None,
+                exp(&margins(60.0, Some(10.0), Some(false)), None),
                 None,
                 None
             )
@@ -334,13 +462,12 @@ mod tests {
         );
         // A one-point design: unknown unless the plant is known or allowed.
         let point = margins(70.0, None, None);
-        let g = judge(&cfg, &point, None, None, None);
+        let g = judge(&cfg, exp(&point, None), None, None);
         assert!(!g.passed && g.reasons.iter().any(|r| r.contains("stability unknown")));
         let on_plant = margins(71.0, Some(12.0), Some(true));
         let g = judge(
             &cfg,
-            &point,
-            Some((&on_plant, "simulated plant")),
+            exp(&point, Some((&on_plant, "simulated plant"))),
             None,
             None,
         );
@@ -350,7 +477,7 @@ mod tests {
             allow_unknown_gm: true,
             ..ApplyConfig::default()
         };
-        assert!(judge(&allow, &point, None, None, None).passed);
+        assert!(judge(&allow, exp(&point, None), None, None).passed);
         // A conditionally stable loop (integration order above 1): the gain
         // may rise 20 dB and fall 47 dB.
         let conditional = LoopMargins {
@@ -358,7 +485,7 @@ mod tests {
             gain_decrease_margin_db: Some(47.0),
             ..margins(70.0, None, Some(true))
         };
-        let g = judge(&cfg, &conditional, None, None, None);
+        let g = judge(&cfg, exp(&conditional, None), None, None);
         assert!(g.passed, "{g:?}");
         assert_eq!(g.gain_margin_db, Some(20.0));
         assert_eq!(g.gain_decrease_margin_db, Some(47.0));
@@ -366,7 +493,7 @@ mod tests {
             gain_decrease_margin_db: Some(3.0),
             ..conditional
         };
-        let g = judge(&cfg, &fragile, None, None, None);
+        let g = judge(&cfg, exp(&fragile, None), None, None);
         assert!(!g.passed && g.reasons[0].contains("may fall"), "{g:?}");
         // No phase crossover at all: both infinite, and the JSON says so.
         let open = LoopMargins {
@@ -374,7 +501,7 @@ mod tests {
             gain_decrease_margin_db: Some(f64::INFINITY),
             ..conditional
         };
-        let g = judge(&cfg, &open, None, None, None);
+        let g = judge(&cfg, exp(&open, None), None, None);
         assert!(g.passed, "{g:?}");
         let v = serde_json::to_value(&g).expect("json");
         assert_eq!(v["gain_margin_db"], "infinite");
@@ -395,14 +522,14 @@ mod tests {
             peak_output: peak,
             peak_limit: 40.0 * 7.2,
         };
-        let ok = judge(&cfg, &good, None, None, Some(effort(139.0, 139.0)));
+        let ok = judge(&cfg, exp(&good, None), None, Some(effort(139.0, 139.0)));
         assert!(ok.passed, "{ok:?}");
-        let kick = judge(&cfg, &good, None, None, Some(effort(1000.0, 139.0)));
+        let kick = judge(&cfg, exp(&good, None), None, Some(effort(1000.0, 139.0)));
         assert!(
             !kick.passed && kick.reasons[0].contains("peak output of 1000.0"),
             "{kick:?}"
         );
-        let noisy = judge(&cfg, &good, None, None, Some(effort(139.0, 2000.0)));
+        let noisy = judge(&cfg, exp(&good, None), None, Some(effort(139.0, 2000.0)));
         assert!(
             !noisy.passed && noisy.reasons[0].contains("noise gain 2000.0"),
             "{noisy:?}"
