@@ -253,6 +253,14 @@ impl Plant {
     pub fn relative_degree(&self) -> usize {
         self.den.degree() - self.num.degree()
     }
+    /// The sign of the plant's gain: of the ratio of the lowest-order
+    /// non-zero coefficients of numerator and denominator (so an integrator
+    /// or a zero at the origin has the sign of its gain too); `1.0` or `-1.0`.
+    pub fn gain_sign(&self) -> f64 {
+        let lowest = |c: &[f64]| c.iter().copied().find(|v| *v != 0.0).unwrap_or(1.0);
+        let r = lowest(self.num.ascending()) / lowest(self.den.ascending());
+        if r < 0.0 { -1.0 } else { 1.0 }
+    }
     /// Static gain `N(0)/D(0)`; infinite with integrators.
     pub fn dc_gain(&self) -> f64 {
         let n0 = self.num.ascending()[0];

@@ -157,7 +157,25 @@ pub fn argument_principle(plant: &Plant, controller: &Controller) -> Result<Argu
         }
     }
 
-    let grid = base_grid(w_lo, w_hi, 40, tau, 0.2)?;
+    // The dead time's phase needs resolving only where the delayed term can
+    // move arg Δ: above `w_cut` it stays below 1e-3 of |D·Cd| (8 samples an
+    // octave checked), so arg Δ is arg(D·Cd) to within 1e-3 rad and a plain
+    // log grid follows it (the subdivision below still catches any turn). A
+    // controller corner far above the band (a large ki^(1/λ)) no longer asks
+    // for the delay's phase resolved up to there.
+    let w_cut = {
+        let steps = ((w_hi / w_lo).log2() * 8.0).ceil().max(1.0) as usize;
+        let at = |k: usize| w_lo * (w_hi / w_lo).powf(k as f64 / steps as f64);
+        (0..=steps)
+            .rev()
+            .find(|&k| delta(at(k)).1 > 1e-3)
+            .map_or(w_lo, |k| at((k + 2).min(steps)))
+    };
+    let mut grid = base_grid(w_lo, w_cut.max(w_lo * (1.0 + 1e-9)), 40, tau, 0.2)?;
+    if w_cut < w_hi {
+        let tail = base_grid(w_cut, w_hi, 40, 0.0, 0.2)?;
+        grid.extend(tail.into_iter().skip(1));
+    }
     let (d_lo, _) = delta(w_lo);
     let mut arg_prev = d_lo.arg();
     let start = crate::frequency::nearest_branch(if delta0.re < 0.0 { PI } else { 0.0 }, arg_prev);

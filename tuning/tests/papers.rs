@@ -16,6 +16,7 @@ mod autotune;
 mod closed_loop;
 mod experiments;
 mod identification;
+mod metamorphic;
 
 fn rel(a: f64, b: f64) -> f64 {
     (a - b).abs() / b.abs()

@@ -77,15 +77,40 @@ pub(crate) fn gains(lambda: f64, theta: f64, wc: f64, g_mag: f64) -> Option<(f64
     (kp.is_finite() && ki.is_finite() && kp > 0.0 && ki > 0.0).then_some((kp, ki))
 }
 
+/// A phase crossover bracketed on the scanner's grid.
+#[derive(Debug, Clone, Copy)]
+struct Bracket {
+    /// Lower end (ln ω).
+    lo: f64,
+    /// Upper end (ln ω).
+    hi: f64,
+    /// `|L|/kp` at the crossing, interpolated on the grid.
+    magnitude: f64,
+}
+
+/// A gain margin and the phase crossover that sets it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct GainMargin {
+    /// −20 log10 |L| there (dB); `+∞` without a phase crossover in the band.
+    db: f64,
+    /// The phase crossover (rad/s; NaN without one).
+    at: f64,
+}
+
 /// Precomputed plant samples for fast exact gain margins of many FO-PIs.
+///
+/// The samples are of `sign·P`, the plant as the FO-PI of positive `kp`
+/// sees it: a negative-gain plant is designed for `−P` with a negated `kp`,
+/// and its loop `P·(−kp)(…)` is the same loop.
 struct GmScanner<'a> {
     plant: &'a Plant,
+    sign: f64,
     ln_w: Vec<f64>,
     p: Vec<Complex64>,
 }
 
 impl<'a> GmScanner<'a> {
-    fn new(plant: &'a Plant, w_lo: f64, w_hi: f64) -> Result<Self> {
+    fn new(plant: &'a Plant, sign: f64, w_lo: f64, w_hi: f64) -> Result<Self> {
         // Base grid, then subdivide wherever the plant phase turns > 0.4 rad.
         let base = base_grid(w_lo, w_hi, 24, plant.delay(), 0.4)?;
         let mut w = Vec::with_capacity(base.len() * 2);
@@ -98,9 +123,10 @@ impl<'a> GmScanner<'a> {
                 w.push(a * (b / a).powf(k as f64 / pieces as f64));
             }
         }
-        let p = w.iter().map(|&x| plant.response(x)).collect();
+        let p = w.iter().map(|&x| sign * plant.response(x)).collect();
         Ok(Self {
             plant,
+            sign,
             ln_w: w.iter().map(|x| x.ln()).collect(),
             p,
         })
@@ -114,7 +140,7 @@ impl<'a> GmScanner<'a> {
     /// GM; those are refined exactly. The grid resolves the phase to 0.4 rad,
     /// so the interpolation error stays far below that 20 % (a property test
     /// checks the result against the general scan of [`crate::margins`]).
-    fn gain_margin(&self, kp: f64, ki: f64, lambda: f64) -> Option<(f64, f64)> {
+    fn gain_margin(&self, kp: f64, ki: f64, lambda: f64) -> Option<GainMargin> {
         let (s, c) = (lambda * FRAC_PI_2).sin_cos();
         // L/kp = P (1 + r e^{−jλπ/2}), r = ki ω^−λ.
         let l_of = |i: usize| {
@@ -127,11 +153,11 @@ impl<'a> GmScanner<'a> {
         };
         let exact = |u: f64| {
             let w = u.exp();
-            self.plant.response(w)
+            self.sign
+                * self.plant.response(w)
                 * (Complex64::from_polar(ki * w.powf(-lambda), -lambda * FRAC_PI_2) + 1.0)
         };
-        // (bracket in ln ω, estimated |L|/kp at the crossing)
-        let mut brackets: Vec<(f64, f64, f64)> = Vec::new();
+        let mut brackets: Vec<Bracket> = Vec::new();
         let mut prev2: Option<Complex64> = None;
         let mut prev = l_of(0);
         for i in 1..self.p.len() {
@@ -140,7 +166,11 @@ impl<'a> GmScanner<'a> {
                 let t = prev.im / (prev.im - cur.im);
                 let re = prev.re + t * (cur.re - prev.re);
                 if re < 0.0 {
-                    brackets.push((self.ln_w[i - 1], self.ln_w[i], -re));
+                    brackets.push(Bracket {
+                        lo: self.ln_w[i - 1],
+                        hi: self.ln_w[i],
+                        magnitude: -re,
+                    });
                 }
             } else if let Some(p2) = prev2 {
                 // The phase can touch −180° and turn back between two grid
@@ -160,22 +190,35 @@ impl<'a> GmScanner<'a> {
                     let toward = |u: f64| b.signum() * sine(exact(u));
                     let u = golden_min(toward, lo, hi, 1e-12);
                     if toward(u) < 0.0 {
-                        let est = exact(u).norm();
-                        brackets.push((lo, u, est));
-                        brackets.push((u, hi, est));
+                        let magnitude = exact(u).norm();
+                        brackets.push(Bracket {
+                            lo,
+                            hi: u,
+                            magnitude,
+                        });
+                        brackets.push(Bracket {
+                            lo: u,
+                            hi,
+                            magnitude,
+                        });
                     }
                 }
             }
             prev2 = Some(prev);
             prev = cur;
         }
-        let Some(top) = brackets.iter().map(|b| b.1).reduce(f64::max) else {
+        let Some(top) = brackets.iter().map(|b| b.magnitude).reduce(f64::max) else {
             // No phase crossover in the band: the gain margin is unbounded there.
-            return Some((f64::INFINITY, f64::NAN));
+            return Some(GainMargin {
+                db: f64::INFINITY,
+                at: f64::NAN,
+            });
         };
-        let mut best: Option<(f64, f64)> = None;
-        for &(lo, hi, est) in &brackets {
-            if est < 0.8 * top {
+        let mut best: Option<GainMargin> = None;
+        for &Bracket { lo, hi, magnitude } in &brackets {
+            // The largest |L| sets the smallest margin: only brackets near
+            // the largest estimate can.
+            if magnitude < 0.8 * top {
                 continue;
             }
             let u = illinois(
@@ -189,9 +232,9 @@ impl<'a> GmScanner<'a> {
             );
             let l = exact(u) * kp;
             if l.re < 0.0 {
-                let gm = -20.0 * l.norm().log10();
-                if best.is_none_or(|(g, _)| gm < g) {
-                    best = Some((gm, u.exp()));
+                let db = -20.0 * l.norm().log10();
+                if best.is_none_or(|b| db < b.db) {
+                    best = Some(GainMargin { db, at: u.exp() });
                 }
             }
         }
@@ -236,11 +279,7 @@ pub fn afopi(plant: &Plant, spec: &AfopiSpec) -> Result<AfopiDesign> {
     )?;
     let wc = spec.wc;
     let g = plant.response(wc);
-    let sign = if plant.dc_gain().is_sign_negative() {
-        -1.0
-    } else {
-        1.0
-    };
+    let sign = plant.gain_sign();
     // A negative-gain plant is designed for −G with a negated kp.
     let phase_g = plant.phase(wc) - if sign < 0.0 { PI } else { 0.0 };
     let theta = PI - spec.pm_deg.to_radians() + phase_g;
@@ -266,42 +305,69 @@ pub fn afopi(plant: &Plant, spec: &AfopiSpec) -> Result<AfopiDesign> {
             expected: "a step giving at most 1e6 orders between lambda_min and lambda_max (the paper: 0.001)",
         });
     }
-    let scanner = GmScanner::new(plant, wc / f, wc * f)?;
+    let scanner = GmScanner::new(plant, sign, wc / f, wc * f)?;
     let i0 = (spec.lambda_min / spec.lambda_step).ceil() as usize;
     let i1 = (spec.lambda_max / spec.lambda_step).floor() as usize;
     let mut sweep = Vec::with_capacity(i1.saturating_sub(i0) + 1);
-    let mut best: Option<(f64, f64, f64, f64, f64)> = None;
+    // Every feasible λ with its margin, for the choice below.
+    let mut feasible: Vec<Candidate> = Vec::new();
     for i in i0..=i1 {
         let lambda = i as f64 * spec.lambda_step;
-        let gm = gains(lambda, theta, wc, g.norm()).and_then(|(kp, ki)| {
+        let found = gains(lambda, theta, wc, g.norm()).and_then(|(kp, ki)| {
             scanner
                 .gain_margin(kp, ki, lambda)
-                .map(|(gm, wpc)| (gm, wpc, kp, ki))
+                .map(|gm| Candidate { lambda, kp, ki, gm })
         });
-        sweep.push((lambda, gm.map(|t| t.0)));
-        if let Some((gm, wpc, kp, ki)) = gm
-            && best.is_none_or(|b| gm > b.0)
-        {
-            best = Some((gm, wpc, kp, ki, lambda));
+        sweep.push((lambda, found.map(|c| c.gm.db)));
+        feasible.extend(found);
+    }
+    // λ* = argmax GM over the λ whose closed loop is stable (eq. 24 reads
+    // stability off the margin, which holds for a stable loop only: an
+    // integrating or lightly damped plant can have a large "margin" on an
+    // unstable loop). Candidates are tried best first; the first stable one wins.
+    feasible.sort_by(|a, b| b.gm.db.total_cmp(&a.gm.db));
+    let best_any = feasible.first().map(|c| c.gm.db);
+    let mut checked = 0;
+    for c in feasible.iter().filter(|c| c.gm.db > 0.0) {
+        let controller = Controller::FoPi {
+            kp: sign * c.kp,
+            ki: c.ki,
+            lambda: c.lambda,
+        };
+        checked += 1;
+        // A loop whose stability cannot be established is not a candidate.
+        let stable =
+            crate::stability::argument_principle(plant, &controller).is_ok_and(|ap| ap.stable);
+        if stable {
+            return Ok(AfopiDesign {
+                controller,
+                gain_margin_db: c.gm.db,
+                phase_crossover: c.gm.at,
+                required_lag_rad: theta,
+                lambda_feasible_min,
+                sweep,
+            });
+        }
+        if checked >= MAX_STABILITY_CHECKS {
+            break;
         }
     }
-    match best {
-        Some((gm, wpc, kp, ki, lambda)) if gm > 0.0 => Ok(AfopiDesign {
-            controller: Controller::FoPi {
-                kp: sign * kp,
-                ki,
-                lambda,
-            },
-            gain_margin_db: gm,
-            phase_crossover: wpc,
-            required_lag_rad: theta,
-            lambda_feasible_min,
-            sweep,
-        }),
-        other => Err(TuningError::NoStabilisingSolution {
-            lambda_min: spec.lambda_min,
-            lambda_max: spec.lambda_max,
-            best_gm_db: other.map_or(f64::NEG_INFINITY, |b| b.0),
-        }),
-    }
+    Err(TuningError::NoStabilisingSolution {
+        lambda_min: spec.lambda_min,
+        lambda_max: spec.lambda_max,
+        best_gm_db: best_any.unwrap_or(f64::NEG_INFINITY),
+    })
 }
+
+/// One feasible λ of the sweep.
+#[derive(Debug, Clone, Copy)]
+struct Candidate {
+    lambda: f64,
+    kp: f64,
+    ki: f64,
+    gm: GainMargin,
+}
+
+/// Most candidates (best margin first) checked for closed-loop stability
+/// before the design gives up.
+const MAX_STABILITY_CHECKS: usize = 400;

@@ -126,9 +126,26 @@ pub fn continuous_reference(
         memory: None,
     };
     // Oustaloup for sums of powers of s; an integer PID is rational: its
-    // exact fine-step section (it is not a sum of powers of s with its filter).
+    // exact fine-step section (it is not a sum of powers of s with its filter);
+    // a PI^λD^μ is a product of fractional powers of rational factors: an
+    // NRTF fit of its exact response at the fine step (checked in its band).
     let sections = match *controller {
         Controller::Pid { kp, ki, kd, tf } => vec![pid_section(kp, ki, kd, tf, h)],
+        Controller::PiLambdaDMu { .. } => {
+            let d = discretize(controller, &fine_spec(Method::Nrtf))?;
+            let e = d.band_error;
+            if !(e.max_rel_mag < 0.02 && e.max_phase_deg < 1.0) {
+                return Err(TuningError::Numerical {
+                    what: "continuous reference",
+                    reason: format!(
+                        "no accurate fit of the PI^λD^μ at the fine step {h:e} s (in-band error {:.1} % / {:.2}°)",
+                        100.0 * e.max_rel_mag,
+                        e.max_phase_deg
+                    ),
+                });
+            }
+            d.sections
+        }
         _ => discretize(controller, &fine_spec(Method::Oustaloup))?.sections,
     };
     let coeffs = DiscreteCoefficients::new(sections, h, u_limits.0, u_limits.1)?;

@@ -1,0 +1,368 @@
+//! Tests whose answer is known without computing it: scale the plant's gain,
+//! negate it, scale time; and an exact, slow reference for AFOPI's criterion
+//! (every λ of the grid, the general margin scan, the argument principle)
+//! that the fast sweep must match.
+//!
+//! Plants are drawn over gains 1e-3..1e3 of both signs, time constants
+//! 1e-3..1e3 s, dead times 0..5 τ, integrators, lightly damped and
+//! third-order lags. A design that fails must fail the same way on the
+//! transformed plant (and the reference must find nothing either): an error
+//! is never a pass by itself.
+
+use fractune_tuning::design::{AfopiDesign, AfopiSpec, afopi};
+use fractune_tuning::margins::{MarginOptions, OpenLoop, margins};
+use fractune_tuning::stability::argument_principle;
+use fractune_tuning::{Controller, FrequencyResponse, Plant, TuningError};
+use proptest::prelude::*;
+
+/// A plant as numerator and denominator (descending powers of s) and delay.
+#[derive(Debug, Clone)]
+struct Tf {
+    num: Vec<f64>,
+    den: Vec<f64>,
+    delay: f64,
+}
+
+impl Tf {
+    fn plant(&self) -> Plant {
+        Plant::tf(&self.num, &self.den, self.delay).expect("a valid plant")
+    }
+
+    /// `a·G(s)`.
+    fn gain(&self, a: f64) -> Tf {
+        Tf {
+            num: self.num.iter().map(|c| a * c).collect(),
+            ..self.clone()
+        }
+    }
+
+    /// `G(s/b)`: every coefficient of s^k divided by b^k, the delay by b
+    /// (the same plant b times faster).
+    fn faster(&self, b: f64) -> Tf {
+        let scale = |c: &[f64]| -> Vec<f64> {
+            let n = c.len();
+            c.iter()
+                .enumerate()
+                .map(|(i, v)| v / b.powi((n - 1 - i) as i32))
+                .collect()
+        };
+        Tf {
+            num: scale(&self.num),
+            den: scale(&self.den),
+            delay: self.delay / b,
+        }
+    }
+}
+
+fn log_uniform(lo: f64, hi: f64) -> impl Strategy<Value = f64> {
+    (lo.ln()..hi.ln()).prop_map(f64::exp)
+}
+
+fn poly_mul(a: &[f64], b: &[f64]) -> Vec<f64> {
+    let mut out = vec![0.0; a.len() + b.len() - 1];
+    for (i, x) in a.iter().enumerate() {
+        for (j, y) in b.iter().enumerate() {
+            out[i + j] += x * y;
+        }
+    }
+    out
+}
+
+/// Plants over the whole class: lags of order 1-3, lightly damped pairs,
+/// integrators, dead times up to 5 τ, gains 1e-3..1e3 of either sign.
+fn any_plant() -> impl Strategy<Value = Tf> {
+    let shape = prop_oneof![
+        // FOPDT: k/(τs + 1).
+        (log_uniform(1e-3, 1e3), 0.0f64..5.0).prop_map(|(tau, d)| (vec![tau, 1.0], d * tau)),
+        // Two lags.
+        (log_uniform(1e-3, 1e3), 0.05f64..1.0, 0.0f64..2.0)
+            .prop_map(|(tau, r, d)| (poly_mul(&[tau, 1.0], &[r * tau, 1.0]), d * tau)),
+        // Three equal lags.
+        (log_uniform(1e-3, 1e3), 0.0f64..1.0).prop_map(|(tau, d)| {
+            let l = [tau, 1.0];
+            (poly_mul(&poly_mul(&l, &l), &l), d * tau)
+        }),
+        // A lightly damped pair.
+        (log_uniform(1e-3, 1e3), 0.1f64..0.4, 0.0f64..1.0)
+            .prop_map(|(wn, z, d)| { (vec![1.0 / (wn * wn), 2.0 * z / wn, 1.0], d / wn) }),
+        // An integrator with a lag and a dead time.
+        (log_uniform(1e-3, 1e3), 0.0f64..1.0).prop_map(|(tau, d)| (vec![tau, 1.0, 0.0], d * tau)),
+    ];
+    (shape, log_uniform(1e-3, 1e3), any::<bool>()).prop_map(|((den, delay), k, negative)| Tf {
+        num: vec![if negative { -k } else { k }],
+        den,
+        delay,
+    })
+}
+
+/// The design point: where the plant's phase reaches `phase_deg` (−100 …
+/// −160°), searched from its slowest time scale, so that the same rule picks
+/// `b·ωc` on the plant b times faster.
+fn design_point(p: &Plant, phase_deg: f64) -> Option<f64> {
+    let sign_lag = if p.gain_sign() < 0.0 {
+        std::f64::consts::PI
+    } else {
+        0.0
+    };
+    let target = phase_deg.to_radians();
+    let mut w = 1e-7;
+    while w < 1e7 {
+        if p.phase(w) + sign_lag < target {
+            return Some(w);
+        }
+        w *= 1.01;
+    }
+    None
+}
+
+fn fo_pi(c: &Controller) -> (f64, f64, f64) {
+    match *c {
+        Controller::FoPi { kp, ki, lambda } => (kp, ki, lambda),
+        ref other => panic!("expected fo-pi, got {other:?}"),
+    }
+}
+
+fn rel(a: f64, b: f64) -> f64 {
+    (a - b).abs() / b.abs().max(1e-300)
+}
+
+/// `PROPTEST_CASES` when set (more cases for a deeper run), else `n`.
+fn cases(n: u32) -> u32 {
+    std::env::var("PROPTEST_CASES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(n)
+}
+
+/// The coarser λ grid of these tests (the reference scans every point of it).
+const STEP: f64 = 0.01;
+
+fn spec(wc: f64, pm: f64) -> AfopiSpec {
+    AfopiSpec {
+        lambda_step: STEP,
+        ..AfopiSpec::new(wc, pm)
+    }
+}
+
+/// Two outcomes of AFOPI are the same design: λ* equal (the same grid
+/// point), the margins within 0.01 dB, and the gains related by `kp_ratio`
+/// and `ki_ratio`; or the same refusal.
+fn same_design(
+    a: &Result<AfopiDesign, TuningError>,
+    b: &Result<AfopiDesign, TuningError>,
+    kp_ratio: f64,
+    ki_ratio: f64,
+) -> Result<(), TestCaseError> {
+    match (a, b) {
+        (Ok(a), Ok(b)) => {
+            let (kp_a, ki_a, l_a) = fo_pi(&a.controller);
+            let (kp_b, ki_b, l_b) = fo_pi(&b.controller);
+            if (l_a - l_b).abs() >= 0.5 * STEP {
+                // Only a tie may pick another grid point (rounding decides).
+                prop_assert!(
+                    (a.gain_margin_db - b.gain_margin_db).abs() < 1e-6,
+                    "λ* {l_a} vs {l_b} (GM {} vs {})",
+                    a.gain_margin_db,
+                    b.gain_margin_db
+                );
+                return Ok(());
+            }
+            prop_assert!(
+                rel(kp_b, kp_ratio * kp_a) < 1e-6,
+                "kp {kp_a} → {kp_b} (× {kp_ratio})"
+            );
+            prop_assert!(
+                rel(ki_b, ki_ratio * ki_a) < 1e-6,
+                "ki {ki_a} → {ki_b} (× {ki_ratio})"
+            );
+            if a.gain_margin_db.is_finite() {
+                prop_assert!((a.gain_margin_db - b.gain_margin_db).abs() < 0.01);
+            } else {
+                prop_assert_eq!(a.gain_margin_db, b.gain_margin_db);
+            }
+        }
+        (Err(a), Err(b)) => prop_assert_eq!(
+            std::mem::discriminant(a),
+            std::mem::discriminant(b),
+            "{} vs {}",
+            a,
+            b
+        ),
+        (a, b) => prop_assert!(false, "one designs, the other not: {a:?} vs {b:?}"),
+    }
+    Ok(())
+}
+
+/// The exact reference of AFOPI's criterion: every λ of the grid, its gains
+/// from eq. 21-23 (robust form), its gain margin from the general margin
+/// scan over the same band (the smallest −20 log|L| over every phase
+/// crossover), its stability by the argument principle; λ* = the largest
+/// margin among stable loops. `None`: no λ with a positive margin is stable.
+fn reference(plant: &Plant, wc: f64, pm: f64) -> Option<(f64, f64)> {
+    let sign = plant.gain_sign();
+    let g = plant.response(wc);
+    let theta = std::f64::consts::PI - pm.to_radians() + plant.phase(wc)
+        - if sign < 0.0 {
+            std::f64::consts::PI
+        } else {
+            0.0
+        };
+    let theta =
+        (theta + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+    let s = AfopiSpec::new(wc, pm);
+    let mut best: Option<(f64, f64)> = None;
+    let first = (s.lambda_min / STEP).ceil() as usize;
+    let last = (s.lambda_max / STEP).floor() as usize;
+    for i in first..=last {
+        let lambda = i as f64 * STEP;
+        let half = lambda * std::f64::consts::FRAC_PI_2;
+        if !(half > theta && (half - theta).sin() > 0.0) || theta <= 0.0 {
+            continue;
+        }
+        let r = theta.sin() / (half - theta).sin();
+        let ki = r * wc.powf(lambda);
+        let kp = 1.0 / (g.norm() * (1.0 + 2.0 * r * half.cos() + r * r).sqrt());
+        let c = Controller::FoPi {
+            kp: sign * kp,
+            ki,
+            lambda,
+        };
+        let Ok(m) = margins(
+            &OpenLoop::new(plant, &c),
+            &MarginOptions::around(wc, s.band_decades),
+        ) else {
+            continue;
+        };
+        let gm = m
+            .phase_crossovers
+            .iter()
+            .map(|x| -x.magnitude_db)
+            .fold(f64::INFINITY, f64::min);
+        if gm.is_nan() || gm <= 0.0 || best.is_some_and(|(_, b)| gm <= b) {
+            continue;
+        }
+        if argument_principle(plant, &c).is_ok_and(|a| a.stable) {
+            best = Some((lambda, gm));
+        }
+    }
+    best
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: cases(64), ..ProptestConfig::default() })]
+
+    /// a·G: the same λ*, the same margins, kp / a.
+    #[test]
+    fn afopi_scaling_the_plant_gain_scales_kp_only(
+        tf in any_plant(), a in log_uniform(1e-3, 1e3), phase in -160.0f64..-100.0, pm in 35.0f64..75.0,
+    ) {
+        let p = tf.plant();
+        let Some(wc) = design_point(&p, phase) else { return Ok(()) };
+        let base = afopi(&p, &spec(wc, pm));
+        let scaled = afopi(&tf.gain(a).plant(), &spec(wc, pm));
+        same_design(&base, &scaled, 1.0 / a, 1.0)?;
+    }
+
+    /// −G: the same loop with −kp.
+    #[test]
+    fn afopi_negating_the_plant_negates_kp_only(
+        tf in any_plant(), phase in -160.0f64..-100.0, pm in 35.0f64..75.0,
+    ) {
+        let p = tf.plant();
+        let Some(wc) = design_point(&p, phase) else { return Ok(()) };
+        let base = afopi(&p, &spec(wc, pm));
+        let negated = afopi(&tf.gain(-1.0).plant(), &spec(wc, pm));
+        same_design(&base, &negated, -1.0, 1.0)?;
+    }
+
+    /// G(s/b) at b·ωc: the same λ*, kp and margins, ki · b^λ.
+    #[test]
+    fn afopi_scaling_time_scales_ki_by_b_to_the_lambda(
+        tf in any_plant(), b in log_uniform(1e-2, 1e2), phase in -160.0f64..-100.0, pm in 35.0f64..75.0,
+    ) {
+        let p = tf.plant();
+        let Some(wc) = design_point(&p, phase) else { return Ok(()) };
+        let base = afopi(&p, &spec(wc, pm));
+        let fast = afopi(&tf.faster(b).plant(), &spec(b * wc, pm));
+        let lambda = base.as_ref().map_or(1.0, |d| fo_pi(&d.controller).2);
+        same_design(&base, &fast, 1.0, b.powf(lambda))?;
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: cases(48), ..ProptestConfig::default() })]
+
+    /// The fast sweep against the exact reference: λ* on the same grid point
+    /// (or a tie within 0.01 dB), the gain margin within 0.01 dB, and a
+    /// refusal only where the reference finds no stable λ either.
+    #[test]
+    fn afopi_matches_the_exact_reference(
+        tf in any_plant(), phase in -160.0f64..-100.0, pm in 35.0f64..75.0,
+    ) {
+        let p = tf.plant();
+        let Some(wc) = design_point(&p, phase) else { return Ok(()) };
+        let fast = afopi(&p, &spec(wc, pm));
+        let exact = reference(&p, wc, pm);
+        match (&fast, exact) {
+            (Ok(d), Some((lambda, gm))) => {
+                let (_, _, l) = fo_pi(&d.controller);
+                if gm.is_finite() {
+                    prop_assert!(
+                        (d.gain_margin_db - gm).abs() < 0.01,
+                        "GM {} at λ {l} vs the reference's {gm} at λ {lambda}",
+                        d.gain_margin_db
+                    );
+                } else {
+                    prop_assert!(d.gain_margin_db.is_infinite());
+                }
+                prop_assert!(
+                    (l - lambda).abs() < 0.5 * STEP || (d.gain_margin_db - gm).abs() < 0.01,
+                    "λ* {l} vs {lambda}"
+                );
+            }
+            (Err(TuningError::NoStabilisingSolution { .. } | TuningError::Infeasible { .. }), None) => {}
+            (fast, exact) => prop_assert!(false, "fast {fast:?} vs reference {exact:?}"),
+        }
+    }
+}
+
+/// The defects seen, as fixed points: the VTOL at 1/100 of its gain and
+/// negated gives the paper's λ* and GM; a FOPDT at 1× and 1000× its gain
+/// picks the same λ*; an integrator with dead time gets its stable optimum.
+#[test]
+fn afopi_on_the_plants_that_exposed_the_sweep_defects() {
+    let vtol = Tf {
+        num: vec![4.27],
+        den: vec![0.1817, 0.1449, 1.0],
+        delay: 0.8,
+    };
+    for (a, kp_want) in [(1.0, 0.002_522_5), (0.01, 0.252_25), (-1.0, -0.002_522_5)] {
+        let d = afopi(&vtol.gain(a).plant(), &AfopiSpec::new(0.4, 75.0)).expect("design");
+        let (kp, _, lambda) = fo_pi(&d.controller);
+        assert!((lambda - 0.932).abs() < 1e-9, "a = {a}: λ* {lambda}");
+        assert!(
+            (d.gain_margin_db - 6.6985).abs() < 1e-3,
+            "a = {a}: GM {}",
+            d.gain_margin_db
+        );
+        assert!(rel(kp, kp_want) < 1e-4, "a = {a}: kp {kp}");
+    }
+    let fopdt = Tf {
+        num: vec![2.0],
+        den: vec![1.5, 1.0],
+        delay: 0.1,
+    };
+    let one = afopi(&fopdt.plant(), &AfopiSpec::new(2.0, 60.0)).expect("design");
+    let many = afopi(&fopdt.gain(1000.0).plant(), &AfopiSpec::new(2.0, 60.0)).expect("design");
+    assert_eq!(fo_pi(&one.controller).2, fo_pi(&many.controller).2);
+    assert!((fo_pi(&one.controller).2 - 0.637).abs() < 1e-9);
+    let integrator = Tf {
+        num: vec![1.0],
+        den: vec![1.0, 0.0],
+        delay: 1.0,
+    };
+    let p = integrator.plant();
+    let d = afopi(&p, &AfopiSpec::new(0.3, 60.0)).expect("a stable optimum exists");
+    assert!(argument_principle(&p, &d.controller).expect("ap").stable);
+    assert!(d.gain_margin_db > 14.0, "GM {}", d.gain_margin_db);
+}
