@@ -9,6 +9,8 @@ mod daemon;
 mod door;
 #[path = "e2e/drives.rs"]
 mod drives;
+#[path = "e2e/edges.rs"]
+mod edges;
 #[path = "e2e/fleet.rs"]
 mod fleet;
 #[path = "e2e/live.rs"]

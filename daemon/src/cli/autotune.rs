@@ -91,6 +91,12 @@ pub struct AutotuneArgs {
     pub json: bool,
 }
 
+/// Most sine periods an autotune runs (a drift is modelled, not waited out).
+const MAX_SINE_PERIODS: usize = 1000;
+
+/// Most samples one autotune experiment may record.
+const MAX_EXPERIMENT_SAMPLES: f64 = 2e7;
+
 /// Runs `fractune autotune`.
 pub fn run(a: AutotuneArgs) -> Result<()> {
     if let Some(dir) = &a.report {
@@ -110,6 +116,13 @@ pub fn run(a: AutotuneArgs) -> Result<()> {
     }
     if a.wc <= 0.0 {
         bail!("--wc {} must be positive (rad/s)", a.wc);
+    }
+    super::check_period("--ts", a.ts)?;
+    if !(1..=MAX_SINE_PERIODS).contains(&a.sine_periods) {
+        bail!(
+            "--sine-periods {} must be in 1..={MAX_SINE_PERIODS}",
+            a.sine_periods
+        );
     }
     if a.ts <= 0.0 || a.wc >= 0.5 * std::f64::consts::PI / a.ts {
         bail!(
@@ -178,6 +191,15 @@ pub fn run(a: AutotuneArgs) -> Result<()> {
             plan
         }
     };
+    let samples = req.envelope.max_duration / a.ts;
+    if samples.is_nan() || samples > MAX_EXPERIMENT_SAMPLES {
+        bail!(
+            "the experiment may run {:.3e} samples ({} s at --ts {} s): more than {MAX_EXPERIMENT_SAMPLES:e}; raise --ts or lower --max-duration",
+            samples,
+            Compact(req.envelope.max_duration),
+            Compact(a.ts)
+        );
+    }
     let mut axis = SimulatedAxis::new(
         &truth,
         a.ts,

@@ -428,10 +428,13 @@ fn relay_fopid(a: RelayFopidArgs) -> Result<()> {
     spec.mu_start = a.mu_start;
     spec.x_min = a.x_min;
     let d = design::relay_fopid(&spec)?;
+    // What the design gave up to exist is said, never a silent clamp.
     let mut out = obj(vec![
         ("g_flat", json!(d.g_flat)),
         ("design_point", json!(d.design_point)),
         ("phase_slope", json!(slope)),
+        ("hf_gain", json!(d.hf_gain)),
+        ("relaxed", json!(d.relaxed)),
     ]);
     match &plant {
         Some(pl) => model_keys(&mut out, pl, &d.controller, a.wc)?,

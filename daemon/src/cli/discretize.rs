@@ -119,6 +119,8 @@ pub fn build(
     wc: f64,
     check: Option<LoopCheck<'_>>,
 ) -> Result<(Discretization, Option<AutoChoice>)> {
+    super::check_period("--ts", ts)?;
+    super::check_band("--wc", wc, ts)?;
     if o.u_min >= o.u_max {
         bail!(
             "--u-min ({}) must be below --u-max ({}): they are the output limits",

@@ -42,6 +42,9 @@ pub fn run(a: IdentifyArgs) -> Result<()> {
         .filter_map(|(flag, p)| Some((flag, std::path::Path::new(p.as_deref()?))))
         .collect();
     crate::inputs::guard_outputs(&[("the record", csv)], &outputs)?;
+    if let Some(ts) = a.ts {
+        super::check_period("--ts", ts)?;
+    }
     let text = crate::inputs::read_text(csv, crate::inputs::Limit::Record)?;
     let data = parse_step_csv(&text, &a.csv, a.ts)?;
     let options = IdentifyOptions {
@@ -55,6 +58,13 @@ pub fn run(a: IdentifyArgs) -> Result<()> {
         other => anyhow!("{}: {other}", a.csv),
     })?;
     let plant = id.plant_spec();
+    // What is written or printed must be a plant every tool reads back.
+    if let Err(e) = fractune_tuning::Plant::new(plant.clone()) {
+        anyhow::bail!(
+            "{}: the identified model is not a usable plant ({e}): the record's time scale or amplitude is outside what the fit resolves; rescale t or y",
+            a.csv
+        );
+    }
     if let Some(path) = &a.save {
         let body = toml::to_string(&plant)?;
         let header = format!(

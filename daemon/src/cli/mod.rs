@@ -119,6 +119,33 @@ pub fn parse_positive(s: &str) -> Result<f64, String> {
     }
 }
 
+/// The sampling periods the tools accept (s): below 1 µs every pole of a
+/// discretisation sits on z = 1 in f64 and the sample counts overflow;
+/// above 10 s no drive loop runs.
+pub const PERIOD_RANGE: [f64; 2] = [1e-6, 10.0];
+
+/// Refuses a sampling period outside [`PERIOD_RANGE`], naming the flag.
+pub fn check_period(flag: &str, ts: f64) -> anyhow::Result<()> {
+    let [lo, hi] = PERIOD_RANGE;
+    if !(lo..=hi).contains(&ts) {
+        anyhow::bail!("{flag} {ts:e} s is outside [{lo:e}, {hi}] s");
+    }
+    Ok(())
+}
+
+/// Refuses a band centre `wc` that the period `ts` cannot resolve
+/// meaningfully: ωc·ts must lie in [1e-6, π) (below, the band is a
+/// millionth of Nyquist and the fit is rounding; above, beyond Nyquist).
+pub fn check_band(wc_flag: &str, wc: f64, ts: f64) -> anyhow::Result<()> {
+    let r = wc * ts;
+    if !(1e-6..std::f64::consts::PI).contains(&r) {
+        anyhow::bail!(
+            "{wc_flag} {wc:e} rad/s at ts = {ts:e} s gives ωc·ts = {r:e}: it must be in [1e-6, π) (below, the band is a millionth of the Nyquist frequency; above, beyond it)"
+        );
+    }
+    Ok(())
+}
+
 /// A count of at least 1.
 pub fn parse_count(s: &str) -> Result<usize, String> {
     match s.trim().parse::<usize>() {

@@ -110,6 +110,19 @@ pub fn print_human(obj: &Map<String, Value>, controller: &Controller) {
             println!("  {k} = {}", readable(v));
         }
     }
+    // What a design relaxed to exist, one line each.
+    for r in obj
+        .get("relaxed")
+        .and_then(Value::as_array)
+        .into_iter()
+        .flatten()
+    {
+        println!(
+            "  relaxed {}: {}",
+            r["what"].as_str().unwrap_or("?"),
+            r["detail"].as_str().unwrap_or("")
+        );
+    }
 }
 
 /// `{"controller": …}` as a JSON value.

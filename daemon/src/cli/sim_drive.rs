@@ -95,6 +95,20 @@ fn parse_window(s: &str) -> Result<(f64, f64), String> {
 
 /// Runs `fractune sim-drive`.
 pub fn run(a: SimDriveArgs) -> Result<()> {
+    if !(0.0..=10_000.0).contains(&a.delay_ms) {
+        bail!(
+            "--delay-ms {} must be in [0, 10000] ms",
+            fractune_tuning::error::Compact(a.delay_ms)
+        );
+    }
+    if let Some(d) = a.duration
+        && !(d > 0.0 && d <= 1e7)
+    {
+        bail!(
+            "--duration {} must be in (0, 1e7] s",
+            fractune_tuning::error::Compact(d)
+        );
+    }
     if a.modbus_tcp.is_none() && a.modbus_rtu.is_none() && a.can.is_none() && a.can_raw.is_none() {
         bail!(
             "sim-drive serves nothing: give --modbus-tcp HOST:PORT, --modbus-rtu PATH|pty, --can IFACE or --can-raw IFACE"

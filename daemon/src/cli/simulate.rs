@@ -11,7 +11,7 @@ use fractune_tuning::discrete::auto::LoopCheck;
 use fractune_tuning::simulate::{
     SimulationSpec, StepMetrics, Trace, closed_loop, continuous_reference, output_mse,
 };
-use serde_json::json;
+use serde_json::{Value, json};
 use std::fmt::Write as _;
 
 /// `fractune simulate`.
@@ -109,8 +109,13 @@ pub fn run(a: SimulateArgs) -> Result<()> {
     if let Some(path) = &a.plot {
         step_plot(path, a.step, &discrete, &reference)?;
     }
+    let diverged = divergence(&discrete, a.step);
     if a.json {
         let mut out = crate::report::discrete_json(&d, wc)?;
+        out.insert(
+            "diverged".into(),
+            diverged.map_or(Value::Null, |d| json!({"at_s": d.at_s, "peak": d.peak})),
+        );
         out.insert("duration".into(), json!(spec.duration));
         out.insert("step".into(), json!(a.step));
         out.insert("samples".into(), json!(discrete.y.len()));
@@ -129,10 +134,47 @@ pub fn run(a: SimulateArgs) -> Result<()> {
         a.step,
         spec.duration
     );
+    if let Some(d) = diverged {
+        println!(
+            "  DIVERGED: |y| passes 10 × the step at t = {:.4} s and reaches {:.4e} by the end: the closed loop is unstable (the metrics below mean nothing)",
+            d.at_s, d.peak
+        );
+    }
     print_metrics("discrete  ", &discrete.metrics);
     print_metrics("continuous", &reference.metrics);
     println!("  closed-loop output MSE (discrete vs continuous): {mse:.4e}");
     Ok(())
+}
+
+/// Where a run diverged: the first time |y| passed 10 × the step, and the
+/// largest |y|.
+#[derive(Debug, Clone, Copy)]
+struct Divergence {
+    at_s: f64,
+    peak: f64,
+}
+
+/// A run diverged when |y| ends far beyond the step (100 ×) and its
+/// envelope still grows over the last quarter of the run.
+fn divergence(t: &Trace, step: f64) -> Option<Divergence> {
+    let scale = step.abs().max(f64::MIN_POSITIVE);
+    let n = t.y.len();
+    let envelope = |r: std::ops::Range<usize>| t.y[r].iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    let peak = envelope(0..n);
+    if n < 8 || (peak <= 100.0 * scale && peak.is_finite()) {
+        return None;
+    }
+    let (third, last) = (envelope(n / 2..3 * n / 4), envelope(3 * n / 4..n));
+    if last.is_nan() || last < third {
+        return None;
+    }
+    let first =
+        t.y.iter()
+            .position(|v| v.is_nan() || v.abs() > 10.0 * scale)?;
+    Some(Divergence {
+        at_s: first as f64 * t.ts,
+        peak,
+    })
 }
 
 fn print_metrics(name: &str, m: &StepMetrics) {

@@ -535,4 +535,43 @@ mod tests {
             "{noisy:?}"
         );
     }
+
+    /// A check step that creeps (never settles into its 2 % band, or only
+    /// after `max_settling_periods` × 2π/ωc) is refused with the figure, like
+    /// one that overshoots; one that settles in time passes.
+    #[test]
+    fn a_check_step_that_does_not_settle_in_time_is_refused() {
+        let cfg = ApplyConfig::default();
+        let good = margins(60.0, Some(10.0), Some(true));
+        let step = |settling_time: Option<f64>, final_output: f64| SaturatedCheck {
+            step: 1.0,
+            u_limits: (-10.0, 10.0),
+            metrics: StepMetrics {
+                overshoot_pct: 5.0,
+                rise_time: Some(1.0),
+                settling_time,
+                iae: 1.0,
+                ise: 1.0,
+                itae: 1.0,
+                control_tv: 1.0,
+                peak_control: 1.0,
+                final_output,
+            },
+            settling_limit_s: 18.85,
+        };
+        let ok = judge(&cfg, exp(&good, None), Some(step(Some(15.4), 0.999)), None);
+        assert!(ok.passed, "{ok:?}");
+        let slow = judge(&cfg, exp(&good, None), Some(step(Some(25.0), 0.99)), None);
+        assert!(
+            !slow.passed
+                && slow.reasons[0].contains("settles (2 %) only after 25.000 s, beyond 18.850 s"),
+            "{slow:?}"
+        );
+        // 95.6 % after the whole window: within 5 % of the step, never settled.
+        let creeping = judge(&cfg, exp(&good, None), Some(step(None, 0.956)), None);
+        assert!(
+            !creeping.passed && creeping.reasons[0].contains("does not settle into its 2 % band"),
+            "{creeping:?}"
+        );
+    }
 }

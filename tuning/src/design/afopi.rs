@@ -270,13 +270,15 @@ pub fn afopi(plant: &Plant, spec: &AfopiSpec) -> Result<AfopiDesign> {
         2.0,
         "lambda_min < lambda_max < 2",
     )?;
-    in_open(
-        "band_decades",
-        spec.band_decades,
-        0.0,
-        6.0,
-        "0 < band_decades < 6",
-    )?;
+    // The gain margin is searched over ωc·10^±d: under a decade it misses
+    // the phase crossovers that set it and reads "infinite".
+    if !(spec.band_decades >= 1.0 && spec.band_decades < 6.0) {
+        return Err(TuningError::OutOfRange {
+            name: "band_decades",
+            value: spec.band_decades,
+            expected: "1 ≤ band_decades < 6 (decades about ωc where the gain margin is searched; the paper: 2)",
+        });
+    }
     let wc = spec.wc;
     let g = plant.response(wc);
     let sign = plant.gain_sign();

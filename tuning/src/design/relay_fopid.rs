@@ -129,6 +129,16 @@ pub fn relay_fopid(spec: &RelayFopidSpec) -> Result<RelayFopidDesign> {
             reason: format!("the plant phase slope {v} rad/(rad/s) gives no PI order"),
         });
     }
+    // A PI^λ only raises the phase slope: a plant whose phase already rises
+    // at ωc would need λ < 0, which is no PI^λ.
+    if exact <= 0.0 {
+        return Err(TuningError::Infeasible {
+            method: "relay-fopid",
+            reason: format!(
+                "the plant phase rises at ωc (slope {v:+.4} rad/(rad/s)): cancelling it needs λ = {exact:.3} ≤ 0, and a PI^λ only adds rising phase"
+            ),
+        });
+    }
     if lambda != exact {
         relaxed.push(Relaxation {
             what: "phase_slope",

@@ -339,7 +339,7 @@ pub(super) fn power_terms(c: &Controller) -> Result<Vec<(f64, f64)>> {
             return Err(TuningError::NotApplicable {
                 test: "discretisation by powers of s",
                 reason: format!(
-                    "`{}` is not a sum of powers of s; use --method nrtf, cfe or auto",
+                    "`{}` is not a sum of powers of s; use --method nrtf (a fit of its exact response) or auto",
                     c.kind()
                 ),
             });
