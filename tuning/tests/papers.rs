@@ -457,9 +457,14 @@ proptest! {
     #[test]
     fn afopi_meets_magnitude_and_phase(plant in random_plant(), frac in 0.0f64..1.0, pm in 30.0f64..80.0) {
         let Some(wc) = spec_point(&plant, frac) else { return Ok(()) };
-        match afopi(&plant, &AfopiSpec::new(wc, pm)) {
+        // A refusal is a pass only where the exact reference finds no
+        // stable λ either (on the reference's grid).
+        match afopi(&plant, &metamorphic::spec(wc, pm)) {
             Ok(d) => assert_design_point(&plant, &d.controller, wc, pm)?,
-            Err(TuningError::Infeasible { .. } | TuningError::NoStabilisingSolution { .. }) => {}
+            Err(e @ (TuningError::Infeasible { .. } | TuningError::NoStabilisingSolution { .. })) => {
+                let exact = metamorphic::reference(&plant, wc, pm);
+                prop_assert!(exact.is_none(), "refused ({e}) where the reference finds {exact:?}");
+            }
             Err(e) => prop_assert!(false, "unexpected error {e}"),
         }
     }
@@ -467,7 +472,15 @@ proptest! {
     #[test]
     fn afopi_gain_margin_equals_general_scan(plant in random_plant(), frac in 0.0f64..1.0, pm in 30.0f64..80.0) {
         let Some(wc) = spec_point(&plant, frac) else { return Ok(()) };
-        let Ok(d) = afopi(&plant, &AfopiSpec::new(wc, pm)) else { return Ok(()) };
+        let d = match afopi(&plant, &AfopiSpec::new(wc, pm)) {
+            Ok(d) => d,
+            Err(e) => {
+                // Only where the exact reference finds nothing either.
+                let exact = metamorphic::reference(&plant, wc, pm);
+                prop_assert!(exact.is_none(), "refused ({e}) where the reference finds {exact:?}");
+                return Ok(());
+            }
+        };
         let m = margins(&OpenLoop::new(&plant, &d.controller), &MarginOptions::around(wc, 2.0)).expect("margins");
         let gm = m.gain_margin_db;
         if gm.is_finite() {

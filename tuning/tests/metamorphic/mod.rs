@@ -135,9 +135,9 @@ fn cases(n: u32) -> u32 {
 }
 
 /// The coarser λ grid of these tests (the reference scans every point of it).
-const STEP: f64 = 0.01;
+pub(crate) const STEP: f64 = 0.01;
 
-fn spec(wc: f64, pm: f64) -> AfopiSpec {
+pub(crate) fn spec(wc: f64, pm: f64) -> AfopiSpec {
     AfopiSpec {
         lambda_step: STEP,
         ..AfopiSpec::new(wc, pm)
@@ -198,7 +198,7 @@ fn same_design(
 /// scan over the same band (the smallest −20 log|L| over every phase
 /// crossover), its stability by the argument principle; λ* = the largest
 /// margin among stable loops. `None`: no λ with a positive margin is stable.
-fn reference(plant: &Plant, wc: f64, pm: f64) -> Option<(f64, f64)> {
+pub(crate) fn reference(plant: &Plant, wc: f64, pm: f64) -> Option<(f64, f64)> {
     let sign = plant.gain_sign();
     let g = plant.response(wc);
     let theta = std::f64::consts::PI - pm.to_radians() + plant.phase(wc)
@@ -365,4 +365,156 @@ fn afopi_on_the_plants_that_exposed_the_sweep_defects() {
     let d = afopi(&p, &AfopiSpec::new(0.3, 60.0)).expect("a stable optimum exists");
     assert!(argument_principle(&p, &d.controller).expect("ap").stable);
     assert!(d.gain_margin_db > 14.0, "GM {}", d.gain_margin_db);
+}
+
+// ------------------------------------------------ FO-KC, analyze, identify
+
+use fractune_tuning::analysis::analyze;
+use fractune_tuning::design::{FoKcSpec, fo_kc};
+use fractune_tuning::identify::{IdentifyOptions, StepModel, identify};
+
+/// FO-KC from `P(jωc)`, `dP/dω` of `p`.
+fn fo_kc_on(p: &Plant, wc: f64, pm: f64) -> Result<Controller, TuningError> {
+    fo_kc(&FoKcSpec::new(wc, pm, p.response(wc), p.derivative(wc))).map(|d| d.controller)
+}
+
+/// Two FO-KC outcomes are the same design up to the gain ratios, or the
+/// same refusal.
+fn same_fo_pi(
+    a: &Result<Controller, TuningError>,
+    b: &Result<Controller, TuningError>,
+    kp_ratio: f64,
+    ki_ratio: f64,
+) -> Result<(), TestCaseError> {
+    match (a, b) {
+        (Ok(a), Ok(b)) => {
+            let (kp_a, ki_a, l_a) = fo_pi(a);
+            let (kp_b, ki_b, l_b) = fo_pi(b);
+            prop_assert!((l_a - l_b).abs() < 2e-3, "λ {l_a} vs {l_b}");
+            prop_assert!(
+                rel(kp_b, kp_ratio * kp_a) < 1e-2,
+                "kp {kp_a} → {kp_b} (× {kp_ratio})"
+            );
+            prop_assert!(
+                rel(ki_b, ki_ratio * ki_a) < 2e-2,
+                "ki {ki_a} → {ki_b} (× {ki_ratio})"
+            );
+        }
+        (Err(a), Err(b)) => prop_assert_eq!(std::mem::discriminant(a), std::mem::discriminant(b)),
+        (a, b) => prop_assert!(false, "one designs, the other not: {a:?} vs {b:?}"),
+    }
+    Ok(())
+}
+
+/// `c` with its gain scaled by `g` and its time by `b` (`C(s/b)` for an
+/// FO-PI is `kp(1 + ki b^λ s^−λ)`).
+fn scaled_fo_pi(c: &Controller, g: f64, b: f64) -> Controller {
+    let (kp, ki, lambda) = fo_pi(c);
+    Controller::FoPi {
+        kp: g * kp,
+        ki: ki * b.powf(lambda),
+        lambda,
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: cases(48), ..ProptestConfig::default() })]
+
+    /// FO-KC: a·G gives kp / a; G(s/b) at b·ωc gives ki·b^λ; the same λ.
+    #[test]
+    fn fo_kc_scales_with_the_plant(
+        tf in any_plant(), a in log_uniform(1e-3, 1e3), b in log_uniform(1e-2, 1e2),
+        phase in -160.0f64..-100.0, pm in 35.0f64..75.0,
+    ) {
+        let p = tf.plant();
+        let Some(wc) = design_point(&p, phase) else { return Ok(()) };
+        let base = fo_kc_on(&p, wc, pm);
+        same_fo_pi(&base, &fo_kc_on(&tf.gain(a).plant(), wc, pm), 1.0 / a, 1.0)?;
+        let lambda = base.as_ref().map_or(1.0, |c| fo_pi(c).2);
+        same_fo_pi(&base, &fo_kc_on(&tf.faster(b).plant(), b * wc, pm), 1.0, b.powf(lambda))?;
+    }
+
+    /// analyze: the loop a·G · C/a, −G · −C and G(s/b) · C(s/b) are the
+    /// same loop: the same margins and stability, crossovers × b.
+    #[test]
+    fn analyze_is_invariant_under_gain_sign_and_time_scaling(
+        tf in any_plant(), a in log_uniform(1e-3, 1e3), b in log_uniform(1e-2, 1e2),
+        phase in -160.0f64..-100.0, pm in 35.0f64..75.0,
+    ) {
+        let p = tf.plant();
+        let Some(wc) = design_point(&p, phase) else { return Ok(()) };
+        // A stabilising FO-PI to analyse (AFOPI's, whose existence the
+        // property tests above cover); none: nothing to compare.
+        let Ok(d) = afopi(&p, &spec(wc, pm)) else { return Ok(()) };
+        let c = d.controller;
+        let opts = |w: f64| MarginOptions::around(w, 3.0);
+        let base = analyze(&p, &c, &opts(wc)).map_err(|e| TestCaseError::fail(e.to_string()))?;
+        for (what, plant, controller, speed) in [
+            ("gain", tf.gain(a).plant(), scaled_fo_pi(&c, 1.0 / a, 1.0), 1.0),
+            ("sign", tf.gain(-1.0).plant(), scaled_fo_pi(&c, -1.0, 1.0), 1.0),
+            ("time", tf.faster(b).plant(), scaled_fo_pi(&c, 1.0, b), b),
+        ] {
+            let other = analyze(&plant, &controller, &opts(speed * wc))
+                .map_err(|e| TestCaseError::fail(format!("{what}: {e}")))?;
+            prop_assert_eq!(base.stable, other.stable, "{}", what);
+            let (pa, pb) = (base.margins.phase_margin_deg, other.margins.phase_margin_deg);
+            prop_assert!(
+                pa.zip(pb).is_some_and(|(x, y)| (x - y).abs() < 1e-6) || (pa.is_none() && pb.is_none()),
+                "{what}: PM {pa:?} vs {pb:?}"
+            );
+            for (x, y) in [
+                (base.margins.gain_margin_db, other.margins.gain_margin_db),
+                (base.margins.gain_decrease_margin_db, other.margins.gain_decrease_margin_db),
+            ] {
+                prop_assert!(x == y || (x - y).abs() < 1e-4, "{what}: GM {x} vs {y}");
+            }
+            if let (Some(x), Some(y)) = (base.margins.gain_crossover, other.margins.gain_crossover) {
+                prop_assert!(rel(y, speed * x) < 1e-6, "{what}: ωc {x} vs {y}");
+            }
+        }
+    }
+
+    /// identify: y scaled by c scales K by c; t shifted, an operating point
+    /// added and the input step scaled by `du` change nothing else (K / du).
+    #[test]
+    fn identify_transforms_with_its_record(
+        k in log_uniform(1e-2, 1e2), tau in log_uniform(1e-2, 1e2), d in 0.0f64..2.0,
+        c in log_uniform(1e-3, 1e3), t0 in -1e3f64..1e3, y0 in -1e3f64..1e3, du in log_uniform(1e-2, 1e2),
+    ) {
+        let exp = crate::identification::Experiment {
+            truth: StepModel::Fopdt { k, tau, delay: d * tau },
+            ts: tau / 50.0,
+            duration: 12.0 * tau + d * tau,
+            t_step: tau,
+            u0: 0.0,
+            du: 1.0,
+            y0: 0.0,
+        };
+        let (t, u, y) = exp.record(0.01, 7);
+        let opts = IdentifyOptions::default();
+        let base = identify(&t, &u, &y, &opts).map_err(|e| TestCaseError::fail(e.to_string()))?;
+        let params = |m: &StepModel| match *m {
+            StepModel::Fopdt { k, tau, delay } => (k, tau, delay),
+            StepModel::Sopdt { .. } => (f64::NAN, f64::NAN, f64::NAN),
+        };
+        let (kb, taub, db) = params(&base.model);
+        let ys: Vec<f64> = y.iter().map(|v| c * v + y0).collect();
+        let ts: Vec<f64> = t.iter().map(|v| v + t0).collect();
+        let us: Vec<f64> = u.iter().map(|v| du * v).collect();
+        let other = identify(&ts, &us, &ys, &opts).map_err(|e| TestCaseError::fail(e.to_string()))?;
+        prop_assert_eq!(
+            std::mem::discriminant(&base.model),
+            std::mem::discriminant(&other.model)
+        );
+        if base.model.gain().is_finite() {
+            let (ko, tauo, dob) = params(&other.model);
+            if kb.is_finite() {
+                prop_assert!(rel(ko, c * kb / du) < 1e-3, "K {kb} → {ko} (× {})", c / du);
+                prop_assert!(rel(tauo, taub) < 1e-3, "τ {taub} → {tauo}");
+                prop_assert!((dob - db).abs() < 1e-3 * taub, "delay {db} → {dob}");
+            } else {
+                prop_assert!(rel(other.model.gain(), c * base.model.gain() / du) < 1e-3);
+            }
+        }
+    }
 }
