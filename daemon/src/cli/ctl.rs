@@ -603,7 +603,7 @@ fn report(prefix: &str, a: &ReportArgs) -> Result<()> {
     } else {
         dir.join("failed.json")
     };
-    let text = std::fs::read_to_string(&path)
+    let text = crate::inputs::read_text(&path, crate::inputs::Limit::State)
         .with_context(|| format!("cannot read the report {}", path.display()))?;
     let v: serde_json::Value = serde_json::from_str(&text)
         .with_context(|| format!("{} is not valid JSON", path.display()))?;

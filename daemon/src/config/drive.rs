@@ -227,7 +227,7 @@ impl DriveConfig {
         a: &AxisConfig,
         bad: &mut Bad,
         warnings: &mut Vec<String>,
-        bus_loads: &mut Vec<(String, u32, f64, String)>,
+        bus_loads: &mut Vec<BusLoad>,
     ) -> (Option<Option<Plant>>, Option<Backend>) {
         match self {
             &DriveConfig::Sim {
@@ -293,7 +293,12 @@ impl DriveConfig {
                 let model = load_model(c.model.as_deref(), bad);
                 let link = canopen_link(c, a, bad);
                 if let (Some(rate), Some(_)) = (c.bitrate, &link) {
-                    bus_loads.push((c.interface.clone(), rate, a.rate_hz, a.name.clone()));
+                    bus_loads.push(BusLoad {
+                        interface: c.interface.clone(),
+                        bitrate: rate,
+                        rate_hz: a.rate_hz,
+                        axis: a.name.clone(),
+                    });
                 }
                 (model, link.map(Backend::Cia402))
             }
@@ -540,27 +545,40 @@ pub(super) fn frame_bits(bytes: u32) -> f64 {
     f64::from(47 + 8 * bytes) * 1.2
 }
 
+/// One CiA 402 axis's share of its CAN bus, for the whole-bus budget.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BusLoad {
+    /// The CAN interface.
+    pub interface: String,
+    /// Its configured bit rate (bit/s).
+    pub bitrate: u32,
+    /// The axis's loop rate (Hz): one RPDO, SYNC and TPDO per tick.
+    pub rate_hz: f64,
+    /// The axis.
+    pub axis: String,
+}
+
 /// The bus budget of the CiA 402 axes sharing an interface: per tick an
 /// RPDO (6 bytes), SYNC (0) and a TPDO (6). Above the bit rate is an error,
 /// above 70 % a warning (heartbeats, EMCY and SDO need the rest).
 pub(super) fn check_bus_loads(
-    loads: &[(String, u32, f64, String)],
+    loads: &[BusLoad],
     source: &str,
     errors: &mut Vec<String>,
     warnings: &mut Vec<String>,
 ) {
-    let mut interfaces: Vec<&str> = loads.iter().map(|l| l.0.as_str()).collect();
+    let mut interfaces: Vec<&str> = loads.iter().map(|l| l.interface.as_str()).collect();
     interfaces.sort_unstable();
     interfaces.dedup();
     for iface in interfaces {
-        let on: Vec<_> = loads.iter().filter(|l| l.0 == iface).collect();
-        let bitrate = on.iter().map(|l| l.1).min().unwrap_or(1).max(1);
+        let on: Vec<_> = loads.iter().filter(|l| l.interface == iface).collect();
+        let bitrate = on.iter().map(|l| l.bitrate).min().unwrap_or(1).max(1);
         let bits_per_s: f64 = on
             .iter()
-            .map(|l| l.2 * (2.0 * frame_bits(6) + frame_bits(0)))
+            .map(|l| l.rate_hz * (2.0 * frame_bits(6) + frame_bits(0)))
             .sum();
         let share = bits_per_s / f64::from(bitrate);
-        let names: Vec<&str> = on.iter().map(|l| l.3.as_str()).collect();
+        let names: Vec<&str> = on.iter().map(|l| l.axis.as_str()).collect();
         let text = format!(
             "CAN {iface} at {bitrate} bit/s: axes {} need {:.0} kbit/s of cyclic frames ({:.0} %)",
             names.join(", "),

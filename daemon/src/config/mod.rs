@@ -224,8 +224,8 @@ pub fn load(text: &str, source: &str) -> Result<Loaded> {
     let mut errors = Vec::new();
     let mut warnings = Vec::new();
     let mut ready = Vec::new();
-    // (interface, bit rate, loop rate, axis) of CiA 402 axes with a bit rate.
-    let mut bus_loads: Vec<(String, u32, f64, String)> = Vec::new();
+    // The CiA 402 axes with a bit rate, for the whole-bus budget.
+    let mut bus_loads: Vec<BusLoad> = Vec::new();
     if config.axis.is_empty() {
         errors.push(format!("{source}: no [[axis]] entries"));
     }

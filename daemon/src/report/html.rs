@@ -16,7 +16,7 @@ pub const FILE: &str = "report.html";
 /// Writes `dir/report.html` from what the stage directory holds; returns its path.
 pub fn write(dir: &Path) -> Result<PathBuf> {
     let read_json = |name: &str| -> Option<Value> {
-        let text = std::fs::read_to_string(dir.join(name)).ok()?;
+        let text = crate::inputs::read_text(&dir.join(name), crate::inputs::Limit::State).ok()?;
         serde_json::from_str(&text).ok()
     };
     let report = read_json("report.json")
@@ -24,7 +24,7 @@ pub fn write(dir: &Path) -> Result<PathBuf> {
         .with_context(|| format!("{}: no report.json or failed.json", dir.display()))?;
     let validation = read_json("validation.json");
     let svg = |name: &str| {
-        std::fs::read_to_string(dir.join(name))
+        crate::inputs::read_text(&dir.join(name), crate::inputs::Limit::State)
             .ok()
             .map(|s| inline_svg(&s))
     };

@@ -61,7 +61,9 @@ impl Trace {
 
 /// The predicted unit step `(t, y)` the stage wrote (`predicted-step.csv`).
 fn predicted_step(dir: &Path) -> Vec<(f64, f64)> {
-    let Ok(text) = std::fs::read_to_string(dir.join("predicted-step.csv")) else {
+    let Ok(text) =
+        crate::inputs::read_text(&dir.join("predicted-step.csv"), crate::inputs::Limit::State)
+    else {
         return Vec::new();
     };
     text.lines()

@@ -114,7 +114,10 @@ impl AxisControl {
                         self.current = saved;
                         self.persisted_id = id;
                         self.persisted = true;
-                        self.outcome = (control::outcome::APPLIED, id);
+                        self.outcome = Outcome {
+                            code: control::outcome::APPLIED,
+                            id,
+                        };
                         self.last_event = if validating {
                             format!(
                                 "applied #{id}; validating for {} s",
@@ -126,7 +129,10 @@ impl AxisControl {
                     }
                     Err(e) => {
                         self.persisted = false;
-                        self.outcome = (control::outcome::NOT_PERSISTED, id);
+                        self.outcome = Outcome {
+                            code: control::outcome::NOT_PERSISTED,
+                            id,
+                        };
                         self.last_event = format!(
                             "applied #{id} but NOT persisted ({e:#}): a restart would run #{}",
                             self.persisted_id
@@ -151,10 +157,13 @@ impl AxisControl {
                     "axis {}: #{id} passed its validation window",
                     self.name()
                 );
-                self.validations.0 += 1;
+                self.validations.passed += 1;
                 self.write_validation(id, "validated", String::new());
-                if self.outcome.1 == id && self.outcome.0 == control::outcome::APPLIED {
-                    self.outcome = (control::outcome::VALIDATED, id);
+                if self.outcome.id == id && self.outcome.code == control::outcome::APPLIED {
+                    self.outcome = Outcome {
+                        code: control::outcome::VALIDATED,
+                        id,
+                    };
                 }
                 self.last_event = format!(
                     "#{id} passed its validation window ({} s)",
@@ -176,12 +185,12 @@ impl AxisControl {
                 let (event_name, code) = if reason == RollbackReason::Requested {
                     ("rollback", control::outcome::ROLLED_BACK)
                 } else {
-                    self.validations.1 += 1;
+                    self.validations.rolled_back += 1;
                     ("validation-rollback", control::outcome::VALIDATION_ROLLBACK)
                 };
                 debug_assert_eq!(back.id, to);
                 self.write_validation(from, event_name, what.clone());
-                self.outcome = (code, from);
+                self.outcome = Outcome { code, id: from };
                 self.last_event = format!("{what}: #{from} → #{to}");
                 self.standing = back_standing;
                 match self.store.save(back.clone(), event_name) {
@@ -193,7 +202,10 @@ impl AxisControl {
                     Err(e) => {
                         self.current = back;
                         self.persisted = self.persisted_id == to;
-                        self.outcome = (control::outcome::NOT_PERSISTED, to);
+                        self.outcome = Outcome {
+                            code: control::outcome::NOT_PERSISTED,
+                            id: to,
+                        };
                         self.last_event = format!(
                             "{what}: #{from} → #{to}, NOT persisted ({e:#}): a restart would run #{}",
                             self.persisted_id
@@ -260,7 +272,10 @@ impl AxisControl {
                     Command::Install { .. } => {
                         self.last_event = format!("the loop refused the apply: {why}");
                         if let Some(staged) = self.installing.take() {
-                            self.outcome = (control::outcome::REFUSED, staged.id);
+                            self.outcome = Outcome {
+                                code: control::outcome::REFUSED,
+                                id: staged.id,
+                            };
                             self.retune = Retune::Staged(staged);
                         }
                         Some(event::FAILED)

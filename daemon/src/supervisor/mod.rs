@@ -76,7 +76,7 @@ struct AxisControl {
     /// Directory of the newest stage (for `report`).
     last_stage: Option<PathBuf>,
     /// What last happened to the controller (`control::outcome`) and its id.
-    outcome: (u32, u64),
+    outcome: Outcome,
     /// The controller the loop runs is on disk (a restart runs it).
     persisted: bool,
     /// The last event, in words (`status.message` when nothing else is said).
@@ -84,7 +84,7 @@ struct AxisControl {
     /// `[daemon] keep_stages`.
     keep_stages: usize,
     /// Applied controllers that passed / failed their validation window.
-    validations: (u64, u64),
+    validations: Validations,
     /// When the retune in progress was requested.
     retune_started: Option<Instant>,
     /// How long the last retune took, request to stage or failure (s).
@@ -92,6 +92,24 @@ struct AxisControl {
     /// The validation window running: the applied id, its start, what the
     /// loop did in it so far (sampled each supervisor cycle, for the page).
     validation: Option<(u64, Instant, crate::report::validation::Trace)>,
+}
+
+/// What last happened to an axis's controller, and to which.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Outcome {
+    /// One of `control::outcome`.
+    code: u32,
+    /// The controller (retune) id it is about.
+    id: u64,
+}
+
+/// How the validation windows of an axis's applies ended.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+struct Validations {
+    /// Applied controllers that passed their window.
+    passed: u64,
+    /// Applied controllers the window rolled back.
+    rolled_back: u64,
 }
 
 /// A design job's answer.
@@ -182,11 +200,14 @@ pub fn run(
             retune: Retune::Idle,
             installing: None,
             last_stage: None,
-            outcome: (control::outcome::NONE, 0),
+            outcome: Outcome {
+                code: control::outcome::NONE,
+                id: 0,
+            },
             persisted: true,
             last_event,
             keep_stages: daemon.keep_stages,
-            validations: (0, 0),
+            validations: Validations::default(),
             retune_started: None,
             last_retune_s: None,
             validation: None,

@@ -168,7 +168,10 @@ impl AxisControl {
                 staged.id,
                 staged.gate.reasons.join("; ")
             );
-            self.outcome = (control::outcome::REFUSED, staged.id);
+            self.outcome = Outcome {
+                code: control::outcome::REFUSED,
+                id: staged.id,
+            };
             self.last_event = m.clone();
             self.retune = Retune::Staged(staged);
             return Err(fail(Code::Refused, m));
@@ -208,7 +211,10 @@ impl AxisControl {
                 v.ticks
             ))
         );
-        self.outcome = (control::outcome::APPLYING, staged.id);
+        self.outcome = Outcome {
+            code: control::outcome::APPLYING,
+            id: staged.id,
+        };
         self.last_event = m.clone();
         self.installing = Some(staged);
         Ok(m)
@@ -289,9 +295,9 @@ impl AxisControl {
             staged_pm_deg: pm,
             staged_gm_db: gm,
             staged_gm_decrease_db: gm_down,
-            outcome: self.outcome.0,
+            outcome: self.outcome.code,
             persisted: u32::from(self.persisted),
-            outcome_id: self.outcome.1,
+            outcome_id: self.outcome.id,
             planned_s: match &self.retune {
                 Retune::Running { request, .. } => request.plan().duration_s,
                 _ => f64::NAN,
@@ -299,8 +305,8 @@ impl AxisControl {
             experiment_stage: u32::from(progress.stage as u8),
             experiment_done: progress.done,
             experiment_total: progress.total,
-            validations_passed: self.validations.0,
-            validation_rollbacks: self.validations.1,
+            validations_passed: self.validations.passed,
+            validation_rollbacks: self.validations.rolled_back,
             last_retune_s: self.last_retune_s.unwrap_or(f64::NAN),
             checked: standing,
             message: control::pack(&message),

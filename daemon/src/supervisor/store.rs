@@ -145,12 +145,24 @@ pub fn lock_state_dir(state_dir: &Path) -> Result<std::fs::File> {
     std::fs::create_dir_all(state_dir)
         .with_context(|| format!("cannot create the state dir {}", state_dir.display()))?;
     let path = state_dir.join("daemon.lock");
-    let f = std::fs::OpenOptions::new()
-        .create(true)
-        .truncate(false)
-        .write(true)
-        .open(&path)
-        .with_context(|| format!("cannot open {}", path.display()))?;
+    // O_NONBLOCK: a FIFO put there opens at once (or fails) instead of
+    // waiting for a reader; anything but a regular file is refused.
+    let f = {
+        use std::os::unix::fs::OpenOptionsExt as _;
+        std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .custom_flags(libc::O_NONBLOCK | libc::O_NOCTTY)
+            .open(&path)
+            .with_context(|| format!("cannot open {}", path.display()))?
+    };
+    if !f.metadata().is_ok_and(|m| m.is_file()) {
+        return Err(anyhow!(
+            "{} is not a regular file: remove it (the daemon's lock file)",
+            path.display()
+        ));
+    }
     // SAFETY: `f` is an open file for the duration of the call; flock only
     // changes the lock state of that descriptor and touches no memory.
     let rc = unsafe { libc::flock(f.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) };

@@ -519,7 +519,7 @@ fn special_files_are_refused_at_once_wherever_they_are_read() {
 #[test]
 fn a_fifo_or_dangling_link_in_the_state_dir_is_set_aside_and_the_history_used() {
     let (kp, ki, l) = VTOL_FOPI;
-    for special in ["fifo", "dangling"] {
+    for special in ["fifo", "dangling", "directory", "device"] {
         let (cfg, prefix, state) = sim();
         let dir = state.parent().expect("dir").to_path_buf();
         let good = stored(
@@ -533,19 +533,23 @@ fn a_fifo_or_dangling_link_in_the_state_dir_is_set_aside_and_the_history_used() 
         let vdir = axis_dir(&state, "vtol");
         write_json(&vdir.join("history/000001.json"), &good);
         let applied = vdir.join("applied.json");
-        if special == "fifo" {
-            mkfifo(&applied);
-        } else {
-            std::os::unix::fs::symlink(vdir.join("gone.json"), &applied).expect("link");
+        match special {
+            "fifo" => mkfifo(&applied),
+            "dangling" => {
+                std::os::unix::fs::symlink(vdir.join("gone.json"), &applied).expect("link")
+            }
+            "directory" => std::fs::create_dir_all(&applied).expect("dir"),
+            _ => std::os::unix::fs::symlink("/dev/zero", &applied).expect("link"),
         }
         let started = Instant::now();
         let (_, vtol, log) = start_and_read(&cfg, &prefix);
         assert!(started.elapsed() < Duration::from_secs(60));
         assert_eq!(vtol["active_id"], 1, "{special}: {log}");
-        let says = if special == "fifo" {
-            "is a FIFO"
-        } else {
-            "dangling symlink"
+        let says = match special {
+            "fifo" => "is a FIFO",
+            "dangling" => "dangling symlink",
+            "directory" => "is a directory",
+            _ => "is a character device",
         };
         assert!(log.contains(says), "{special}: {log}");
         assert_eq!(
@@ -554,6 +558,15 @@ fn a_fifo_or_dangling_link_in_the_state_dir_is_set_aside_and_the_history_used() 
             "{special}"
         );
     }
+    // A FIFO as the state dir's lock: refused at once, naming it.
+    let (cfg, _, state) = sim();
+    std::fs::create_dir_all(&state).expect("dir");
+    mkfifo(&state.join("daemon.lock"));
+    let started = Instant::now();
+    let (rc, err) = run_err(&["run", "--config", &cfg, "--duration", "1"]);
+    assert!(started.elapsed() < Duration::from_secs(30));
+    assert_ne!(rc, 0);
+    assert!(err.contains("daemon.lock"), "{err}");
 }
 
 /// Case 6: an output that is an input (same path, through a link, a hard
