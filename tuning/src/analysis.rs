@@ -70,11 +70,15 @@ pub fn analyze(plant: &Plant, controller: &Controller, opts: &MarginOptions) -> 
     let (stable, stability_test) = match (&ap, &mt) {
         (Check::Ran(a), _) => (a.stable, "argument-principle"),
         (_, Check::Ran(m)) => (m.stable, "matignon"),
-        _ => {
+        (
+            Check::NotApplicable { reason: why_ap, .. },
+            Check::NotApplicable { reason: why_mt, .. },
+        ) => {
             return Err(TuningError::NotApplicable {
                 test: "stability analysis",
-                reason: "neither the argument principle nor Matignon's test applies to this loop"
-                    .into(),
+                reason: format!(
+                    "neither the argument principle ({why_ap}) nor Matignon's test ({why_mt}) applies to this loop"
+                ),
             });
         }
     };

@@ -76,14 +76,21 @@ pub fn argument_principle(plant: &Plant, controller: &Controller) -> Result<Argu
     let (ord_cn, ord_cd) = controller.factor_orders();
     let top_d = d.degree() as f64 + ord_cd;
     let top_n = n.degree() as f64 + ord_cn;
-    if top_n >= top_d - 1e-12 && tau > 0.0 {
+    if top_n > top_d + 1e-12 && tau > 0.0 {
         return Err(TuningError::NotApplicable {
             test: "argument principle",
             reason: format!(
-                "neutral loop: the delayed term grows like s^{top_n} against s^{top_d}; the loop has no roll-off"
+                "the delayed term grows like s^{top_n} against s^{top_d}: an improper loop with dead time"
             ),
         });
     }
+    // A biproper loop with dead time is neutral: its high-frequency roots
+    // sit where |L(j∞) e^{−sτ}| = 1. With |L(j∞)| < 1 they are all in the
+    // left half-plane and the count below decides (on the large arc the
+    // delayed term stays inside a disk of radius < 1 about 1, so the
+    // correction at w_hi accounts for it exactly); with |L(j∞)| ≥ 1 infinitely
+    // many roots lie on or right of the imaginary axis.
+    let neutral = top_n >= top_d - 1e-12 && tau > 0.0;
     let n_eff = top_d.max(top_n);
 
     let delta = |w: f64| -> (Complex64, f64) {
@@ -157,25 +164,43 @@ pub fn argument_principle(plant: &Plant, controller: &Controller) -> Result<Argu
         }
     }
 
+    let rho_inf = if neutral { l_of(w_hi).norm() } else { 0.0 };
+    if rho_inf >= 1.0 - 1e-9 {
+        return Err(TuningError::NotApplicable {
+            test: "argument principle",
+            reason: format!(
+                "neutral loop (biproper with dead time) with |L(j∞)| = {rho_inf:.4} ≥ 1: infinitely many closed-loop roots lie on or right of the imaginary axis; filter the derivative (tf > 0) or lower its gain"
+            ),
+        });
+    }
     // The dead time's phase needs resolving only where the delayed term can
-    // move arg Δ: above `w_cut` it stays below 1e-3 of |D·Cd| (8 samples an
-    // octave checked), so arg Δ is arg(D·Cd) to within 1e-3 rad and a plain
-    // log grid follows it (the subdivision below still catches any turn). A
-    // controller corner far above the band (a large ki^(1/λ)) no longer asks
-    // for the delay's phase resolved up to there.
+    // wind Δ around the origin. Above `w_cut` the delay-free ratio
+    // |N·Cn/(D·Cd)| stays below (1 + |L(j∞)|)/2 < 1 (8 samples an octave,
+    // and beyond every plant pole and zero, where a resonance could peak
+    // between samples): there `Δ = D·Cd·(1 + r e^{−jωτ})` with the second
+    // factor inside a disk of radius < 1 about 1, so its phase changes by
+    // the difference of its end values, and a log grid follows arg(D·Cd).
+    // A controller corner far above the band (a large ki^(1/λ)) and a
+    // neutral loop's high frequencies no longer ask for the delay's phase
+    // resolved up to w_hi.
+    let below = 0.5 * (1.0 + rho_inf);
+    let plant_top = plant
+        .poles()
+        .iter()
+        .chain(plant.zeros())
+        .map(|r| r.norm())
+        .fold(0.0, f64::max);
     let w_cut = {
         let steps = ((w_hi / w_lo).log2() * 8.0).ceil().max(1.0) as usize;
         let at = |k: usize| w_lo * (w_hi / w_lo).powf(k as f64 / steps as f64);
         (0..=steps)
             .rev()
-            .find(|&k| delta(at(k)).1 > 1e-3)
+            .find(|&k| delta(at(k)).1 >= below)
             .map_or(w_lo, |k| at((k + 2).min(steps)))
+            .max(2.0 * plant_top)
+            .min(w_hi)
     };
-    let mut grid = base_grid(w_lo, w_cut.max(w_lo * (1.0 + 1e-9)), 40, tau, 0.2)?;
-    if w_cut < w_hi {
-        let tail = base_grid(w_cut, w_hi, 40, 0.0, 0.2)?;
-        grid.extend(tail.into_iter().skip(1));
-    }
+    let grid = base_grid(w_lo, w_cut.max(w_lo * (1.0 + 1e-9)), 40, tau, 0.2)?;
     let (d_lo, _) = delta(w_lo);
     let mut arg_prev = d_lo.arg();
     let start = crate::frequency::nearest_branch(if delta0.re < 0.0 { PI } else { 0.0 }, arg_prev);
@@ -217,6 +242,34 @@ pub fn argument_principle(plant: &Plant, controller: &Controller) -> Result<Argu
             }
             prev_w = wr;
         }
+    }
+    // Above w_cut: arg(D·Cd) on a log grid, the bounded factor by its ends;
+    // the distance to −1 is at least |1 − |L|| there (the delay only turns L).
+    if w_cut < w_hi {
+        let dcd = |w: f64| {
+            let f = controller.factors(w);
+            d.eval_jw(w).0 * f.den
+        };
+        let factor_start = (delta(last_w).0 / dcd(last_w)).arg();
+        let mut dcd_prev = dcd(last_w).arg();
+        let mut w_prev = last_w;
+        for &w in &base_grid(w_cut, w_hi, 40, 0.0, 0.2)?[1..] {
+            let mut stack = vec![w];
+            while let Some(wr) = stack.pop() {
+                let step = crate::frequency::wrap_pi(dcd(wr).arg() - dcd_prev);
+                if step.abs() > 0.5 && wr / w_prev > 1.0 + 1e-12 {
+                    stack.push(wr);
+                    stack.push(0.5 * (w_prev + wr));
+                    continue;
+                }
+                unwrapped += step;
+                dcd_prev = dcd(wr).arg();
+                w_prev = wr;
+                min_distance = min_distance.min((1.0 - l_of(wr).norm()).abs());
+            }
+        }
+        let factor_end = (delta(w_hi).0 / dcd(w_hi)).arg();
+        unwrapped += crate::frequency::wrap_pi(factor_end - factor_start);
     }
     // The grid minimum is within a step of the true one: refine it (a sharp
     // minimum read off the grid was 0.3-1.6 % high) to 1e-10 in ln ω.

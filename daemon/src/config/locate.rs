@@ -15,26 +15,30 @@ pub(super) fn find_daemon_key(text: &str, key: &str) -> String {
     String::new()
 }
 
+/// The lines of the `index`-th `[[axis]]` block, each with its byte offset.
+fn axis_block(text: &str, index: usize) -> impl Iterator<Item = (usize, &str)> {
+    let mut seen: Option<usize> = None;
+    let mut offset = 0;
+    text.split_inclusive('\n').filter_map(move |line| {
+        let at = offset;
+        offset += line.len();
+        if line.trim_start().starts_with("[[axis]]") {
+            seen = Some(seen.map_or(0, |s| s + 1));
+            return None;
+        }
+        (seen == Some(index)).then_some((at, line))
+    })
+}
+
 /// Line and column of `key =` inside the `index`-th `[[axis]]` block.
 pub(super) fn locate(text: &str, index: usize, key: &str) -> Option<(usize, usize)> {
     // `drive.plant` is `plant = …` under `[axis.drive]`.
     let key = key.rsplit('.').next().unwrap_or(key);
-    let mut seen = None;
-    let mut offset = 0;
-    for line in text.split_inclusive('\n') {
+    axis_block(text, index).find_map(|(at, line)| {
         let t = line.trim_start();
-        if t.starts_with("[[axis]]") {
-            seen = Some(seen.map_or(0, |s: usize| s + 1));
-        } else if seen == Some(index)
-            && t.starts_with(key)
-            && t[key.len()..].trim_start().starts_with('=')
-        {
-            let col = line.len() - t.len();
-            return Some(line_col(text, offset + col));
-        }
-        offset += line.len();
-    }
-    None
+        (t.starts_with(key) && t[key.len()..].trim_start().starts_with('='))
+            .then(|| line_col(text, at + line.len() - t.len()))
+    })
 }
 
 /// Line and column of a key or a table (`controller` is the
@@ -43,17 +47,10 @@ pub(super) fn locate(text: &str, index: usize, key: &str) -> Option<(usize, usiz
 pub fn key_position(text: &str, index: usize, key: &str) -> Option<(usize, usize)> {
     locate(text, index, key).or_else(|| {
         let header = format!("[axis.{key}]");
-        let mut seen = None;
-        let mut offset = 0;
-        for line in text.split_inclusive('\n') {
+        axis_block(text, index).find_map(|(at, line)| {
             let t = line.trim_start();
-            if t.starts_with("[[axis]]") {
-                seen = Some(seen.map_or(0, |s: usize| s + 1));
-            } else if seen == Some(index) && t.starts_with(&header) {
-                return Some(line_col(text, offset + line.len() - t.len()));
-            }
-            offset += line.len();
-        }
-        None
+            t.starts_with(&header)
+                .then(|| line_col(text, at + line.len() - t.len()))
+        })
     })
 }

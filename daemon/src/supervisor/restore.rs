@@ -114,6 +114,23 @@ fn recurrence_at_rate(a: &AppliedController, axis: &ReadyAxis) -> Result<AtRate,
     })
 }
 
+/// The loop's coefficients of `sections` and `fir` at the axis's rate and
+/// output limits.
+fn runtime_coefficients(
+    sections: Vec<Section>,
+    fir: Vec<f64>,
+    axis: &ReadyAxis,
+) -> Result<DiscreteCoefficients, String> {
+    DiscreteCoefficients::with_fir(
+        sections,
+        fir,
+        1.0 / axis.config.rate_hz,
+        axis.config.output_min,
+        axis.config.output_max,
+    )
+    .map_err(|e| e.to_string())
+}
+
 /// Runtime coefficients of a stored controller at the axis's rate and limits.
 pub(super) fn coefficients_of(
     a: &AppliedController,
@@ -124,15 +141,7 @@ pub(super) fn coefficients_of(
         fir,
         note,
     } = recurrence_at_rate(a, axis)?;
-    let c = DiscreteCoefficients::with_fir(
-        sections,
-        fir,
-        1.0 / axis.config.rate_hz,
-        axis.config.output_min,
-        axis.config.output_max,
-    )
-    .map_err(|e| e.to_string())?;
-    Ok((c, note))
+    Ok((runtime_coefficients(sections, fir, axis)?, note))
 }
 
 /// Where a stored controller's [`CheckedFor`] differs from `axis`: `was
@@ -205,14 +214,7 @@ pub(super) fn admit_stored(a: &AppliedController, axis: &ReadyAxis) -> Result<Ad
         identified.as_ref().map(|p| (p, "identified model")),
     )
     .map_err(|door::Refused(why)| SetAside::Refused(why))?;
-    let coefficients = DiscreteCoefficients::with_fir(
-        sections,
-        fir,
-        1.0 / axis.config.rate_hz,
-        axis.config.output_min,
-        axis.config.output_max,
-    )
-    .map_err(|e| SetAside::Refused(e.to_string()))?;
+    let coefficients = runtime_coefficients(sections, fir, axis).map_err(SetAside::Refused)?;
     let mut notes: Vec<String> = rate_note.into_iter().collect();
     if a.checked_for.is_none() {
         notes.push(format!(

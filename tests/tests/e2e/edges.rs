@@ -376,3 +376,45 @@ fn afopi_on_the_scaled_and_negated_vtol_gives_the_papers_design() {
         assert!((f(&v["controller"], "kp") / kp - 1.0).abs() < 1e-3, "{v}");
     }
 }
+
+/// Case 6: an ideal PID (tf = 0) on a FOPDT is a neutral loop: decided when
+/// |L(j∞)| = kd·K/τ < 1, refused with that figure otherwise.
+#[test]
+fn analyze_decides_a_neutral_loop_and_refuses_one_with_a_high_frequency_gain_of_one() {
+    let dir = tempdir();
+    let p = dir.join("p.toml");
+    std::fs::write(&p, "kind = \"fopdt\"\nk = 1.0\ntau = 1.0\ndelay = 0.1\n").expect("write");
+    let ps = p.to_str().expect("utf8");
+    for (kp, kd, stable) in [(2.0, 0.5, true), (-2.0, 0.5, false)] {
+        let c = dir.join("c.toml");
+        std::fs::write(
+            &c,
+            format!("kind = \"pid\"\nkp = {kp}\nki = 1.0\nkd = {kd}\ntf = 0.0\n"),
+        )
+        .expect("write");
+        let v = run_json(&[
+            "analyze",
+            "--plant",
+            ps,
+            "--controller",
+            c.to_str().expect("utf8"),
+            "--json",
+        ]);
+        assert_eq!(v["stable"], stable, "{v}");
+    }
+    let c = dir.join("c.toml");
+    std::fs::write(
+        &c,
+        "kind = \"pid\"\nkp = 2.0\nki = 1.0\nkd = 1.5\ntf = 0.0\n",
+    )
+    .expect("write");
+    let (rc, err) = run_err(&[
+        "analyze",
+        "--plant",
+        ps,
+        "--controller",
+        c.to_str().expect("utf8"),
+    ]);
+    assert_eq!(rc, 1);
+    assert!(err.contains("|L(j∞)| = 1.5000 ≥ 1"), "{err}");
+}

@@ -518,3 +518,73 @@ proptest! {
         }
     }
 }
+
+// ------------------------------------------------------------ neutral loops
+
+/// The (n, n) Padé approximant of e^{−sT}: numerator and denominator,
+/// descending powers of s.
+fn pade(n: usize, t: f64) -> (Vec<f64>, Vec<f64>) {
+    let fact = |k: usize| (1..=k).map(|i| i as f64).product::<f64>();
+    let c = |k: usize| fact(2 * n - k) * fact(n) / (fact(2 * n) * fact(k) * fact(n - k));
+    let mut num = Vec::new();
+    let mut den = Vec::new();
+    for k in (0..=n).rev() {
+        let tk = c(k) * t.powi(k as i32);
+        num.push(if k % 2 == 1 { -tk } else { tk });
+        den.push(tk);
+    }
+    (num, den)
+}
+
+/// An ideal PID (no derivative filter) on a FOPDT is a neutral loop:
+/// biproper with dead time, |L(j∞)| = kd·K/τ. Below 1 the argument
+/// principle decides it, and its verdict and root count agree with the same
+/// loop whose dead time is a high-order Padé approximant (a rational loop,
+/// independent of the neutral handling); at or above 1 it is refused with
+/// that figure.
+#[test]
+fn neutral_loops_are_decided_and_agree_with_a_pade_approximant() {
+    let (k, tau, delay) = (1.0, 1.0, 0.1);
+    let p = Plant::fopdt(k, tau, delay).expect("plant");
+    let (pn, pd) = pade(8, delay);
+    let rational =
+        Plant::tf(&poly_mul(&[k], &pn), &poly_mul(&[tau, 1.0], &pd), 0.0).expect("padé plant");
+    let mut decided = 0;
+    let mut unstable = 0;
+    for kp in [-2.0, 0.5, 2.0, 5.0] {
+        for ki in [0.2, 1.0, 3.0] {
+            for kd in [0.1, 0.5, 0.9] {
+                let c = Controller::Pid {
+                    kp,
+                    ki,
+                    kd,
+                    tf: 0.0,
+                };
+                let neutral = argument_principle(&p, &c).expect("decided below |L(j∞)| = 1");
+                let reference = argument_principle(&rational, &c).expect("rational loop");
+                assert_eq!(
+                    (neutral.stable, neutral.unstable_poles),
+                    (reference.stable, reference.unstable_poles),
+                    "kp {kp}, ki {ki}, kd {kd}"
+                );
+                decided += 1;
+                unstable += usize::from(!neutral.stable);
+            }
+        }
+    }
+    assert_eq!(decided, 36);
+    assert!(
+        unstable > 0 && unstable < decided,
+        "both verdicts occur: {unstable}"
+    );
+    let c = Controller::Pid {
+        kp: 2.0,
+        ki: 1.0,
+        kd: 1.5,
+        tf: 0.0,
+    };
+    let e = argument_principle(&p, &c)
+        .expect_err("|L(j∞)| = 1.5")
+        .to_string();
+    assert!(e.contains("|L(j∞)| = 1.5000"), "{e}");
+}
