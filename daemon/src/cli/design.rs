@@ -387,9 +387,24 @@ fn afopi(a: AfopiArgs) -> Result<()> {
             }
         );
     }
-    // The GM the sweep maximised (band of the paper), next to the wide-band one.
-    out.insert("gain_margin_db".into(), margin(Some(d.gain_margin_db)));
-    out.insert("phase_crossover".into(), num(Some(d.phase_crossover)));
+    // The GM the sweep maximised (band of the paper); where the band holds no
+    // phase crossover, the one of the wider analysis (±3 decades) stands: a
+    // crossover above the band is a finite margin, not "infinite".
+    out.insert(
+        "gain_margin_in_band_db".into(),
+        margin(Some(d.gain_margin_db)),
+    );
+    if d.gain_margin_db.is_finite() {
+        out.insert("gain_margin_db".into(), margin(Some(d.gain_margin_db)));
+        out.insert("phase_crossover".into(), num(Some(d.phase_crossover)));
+    } else if let Ok(wide) = analyze(&plant, &d.controller, &MarginOptions::around(a.wc, 6.0)) {
+        // Six decades where the dead time allows it (the scan is sized first).
+        out.insert(
+            "gain_margin_db".into(),
+            margin(Some(wide.margins.gain_margin_db)),
+        );
+        out.insert("phase_crossover".into(), num(wide.margins.phase_crossover));
+    }
     if a.sweep {
         // `null` marks an infeasible λ; a margin without a phase crossover in
         // the band is `"infinite"`, never `null`.

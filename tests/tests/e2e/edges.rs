@@ -418,3 +418,28 @@ fn analyze_decides_a_neutral_loop_and_refuses_one_with_a_high_frequency_gain_of_
     assert_eq!(rc, 1);
     assert!(err.contains("|L(j∞)| = 1.5000 ≥ 1"), "{err}");
 }
+
+/// Case 3: a phase crossover above ωc·10^band is a finite gain margin (117 dB
+/// here), not "infinite"; the in-band figure the sweep maximised is kept
+/// beside it.
+#[test]
+fn afopi_reports_a_phase_crossover_above_its_band() {
+    let dir = tempdir();
+    let p = dir.join("p.toml");
+    std::fs::write(&p, "kind = \"fopdt\"\nk = 1.0\ntau = 1.0\ndelay = 0.001\n").expect("write");
+    let v = run_json(&[
+        "design",
+        "afopi",
+        "--plant",
+        p.to_str().expect("utf8"),
+        "--wc",
+        "0.5",
+        "--pm",
+        "60",
+        "--json",
+    ]);
+    assert_eq!(v["gain_margin_in_band_db"], "infinite", "{v}");
+    let gm = f(&v, "gain_margin_db");
+    assert!((gm - 117.0).abs() < 1.0, "{v}");
+    assert!(f(&v, "phase_crossover") > 0.5 * 100.0, "{v}");
+}

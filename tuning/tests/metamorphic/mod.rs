@@ -588,3 +588,65 @@ fn neutral_loops_are_decided_and_agree_with_a_pade_approximant() {
         .to_string();
     assert!(e.contains("|L(j∞)| = 1.5000"), "{e}");
 }
+
+// ------------------------------------------- the integer rules, flat FO-PI
+
+use fractune_tuning::design::{PidType, flat_fo_pi, simc, ziegler_nichols};
+use fractune_tuning::frequency::phase_slope;
+
+/// The parallel gains of an integer PID.
+fn pid(c: &Controller) -> (f64, f64, f64, f64) {
+    match *c {
+        Controller::Pid { kp, ki, kd, tf } => (kp, ki, kd, tf),
+        ref other => panic!("expected pid, got {other:?}"),
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: cases(64), ..ProptestConfig::default() })]
+
+    /// ZN and SIMC: a plant a times stronger gets gains / a; b times faster
+    /// gets ki × b, kd / b, tf / b (the same loop in scaled time).
+    #[test]
+    fn integer_rules_scale_with_the_plant(
+        k in log_uniform(1e-3, 1e3), tau in log_uniform(1e-3, 1e3), d in 0.05f64..3.0,
+        a in log_uniform(1e-3, 1e3), b in log_uniform(1e-2, 1e2),
+    ) {
+        let close = |x: f64, y: f64| x == y || rel(x, y) < 1e-9;
+        // ZN from the ultimate point of the plant: Ku / a, Tu / b.
+        let (ku, tu) = (1.0 / k, 4.0 * d * tau);
+        for kind in [PidType::Pi, PidType::Pid] {
+            let base = pid(&ziegler_nichols(ku, tu, kind, 10.0).expect("zn"));
+            let strong = pid(&ziegler_nichols(ku / a, tu, kind, 10.0).expect("zn"));
+            let fast = pid(&ziegler_nichols(ku, tu / b, kind, 10.0).expect("zn"));
+            prop_assert!(close(strong.0, base.0 / a) && close(strong.1, base.1 / a) && close(strong.2, base.2 / a));
+            prop_assert!(close(fast.0, base.0) && close(fast.1, base.1 * b) && close(fast.2, base.2 / b));
+            prop_assert!(close(fast.3, base.3 / b), "tf {} → {}", base.3, fast.3);
+        }
+        let p = |k: f64, tau: f64, delay: f64| Plant::fopdt(k, tau, delay).expect("plant");
+        let base = pid(&simc(&p(k, tau, d * tau), None, 10.0).expect("simc"));
+        let strong = pid(&simc(&p(a * k, tau, d * tau), None, 10.0).expect("simc"));
+        let fast = pid(&simc(&p(k, tau / b, d * tau / b), None, 10.0).expect("simc"));
+        prop_assert!(rel(strong.0, base.0 / a) < 1e-9 && rel(strong.1, base.1 / a) < 1e-9);
+        prop_assert!(rel(fast.0, base.0) < 1e-9 && rel(fast.1, base.1 * b) < 1e-9);
+    }
+
+    /// The flat FO-PI (the relay fallback): a·G gives kp / a; G(s/b) at b·ωc
+    /// gives ki·b^λ; λ and kp otherwise unchanged.
+    #[test]
+    fn flat_fo_pi_scales_with_the_plant(
+        tf in any_plant(), a in log_uniform(1e-3, 1e3), b in log_uniform(1e-2, 1e2),
+        phase in -160.0f64..-100.0, pm in 35.0f64..75.0,
+    ) {
+        let p = tf.plant();
+        let Some(wc) = design_point(&p, phase) else { return Ok(()) };
+        let on = |p: &Plant, w: f64| {
+            flat_fo_pi(w, pm, p.response(w), phase_slope(p.response(w), p.derivative(w)))
+                .map(|d| d.controller)
+        };
+        let base = on(&p, wc);
+        same_fo_pi(&base, &on(&tf.gain(a).plant(), wc), 1.0 / a, 1.0)?;
+        let lambda = base.as_ref().map_or(1.0, |c| fo_pi(c).2);
+        same_fo_pi(&base, &on(&tf.faster(b).plant(), b * wc), 1.0, b.powf(lambda))?;
+    }
+}
