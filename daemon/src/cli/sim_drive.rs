@@ -10,8 +10,8 @@ use crate::files::load_plant;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use fractune_drivers::modbus::server;
-use fractune_drivers::sim::SimOptions;
 use fractune_drivers::sim::peer::{Faults, ModbusPeer, PeerState, PlantThread};
+use fractune_drivers::sim::{SimOptions, Window};
 use std::io::Write as _;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -65,10 +65,10 @@ pub struct SimDriveArgs {
     pub seed: u64,
     /// Answer nothing from START for DURATION seconds (`START:DURATION`).
     #[arg(long, value_name = "START:DURATION", value_parser = parse_window)]
-    pub silent: Option<(f64, f64)>,
+    pub silent: Option<Window>,
     /// Be in fault from START for DURATION seconds (status bit; plant input zero).
     #[arg(long, value_name = "START:DURATION", value_parser = parse_window)]
-    pub fault: Option<(f64, f64)>,
+    pub fault: Option<Window>,
     /// Drop every N-th request unanswered.
     #[arg(long, default_value_t = 0)]
     pub drop_every: u32,
@@ -81,7 +81,7 @@ pub struct SimDriveArgs {
 }
 
 /// Parses `START:DURATION` (seconds, start ≥ 0, duration > 0).
-fn parse_window(s: &str) -> Result<(f64, f64), String> {
+fn parse_window(s: &str) -> Result<Window, String> {
     let (a, d) = s
         .split_once(':')
         .ok_or_else(|| format!("`{s}` is not START:DURATION"))?;
@@ -90,7 +90,10 @@ fn parse_window(s: &str) -> Result<(f64, f64), String> {
     if a < 0.0 || d <= 0.0 {
         return Err(format!("`{s}`: need start ≥ 0 and duration > 0"));
     }
-    Ok((a, d))
+    Ok(Window {
+        start_s: a,
+        duration_s: d,
+    })
 }
 
 /// Runs `fractune sim-drive`.

@@ -265,8 +265,8 @@ impl DriveConfig {
                             seed,
                             u_min: a.output_min,
                             u_max: a.output_max,
-                            dropout: dropout_s.map(|[a, d]| (a, d)),
-                            fault: fault_s.map(|[a, d]| (a, d)),
+                            dropout: dropout_s.map(window),
+                            fault: fault_s.map(window),
                             ..fractune_drivers::sim::SimOptions::default()
                         };
                         let ts = 1.0 / a.rate_hz;
@@ -451,6 +451,14 @@ pub(super) fn check_drive_claims(
                 axes[i].name, b.name
             ));
         }
+    }
+}
+
+/// A `[start_s, duration_s]` key as the simulator's window.
+fn window([start_s, duration_s]: [f64; 2]) -> fractune_drivers::sim::Window {
+    fractune_drivers::sim::Window {
+        start_s,
+        duration_s,
     }
 }
 

@@ -106,7 +106,10 @@ fn vcan_cia402_master_drives_the_simulated_node_through_its_states_and_faults() 
     let Some(iface) = iface() else { return };
     let plant = Plant::fopdt(2.0, 0.05, 0.0).expect("plant");
     let state = PeerState::new(Faults {
-        fault: Some((2.0, 0.3)),
+        fault: Some(crate::sim::Window {
+            start_s: 2.0,
+            duration_s: 0.3,
+        }),
         ..Faults::default()
     });
     let _plant = plant_thread(&plant, &state);

@@ -33,11 +33,27 @@ pub struct SimOptions {
     pub gain_scale: f64,
     /// Seed of the noise generator.
     pub seed: u64,
-    /// A communication loss `(start, duration)` in seconds: [`SimulatedAxis::read`]
-    /// delivers no fresh measurement then (the plant runs on).
-    pub dropout: Option<(f64, f64)>,
-    /// A drive fault `(start, duration)` in seconds: [`SimulatedAxis::read`] flags it.
-    pub fault: Option<(f64, f64)>,
+    /// A communication loss: [`SimulatedAxis::read`] delivers no fresh
+    /// measurement then (the plant runs on).
+    pub dropout: Option<Window>,
+    /// A drive fault: [`SimulatedAxis::read`] flags it.
+    pub fault: Option<Window>,
+}
+
+/// A stretch of simulated time, `[start_s, start_s + duration_s)`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Window {
+    /// Its start (s since the simulation began).
+    pub start_s: f64,
+    /// Its length (s).
+    pub duration_s: f64,
+}
+
+impl Window {
+    /// Whether `t` lies in it.
+    pub fn contains(&self, t: f64) -> bool {
+        t >= self.start_s && t < self.start_s + self.duration_s
+    }
 }
 
 impl Default for SimOptions {
@@ -131,7 +147,7 @@ impl SimulatedAxis {
     /// dropout the last one delivered; the fault flag during a configured fault.
     pub fn read(&mut self) -> Reading {
         let t = self.t;
-        let within = |w: Option<(f64, f64)>| w.is_some_and(|(a, d)| t >= a && t < a + d);
+        let within = |w: Option<Window>| w.is_some_and(|w| w.contains(t));
         let fault = within(self.options.fault);
         if within(self.options.dropout) {
             return Reading {

@@ -19,7 +19,7 @@
 //! Any other address is answered with exception 2 (illegal data address);
 //! a request for another unit id gets no reply (as on a shared RTU bus).
 
-use super::{SimOptions, SimulatedAxis};
+use super::{SimOptions, SimulatedAxis, Window};
 use crate::error::{DriverError, Result};
 use fractune_tuning::Plant;
 use std::future::Future;
@@ -59,10 +59,10 @@ pub mod address {
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Faults {
     /// No replies at all (and no heartbeat, no PDOs) during `(start, duration)`.
-    pub silent: Option<(f64, f64)>,
+    pub silent: Option<Window>,
     /// The drive is in fault during `(start, duration)`: status bit, EMCY on
     /// CAN, plant input zero.
-    pub fault: Option<(f64, f64)>,
+    pub fault: Option<Window>,
     /// Drop every n-th request unanswered (0: none).
     pub drop_every: u32,
     /// Delay every reply by this much.
@@ -201,8 +201,7 @@ impl PlantThread {
                 let start = Instant::now();
                 let mut next = start;
                 let faults = state.faults;
-                let within =
-                    |w: Option<(f64, f64)>, t: f64| w.is_some_and(|(a, d)| t >= a && t < a + d);
+                let within = |w: Option<Window>, t: f64| w.is_some_and(|w| w.contains(t));
                 while !halt.load(Ordering::Relaxed) {
                     let t = axis.time();
                     if faults.fault.is_some() {

@@ -11,6 +11,16 @@ use num_complex::Complex64;
 use serde::Serialize;
 use std::f64::consts::PI;
 
+/// What one relay test says of the plant's phase: at the frequency it
+/// oscillated at (`omega`), the plant phase `φ` (rad) and the loop phase `ψ`
+/// (rad) there.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct PhasePoint {
+    omega: f64,
+    plant_phase: f64,
+    loop_phase: f64,
+}
+
 /// Settings of one relay test.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct RelaySettings {
@@ -634,14 +644,18 @@ impl RelaySearch {
     /// The plant phase `arg G(jω_n)` each test measured (its first-harmonic
     /// ratio), on the branch continuous with the loop phase at which it
     /// oscillated, `ψ_n = arg G(jω_n) − ω_n θ_n ∈ (−2π, 0]` (−π less the
-    /// hysteresis lag): `(ω_n, φ_n, ψ_n)`.
-    fn phase_points(&self) -> Vec<(f64, f64, f64)> {
+    /// hysteresis lag).
+    fn phase_points(&self) -> Vec<PhasePoint> {
         self.tests
             .iter()
             .map(|t| {
                 let raw = t.plant_response().arg() - t.omega * t.theta;
                 let psi = wrap_pi(raw + PI) - PI;
-                (t.omega, psi + t.omega * t.theta, psi)
+                PhasePoint {
+                    omega: t.omega,
+                    plant_phase: psi + t.omega * t.theta,
+                    loop_phase: psi,
+                }
             })
             .collect()
     }
@@ -656,19 +670,26 @@ impl RelaySearch {
     fn phase_theta(&self) -> Option<f64> {
         let wc = self.s.target;
         let mut pts = self.phase_points();
-        pts.sort_by(|a, b| (a.0 - wc).abs().total_cmp(&(b.0 - wc).abs()));
-        let mut near: Vec<(f64, f64, f64)> = Vec::new();
+        pts.sort_by(|a, b| (a.omega - wc).abs().total_cmp(&(b.omega - wc).abs()));
+        let mut near: Vec<PhasePoint> = Vec::new();
         for p in pts {
-            if near.len() < 3 && near.iter().all(|q| (q.0 - p.0).abs() > 1e-6 * wc) {
+            if near.len() < 3 && near.iter().all(|q| (q.omega - p.omega).abs() > 1e-6 * wc) {
                 near.push(p);
             }
         }
         let phi = match near.as_slice() {
-            [a, b, c] => lagrange(&[a.0, b.0, c.0], &[a.1, b.1, c.1], wc),
-            [a, b] => a.1 + (wc - a.0) / (b.0 - a.0) * (b.1 - a.1),
+            [a, b, c] => lagrange(
+                &[a.omega, b.omega, c.omega],
+                &[a.plant_phase, b.plant_phase, c.plant_phase],
+                wc,
+            ),
+            [a, b] => {
+                a.plant_phase
+                    + (wc - a.omega) / (b.omega - a.omega) * (b.plant_phase - a.plant_phase)
+            }
             _ => return None,
         };
-        let theta = (phi - near[0].2) / wc;
+        let theta = (phi - near[0].loop_phase) / wc;
         (theta.is_finite() && theta > 0.0).then_some(theta)
     }
 
