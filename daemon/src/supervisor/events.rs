@@ -91,7 +91,11 @@ impl AxisControl {
                 let staged = self.installing.take().filter(|s| s.id == id)?;
                 let validating = self.axis.config.apply.validation_s > 0.0;
                 if validating {
-                    self.validation = Some((id, Instant::now(), Default::default()));
+                    self.validation = Some(ValidationWindow {
+                        id,
+                        start: Instant::now(),
+                        trace: Default::default(),
+                    });
                 }
                 // What it was checked for goes with it: a restart checks it
                 // against the config it then runs.
@@ -353,7 +357,7 @@ impl AxisControl {
 
     /// Samples the validation window running, if any.
     pub(super) fn sample_validation(&mut self) {
-        if let Some((_, start, trace)) = &mut self.validation {
+        if let Some(ValidationWindow { start, trace, .. }) = &mut self.validation {
             let sh = &self.handle.shared;
             trace.push(
                 start.elapsed().as_secs_f64(),
@@ -367,7 +371,12 @@ impl AxisControl {
     /// The validation window of `id` ended (`outcome`): its files and the
     /// stage's page, written off the supervisor thread.
     pub(super) fn write_validation(&mut self, id: u64, outcome: &'static str, reason: String) {
-        let Some((window_id, _, trace)) = self.validation.take() else {
+        let Some(ValidationWindow {
+            id: window_id,
+            trace,
+            ..
+        }) = self.validation.take()
+        else {
             return;
         };
         if window_id != id {

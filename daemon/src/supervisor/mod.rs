@@ -91,7 +91,7 @@ struct AxisControl {
     last_retune_s: Option<f64>,
     /// The validation window running: the applied id, its start, what the
     /// loop did in it so far (sampled each supervisor cycle, for the page).
-    validation: Option<(u64, Instant, crate::report::validation::Trace)>,
+    validation: Option<ValidationWindow>,
 }
 
 /// What last happened to an axis's controller, and to which.
@@ -101,6 +101,16 @@ struct Outcome {
     code: u32,
     /// The controller (retune) id it is about.
     id: u64,
+}
+
+/// A validation window running after an apply: what the loop did in it.
+struct ValidationWindow {
+    /// The applied controller's id.
+    id: u64,
+    /// When it was installed.
+    start: Instant,
+    /// y, setpoint and u sampled each supervisor cycle, for the page.
+    trace: crate::report::validation::Trace,
 }
 
 /// How the validation windows of an axis's applies ended.

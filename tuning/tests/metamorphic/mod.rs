@@ -650,3 +650,40 @@ proptest! {
         same_fo_pi(&base, &on(&tf.faster(b).plant(), b * wc), 1.0, b.powf(lambda))?;
     }
 }
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: cases(48), ..ProptestConfig::default() })]
+
+    /// A far pole (50 × the gain crossover ωg) added to the loop lowers the
+    /// phase margin by atan(ωg/p) (the crossover itself moves by 0.02 %),
+    /// and keeps a stable loop stable.
+    #[test]
+    fn analyze_a_far_pole_costs_the_phase_it_adds_at_crossover(
+        tf in any_plant(), phase in -160.0f64..-100.0, pm in 35.0f64..75.0,
+    ) {
+        let p = tf.plant();
+        let Some(wc) = design_point(&p, phase) else { return Ok(()) };
+        let Ok(d) = afopi(&p, &spec(wc, pm)) else { return Ok(()) };
+        let opts = MarginOptions::around(wc, 3.0);
+        let base = analyze(&p, &d.controller, &opts).map_err(|e| TestCaseError::fail(e.to_string()))?;
+        let (Some(pm0), Some(wg)) = (base.margins.phase_margin_deg, base.margins.gain_crossover) else {
+            return Ok(());
+        };
+        let pole = 50.0 * wg;
+        let slower = Tf {
+            den: poly_mul(&tf.den, &[1.0 / pole, 1.0]),
+            ..tf.clone()
+        };
+        let other = analyze(&slower.plant(), &d.controller, &opts)
+            .map_err(|e| TestCaseError::fail(e.to_string()))?;
+        let expected = (wg / pole).atan().to_degrees();
+        let pm1 = other.margins.phase_margin_deg.expect("a crossover still");
+        prop_assert!(
+            ((pm0 - pm1) - expected).abs() < 0.1 * expected + 0.01,
+            "PM {pm0} → {pm1}, expected a drop of {expected}"
+        );
+        if base.stable && pm1 > 5.0 {
+            prop_assert!(other.stable, "a far pole destabilised a loop with PM {pm1}");
+        }
+    }
+}
