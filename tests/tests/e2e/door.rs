@@ -63,26 +63,34 @@ fn json_of(text: &str) -> Value {
     serde_json::from_str(text).expect("json")
 }
 
+/// A daemon on sim.toml restarted over a VTOL `applied.json` of the release
+/// before the door (#`id`, the paper's FO-PI, no `checked_for`): the file's
+/// path, the VTOL's status, the log and the config with its prefix.
+fn restart_over_a_legacy_vtol_file(id: u64) -> (PathBuf, Value, String, (String, String)) {
+    let (cfg, prefix, state) = sim();
+    let dir = state.parent().expect("dir").to_path_buf();
+    let (kp, ki, l) = VTOL_FOPI;
+    let legacy = stored(
+        &dir,
+        id,
+        &fo_pi_toml(kp, ki, l),
+        1.0 / 153.846,
+        0.4,
+        Value::Null,
+    );
+    let path = axis_dir(&state, "vtol").join("applied.json");
+    write_json(&path, &legacy);
+    let (_, vtol, log) = start_and_read(&cfg, &prefix);
+    (path, vtol, log, (cfg, prefix))
+}
+
 /// What the VTOL axis of sim.toml is, as the daemon records it in a stored
 /// controller: a file of the earlier release is migrated by a real restart
 /// and its `checked_for` read back.
 fn checked_for_vtol() -> Value {
     static ONCE: std::sync::OnceLock<Value> = std::sync::OnceLock::new();
     ONCE.get_or_init(|| {
-        let (cfg, prefix, state) = sim();
-        let dir = state.parent().expect("dir").to_path_buf();
-        let (kp, ki, l) = VTOL_FOPI;
-        let legacy = stored(
-            &dir,
-            1,
-            &fo_pi_toml(kp, ki, l),
-            1.0 / 153.846,
-            0.4,
-            Value::Null,
-        );
-        let path = axis_dir(&state, "vtol").join("applied.json");
-        write_json(&path, &legacy);
-        let (_, vtol, log) = start_and_read(&cfg, &prefix);
+        let (path, vtol, log, _) = restart_over_a_legacy_vtol_file(1);
         assert_eq!(vtol["active_id"], 1, "{log}");
         let bound: Value = json_of(&std::fs::read_to_string(&path).expect("read"));
         assert_eq!(bound["checked_for"]["axis"], "vtol", "{bound}");
@@ -304,20 +312,7 @@ fn whatever_a_restart_runs_passed_the_door_however_the_file_was_tampered() {
 /// the rewritten applied.json says what it was checked for.
 #[test]
 fn a_file_of_the_earlier_release_is_rechecked_and_migrated_once() {
-    let (cfg, prefix, state) = sim();
-    let dir = state.parent().expect("dir").to_path_buf();
-    let (kp, ki, l) = VTOL_FOPI;
-    let legacy = stored(
-        &dir,
-        3,
-        &fo_pi_toml(kp, ki, l),
-        1.0 / 153.846,
-        0.4,
-        Value::Null,
-    );
-    let path = axis_dir(&state, "vtol").join("applied.json");
-    write_json(&path, &legacy);
-    let (_, vtol, log) = start_and_read(&cfg, &prefix);
+    let (path, vtol, log, (cfg, prefix)) = restart_over_a_legacy_vtol_file(3);
     assert_eq!(vtol["active_id"], 3, "{log}");
     assert!(log.contains("migrated applied.json (#3)"), "{log}");
     let now: Value = json_of(&std::fs::read_to_string(&path).expect("read"));
