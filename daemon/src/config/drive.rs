@@ -292,7 +292,7 @@ impl DriveConfig {
             DriveConfig::Canopen(c) => {
                 let model = load_model(c.model.as_deref(), bad);
                 let link = canopen_link(c, a, bad);
-                if let (Some(rate), Some(_)) = (c.bitrate, &link) {
+                if let (Some(rate), Some(_), true) = (c.bitrate, &link, rate_ok(a)) {
                     bus_loads.push(BusLoad {
                         interface: c.interface.clone(),
                         bitrate: rate,
@@ -322,7 +322,7 @@ impl DriveConfig {
                     command: c.command,
                     feedback: c.feedback,
                     disabled_command: c.disabled_command.unwrap_or(a.safety.safe_output),
-                    period: std::time::Duration::from_secs_f64(1.0 / a.rate_hz),
+                    period: loop_period(a),
                 };
                 let link = match settings.validate() {
                     Ok(()) => Some(Backend::CanRaw(settings)),
@@ -454,6 +454,23 @@ pub(super) fn check_drive_claims(
     }
 }
 
+/// Whether the axis's rate is in its range (else the axis's own check
+/// reports it, and the checks that depend on it are left out).
+fn rate_ok(a: &AxisConfig) -> bool {
+    (0.1..=20_000.0).contains(&a.rate_hz)
+}
+
+/// The axis's loop period; a rate outside its range (reported by the axis's
+/// own check, which then drops the axis) gives a placeholder of 1 s, so that
+/// the drive's keys are still checked and nothing panics.
+fn loop_period(a: &AxisConfig) -> std::time::Duration {
+    if rate_ok(a) {
+        std::time::Duration::from_secs_f64(1.0 / a.rate_hz)
+    } else {
+        std::time::Duration::from_secs(1)
+    }
+}
+
 /// A `[start_s, duration_s]` key as the simulator's window.
 fn window([start_s, duration_s]: [f64; 2]) -> fractune_drivers::sim::Window {
     fractune_drivers::sim::Window {
@@ -483,10 +500,13 @@ pub(super) fn canopen_link(
     a: &AxisConfig,
     bad: &mut dyn FnMut(&str, String),
 ) -> Option<fractune_drivers::can::master::Cia402Settings> {
-    if !(c.sdo_timeout_ms.is_finite() && c.sdo_timeout_ms > 0.0) {
+    if !(c.sdo_timeout_ms > 0.0 && c.sdo_timeout_ms <= 60_000.0) {
         bad(
             "drive.sdo_timeout_ms",
-            format!("{} must be positive", c.sdo_timeout_ms),
+            format!(
+                "{} must be in (0, 60000] ms",
+                fractune_tuning::error::Compact(c.sdo_timeout_ms)
+            ),
         );
         return None;
     }
@@ -530,7 +550,7 @@ pub(super) fn canopen_link(
         node: c.node_id,
         mode: c.mode,
         sync: c.sync,
-        period: std::time::Duration::from_secs_f64(1.0 / a.rate_hz),
+        period: loop_period(a),
         heartbeat_ms: c.heartbeat_ms,
         master_heartbeat_ms: c.master_heartbeat_ms,
         master_node: c.master_node_id,
@@ -671,16 +691,19 @@ pub(super) fn modbus_link(
             baud,
         }
     };
-    if !(m.timeout_ms.is_finite() && m.timeout_ms > 0.0) {
+    if !(m.timeout_ms > 0.0 && m.timeout_ms <= 10_000.0) {
         bad(
             "drive.timeout_ms",
-            format!("{} must be positive", m.timeout_ms),
+            format!(
+                "{} must be in (0, 10000] ms",
+                fractune_tuning::error::Compact(m.timeout_ms)
+            ),
         );
         return None;
     }
     let period_ms = 1e3 / a.rate_hz;
     let feedback_period_ms = period_ms * f64::from(m.feedback_every.max(1));
-    if feedback_period_ms >= a.safety.comm_timeout_ms {
+    if rate_ok(a) && feedback_period_ms >= a.safety.comm_timeout_ms {
         bad(
             "feedback_every",
             format!(
@@ -693,7 +716,7 @@ pub(super) fn modbus_link(
     let settings = LinkSettings {
         transport,
         unit_id: m.unit_id,
-        period: std::time::Duration::from_secs_f64(1.0 / a.rate_hz),
+        period: loop_period(a),
         timeout: std::time::Duration::from_secs_f64(m.timeout_ms * 1e-3),
         feedback_every: m.feedback_every,
         feedback: m.feedback,
@@ -715,7 +738,8 @@ pub(super) fn modbus_link(
         bad("drive", e.to_string());
         return None;
     }
-    if let Transport::Rtu { baud, .. } = settings.transport {
+    if let (Transport::Rtu { baud, .. }, true) = (&settings.transport, rate_ok(a)) {
+        let baud = *baud;
         let need =
             fractune_drivers::modbus::line_budget::period_line_time(&settings, baud).as_secs_f64();
         let share = need * a.rate_hz;

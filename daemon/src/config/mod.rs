@@ -240,6 +240,8 @@ pub fn load(text: &str, source: &str) -> Result<Loaded> {
         if let Some(why) = crate::ipc::invalid_name(&a.name, crate::ipc::control::NAME_LEN) {
             bad("name", format!("`{}` {why}", a.name));
         }
+        // A bad rate or bad limits end this axis's checks after its drive's
+        // own (the drive's settings are built with a placeholder period then).
         let fatal = a.check(&mut bad);
         let (plant, link) = a.drive.resolve(a, &mut bad, &mut warnings, &mut bus_loads);
         if fatal {

@@ -2,6 +2,7 @@
 //! `[axis.safety]`, `[axis.tuning]`, `[axis.apply]`, and the axis's own keys.
 
 use super::*;
+use fractune_tuning::error::Compact;
 
 /// Discretisation of the axis controller.
 #[derive(Debug, Clone, Default, Deserialize)]
@@ -241,7 +242,7 @@ impl SafetyConfig {
                 "safety.comm_timeout_ms",
                 format!(
                     "{} ms is beyond {MAX_COMM_TIMEOUT_MS} ms: a drive silent that long is lost",
-                    s.comm_timeout_ms
+                    Compact(s.comm_timeout_ms)
                 ),
             );
         }
@@ -337,7 +338,10 @@ impl ApplyConfig {
         if !(ap.validation_s.is_finite() && (0.0..=MAX_VALIDATION_S).contains(&ap.validation_s)) {
             bad(
                 "apply.validation_s",
-                format!("{} must be in [0, {MAX_VALIDATION_S}] s", ap.validation_s),
+                format!(
+                    "{} must be in [0, {MAX_VALIDATION_S}] s",
+                    Compact(ap.validation_s)
+                ),
             );
         } else if ap.validation_s > 0.0 && ap.max_error.is_none() {
             bad(
@@ -392,8 +396,11 @@ impl AxisConfig {
     pub(super) fn check(&self, bad: &mut Bad) -> bool {
         // A bad rate or bad limits end this axis's checks: no cascading errors.
         let mut fatal = false;
-        if !(self.rate_hz.is_finite() && self.rate_hz > 0.0 && self.rate_hz <= 20_000.0) {
-            bad("rate_hz", format!("{} must be in (0, 20000]", self.rate_hz));
+        if !(self.rate_hz >= 0.1 && self.rate_hz <= 20_000.0) {
+            bad(
+                "rate_hz",
+                format!("{} must be in [0.1, 20000]", Compact(self.rate_hz)),
+            );
             fatal = true;
         }
         let finite = self.output_min.is_finite() && self.output_max.is_finite();

@@ -720,12 +720,58 @@ fn two_axes_on_one_drive_and_unsendable_values_are_refused_by_check_config() {
             "validation_s = 1e9",
             "axis[1].apply.validation_s",
         ),
+        ("rate_hz = 153.846", "rate_hz = 1e-300", "axis[1].rate_hz"),
     ] {
         std::fs::write(&sim_cfg, text.replace(from, to)).expect("write");
         let (rc, err) = run_err(&["check-config", &sim_cfg]);
         assert_eq!(rc, 1, "{to}: {err}");
         assert!(err.contains(key), "{to}: {err}");
     }
+}
+
+/// Values that a drive's settings are built from (the loop rate, request
+/// and SDO timeouts) are refused by name at their edges on every drive
+/// kind; nothing panics and nothing cascades from a bad rate.
+#[test]
+fn a_drives_periods_and_timeouts_are_checked_without_a_panic() {
+    let dir = tempdir();
+    let cfg = dir.join("x.toml");
+    let cfg_s = cfg.to_str().expect("utf8");
+    for file in ["modbus-tcp.toml", "modbus-rtu.toml", "canopen.toml"] {
+        let text =
+            std::fs::read_to_string(workspace_root().join("configs").join(file)).expect("read");
+        let rate = text
+            .lines()
+            .find(|l| l.starts_with("rate_hz ="))
+            .expect("a rate")
+            .to_string();
+        for bad in ["0.0", "-1.0", "nan", "1e-300", "1e300"] {
+            std::fs::write(&cfg, text.replace(&rate, &format!("rate_hz = {bad}"))).expect("write");
+            let (rc, err) = run_err(&["check-config", cfg_s]);
+            assert_eq!(rc, 1, "{file} rate {bad}: {err}");
+            assert!(!err.contains("panicked"), "{file} rate {bad}: {err}");
+            assert!(
+                err.starts_with("error: 1 error(s)") && err.contains("axis[0].rate_hz"),
+                "{file} rate {bad}: {err}"
+            );
+        }
+    }
+    let tcp =
+        std::fs::read_to_string(workspace_root().join("configs/modbus-tcp.toml")).expect("read");
+    std::fs::write(&cfg, tcp.replace("timeout_ms = 20.0", "timeout_ms = 1e300")).expect("write");
+    let (rc, err) = run_err(&["check-config", cfg_s]);
+    assert!(
+        rc == 1 && err.contains("axis[0].drive.timeout_ms: 1e300 must be in (0, 10000] ms"),
+        "{err}"
+    );
+    let can = std::fs::read_to_string(workspace_root().join("configs/canopen.toml")).expect("read");
+    let can = can.replace("[axis.drive]\n", "[axis.drive]\nsdo_timeout_ms = 1e300\n");
+    std::fs::write(&cfg, can).expect("write");
+    let (rc, err) = run_err(&["check-config", cfg_s]);
+    assert!(
+        rc == 1 && err.contains("axis[0].drive.sdo_timeout_ms: 1e300 must be in (0, 60000] ms"),
+        "{err}"
+    );
 }
 
 /// A Modbus RTU port that does not exist: `check-config` warns, `run`

@@ -1260,7 +1260,9 @@ fn absurd_input_answers_within_seconds_and_output_errors_are_one_line() {
                 "--wc",
                 "0.4",
             ],
-            "misses the controller by 100 %",
+            // Refused by its range before any fit (it used to be the fit's
+            // 100 % miss, after the work).
+            "--ts 1e-12 s is outside [1e-6, 10] s",
         ),
         // autotune names its flags, not the experiment's parameters.
         (
