@@ -114,6 +114,21 @@ pub fn run(a: AutotuneArgs) -> Result<()> {
     if a.amplitude == 0.0 {
         bail!("--amplitude must be non-zero");
     }
+    // Output-unit figures beyond 1e9 are no drive's (and overflow the
+    // envelope built from them).
+    for (flag, v) in [
+        ("--amplitude", Some(a.amplitude)),
+        ("--noise", Some(a.noise)),
+        ("--u-limit", a.u_limit),
+        ("--hysteresis", a.hysteresis),
+        ("--max-deviation", Some(a.max_deviation)),
+    ] {
+        if let Some(v) = v
+            && v.abs() > 1e9
+        {
+            bail!("{flag} {} is beyond 1e9 (output units)", Compact(v));
+        }
+    }
     if a.wc <= 0.0 {
         bail!("--wc {} must be positive (rad/s)", a.wc);
     }

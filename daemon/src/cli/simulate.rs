@@ -66,6 +66,18 @@ pub fn run(a: SimulateArgs) -> Result<()> {
         ],
         &outputs,
     )?;
+    if !(a.step != 0.0 && a.step.abs() <= 1e9) {
+        anyhow::bail!(
+            "--step {} must be non-zero and within 1e9",
+            fractune_tuning::error::Compact(a.step)
+        );
+    }
+    if !(a.noise >= 0.0 && a.noise <= 1e9) {
+        anyhow::bail!(
+            "--noise {} must be in [0, 1e9]",
+            fractune_tuning::error::Compact(a.noise)
+        );
+    }
     let plant = load_plant(&a.plant)?;
     let c = load_controller(&a.controller)?;
     let wc = crossover(&a.discrete, &c, Some(&plant))?;

@@ -123,7 +123,69 @@ fn numbers_outside_their_range_are_refused_by_name() {
             "band_decades",
         ),
     ];
-    for (args, flag) in cases {
+    let more: Vec<(Vec<&str>, &str)> = vec![
+        (
+            vec![
+                "design",
+                "fo-kc",
+                "--wc",
+                "15.7",
+                "--pm",
+                "60",
+                "--plant-response=-0.001143,-0.02714",
+                "--plant-slope=-0.0006172,-0.001826",
+                "--lambda-step",
+                "1e-300",
+            ],
+            "lambda_step",
+        ),
+        (
+            vec![
+                "design",
+                "relay-fopid",
+                "--plant",
+                "servo",
+                "--wc",
+                "2.3",
+                "--pm",
+                "72",
+                "--mu-step",
+                "1e-300",
+            ],
+            "mu_step",
+        ),
+        (
+            vec![
+                "autotune",
+                "--plant",
+                "servo",
+                "--method",
+                "relay",
+                "--wc",
+                "2.3",
+                "--pm",
+                "72",
+                "--amplitude",
+                "1e300",
+            ],
+            "--amplitude",
+        ),
+        (
+            vec![
+                "simulate",
+                "--plant",
+                "vtol",
+                "--controller",
+                cs,
+                "--ts",
+                "0.0065",
+                "--step",
+                "1e300",
+            ],
+            "--step",
+        ),
+    ];
+    for (args, flag) in cases.into_iter().chain(more) {
         let started = std::time::Instant::now();
         let (rc, err) = run_err(&args);
         assert!(

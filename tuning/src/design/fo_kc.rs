@@ -91,13 +91,15 @@ pub fn fo_kc(spec: &FoKcSpec) -> Result<FoKcDesign> {
     finite("plant_response.im", spec.plant_response.im)?;
     finite("plant_slope.re", spec.plant_slope.re)?;
     finite("plant_slope.im", spec.plant_slope.im)?;
-    in_open(
-        "lambda_step",
-        spec.lambda_step,
-        0.0,
-        0.5,
-        "0 < lambda_step < 0.5",
-    )?;
+    // At most 1e6 grid points over (0, 2): a finer step is counted before
+    // anything is allocated and refused.
+    if !(spec.lambda_step >= 2e-6 && spec.lambda_step < 0.5) {
+        return Err(TuningError::OutOfRange {
+            name: "lambda_step",
+            value: spec.lambda_step,
+            expected: "2e-6 ≤ lambda_step < 0.5 (at most 1e6 orders over (0, 2); the paper's figures need 1e-4)",
+        });
+    }
     if spec.plant_response.norm() == 0.0 {
         return Err(TuningError::OutOfRange {
             name: "plant_response",

@@ -96,7 +96,15 @@ pub fn relay_fopid(spec: &RelayFopidSpec) -> Result<RelayFopidDesign> {
     finite("plant_response.re", spec.plant_response.re)?;
     finite("plant_response.im", spec.plant_response.im)?;
     finite("phase_slope", spec.phase_slope)?;
-    in_open("mu_step", spec.mu_step, 0.0, 0.5, "0 < mu_step < 0.5")?;
+    // At most 1e6 orders between mu_start and 2: a finer step would loop
+    // for ever.
+    if !(spec.mu_step >= 2e-6 && spec.mu_step < 0.5) {
+        return Err(TuningError::OutOfRange {
+            name: "mu_step",
+            value: spec.mu_step,
+            expected: "2e-6 ≤ mu_step < 0.5 (at most 1e6 orders below 2)",
+        });
+    }
     in_open("mu_start", spec.mu_start, 0.0, 2.0, "0 < mu_start < 2")?;
     in_closed_open("x_min", spec.x_min, 0.0, 1.0, "0 <= x_min < 1")?;
     if spec.max_hf_gain.is_nan() || spec.max_hf_gain <= 0.0 {
