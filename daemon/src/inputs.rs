@@ -102,7 +102,7 @@ pub fn read_text(path: &Path, limit: Limit) -> Result<String> {
 }
 
 /// [`read_text`] without the UTF-8 decoding.
-pub fn read_bytes(path: &Path, limit: Limit) -> Result<Vec<u8>> {
+fn read_bytes(path: &Path, limit: Limit) -> Result<Vec<u8>> {
     use std::os::unix::fs::OpenOptionsExt as _;
     let shown = path.display();
     let file = std::fs::OpenOptions::new()

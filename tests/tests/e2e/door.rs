@@ -59,6 +59,19 @@ fn stored(dir: &Path, id: u64, controller: &str, ts: f64, wc: f64, checked_for: 
     v
 }
 
+/// A shipped config's text (`configs/NAME`).
+fn shipped(name: &str) -> String {
+    std::fs::read_to_string(workspace_root().join("configs").join(name)).expect("read")
+}
+
+/// `text` with its first axis appended again under another name (`twin…`):
+/// the same drive twice.
+fn with_a_twin_axis(text: &str) -> String {
+    let axis_start = text.find("[[axis]]").expect("an axis");
+    let second = text[axis_start..].replacen("name = \"", "name = \"twin", 1);
+    format!("{text}\n{second}")
+}
+
 fn json_of(text: &str) -> Value {
     serde_json::from_str(text).expect("json")
 }
@@ -386,8 +399,7 @@ fn the_configured_controller_is_checked_by_check_config_and_run() {
 #[test]
 fn an_axis_without_a_model_starts_only_with_the_opt_in() {
     let dir = tempdir();
-    let text =
-        std::fs::read_to_string(workspace_root().join("configs/modbus-tcp.toml")).expect("read");
+    let text = shipped("modbus-tcp.toml");
     let no_model: String = text
         .lines()
         .filter(|l| !l.trim_start().starts_with("model ="))
@@ -668,11 +680,8 @@ fn a_stage_id_past_the_maximum_is_never_wrapped_to_zero() {
 #[test]
 fn two_axes_on_one_drive_and_unsendable_values_are_refused_by_check_config() {
     let dir = tempdir();
-    let tcp =
-        std::fs::read_to_string(workspace_root().join("configs/modbus-tcp.toml")).expect("read");
-    let axis_start = tcp.find("[[axis]]").expect("an axis");
-    let second = tcp[axis_start..].replacen("name = \"", "name = \"twin", 1);
-    let twice = format!("{tcp}\n{second}");
+    let tcp = shipped("modbus-tcp.toml");
+    let twice = with_a_twin_axis(&tcp);
     let cfg = dir.join("twice.toml");
     std::fs::write(&cfg, &twice).expect("write");
     let (rc, err) = run_err(&["check-config", cfg.to_str().expect("utf8")]);
@@ -681,10 +690,8 @@ fn two_axes_on_one_drive_and_unsendable_values_are_refused_by_check_config() {
         err.contains("axis[1].drive: axis `") && err.contains("both drive modbus-tcp"),
         "{err}"
     );
-    let can = std::fs::read_to_string(workspace_root().join("configs/canopen.toml")).expect("read");
-    let axis_start = can.find("[[axis]]").expect("an axis");
-    let second = can[axis_start..].replacen("name = \"", "name = \"twin", 1);
-    std::fs::write(&cfg, format!("{can}\n{second}")).expect("write");
+    let can = shipped("canopen.toml");
+    std::fs::write(&cfg, with_a_twin_axis(&can)).expect("write");
     let (rc, err) = run_err(&["check-config", cfg.to_str().expect("utf8")]);
     assert_eq!(rc, 1, "{err}");
     assert!(
@@ -738,8 +745,7 @@ fn a_drives_periods_and_timeouts_are_checked_without_a_panic() {
     let cfg = dir.join("x.toml");
     let cfg_s = cfg.to_str().expect("utf8");
     for file in ["modbus-tcp.toml", "modbus-rtu.toml", "canopen.toml"] {
-        let text =
-            std::fs::read_to_string(workspace_root().join("configs").join(file)).expect("read");
+        let text = shipped(file);
         let rate = text
             .lines()
             .find(|l| l.starts_with("rate_hz ="))
@@ -756,15 +762,14 @@ fn a_drives_periods_and_timeouts_are_checked_without_a_panic() {
             );
         }
     }
-    let tcp =
-        std::fs::read_to_string(workspace_root().join("configs/modbus-tcp.toml")).expect("read");
+    let tcp = shipped("modbus-tcp.toml");
     std::fs::write(&cfg, tcp.replace("timeout_ms = 20.0", "timeout_ms = 1e300")).expect("write");
     let (rc, err) = run_err(&["check-config", cfg_s]);
     assert!(
         rc == 1 && err.contains("axis[0].drive.timeout_ms: 1e300 must be in (0, 10000] ms"),
         "{err}"
     );
-    let can = std::fs::read_to_string(workspace_root().join("configs/canopen.toml")).expect("read");
+    let can = shipped("canopen.toml");
     let can = can.replace("[axis.drive]\n", "[axis.drive]\nsdo_timeout_ms = 1e300\n");
     std::fs::write(&cfg, can).expect("write");
     let (rc, err) = run_err(&["check-config", cfg_s]);
@@ -779,8 +784,7 @@ fn a_drives_periods_and_timeouts_are_checked_without_a_panic() {
 #[test]
 fn a_missing_rtu_port_is_named_with_the_fix() {
     let dir = tempdir();
-    let text =
-        std::fs::read_to_string(workspace_root().join("configs/modbus-rtu.toml")).expect("read");
+    let text = shipped("modbus-rtu.toml");
     let port = dir.join("ttyNONE");
     let port_line = text
         .lines()
