@@ -455,17 +455,15 @@ fn vcan_cia402_drive_relay_tune_drive_loss_and_emcy() {
     // Fault and the EMCY code still shown (no automatic fault reset); the
     // operator's re-arm resets it and the axis runs its controller again.
     let daemon = spawn_daemon_ready(&cfg);
-    let node_start = std::time::Instant::now();
     let _sim = node(&["--fault", "3:1"]);
     wait_status(&prefix, "servo", 20.0, |s| s["drive"]["connected"] == true);
     let safe = wait_status(&prefix, "servo", 20.0, |s| s["mode"] == "safe");
     let message = safe["message"].as_str().expect("message");
     assert!(message.contains("EMCY 0x2310: current"), "{safe}");
     assert_eq!(f(&safe["drive"], "emcy"), f64::from(0x2310));
-    let past_window = std::time::Duration::from_secs(7);
-    if let Some(rest) = past_window.checked_sub(node_start.elapsed()) {
-        std::thread::sleep(rest);
-    }
+    // 3 s after the fault was seen (never timed from the spawn: a loaded
+    // guest starts the node late), its 1 s cause is long gone.
+    std::thread::sleep(std::time::Duration::from_secs(3));
     let held = axis_status(&prefix, "servo");
     assert_eq!(held["mode"], "safe", "held until a re-arm: {held}");
     assert_eq!(
@@ -558,17 +556,17 @@ fn vcan_a_third_party_node_is_mapped_held_in_fault_until_rearm_and_its_loss_cost
         &report,
         &["--fault", "9:1", "--stop-heartbeat", "18"],
     );
-    let t0 = std::time::Instant::now();
     wait_status(&prefix, "servo", 20.0, |s| {
         s["drive"]["connected"] == true && (f(&s["drive"], "status") as u32) & 0x6F == 0x27
     });
     let normal = cpu_share(&daemon, 2.0);
-    // The fault at 9 s: safe with its EMCY; held after its cause cleared at 10 s.
+    // The fault at 9 s of the node's clock (which starts when its Python has
+    // imported canopen: seconds after the spawn in an emulated guest): safe
+    // with its EMCY; held after its cause cleared 1 s later. The timing is
+    // taken from the fault seen, never from the spawn.
     let safe = wait_status(&prefix, "servo", 15.0, |s| s["mode"] == "safe");
     assert_eq!(f(&safe["drive"], "emcy"), f64::from(0x2310), "{safe}");
-    if let Some(rest) = std::time::Duration::from_secs(13).checked_sub(t0.elapsed()) {
-        std::thread::sleep(rest);
-    }
+    std::thread::sleep(std::time::Duration::from_secs(3));
     let held = axis_status(&prefix, "servo");
     assert_eq!(held["mode"], "safe", "{held}");
     assert_eq!((f(&held["drive"], "status") as u32) & 0x4F, 0x08, "{held}");
