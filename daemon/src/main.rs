@@ -16,7 +16,8 @@ fn negative_numbers(cmd: clap::Command) -> clap::Command {
 /// The offline tools and the client end quietly on a closed pipe (`… | head`)
 /// like any Unix filter, and a failed write to stdout (`> /dev/full`) is one
 /// line of error, not a panic. The daemon (`run`, `sim-drive`) keeps SIGPIPE
-/// ignored: a drive's socket closing must never kill it.
+/// ignored: a drive's socket closing must never kill it; so does `gateway`,
+/// which stops its ctl when the client leaves.
 fn quiet_output_errors(daemon: bool) {
     if !daemon {
         // SAFETY: called first thing in main, before any thread exists;
@@ -46,7 +47,7 @@ fn quiet_output_errors(daemon: bool) {
 fn main() -> ExitCode {
     let daemon = matches!(
         std::env::args().nth(1).as_deref(),
-        None | Some("run" | "sim-drive")
+        None | Some("run" | "sim-drive" | "gateway")
     );
     quiet_output_errors(daemon);
     let parsed = negative_numbers(cli::Cli::command())

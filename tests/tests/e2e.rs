@@ -13,6 +13,8 @@ mod drives;
 mod edges;
 #[path = "e2e/fleet.rs"]
 mod fleet;
+#[path = "e2e/gateway.rs"]
+mod gateway;
 #[path = "e2e/live.rs"]
 mod live;
 #[path = "e2e/offline.rs"]

@@ -1,6 +1,7 @@
 //! `fractune ctl`: the client of a running daemon: status, setpoint, retunes
 //! (tune, abort, apply, rollback, report) and live telemetry.
 
+use super::gateway;
 use super::progress::{ExperimentProgress, describe as describe_progress};
 use crate::config::load;
 use crate::ipc::{self, Telemetry, control};
@@ -22,6 +23,11 @@ pub struct CtlArgs {
     /// The daemon's configuration (to read its IPC prefix).
     #[arg(long, global = true)]
     pub config: Option<String>,
+    /// Reach the daemon through this gateway socket (default: the system
+    /// service's /run/fractune-ctl.sock when it exists and belongs to another
+    /// user, and neither --prefix nor --config is given).
+    #[arg(long, global = true)]
+    pub socket: Option<std::path::PathBuf>,
 }
 
 /// Client commands.
@@ -702,6 +708,15 @@ fn act(prefix: &str, kind: u32, x: &AxisArgs) -> Result<()> {
 
 /// Runs `fractune ctl`.
 pub fn run(a: CtlArgs) -> Result<()> {
+    let explicit = a.prefix.is_some() || a.config.is_some();
+    if let gateway::Route::Gateway(socket) = gateway::route(a.socket.as_deref(), explicit) {
+        let code = gateway::relay(&socket, &gateway::own_ctl_args())?;
+        if code != 0 {
+            // The remote ctl printed its error (relayed to stderr).
+            std::process::exit(code);
+        }
+        return Ok(());
+    }
     let prefix = prefix(&a)?;
     match a.command {
         CtlCommand::Status(s) => status(&prefix, &s),

@@ -9,6 +9,8 @@ pub mod csv;
 pub mod ctl;
 pub mod design;
 pub mod discretize;
+pub mod gateway;
+pub mod generate;
 pub mod identify;
 pub mod optimize;
 pub mod output;
@@ -58,6 +60,11 @@ pub enum Command {
     Bench(bench::BenchArgs),
     /// Serve a simulated drive as a real peer (Modbus TCP / RTU), with fault injection.
     SimDrive(sim_drive::SimDriveArgs),
+    /// Serve one local client's `ctl` request on stdin/stdout (started by
+    /// fractune-ctl.socket for users in the group `fractune`).
+    Gateway(gateway::GatewayArgs),
+    /// Write the man pages and shell completions (for packaging).
+    Generate(generate::GenerateArgs),
 }
 
 /// Runs a parsed command line.
@@ -83,6 +90,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Optimize(a) => optimize::run(a),
         Command::Bench(a) => bench::run(a),
         Command::SimDrive(a) => sim_drive::run(a),
+        Command::Gateway(a) => gateway::serve(a),
+        Command::Generate(a) => generate::run(a),
     }
 }
 

@@ -153,6 +153,10 @@ const NOT_OFFLINE: &[(&str, &str)] = &[
         "the set-up block: .ci/run runs its test command; sd_notify_ready_watchdog_and_a_clean_sigterm runs the daemon on the default config",
     ),
     (
+        "configs/debian/build",
+        "tests/systemd/run (in .ci/run): the package built, installed and run under systemd as PID 1",
+    ),
+    (
         "fractune ctl status",
         "ctl_status_and_setpoint_over_the_control_service, ctl_watch_receives_every_tick_over_iceoryx2",
     ),

@@ -654,9 +654,12 @@ proptest! {
 proptest! {
     #![proptest_config(ProptestConfig { cases: cases(48), ..ProptestConfig::default() })]
 
-    /// A far pole (50 × the gain crossover ωg) added to the loop lowers the
-    /// phase margin by atan(ωg/p) (the crossover itself moves by 0.02 %),
-    /// and keeps a stable loop stable.
+    /// A far pole (1000 × the gain crossover ωg) added to the loop lowers
+    /// the phase margin by atan(ωg/p), and keeps a stable loop stable. The
+    /// pole also lowers |L| by (ωg/p)²/2, which moves the crossover: on a
+    /// flat |L| with a long dead time that shift costs phase of its own
+    /// (at 50 × ωg, 11 % of the drop on 1/(s+1) e^{−4.8 s}); at 1000 × it
+    /// is 20 times smaller than the tolerance.
     #[test]
     fn analyze_a_far_pole_costs_the_phase_it_adds_at_crossover(
         tf in any_plant(), phase in -160.0f64..-100.0, pm in 35.0f64..75.0,
@@ -669,17 +672,23 @@ proptest! {
         let (Some(pm0), Some(wg)) = (base.margins.phase_margin_deg, base.margins.gain_crossover) else {
             return Ok(());
         };
-        let pole = 50.0 * wg;
+        let pole = 1000.0 * wg;
         let slower = Tf {
             den: poly_mul(&tf.den, &[1.0 / pole, 1.0]),
             ..tf.clone()
         };
         let other = analyze(&slower.plant(), &d.controller, &opts)
             .map_err(|e| TestCaseError::fail(e.to_string()))?;
+        // One crossover on both sides: where |L| touches 1 near a resonance,
+        // the ~1e-6 change of |L| can add or remove a crossing, and the
+        // margin (the worst crossing's) jumps: a different question.
+        if base.margins.gain_crossovers.len() != 1 || other.margins.gain_crossovers.len() != 1 {
+            return Ok(());
+        }
         let expected = (wg / pole).atan().to_degrees();
         let pm1 = other.margins.phase_margin_deg.expect("a crossover still");
         prop_assert!(
-            ((pm0 - pm1) - expected).abs() < 0.1 * expected + 0.01,
+            ((pm0 - pm1) - expected).abs() < 0.1 * expected + 1e-3,
             "PM {pm0} → {pm1}, expected a drop of {expected}"
         );
         if base.stable && pm1 > 5.0 {
