@@ -587,6 +587,20 @@ pub fn settled(s: &Value) -> bool {
     s["settled"] == true && (f(s, "setpoint") - f(s, "measurement")).abs() < 0.01
 }
 
+/// `python3 ARGS…` with the client package of this checkout
+/// (`clients/python/src`) first on its path: the tests run the package, not
+/// a copy of it (`.ci/run` also installs it with pip).
+pub fn python_client(args: &[&str]) -> std::process::Command {
+    let mut c = std::process::Command::new("python3");
+    let src = workspace_root().join("clients/python/src");
+    let path = match std::env::var_os("PYTHONPATH") {
+        Some(p) => format!("{}:{}", src.display(), p.to_string_lossy()),
+        None => src.display().to_string(),
+    };
+    c.env("PYTHONPATH", path).args(args);
+    c
+}
+
 /// Whether `python3` can import the iceoryx2 package; without it the Python
 /// client test is skipped with a notice, unless `FRACTUNE_REQUIRE_PYTHON=1`
 /// (set by `.ci/run`, which installs `iceoryx2==0.10.0`) makes it fail.

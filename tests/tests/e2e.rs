@@ -19,6 +19,8 @@ mod gateway;
 mod live;
 #[path = "e2e/offline.rs"]
 mod offline;
+#[path = "e2e/package.rs"]
+mod package;
 #[path = "e2e/readme.rs"]
 mod readme;
 #[path = "e2e/retune.rs"]

@@ -24,8 +24,8 @@ pub struct CtlArgs {
     #[arg(long, global = true)]
     pub config: Option<String>,
     /// Reach the daemon through this gateway socket (default: the system
-    /// service's /run/fractune-ctl.sock when it exists and belongs to another
-    /// user, and neither --prefix nor --config is given).
+    /// service's /run/fractune-ctl.sock when it exists and neither --prefix
+    /// nor --config is given).
     #[arg(long, global = true)]
     pub socket: Option<std::path::PathBuf>,
 }
@@ -52,6 +52,10 @@ pub enum CtlCommand {
     Rearm(AxisArgs),
     /// Live telemetry of an axis: one line per sample.
     Watch(WatchArgs),
+    /// The wire's version, every structure's fields (name, offset, size) and
+    /// the constants, as JSON: what a client in another language mirrors.
+    /// Needs no daemon.
+    Layouts,
 }
 
 /// `ctl status`.
@@ -708,6 +712,10 @@ fn act(prefix: &str, kind: u32, x: &AxisArgs) -> Result<()> {
 
 /// Runs `fractune ctl`.
 pub fn run(a: CtlArgs) -> Result<()> {
+    if matches!(a.command, CtlCommand::Layouts) {
+        println!("{}", ipc::wire::describe());
+        return Ok(());
+    }
     let explicit = a.prefix.is_some() || a.config.is_some();
     if let gateway::Route::Gateway(socket) = gateway::route(a.socket.as_deref(), explicit) {
         let code = gateway::relay(&socket, &gateway::own_ctl_args())?;
@@ -736,6 +744,7 @@ pub fn run(a: CtlArgs) -> Result<()> {
         CtlCommand::Report(x) => report(&prefix, &x),
         CtlCommand::Rearm(x) => act(&prefix, control::kind::REARM, &x),
         CtlCommand::Watch(w) => watch(&prefix, &w),
+        CtlCommand::Layouts => unreachable!("answered above"),
     }
 }
 

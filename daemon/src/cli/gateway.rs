@@ -52,20 +52,18 @@ pub enum Route {
 }
 
 /// `--socket` wins; `--prefix` or `--config` mean a daemon reached
-/// directly; otherwise the system service's socket, when it exists and
-/// belongs to another user than this one (its owner talks directly).
+/// directly (the gateway's own `ctl` passes `--config`); otherwise the
+/// system service's socket when it exists: the service's iceoryx2 files are
+/// in its private `/tmp`, so even its own user reaches it there.
 pub fn route(socket: Option<&Path>, explicit_daemon: bool) -> Route {
     if let Some(s) = socket {
         return Route::Gateway(s.to_path_buf());
     }
-    if explicit_daemon {
-        return Route::Direct;
-    }
     let default = Path::new(DEFAULT_SOCKET);
-    match std::fs::symlink_metadata(default) {
-        // SAFETY: geteuid has no preconditions and cannot fail.
-        Ok(m) if m.uid() != unsafe { libc::geteuid() } => Route::Gateway(default.to_path_buf()),
-        _ => Route::Direct,
+    if explicit_daemon || std::fs::symlink_metadata(default).is_err() {
+        Route::Direct
+    } else {
+        Route::Gateway(default.to_path_buf())
     }
 }
 
@@ -309,4 +307,42 @@ pub fn serve(a: GatewayArgs) -> Result<()> {
     let code = status.code().unwrap_or(1);
     let _ = send(&sink, &json!({"exit": code}));
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_named_socket_wins_and_a_named_daemon_is_reached_directly() {
+        let s = Path::new("/tmp/x.sock");
+        assert_eq!(route(Some(s), true), Route::Gateway(s.to_path_buf()));
+        assert_eq!(route(None, true), Route::Direct);
+    }
+
+    #[test]
+    fn requests_are_ctl_calls_of_this_version_that_choose_no_daemon() {
+        let ok = check_request(br#"{"fractune_gateway": 1, "args": ["status", "--json"]}"#);
+        assert_eq!(ok.expect("a status"), ["status", "--json"]);
+        for (line, says) in [
+            (&br#"{"fractune_gateway": 2, "args": []}"#[..], "protocol 2"),
+            (
+                br#"{"fractune_gateway": 1, "args": ["--prefix", "p", "status"]}"#,
+                "the gateway's to choose",
+            ),
+            (
+                br#"{"fractune_gateway": 1, "args": ["status", "--config=/etc/shadow"]}"#,
+                "the gateway's to choose",
+            ),
+            (
+                br#"{"fractune_gateway": 1, "args": ["run"]}"#,
+                "unrecognized subcommand",
+            ),
+            (br#"{"fractune_gateway": 1}"#, "array of strings"),
+            (b"", "not a request"),
+        ] {
+            let e = check_request(line).expect_err("refused").to_string();
+            assert!(e.contains(says), "{}: {e}", String::from_utf8_lossy(line));
+        }
+    }
 }

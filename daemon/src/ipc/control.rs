@@ -1,6 +1,7 @@
 //! The control service `{prefix}/control` (iceoryx2 request-response):
 //! fixed-size `#[repr(C)]` requests and typed replies with a message.
-//! `tests/python/fractune_client.py` mirrors these layouts field for field.
+//! The Python client (`clients/python`) mirrors these layouts field for field
+//! (checked against [`super::wire::layouts`]).
 
 use anyhow::{Result, anyhow};
 use iceoryx2::prelude::*;
@@ -192,7 +193,7 @@ impl Code {
 /// A request.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
-#[type_name("FractuneRequest")]
+#[type_name("FractuneRequest.v2")]
 pub struct Request {
     /// One of [`kind`].
     pub kind: u32,
@@ -228,7 +229,7 @@ impl Request {
 /// A reply.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
-#[type_name("FractuneResponse")]
+#[type_name("FractuneResponse.v2")]
 pub struct Response {
     /// A [`Code`] as its wire value ([`Response::code`] reads it).
     pub code: u32,
@@ -541,10 +542,25 @@ pub fn service(
         .as_str()
         .try_into()
         .map_err(|e| anyhow!("service `{name}`: {e:?}"))?;
+    use iceoryx2::service::builder::request_response::{
+        RequestResponseOpenError, RequestResponseOpenOrCreateError,
+    };
     node.service_builder(&service_name)
         .request_response::<Request, Response>()
         .open_or_create()
-        .map_err(|e| anyhow!("service `{name}`: {e:?}"))
+        .map_err(|e| match e {
+            RequestResponseOpenOrCreateError::RequestResponseOpenError(
+                RequestResponseOpenError::IncompatibleRequestOrResponseType,
+            ) => anyhow!(
+                "{}",
+                super::wire::mismatch(
+                    &name,
+                    MessagingPattern::RequestResponse,
+                    "FractuneRequest.v2"
+                )
+            ),
+            e => anyhow!("service `{name}`: {e:?}"),
+        })
 }
 
 /// How many servers (daemons) the control service of `prefix` has now.

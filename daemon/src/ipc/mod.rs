@@ -8,6 +8,7 @@
 //! clients wait for a retune without polling.
 
 pub mod control;
+pub mod wire;
 
 use anyhow::{Result, anyhow};
 use iceoryx2::prelude::*;
@@ -20,7 +21,7 @@ pub const TELEMETRY_BUFFER: usize = 1024;
 /// One telemetry sample (C layout, shared with other languages by type name).
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("FractuneTelemetry")]
+#[type_name("FractuneTelemetry.v2")]
 pub struct Telemetry {
     /// CLOCK_MONOTONIC time of the tick (ns).
     pub time_ns: u64,
@@ -74,12 +75,27 @@ pub fn telemetry(
         .as_str()
         .try_into()
         .map_err(|e| anyhow!("service `{name}`: {e:?}"))?;
+    use iceoryx2::service::builder::publish_subscribe::{
+        PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
+    };
     node.service_builder(&service_name)
         .publish_subscribe::<Telemetry>()
         .subscriber_max_buffer_size(TELEMETRY_BUFFER)
         .history_size(0)
         .open_or_create()
-        .map_err(|e| anyhow!("service `{name}`: {e:?}"))
+        .map_err(|e| match e {
+            PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
+                PublishSubscribeOpenError::IncompatibleTypes,
+            ) => anyhow!(
+                "{}",
+                wire::mismatch(
+                    &name,
+                    MessagingPattern::PublishSubscribe,
+                    "FractuneTelemetry.v2"
+                )
+            ),
+            e => anyhow!("service `{name}`: {e:?}"),
+        })
 }
 
 /// Event ids on `{prefix}/{axis}/events`: clients wait on these instead of polling.

@@ -214,9 +214,7 @@ fn python_client_reads_telemetry_and_requests_a_retune() {
     let (cfg, prefix, _) = retune_config("py");
     let daemon = spawn_daemon_logged(&cfg);
     wait_status(&prefix, "fast", 10.0, settled);
-    let client = workspace_root().join("tests/python/fractune_client.py");
-    let out = std::process::Command::new("python3")
-        .arg(&client)
+    let out = python_client(&["-m", "fractune_client", "probe"])
         .args(["--prefix", &prefix, "--axis", "fast", "--samples", "2000"])
         .args(["--tune", "step", "--timeout", "60", "--json"])
         .output()

@@ -169,3 +169,124 @@ fn a_socket_nobody_listens_on_is_one_line_with_what_to_check() {
     assert_eq!(code, 1, "{err}");
     assert!(err.contains("closed the connection"), "{err}");
 }
+
+#[test]
+fn the_python_clients_layouts_are_the_rust_definitions() {
+    // Every structure's fields (name, offset, size), the sizes, the
+    // alignments, the constants and the codes: one field added or moved on
+    // one side only fails here (the Rust list is itself checked to tile its
+    // structs, daemon/src/ipc/wire.rs).
+    let rust = run_json(&["ctl", "layouts"]);
+    let out = python_client(&["-m", "fractune_client", "layouts"])
+        .output()
+        .expect("python3");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let python: Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    assert_eq!(f(&rust, "wire_version"), 2.0, "{rust}");
+    for key in [
+        "wire_version",
+        "constants",
+        "codes",
+        "kinds",
+        "methods",
+        "flags",
+        "events",
+    ] {
+        assert_eq!(python[key], rust[key], "{key} differs");
+    }
+    let (rt, pt) = (
+        rust["types"].as_object().expect("types"),
+        python["types"].as_object().expect("types"),
+    );
+    assert_eq!(
+        rt.keys().collect::<Vec<_>>(),
+        pt.keys().collect::<Vec<_>>(),
+        "the same versioned type names"
+    );
+    for (name, r) in rt {
+        let p = &pt[name];
+        for (rf, pf) in r["fields"]
+            .as_array()
+            .expect("fields")
+            .iter()
+            .zip(p["fields"].as_array().expect("fields"))
+        {
+            assert_eq!(rf, pf, "{name}: field differs");
+        }
+        assert_eq!(r, p, "{name}: size, alignment or field count differs");
+    }
+}
+
+#[test]
+fn the_python_package_raises_typed_errors_on_both_transports_and_checks_the_wire() {
+    if !python_with_iceoryx2() {
+        return;
+    }
+    let (cfg, prefix) = sim_config("pypkg");
+    let daemon = spawn_daemon_ready(&cfg);
+    let dir = tempdir();
+    let socket = listen(&dir, &cfg);
+    let mismatch = format!("{prefix}-v1");
+    let check = workspace_root().join("tests/python/client_check.py");
+    let mut child = python_client(&[check.to_str().expect("utf8")])
+        .args([
+            "--prefix",
+            &prefix,
+            "--socket",
+            socket.to_str().expect("utf8"),
+        ])
+        .args(["--mismatch-prefix", &mismatch])
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .expect("python3");
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().expect("stdout"))
+        .read_line(&mut line)
+        .expect("its report");
+    // The v1 service the script holds open: `fractune ctl` names both versions.
+    let (code, err) = run_err(&["ctl", "--prefix", &mismatch, "status"]);
+    drop(child.stdin.take());
+    let _ = child.wait();
+    let v: Value = serde_json::from_str(&line).unwrap_or_else(|e| panic!("{e}: `{line}`"));
+    assert_eq!(code, 1, "{err}");
+    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+    assert!(
+        err.contains("wire version 1 (FractuneRequest)") && err.contains("wire version 2"),
+        "{err}"
+    );
+    let old = &v["old_client"];
+    assert_eq!(old["class"], "WireMismatch", "{v}");
+    assert!(
+        old["message"].as_str().unwrap_or("").contains("version 2"),
+        "{v}"
+    );
+
+    assert_eq!(v["setpoint"], 3.25, "{v}");
+    assert_eq!(v["status"], serde_json::json!(["servo", "vtol"]), "{v}");
+    assert_eq!(v["watch"]["samples"], 200, "{v}");
+    assert_eq!(v["watch"]["lost"], 0, "{v}");
+    assert_eq!(v["gateway_status"], v["status"], "{v}");
+    assert_eq!(v["gateway_setpoint"], 4.5, "{v}");
+    assert_eq!(v["gateway_watch"]["samples"], 50, "{v}");
+    assert_eq!(v["gateway_watch"]["setpoint"], 4.5, "{v}");
+    // The same typed error, with the daemon's code, through either transport.
+    for transport in ["shm", "gateway"] {
+        let e = &v[transport];
+        for (case, class, code) in [
+            ("unknown_axis", "UnknownAxis", 1),
+            ("out_of_range", "Invalid", 2),
+            ("nothing_staged", "NothingStaged", 8),
+            ("rollback", "Nothing", 4),
+        ] {
+            assert_eq!(e[case]["class"], class, "{transport} {case}: {e}");
+            assert_eq!(e[case]["code"], code, "{transport} {case}: {e}");
+        }
+    }
+    let (status, log) = stop(daemon, "-TERM");
+    assert!(status.success(), "{log}");
+}

@@ -1,0 +1,184 @@
+"""The IPC wire of fractune: ctypes mirrors of daemon/src/ipc (`#[repr(C)]`).
+
+Every type name carries the wire version (``FractuneRequest.v2``): iceoryx2
+refuses to open a service whose types differ, so a client and a daemon of
+different versions never exchange garbage. The repository's test compares
+:func:`layouts` with ``fractune ctl layouts`` field for field.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+from typing import Any
+
+#: The wire version this client speaks (daemon/src/ipc/wire.rs ``VERSION``).
+WIRE_VERSION = 2
+
+NAME_LEN = 32
+MESSAGE_LEN = 256
+#: Subscriber buffer of the telemetry service: the QoS must match the daemon's.
+TELEMETRY_BUFFER = 1024
+
+CODES = {
+    "ok": 0, "unknown-axis": 1, "invalid": 2, "busy": 3, "nothing": 4,
+    "refused": 5, "failed": 6, "not-settled": 7, "nothing-staged": 8,
+}
+KINDS = {
+    "list": 1, "status": 2, "setpoint": 3, "tune": 4, "abort": 5,
+    "apply": 6, "rollback": 7, "report": 8, "rearm": 9,
+}
+METHODS = {"default": 0, "relay": 1, "sine": 2, "step": 3}
+FLAGS = {"validating": 1 << 2, "gate_passed": 1 << 8, "can_roll_back": 1 << 9, "settled": 1 << 10}
+EVENTS = {
+    "staged": 1, "failed": 2, "fault": 3, "applied": 4,
+    "rolled_back": 5, "validated": 6, "rearmed": 7,
+}
+RETUNE = {0: "idle", 1: "running", 2: "designing", 3: "staged", 4: "failed"}
+MODES = {0: "controller", 1: "experiment", 2: "safe"}
+OUTCOMES = {
+    0: "none", 1: "applying", 2: "applied", 3: "validated", 4: "refused",
+    5: "rolled-back", 6: "validation-rollback", 7: "not-persisted",
+}
+CHECKED = {0: "passed", 1: "unchecked: no model", 2: "unchecked: forced"}
+
+
+class Telemetry(ctypes.Structure):
+    """One telemetry sample (``{prefix}/{axis}/telemetry``), one per tick."""
+
+    _fields_ = [
+        ("time_ns", ctypes.c_uint64),
+        ("seq", ctypes.c_uint64),
+        ("setpoint", ctypes.c_double),
+        ("measurement", ctypes.c_double),
+        ("output", ctypes.c_double),
+        ("error", ctypes.c_double),
+        ("mode", ctypes.c_uint32),
+        ("flags", ctypes.c_uint32),
+        ("tick", ctypes.c_uint64),
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        return f"FractuneTelemetry.v{WIRE_VERSION}"
+
+
+class Request(ctypes.Structure):
+    """A control request (``{prefix}/control``)."""
+
+    _fields_ = [
+        ("kind", ctypes.c_uint32),
+        ("method", ctypes.c_uint32),
+        ("axis", ctypes.c_uint8 * NAME_LEN),
+        ("value", ctypes.c_double),
+        ("wc_rad_s", ctypes.c_double),
+        ("pm_deg", ctypes.c_double),
+        ("amplitude", ctypes.c_double),
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        return f"FractuneRequest.v{WIRE_VERSION}"
+
+
+class Response(ctypes.Structure):
+    """A control reply: a code, the axis's status and a message."""
+
+    _fields_ = [
+        ("code", ctypes.c_uint32),
+        ("mode", ctypes.c_uint32),
+        ("ticks", ctypes.c_uint64),
+        ("setpoint", ctypes.c_double),
+        ("measurement", ctypes.c_double),
+        ("output", ctypes.c_double),
+        ("rate_hz", ctypes.c_double),
+        ("retune", ctypes.c_uint32),
+        ("flags", ctypes.c_uint32),
+        ("stage_id", ctypes.c_uint64),
+        ("active_id", ctypes.c_uint64),
+        ("elapsed_s", ctypes.c_double),
+        ("staged_pm_deg", ctypes.c_double),
+        ("staged_gm_db", ctypes.c_double),
+        ("staged_gm_decrease_db", ctypes.c_double),
+        ("drive_samples", ctypes.c_uint64),
+        ("drive_errors", ctypes.c_uint64),
+        ("drive_exceptions", ctypes.c_uint64),
+        ("drive_connects", ctypes.c_uint64),
+        ("drive_connected", ctypes.c_uint32),
+        ("drive_last_error", ctypes.c_uint32),
+        ("drive_status", ctypes.c_uint32),
+        ("drive_emcy", ctypes.c_uint32),
+        ("outcome", ctypes.c_uint32),
+        ("persisted", ctypes.c_uint32),
+        ("outcome_id", ctypes.c_uint64),
+        ("overruns", ctypes.c_uint64),
+        ("planned_s", ctypes.c_double),
+        ("experiment_stage", ctypes.c_uint32),
+        ("experiment_done", ctypes.c_uint32),
+        ("experiment_total", ctypes.c_uint32),
+        ("skipped", ctypes.c_uint64),
+        ("periods", ctypes.c_uint64),
+        ("period_p50_us", ctypes.c_double),
+        ("period_p99_us", ctypes.c_double),
+        ("period_max_us", ctypes.c_double),
+        ("validations_passed", ctypes.c_uint64),
+        ("validation_rollbacks", ctypes.c_uint64),
+        ("last_retune_s", ctypes.c_double),
+        ("checked", ctypes.c_uint32),
+        ("reserved", ctypes.c_uint32),
+        ("message", ctypes.c_uint8 * MESSAGE_LEN),
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        return f"FractuneResponse.v{WIRE_VERSION}"
+
+
+STRUCTURES: tuple[type[ctypes.Structure], ...] = (Telemetry, Request, Response)
+
+
+def layouts() -> dict[str, Any]:
+    """This client's wire, in the form ``fractune ctl layouts`` prints."""
+    types = {}
+    for s in STRUCTURES:
+        fields = []
+        for name, _ in s._fields_:
+            f = getattr(s, name)
+            fields.append({"name": name, "offset": f.offset, "size": f.size})
+        types[s.type_name()] = {"size": ctypes.sizeof(s), "align": ctypes.alignment(s), "fields": fields}
+    return {
+        "wire_version": WIRE_VERSION,
+        "types": types,
+        "constants": {"NAME_LEN": NAME_LEN, "MESSAGE_LEN": MESSAGE_LEN, "TELEMETRY_BUFFER": TELEMETRY_BUFFER},
+        "codes": CODES,
+        "kinds": KINDS,
+        "methods": METHODS,
+        "flags": FLAGS,
+        "events": EVENTS,
+    }
+
+
+def unpack(buf: Any) -> str:
+    """A NUL-padded UTF-8 field as text."""
+    return bytes(buf).split(b"\0", 1)[0].decode("utf-8", "replace")
+
+
+def pack_name(name: str) -> Any:
+    """An axis name as the wire's NUL-padded bytes (at most NAME_LEN)."""
+    from .errors import Invalid
+
+    data = name.encode()
+    if not data or len(data) > NAME_LEN or b"\0" in data:
+        raise Invalid(CODES["invalid"], f"axis name {name!r} must be 1 to {NAME_LEN} bytes without NUL", name)
+    return (ctypes.c_uint8 * NAME_LEN)(*data)
+
+
+def finite_or_none(v: float) -> float | None:
+    return v if math.isfinite(v) else None
+
+
+def margin(v: float) -> float | str | None:
+    """A margin in dB: the number, ``"infinite"`` (no limit), or None (unknown)."""
+    if math.isnan(v):
+        return None
+    return v if math.isfinite(v) else ("infinite" if v > 0 else "-infinite")
