@@ -167,7 +167,7 @@ pub fn relay(path: &Path, args: &[String]) -> Result<i32> {
     }
 }
 
-/// The one line a gateway writes, serialised (a closed connection ends it).
+/// The connection's write side: one line at a time from either pipe's thread.
 type Sink = Arc<Mutex<std::io::Stdout>>;
 
 fn send(sink: &Sink, v: &Value) -> std::io::Result<()> {
