@@ -15,6 +15,7 @@ pub mod gate;
 pub mod inputs;
 pub mod ipc;
 pub mod metrics;
+pub mod present;
 pub mod report;
 pub mod rt;
 pub mod supervisor;

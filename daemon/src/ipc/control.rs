@@ -75,7 +75,7 @@ pub mod retune {
 pub mod flags {
     /// A validation window after an apply runs (the loop's own flag, passed
     /// through).
-    pub const VALIDATING: u32 = crate::rt::flag::VALIDATING;
+    pub const VALIDATING: u32 = super::super::wire::tick_flag::VALIDATING;
     /// The staged design passes the apply gate.
     pub const GATE_PASSED: u32 = 1 << 8;
     /// A previous controller exists (rollback possible).

@@ -18,6 +18,26 @@ use serde_json::{Value, json};
 /// misread.
 pub const VERSION: u32 = 2;
 
+/// What an axis is doing (telemetry and status `mode`).
+pub mod mode {
+    /// Running its controller.
+    pub const CONTROLLER: u32 = 0;
+    /// Running an experiment in place of the controller.
+    pub const EXPERIMENT: u32 = 1;
+    /// Holding its safe output.
+    pub const SAFE: u32 = 2;
+}
+
+/// Telemetry flag bits of one tick (status `flags` carries `VALIDATING` too).
+pub mod tick_flag {
+    /// The output was clamped on this tick.
+    pub const CLAMPED: u32 = 1;
+    /// The tick overran its deadline.
+    pub const OVERRUN: u32 = 1 << 1;
+    /// A validation window after an apply runs.
+    pub const VALIDATING: u32 = 1 << 2;
+}
+
 /// One field: its name, byte offset and size.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Field {
@@ -181,6 +201,13 @@ pub fn describe() -> Value {
         "methods": {
             "default": control::method::DEFAULT, "relay": control::method::RELAY,
             "sine": control::method::SINE, "step": control::method::STEP,
+        },
+        "modes": {
+            "controller": mode::CONTROLLER, "experiment": mode::EXPERIMENT, "safe": mode::SAFE,
+        },
+        "tick_flags": {
+            "clamped": tick_flag::CLAMPED, "overrun": tick_flag::OVERRUN,
+            "validating": tick_flag::VALIDATING,
         },
         "flags": {
             "gate_passed": control::flags::GATE_PASSED,

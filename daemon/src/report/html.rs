@@ -65,7 +65,7 @@ fn shown(v: &Value) -> String {
         Value::Bool(b) => b.to_string(),
         Value::Number(n) => n
             .as_f64()
-            .map_or_else(|| n.to_string(), crate::cli::output::significant),
+            .map_or_else(|| n.to_string(), crate::present::significant),
         Value::String(s) => s.clone(),
         Value::Array(a) if a.len() <= 4 && a.iter().all(|x| !x.is_object() && !x.is_array()) => {
             format!("[{}]", a.iter().map(shown).collect::<Vec<_>>().join(", "))
@@ -217,7 +217,7 @@ fn render(
             serde_json::from_value::<fractune_tuning::Controller>(report["controller"].clone())
                 .map_or_else(
                     |_| shown(&report["controller"]),
-                    |c| crate::cli::output::describe(&c),
+                    |c| crate::present::describe(&c),
                 );
         let _ = write!(
             out,
@@ -347,7 +347,7 @@ fn db(v: &Value) -> String {
     match v {
         Value::Number(n) => format!(
             "{} dB",
-            crate::cli::output::significant(n.as_f64().unwrap_or(f64::NAN))
+            crate::present::significant(n.as_f64().unwrap_or(f64::NAN))
         ),
         Value::String(s) => s.clone(),
         _ => "unknown".into(),

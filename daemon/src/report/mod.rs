@@ -32,16 +32,7 @@ use fractune_tuning::autotune::Request;
 use fractune_tuning::discrete::Discretization;
 use serde_json::{Map, Value, json};
 
-/// A margin in dB as JSON: the number, `"infinite"` (no crossover of that
-/// kind; never `null`), or `null` only when it is unknown.
-pub fn margin_value(v: Option<f64>) -> Value {
-    match v {
-        Some(x) if x.is_finite() => json!(x),
-        Some(x) if x > 0.0 => json!("infinite"),
-        Some(_) => json!("-infinite"),
-        None => Value::Null,
-    }
-}
+pub use crate::present::{margin_text, margin_value};
 
 /// What was asked for, as a report's `request` object.
 pub fn request_json(r: &Request) -> Value {
@@ -49,11 +40,6 @@ pub fn request_json(r: &Request) -> Value {
            "amplitude": r.amplitude, "hysteresis": r.hysteresis, "envelope": r.envelope,
            "sine_kp": r.sine_kp, "sine_periods": r.sine_periods,
            "settle_window_s": r.settle_window})
-}
-
-/// A margin for people: `21.35 dB`, `infinite`, or `unknown`.
-pub fn margin_text(v: Option<f64>) -> String {
-    v.map_or_else(|| "unknown".into(), fractune_tuning::margins::margin_text)
 }
 
 /// The `discretize --json` object.

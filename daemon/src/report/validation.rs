@@ -97,12 +97,12 @@ pub fn write(dir: &Path, trace: &Trace, outcome: &str, reason: &str, window_s: f
     let summary = match step {
         Some((_, d)) => format!(
             "{outcome}; a setpoint step of {} in the window, max |error| {}",
-            crate::cli::output::significant(d),
-            crate::cli::output::significant(max_error)
+            crate::present::significant(d),
+            crate::present::significant(max_error)
         ),
         None => format!(
             "{outcome}; no setpoint step in the window, max |error| {}",
-            crate::cli::output::significant(max_error)
+            crate::present::significant(max_error)
         ),
     } + &if reason.is_empty() {
         String::new()
@@ -135,7 +135,7 @@ pub fn write(dir: &Path, trace: &Trace, outcome: &str, reason: &str, window_s: f
                 &svg,
                 &format!(
                     "validation: setpoint step of {} after the apply, measured over predicted",
-                    crate::cli::output::significant(d)
+                    crate::present::significant(d)
                 ),
                 "t since the step (s)",
                 "y (unit step)",

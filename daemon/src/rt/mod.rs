@@ -25,25 +25,9 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 
-/// What an axis is doing (telemetry `mode`).
-pub mod mode {
-    /// Running its controller.
-    pub const CONTROLLER: u32 = 0;
-    /// Running an experiment in place of the controller.
-    pub const EXPERIMENT: u32 = 1;
-    /// Holding its safe output.
-    pub const SAFE: u32 = 2;
-}
-
-/// Telemetry and status flag bits.
-pub mod flag {
-    /// The output was clamped on this tick.
-    pub const CLAMPED: u32 = 1;
-    /// The tick overran its deadline.
-    pub const OVERRUN: u32 = 1 << 1;
-    /// A validation window after an apply runs.
-    pub const VALIDATING: u32 = 1 << 2;
-}
+/// What an axis is doing, and its per-tick flags: defined by the wire
+/// ([`crate::ipc::wire`]), which this layer reports in.
+pub use crate::ipc::wire::{mode, tick_flag as flag};
 
 /// What a loop reports when it stops.
 #[derive(Debug, Clone, PartialEq, Serialize)]

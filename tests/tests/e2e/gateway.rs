@@ -187,12 +187,26 @@ fn the_python_clients_layouts_are_the_rust_definitions() {
     );
     let python: Value = serde_json::from_slice(&out.stdout).expect("JSON");
     assert_eq!(f(&rust, "wire_version"), 2.0, "{rust}");
+    let sections = |v: &Value| {
+        v.as_object()
+            .expect("object")
+            .keys()
+            .cloned()
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(
+        sections(&rust),
+        sections(&python),
+        "the same sections on both sides"
+    );
     for key in [
         "wire_version",
         "constants",
         "codes",
         "kinds",
         "methods",
+        "modes",
+        "tick_flags",
         "flags",
         "events",
     ] {

@@ -1354,3 +1354,112 @@ fn absurd_input_answers_within_seconds_and_output_errors_are_one_line() {
         "{err}"
     );
 }
+
+/// The daemon crate's layers, by folder: what a file under `from` must not
+/// name (`crate::X` or `crate::{…, X, …}`).
+const LAYERS: &[(&str, &[&str])] = &[
+    // Nothing below the CLI reaches up into it.
+    ("config/", &["cli"]),
+    ("gate/", &["cli"]),
+    ("ipc/", &["cli", "rt", "supervisor", "config"]),
+    ("metrics/", &["cli"]),
+    ("report/", &["cli"]),
+    ("rt/", &["cli", "supervisor"]),
+    ("supervisor/", &["cli"]),
+    (
+        "present.rs",
+        &["cli", "report", "supervisor", "rt", "ipc", "config"],
+    ),
+    ("files.rs", &["cli", "supervisor", "rt"]),
+    ("inputs.rs", &["cli", "supervisor", "rt", "config"]),
+];
+
+/// Every upward import under `src` (a file, the module it names, the line).
+fn upward_imports(src: &std::path::Path) -> Vec<String> {
+    fn walk(dir: &std::path::Path, out: &mut Vec<std::path::PathBuf>) {
+        for e in std::fs::read_dir(dir).expect("read_dir").flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                walk(&p, out);
+            } else if p.extension().is_some_and(|x| x == "rs") {
+                out.push(p);
+            }
+        }
+    }
+    let mut files = Vec::new();
+    walk(src, &mut files);
+    files.sort();
+    let mut found = Vec::new();
+    for file in files {
+        let rel = file
+            .strip_prefix(src)
+            .expect("under src")
+            .to_string_lossy()
+            .into_owned();
+        let Some((_, banned)) = LAYERS.iter().find(|(from, _)| rel.starts_with(from)) else {
+            continue;
+        };
+        let text = std::fs::read_to_string(&file).expect("source");
+        for (n, line) in text.lines().enumerate() {
+            let code = line.split("//").next().unwrap_or("");
+            for module in *banned {
+                let direct = code.contains(&format!("crate::{module}::"))
+                    || code.contains(&format!("crate::{module};"));
+                let listed = code.split("crate::{").skip(1).any(|rest| {
+                    rest.split('}').next().unwrap_or("").split(',').any(|item| {
+                        let item = item.trim();
+                        item == *module || item.starts_with(&format!("{module}::"))
+                    })
+                });
+                if direct || listed {
+                    found.push(format!(
+                        "{rel}:{}: names crate::{module}: {}",
+                        n + 1,
+                        line.trim()
+                    ));
+                }
+            }
+        }
+    }
+    found
+}
+
+#[test]
+fn the_daemon_layers_import_only_downwards() {
+    let src = workspace_root().join("daemon/src");
+    let found = upward_imports(&src);
+    assert!(found.is_empty(), "upward imports:\n{}", found.join("\n"));
+    // The rule catches a planted one (the test can fail): a report module
+    // reaching up into the CLI, in both spellings, and ipc naming rt.
+    let planted = tempdir().join("src");
+    for (file, line) in [
+        ("report/planted.rs", "use crate::cli::output::significant;"),
+        ("supervisor/planted.rs", "use crate::{gate, cli::ctl};"),
+        (
+            "ipc/planted.rs",
+            "const X: u32 = crate::rt::flag::VALIDATING;",
+        ),
+    ] {
+        let p = planted.join(file);
+        std::fs::create_dir_all(p.parent().expect("dir")).expect("mkdir");
+        std::fs::write(
+            &p,
+            format!("// a comment naming crate::cli:: is fine\n{line}\n"),
+        )
+        .expect("write");
+    }
+    let caught = upward_imports(&planted);
+    assert_eq!(caught.len(), 3, "{caught:?}");
+    assert!(
+        caught[0].starts_with("ipc/planted.rs:2: names crate::rt"),
+        "{caught:?}"
+    );
+    assert!(
+        caught[1].starts_with("report/planted.rs:2: names crate::cli"),
+        "{caught:?}"
+    );
+    assert!(
+        caught[2].starts_with("supervisor/planted.rs:2: names crate::cli"),
+        "{caught:?}"
+    );
+}

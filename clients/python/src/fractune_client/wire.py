@@ -34,6 +34,7 @@ EVENTS = {
     "staged": 1, "failed": 2, "fault": 3, "applied": 4,
     "rolled_back": 5, "validated": 6, "rearmed": 7,
 }
+TICK_FLAGS = {"clamped": 1, "overrun": 1 << 1, "validating": 1 << 2}
 RETUNE = {0: "idle", 1: "running", 2: "designing", 3: "staged", 4: "failed"}
 MODES = {0: "controller", 1: "experiment", 2: "safe"}
 OUTCOMES = {
@@ -155,6 +156,8 @@ def layouts() -> dict[str, Any]:
         "codes": CODES,
         "kinds": KINDS,
         "methods": METHODS,
+        "modes": {name: code for code, name in MODES.items()},
+        "tick_flags": TICK_FLAGS,
         "flags": FLAGS,
         "events": EVENTS,
     }
