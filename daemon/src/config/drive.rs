@@ -17,7 +17,7 @@ pub enum DriveConfig {
         #[serde(default)]
         noise_sigma: f64,
         /// Noise seed.
-        #[serde(default = "one")]
+        #[serde(default = "default_seed")]
         seed: u64,
         /// A simulated communication loss `[start_s, duration_s]` (tests, demos).
         #[serde(default)]
@@ -47,19 +47,19 @@ pub struct CanopenConfig {
     /// `position`, `velocity` or `torque` (cyclic synchronous modes 8, 9, 10).
     pub mode: fractune_drivers::can::cia402::Mode,
     /// Produce SYNC after each RPDO (off: another master produces it).
-    #[serde(default = "yes")]
+    #[serde(default = "default_sync")]
     pub sync: bool,
     /// The node's heartbeat period (ms); a loss is three periods without one.
-    #[serde(default = "hundred_u16")]
+    #[serde(default = "default_heartbeat_ms")]
     pub heartbeat_ms: u16,
     /// Our heartbeat period (ms; 0: none); the node faults when it stops.
-    #[serde(default = "hundred_u16")]
+    #[serde(default = "default_master_heartbeat_ms")]
     pub master_heartbeat_ms: u16,
     /// Our node id for that heartbeat.
-    #[serde(default = "master_node")]
+    #[serde(default = "default_master_node_id")]
     pub master_node_id: u8,
     /// SDO response timeout (ms).
-    #[serde(default = "five_hundred")]
+    #[serde(default = "default_sdo_timeout_ms")]
     pub sdo_timeout_ms: f64,
     /// Target = round(output / command_scale).
     pub command_scale: f64,
@@ -91,16 +91,24 @@ pub struct CanRawConfig {
     pub model: Option<String>,
 }
 
-pub(super) fn yes() -> bool {
+pub(super) fn default_realtime() -> bool {
     true
 }
-pub(super) fn hundred_u16() -> u16 {
+
+pub(super) fn default_sync() -> bool {
+    true
+}
+pub(super) fn default_heartbeat_ms() -> u16 {
     100
 }
-pub(super) fn master_node() -> u8 {
+
+pub(super) fn default_master_heartbeat_ms() -> u16 {
+    100
+}
+pub(super) fn default_master_node_id() -> u8 {
     127
 }
-pub(super) fn five_hundred() -> f64 {
+pub(super) fn default_sdo_timeout_ms() -> f64 {
     500.0
 }
 
@@ -160,13 +168,13 @@ pub struct ModbusConfig {
     #[serde(default)]
     pub baud: Option<u32>,
     /// Modbus unit id.
-    #[serde(default = "one_u8")]
+    #[serde(default = "default_unit_id")]
     pub unit_id: u8,
     /// Per-request timeout (ms).
-    #[serde(default = "twenty_f")]
+    #[serde(default = "default_timeout_ms")]
     pub timeout_ms: f64,
     /// Read the feedback every this many ticks.
-    #[serde(default = "one_u32")]
+    #[serde(default = "default_feedback_every")]
     pub feedback_every: u32,
     /// Where the measurement is.
     pub feedback: Register,
@@ -200,20 +208,20 @@ pub struct StatusConfig {
     pub fault_mask: u32,
 }
 
-pub(super) fn one_u8() -> u8 {
+pub(super) fn default_unit_id() -> u8 {
     1
 }
-pub(super) fn one_u32() -> u32 {
+pub(super) fn default_feedback_every() -> u32 {
     1
 }
-pub(super) fn twenty_f() -> f64 {
+pub(super) fn default_timeout_ms() -> f64 {
     20.0
 }
 pub(super) fn u16_type() -> ValueType {
     ValueType::U16
 }
 
-pub(super) fn one() -> u64 {
+pub(super) fn default_seed() -> u64 {
     1
 }
 

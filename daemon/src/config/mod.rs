@@ -69,7 +69,7 @@ pub struct DaemonConfig {
     /// controller misses deadlines under normal scheduling). Where the OS
     /// refuses it (no CAP_SYS_NICE / RLIMIT_RTPRIO) the loops run with normal
     /// scheduling after one warning; `false` turns it off.
-    #[serde(default = "yes")]
+    #[serde(default = "default_realtime")]
     pub realtime: bool,
     /// SCHED_FIFO priority of the loop threads (1-99; default 80).
     #[serde(default)]
@@ -79,7 +79,7 @@ pub struct DaemonConfig {
     pub lock_memory: bool,
     /// Retune stages kept per axis (older ones are pruned; the staged one and
     /// the running controller's are always kept).
-    #[serde(default = "twenty")]
+    #[serde(default = "default_keep_stages")]
     pub keep_stages: usize,
     /// Serve OpenMetrics for Prometheus on this `host:port` (off when absent;
     /// `127.0.0.1:9464` is the usual choice).
@@ -99,7 +99,7 @@ impl Default for DaemonConfig {
             realtime: true,
             realtime_priority: None,
             lock_memory: false,
-            keep_stages: twenty(),
+            keep_stages: default_keep_stages(),
             metrics_listen: None,
             metrics_addr: None,
         }

@@ -42,13 +42,13 @@ pub struct SafetyConfig {
 pub struct TuningDefaults {
     /// `relay`, `sine` or `step` (anything else is a parse error with its
     /// line).
-    #[serde(default = "relay")]
+    #[serde(default = "default_method")]
     pub method: fractune_tuning::autotune::Method,
     /// Crossover (rad/s).
     #[serde(default)]
     pub wc_rad_s: Option<f64>,
     /// Phase margin (deg).
-    #[serde(default = "sixty")]
+    #[serde(default = "default_pm_deg")]
     pub pm_deg: f64,
     /// Excitation: relay amplitude, sine amplitude or step size (output
     /// units); default: half of `safety.max_amplitude`.
@@ -62,10 +62,10 @@ pub struct TuningDefaults {
     #[serde(default)]
     pub sine_kp: Option<f64>,
     /// Whole periods of the sine test.
-    #[serde(default = "twenty")]
+    #[serde(default = "default_sine_periods")]
     pub sine_periods: usize,
     /// Flat trailing window that ends a step test (s).
-    #[serde(default = "five")]
+    #[serde(default = "default_settle_window_s")]
     pub settle_window_s: f64,
     /// An experiment starts only from a settled loop: mean |e| over the last
     /// second at most this (default: a tenth of `safety.max_deviation`).
@@ -76,23 +76,27 @@ pub struct TuningDefaults {
 impl Default for TuningDefaults {
     fn default() -> Self {
         TuningDefaults {
-            method: relay(),
+            method: default_method(),
             wc_rad_s: None,
-            pm_deg: sixty(),
+            pm_deg: default_pm_deg(),
             amplitude: None,
             hysteresis: None,
             sine_kp: None,
-            sine_periods: twenty(),
-            settle_window_s: five(),
+            sine_periods: default_sine_periods(),
+            settle_window_s: default_settle_window_s(),
             max_start_error: None,
         }
     }
 }
 
-pub(super) fn twenty() -> usize {
+pub(super) fn default_keep_stages() -> usize {
     20
 }
-pub(super) fn five() -> f64 {
+
+pub(super) fn default_sine_periods() -> usize {
+    20
+}
+pub(super) fn default_settle_window_s() -> f64 {
     5.0
 }
 
@@ -102,10 +106,10 @@ pub(super) fn five() -> f64 {
 #[serde(deny_unknown_fields)]
 pub struct ApplyConfig {
     /// Smallest predicted phase margin (deg).
-    #[serde(default = "thirty")]
+    #[serde(default = "default_min_pm_deg")]
     pub min_pm_deg: f64,
     /// Smallest predicted gain margin (dB).
-    #[serde(default = "six")]
+    #[serde(default = "default_min_gm_db")]
     pub min_gm_db: f64,
     /// Apply a design whose gain margin is unknown (a one-point design with no
     /// model to check it on). Off: such a design is refused.
@@ -124,12 +128,12 @@ pub struct ApplyConfig {
     pub force_configured_controller: bool,
     /// Time a new controller tracks the loop's error before it takes over
     /// (its output unused), so the switch keeps its dynamics (s).
-    #[serde(default = "half")]
+    #[serde(default = "default_warmup_s")]
     pub warmup_s: f64,
     /// Kept so that older configurations load; unused: the handover is exact
     /// (the incoming controller's state is put at the operating point), so
     /// there is no output offset left to fade out (s).
-    #[serde(default = "half")]
+    #[serde(default = "default_transfer_s")]
     pub transfer_s: f64,
     /// Validation window after apply (s); 0: none.
     #[serde(default)]
@@ -139,23 +143,23 @@ pub struct ApplyConfig {
     pub max_error: Option<f64>,
     /// During validation, more sign changes of the error than this (counting
     /// only excursions beyond `oscillation_band`) roll back.
-    #[serde(default = "eight")]
+    #[serde(default = "default_max_oscillations")]
     pub max_oscillations: u32,
     /// Error band below which sign changes do not count; default `max_error / 4`.
     #[serde(default)]
     pub oscillation_band: Option<f64>,
     /// Setpoint step of the saturated check (the design's discrete loop with
     /// the axis's output limits on the plant or model).
-    #[serde(default = "one_f")]
+    #[serde(default = "default_check_step")]
     pub check_step: f64,
     /// Largest overshoot of that check (%).
-    #[serde(default = "thirty")]
+    #[serde(default = "default_max_overshoot_pct")]
     pub max_overshoot_pct: f64,
     /// Largest peak output of the check step's linear loop, as a multiple of
     /// the controller's gain at ωc times the step (a design that follows the
     /// practical rule, |C(j∞)| ≤ 20 |C(jωc)|, kicks ~20×; the paper's relay
     /// lead ~140×).
-    #[serde(default = "forty")]
+    #[serde(default = "default_max_kick_ratio")]
     pub max_kick_ratio: f64,
     /// Longest 2 % settling time of that check, in periods of the design's
     /// crossover (2π/ωc): a step that creeps for longer is refused like one
@@ -169,53 +173,61 @@ pub(super) fn default_max_settling_periods() -> f64 {
     6.0
 }
 
-pub(super) fn forty() -> f64 {
+pub(super) fn default_max_kick_ratio() -> f64 {
     40.0
 }
 
-pub(super) fn one_f() -> f64 {
+pub(super) fn default_check_step() -> f64 {
     1.0
 }
 
 impl Default for ApplyConfig {
     fn default() -> Self {
         ApplyConfig {
-            min_pm_deg: thirty(),
-            min_gm_db: six(),
+            min_pm_deg: default_min_pm_deg(),
+            min_gm_db: default_min_gm_db(),
             allow_unknown_gm: false,
             allow_unchecked_start: false,
             force_configured_controller: false,
-            warmup_s: half(),
-            transfer_s: half(),
+            warmup_s: default_warmup_s(),
+            transfer_s: default_transfer_s(),
             validation_s: 0.0,
             max_error: None,
-            max_oscillations: eight(),
+            max_oscillations: default_max_oscillations(),
             oscillation_band: None,
-            check_step: one_f(),
-            max_overshoot_pct: thirty(),
-            max_kick_ratio: forty(),
+            check_step: default_check_step(),
+            max_overshoot_pct: default_max_overshoot_pct(),
+            max_kick_ratio: default_max_kick_ratio(),
             max_settling_periods: default_max_settling_periods(),
         }
     }
 }
 
-pub(super) fn half() -> f64 {
+pub(super) fn default_transfer_s() -> f64 {
     0.5
 }
-pub(super) fn thirty() -> f64 {
+
+pub(super) fn default_warmup_s() -> f64 {
+    0.5
+}
+pub(super) fn default_max_overshoot_pct() -> f64 {
     30.0
 }
-pub(super) fn six() -> f64 {
+
+pub(super) fn default_min_pm_deg() -> f64 {
+    30.0
+}
+pub(super) fn default_min_gm_db() -> f64 {
     6.0
 }
-pub(super) fn eight() -> u32 {
+pub(super) fn default_max_oscillations() -> u32 {
     8
 }
 
-pub(super) fn relay() -> fractune_tuning::autotune::Method {
+pub(super) fn default_method() -> fractune_tuning::autotune::Method {
     fractune_tuning::autotune::Method::Relay
 }
-pub(super) fn sixty() -> f64 {
+pub(super) fn default_pm_deg() -> f64 {
     60.0
 }
 

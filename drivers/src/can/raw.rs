@@ -36,7 +36,7 @@ pub struct Field {
     #[serde(default)]
     pub signed: bool,
     /// `value = raw · scale + offset`.
-    #[serde(default = "one")]
+    #[serde(default = "default_scale")]
     pub scale: f64,
     /// `value = raw · scale + offset`.
     #[serde(default, rename = "value_offset")]
@@ -46,7 +46,7 @@ pub struct Field {
     pub dlc: Option<u8>,
 }
 
-fn one() -> f64 {
+fn default_scale() -> f64 {
     1.0
 }
 

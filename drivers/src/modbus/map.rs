@@ -57,14 +57,14 @@ pub struct Register {
     #[serde(default)]
     pub word_order: WordOrder,
     /// `value = raw · scale + offset`.
-    #[serde(default = "one")]
+    #[serde(default = "default_scale")]
     pub scale: f64,
     /// `value = raw · scale + offset`.
     #[serde(default)]
     pub offset: f64,
 }
 
-fn one() -> f64 {
+fn default_scale() -> f64 {
     1.0
 }
 
