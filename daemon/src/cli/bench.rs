@@ -237,7 +237,7 @@ fn measure(
     let prefix = format!("fractune-bench-{}", std::process::id());
     let active = Active::new(0, coefficients(axis)?);
     let stop = Arc::new(AtomicBool::new(false));
-    let busy = busy_threads(a.load, &stop)?;
+    let busy = super::load::busy_threads(a.load, &stop)?;
     // The machine's own limit, measured in the same run: a bare
     // clock_nanosleep loop with no work, at the loops' priority.
     let bare_priority = daemon.loop_priority();
@@ -356,35 +356,6 @@ fn scrape(addr: std::net::SocketAddr) -> std::io::Result<usize> {
     )?;
     let mut body = Vec::with_capacity(16 * 1024);
     s.read_to_end(&mut body)
-}
-
-/// `n` threads spinning until `stop`, pinned round-robin to the CPUs.
-pub(super) fn busy_threads(
-    n: usize,
-    stop: &std::sync::Arc<std::sync::atomic::AtomicBool>,
-) -> Result<Vec<std::thread::JoinHandle<()>>> {
-    let cpus = std::thread::available_parallelism().map_or(1, usize::from);
-    (0..n)
-        .map(|i| {
-            let stop = std::sync::Arc::clone(stop);
-            std::thread::Builder::new()
-                .name(format!("bench-busy-{i}"))
-                .spawn(move || {
-                    crate::rt::realtime::apply_to_current_thread(
-                        "bench-busy",
-                        crate::rt::realtime::ThreadSettings {
-                            priority: None,
-                            cpu: Some(i % cpus),
-                        },
-                    );
-                    let mut x = 0u64;
-                    while !stop.load(std::sync::atomic::Ordering::Relaxed) {
-                        x = std::hint::black_box(x.wrapping_add(1));
-                    }
-                })
-                .map_err(anyhow::Error::from)
-        })
-        .collect()
 }
 
 /// A loop with no work: `clock_nanosleep` to absolute deadlines, the period

@@ -100,7 +100,7 @@ pub fn run(a: &RetuneArgs) -> Result<()> {
     std::fs::write(&cfg, toml::to_string(&doc)?)?;
     let exe = std::env::current_exe().context("the fractune binary")?;
     let stop = Arc::new(AtomicBool::new(false));
-    let busy = super::bench::busy_threads(a.load, &stop)?;
+    let busy = super::load::busy_threads(a.load, &stop)?;
     let mut child = std::process::Command::new(&exe)
         .args(["run", "--config"])
         .arg(&cfg)

@@ -12,6 +12,7 @@ pub mod discretize;
 pub mod gateway;
 pub mod generate;
 pub mod identify;
+pub mod load;
 pub mod optimize;
 pub mod output;
 mod progress;

@@ -1463,3 +1463,102 @@ fn the_daemon_layers_import_only_downwards() {
         "{caught:?}"
     );
 }
+
+/// The import cycles between sibling files of one folder under `src`
+/// (`super::X` or `crate::FOLDER::X`, X a sibling file's module; `mod.rs`
+/// and `lib.rs` are the folder itself, not a sibling), each as `a → b → a`.
+fn sibling_cycles(src: &std::path::Path) -> Vec<String> {
+    fn dirs(d: &std::path::Path, out: &mut Vec<std::path::PathBuf>) {
+        out.push(d.to_path_buf());
+        for e in std::fs::read_dir(d).expect("read_dir").flatten() {
+            if e.path().is_dir() {
+                dirs(&e.path(), out);
+            }
+        }
+    }
+    let mut all = Vec::new();
+    dirs(src, &mut all);
+    let mut cycles = Vec::new();
+    for dir in all {
+        let folder = dir
+            .strip_prefix(src)
+            .expect("under src")
+            .to_string_lossy()
+            .replace('/', "::");
+        let mut names: Vec<String> = std::fs::read_dir(&dir)
+            .expect("read_dir")
+            .flatten()
+            .filter_map(|e| {
+                let n = e.file_name().to_string_lossy().into_owned();
+                n.strip_suffix(".rs").map(str::to_string)
+            })
+            .filter(|n| n != "mod" && n != "lib" && n != "main")
+            .collect();
+        names.sort();
+        let prefixes = |to: &str| {
+            let mut p = vec![
+                format!("super::{to}::"),
+                format!("super::{to}::{{"),
+                format!("super::{to};"),
+            ];
+            if !folder.is_empty() {
+                p.push(format!("crate::{folder}::{to}::"));
+            }
+            p
+        };
+        let edges: Vec<(String, String)> = names
+            .iter()
+            .flat_map(|from| {
+                let text = std::fs::read_to_string(dir.join(format!("{from}.rs"))).expect("source");
+                let code: String = text
+                    .lines()
+                    .map(|l| l.split("//").next().unwrap_or(""))
+                    .collect::<Vec<_>>()
+                    .join("\n");
+                names
+                    .iter()
+                    .filter(|to| {
+                        *to != from && prefixes(to).iter().any(|p| code.contains(p.as_str()))
+                    })
+                    .map(|to| (from.clone(), to.clone()))
+                    .collect::<Vec<_>>()
+            })
+            .collect();
+        for (a, b) in &edges {
+            if a < b && edges.contains(&(b.clone(), a.clone())) {
+                let at = if folder.is_empty() {
+                    String::new()
+                } else {
+                    format!("{folder}::")
+                };
+                cycles.push(format!("{at}{a} → {at}{b} → {at}{a}"));
+            }
+        }
+    }
+    cycles
+}
+
+#[test]
+fn no_two_files_of_one_folder_import_each_other() {
+    for krate in ["daemon/src", "tuning/src", "drivers/src"] {
+        let cycles = sibling_cycles(&workspace_root().join(krate));
+        assert!(cycles.is_empty(), "{krate}: import cycles: {cycles:?}");
+    }
+    // A planted pair is found.
+    let planted = tempdir().join("src");
+    std::fs::create_dir_all(planted.join("autotune")).expect("mkdir");
+    std::fs::write(
+        planted.join("autotune/design.rs"),
+        "use super::verify::Outcome;\n",
+    )
+    .expect("write");
+    std::fs::write(
+        planted.join("autotune/verify.rs"),
+        "use crate::autotune::design::Design;\n",
+    )
+    .expect("write");
+    assert_eq!(
+        sibling_cycles(&planted),
+        ["autotune::design → autotune::verify → autotune::design"]
+    );
+}

@@ -17,8 +17,8 @@ use crate::{Controller, Plant, PlantSpec, Result, TuningError};
 
 use super::experiment::Finished;
 use super::loop_margins::LoopMargins;
-use super::request::Request;
-use super::verify::{ExperimentSummary, step_spec};
+use super::request::{Method, Request};
+use crate::simulate::SimulationSpec;
 
 /// What an experiment estimated, by experiment (serialised without a tag:
 /// the experiment's `kind` sits beside it).
@@ -377,5 +377,29 @@ fn check_prediction(p: &LoopMargins, pm_spec: f64) -> Result<()> {
         None => Err(TuningError::Refused {
             reason: "no gain crossover on the estimated data".into(),
         }),
+    }
+}
+
+/// What the experiment found.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ExperimentSummary {
+    /// `relay`, `sine`, `step`.
+    pub kind: Method,
+    /// Duration (s).
+    pub duration_s: f64,
+    /// Samples recorded.
+    pub samples: usize,
+    /// Method-specific estimates.
+    pub estimates: Estimates,
+}
+
+/// The closed-loop run that checks a design: a unit step over 8 periods of
+/// ωc plus 5 dead times.
+pub(super) fn step_spec(plant: &Plant, wc: f64) -> SimulationSpec {
+    SimulationSpec {
+        step: 1.0,
+        duration: 8.0 * std::f64::consts::TAU / wc + 5.0 * plant.delay(),
+        noise_sigma: 0.0,
+        seed: 1,
     }
 }

@@ -14,7 +14,8 @@ mod request;
 mod verify;
 
 pub use design::{
-    Design, Estimates, RelayEstimates, SineEstimates, StepEstimates, Ultimate, design,
+    Design, Estimates, ExperimentSummary, RelayEstimates, SineEstimates, StepEstimates, Ultimate,
+    design,
 };
 pub use experiment::{AnyExperiment, Finished};
 pub use loop_margins::{LoopMargins, serialize_margin_db};
@@ -22,6 +23,6 @@ pub use request::{
     HF_RATIO, Method, NOISE_SHARE, PLAN_MARGIN, Plan, RELAY_PLAN_PERIODS, Request, STEP_BASELINE_S,
 };
 pub use verify::{
-    Baseline, ExperimentSummary, Outcome, Verified, limited_step, limited_step_of,
-    overshoot_over_gains, step_run, step_run_of, verify_design,
+    Baseline, Outcome, Verified, limited_step, limited_step_of, overshoot_over_gains, step_run,
+    step_run_of, verify_design,
 };

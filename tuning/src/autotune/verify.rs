@@ -10,9 +10,9 @@ use crate::experiment::Record;
 use crate::simulate::{SimulationSpec, StepMetrics, Trace, closed_loop};
 use crate::{Controller, Plant, Result};
 
-use super::design::{Design, Estimates};
+use super::design::{Design, ExperimentSummary, step_spec};
 use super::loop_margins::LoopMargins;
-use super::request::{Method, Request};
+use super::request::Request;
 
 /// A controller checked on the true plant.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -22,19 +22,6 @@ pub struct Verified {
     pub margins: LoopMargins,
     /// Step metrics of the discrete loop on the true plant.
     pub step: StepMetrics,
-}
-
-/// What the experiment found.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct ExperimentSummary {
-    /// `relay`, `sine`, `step`.
-    pub kind: Method,
-    /// Duration (s).
-    pub duration_s: f64,
-    /// Samples recorded.
-    pub samples: usize,
-    /// Method-specific estimates.
-    pub estimates: Estimates,
 }
 
 /// One autotune run.
@@ -70,17 +57,6 @@ pub struct Baseline {
     pub controller: Controller,
     /// On the true plant.
     pub verified: Verified,
-}
-
-/// The closed-loop run that checks a design: a unit step over 8 periods of
-/// ωc plus 5 dead times.
-pub(super) fn step_spec(plant: &Plant, wc: f64) -> SimulationSpec {
-    SimulationSpec {
-        step: 1.0,
-        duration: 8.0 * std::f64::consts::TAU / wc + 5.0 * plant.delay(),
-        noise_sigma: 0.0,
-        seed: 1,
-    }
 }
 
 /// The unit-step run of `d` on `plant` (no output limits).
