@@ -289,7 +289,10 @@ mod tests {
             e,
             "parameter `wc` = 1e300 is out of range: 0 < value <= 1e9 rad/s"
         );
-        assert!(frequency("wc", 0.0).is_err());
+        assert!(matches!(
+            frequency("wc", 0.0),
+            Err(TuningError::OutOfRange { name: "wc", .. })
+        ));
         assert!(matches!(
             frequency("wc", f64::NAN),
             Err(TuningError::NonFinite { name: "wc", .. })

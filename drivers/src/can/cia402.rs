@@ -694,8 +694,18 @@ mod tests {
             NmtState::decode(&[0x85]).expect("toggle"),
             NmtState::Operational
         );
-        assert!(NmtState::decode(&[0x05, 0]).is_err());
-        assert!(NmtState::decode(&[0x33]).is_err());
+        assert!(matches!(
+            NmtState::decode(&[0x05, 0]),
+            Err(DriverError::ReplyLength {
+                expected: 1,
+                got: 2,
+                ..
+            })
+        ));
+        assert!(matches!(
+            NmtState::decode(&[0x33]),
+            Err(DriverError::Protocol { ref reason, .. }) if reason.contains("0x33")
+        ));
         let e = Emcy {
             code: 0x2310,
             register: 0x03,
@@ -705,12 +715,20 @@ mod tests {
         assert_eq!(f[..3], [0x10, 0x23, 0x03]);
         assert_eq!(Emcy::decode(&f).expect("emcy"), e);
         assert_eq!(e.class(), "current");
-        assert!(Emcy::decode(&f[..7]).is_err());
+        assert!(matches!(
+            Emcy::decode(&f[..7]),
+            Err(DriverError::ReplyLength {
+                expected: 8,
+                got: 7,
+                ..
+            })
+        ));
         let ids = CobIds::of(5).expect("ids");
         assert_eq!(
             (ids.tpdo1, ids.rpdo1, ids.sdo_rx, ids.heartbeat),
             (0x185, 0x205, 0x605, 0x705)
         );
-        assert!(CobIds::of(0).is_err() && CobIds::of(128).is_err());
+        assert_eq!(CobIds::of(0), Err(DriverError::NodeId { node: 0 }));
+        assert_eq!(CobIds::of(128), Err(DriverError::NodeId { node: 128 }));
     }
 }
