@@ -256,8 +256,12 @@ mod tests {
         let r = reg(ValueType::U16, WordOrder::HighFirst, 1.0, 0.0);
         let e = r.encode(70_000.0).expect_err("out of range").to_string();
         assert!(e.contains("register 10") && e.contains("outside"), "{e}");
-        assert!(r.encode(-1.0).is_err());
-        assert!(r.encode(f64::NAN).is_err());
+        for v in [-1.0, f64::NAN] {
+            assert!(
+                matches!(r.encode(v), Err(DriverError::Range { ref what, .. }) if what == "command for register 10"),
+                "{v}"
+            );
+        }
         let e = r.decode(&[1, 2]).expect_err("wrong length");
         assert!(
             matches!(
@@ -272,8 +276,11 @@ mod tests {
         );
         assert_eq!(e.to_string(), "bad Modbus reply: 2 registers, expected 1");
         let f = reg(ValueType::F32, WordOrder::HighFirst, 1.0, 0.0);
-        assert!(f.decode(&[0x7FC0, 0]).is_err(), "NaN on the wire");
-        assert!(f.encode(1e300).is_err());
+        assert!(
+            matches!(f.decode(&[0x7FC0, 0]), Err(DriverError::Protocol { .. })),
+            "NaN on the wire"
+        );
+        assert!(matches!(f.encode(1e300), Err(DriverError::Range { .. })));
     }
 
     #[test]
