@@ -111,3 +111,14 @@ pub fn margin_value(v: Option<f64>) -> Value {
 pub fn margin_text(v: Option<f64>) -> String {
     v.map_or_else(|| "unknown".into(), fractune_tuning::margins::margin_text)
 }
+
+/// A value echoed back in a message, every digit kept: plain when moderate,
+/// in exponent form when huge or tiny (a 300-digit number would crowd the
+/// fixed-size reply out).
+pub fn short(v: f64) -> String {
+    if v != 0.0 && (v.abs() >= 1e6 || v.abs() < 1e-4) {
+        format!("{v:e}")
+    } else {
+        format!("{v}")
+    }
+}

@@ -7,8 +7,8 @@
 
 use super::output::print_json;
 use crate::config::load;
+use crate::ipc::wire::{Mode, TickFlag};
 use crate::ipc::{self, Telemetry};
-use crate::rt::flag;
 use anyhow::{Context, Result, anyhow, bail};
 use clap::Args;
 use serde::Serialize;
@@ -158,7 +158,7 @@ fn walk_all(
     let start = Instant::now();
     while crate::ipc::control::call(
         prefix,
-        crate::ipc::control::Request::new(crate::ipc::control::kind::LIST, ""),
+        crate::ipc::control::Request::new(crate::ipc::control::Kind::List, ""),
         Duration::from_secs(1),
     )
     .is_err()
@@ -198,7 +198,7 @@ fn walk_all(
         let samples = rec.join().map_err(|_| anyhow!("a recorder panicked"))??;
         let status = crate::ipc::control::call(
             prefix,
-            crate::ipc::control::Request::new(crate::ipc::control::kind::STATUS, axis),
+            crate::ipc::control::Request::new(crate::ipc::control::Kind::Status, axis),
             Duration::from_secs(3),
         )?;
         let rate = rate.round().max(10.0) as usize;
@@ -260,7 +260,7 @@ fn record(prefix: &str, axis: &str, on: &AtomicBool) -> Result<Vec<Sample>> {
                 u: s.output,
                 e: s.error,
                 mode: s.mode,
-                validating: s.flags & flag::VALIDATING != 0,
+                validating: TickFlag::Validating.is_set(s.flags),
             });
         }
         std::thread::sleep(Duration::from_millis(2));
@@ -295,7 +295,7 @@ fn swaps(s: &[Sample], rate: usize) -> (f64, f64) {
 /// The largest |e| within 10 s of each experiment's end.
 fn after_experiments(s: &[Sample], rate: usize) -> f64 {
     (1..s.len())
-        .filter(|&i| s[i - 1].mode == crate::rt::mode::EXPERIMENT && s[i].mode != s[i - 1].mode)
+        .filter(|&i| s[i - 1].mode == Mode::Experiment.wire() && s[i].mode != s[i - 1].mode)
         .flat_map(|i| s[i..(i + 10 * rate).min(s.len())].iter().map(|p| p.e.abs()))
         .fold(0.0, f64::max)
 }

@@ -19,6 +19,7 @@
 
 use super::{Effort, Evidence, Gate, SaturatedCheck, judge};
 use crate::config::{ApplyConfig, DriveConfig, ReadyAxis};
+use crate::ipc::wire::Checked;
 use fractune_tuning::autotune::{self, LoopMargins};
 use fractune_tuning::discrete::{Discretization, Section};
 use fractune_tuning::frequency::FrequencyResponse as _;
@@ -81,22 +82,11 @@ pub enum Standing {
 
 impl Standing {
     /// Its code on the wire (`Response::checked`).
-    pub fn wire(&self) -> u32 {
+    pub fn wire(&self) -> Checked {
         match self {
-            Standing::Passed { .. } => 0,
-            Standing::NoModel => 1,
-            Standing::Forced { .. } => 2,
-        }
-    }
-
-    /// The name users see for a wire code (`passed`, `unchecked: no model`,
-    /// `unchecked: forced`).
-    pub fn name_of(wire: u32) -> &'static str {
-        match wire {
-            0 => "passed",
-            1 => "unchecked: no model",
-            2 => "unchecked: forced",
-            _ => "unknown",
+            Standing::Passed { .. } => Checked::Passed,
+            Standing::NoModel => Checked::NoModel,
+            Standing::Forced { .. } => Checked::Forced,
         }
     }
 

@@ -7,8 +7,8 @@ use anyhow::{Result, anyhow};
 use iceoryx2::prelude::*;
 
 pub use super::wire::{
-    Code, MESSAGE_LEN, NAME_LEN, Request, Response, flags, kind, method, outcome, pack, retune,
-    unpack,
+    Checked, Code, Kind, MESSAGE_LEN, Mode, NAME_LEN, Notice, Outcome, Request, Response,
+    RetuneState, StatusFlag, TuneMethod, pack, unpack,
 };
 
 /// What a [`Request`] asks, decoded once from the wire: every later step
@@ -39,7 +39,7 @@ pub enum ControlRequest {
 
 /// The retune parameters of a [`ControlRequest::Tune`]; `None`: the axis's
 /// configured value.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct TuneParams {
     /// The experiment; `None`: `tuning.method`.
     pub method: Option<fractune_tuning::autotune::Method>,
@@ -79,7 +79,10 @@ impl TryFrom<&Request> for ControlRequest {
 
     fn try_from(r: &Request) -> Result<Self, Malformed> {
         use fractune_tuning::autotune::Method;
-        if r.kind == kind::LIST {
+        let Some(kind) = Kind::from_wire(r.kind) else {
+            return Err(Malformed(format!("unknown request kind {}", r.kind)));
+        };
+        if kind == Kind::List {
             return Ok(ControlRequest::List);
         }
         let end = r.axis.iter().position(|&b| b == 0).unwrap_or(NAME_LEN);
@@ -92,18 +95,20 @@ impl TryFrom<&Request> for ControlRequest {
         // NaN: the axis default; anything else is the caller's value, checked
         // against the axis by the supervisor.
         let given = |v: f64| (!v.is_nan()).then_some(v);
-        Ok(match r.kind {
-            kind::STATUS => ControlRequest::Status(axis),
-            kind::SETPOINT => ControlRequest::Setpoint(axis, r.value),
-            kind::TUNE => {
-                let method = match r.method {
-                    method::DEFAULT => None,
-                    method::RELAY => Some(Method::Relay),
-                    method::SINE => Some(Method::Sine),
-                    method::STEP => Some(Method::Step),
-                    other => {
+        Ok(match kind {
+            Kind::List => ControlRequest::List,
+            Kind::Status => ControlRequest::Status(axis),
+            Kind::Setpoint => ControlRequest::Setpoint(axis, r.value),
+            Kind::Tune => {
+                let method = match TuneMethod::from_wire(r.method) {
+                    Some(TuneMethod::Default) => None,
+                    Some(TuneMethod::Relay) => Some(Method::Relay),
+                    Some(TuneMethod::Sine) => Some(Method::Sine),
+                    Some(TuneMethod::Step) => Some(Method::Step),
+                    None => {
                         return Err(Malformed(format!(
-                            "unknown method {other} (1 relay, 2 sine, 3 step)"
+                            "unknown method {} (1 relay, 2 sine, 3 step)",
+                            r.method
                         )));
                     }
                 };
@@ -117,8 +122,8 @@ impl TryFrom<&Request> for ControlRequest {
                     },
                 )
             }
-            kind::ABORT => ControlRequest::Abort(axis),
-            kind::APPLY => {
+            Kind::Abort => ControlRequest::Abort(axis),
+            Kind::Apply => {
                 let v = r.value;
                 let expected = if v == 0.0 || v.is_nan() {
                     None
@@ -131,10 +136,9 @@ impl TryFrom<&Request> for ControlRequest {
                 };
                 ControlRequest::Apply(axis, expected)
             }
-            kind::ROLLBACK => ControlRequest::Rollback(axis),
-            kind::REPORT => ControlRequest::Report(axis),
-            kind::REARM => ControlRequest::Rearm(axis),
-            other => return Err(Malformed(format!("unknown request kind {other}"))),
+            Kind::Rollback => ControlRequest::Rollback(axis),
+            Kind::Report => ControlRequest::Report(axis),
+            Kind::Rearm => ControlRequest::Rearm(axis),
         })
     }
 }
@@ -222,7 +226,7 @@ mod tests {
     #[test]
     fn every_code_round_trips_through_the_wire_with_its_own_name() {
         let mut names = std::collections::HashSet::new();
-        for c in Code::ALL {
+        for &c in Code::ALL {
             assert_eq!(Code::from_wire(c.wire()), Some(c));
             assert!(names.insert(c.name()), "{} twice", c.name());
         }
@@ -233,8 +237,8 @@ mod tests {
 
     #[test]
     fn requests_are_decoded_once_with_the_wrong_field_named() {
-        let mut r = Request::new(kind::TUNE, "servo");
-        r.method = method::SINE;
+        let mut r = Request::new(Kind::Tune, "servo");
+        r.method = TuneMethod::Sine.wire();
         r.wc_rad_s = 2.0;
         assert_eq!(
             ControlRequest::try_from(&r),
@@ -255,12 +259,13 @@ mod tests {
                 "unknown method 9 (1 relay, 2 sine, 3 step)".into()
             ))
         );
-        let r = Request::new(77, "servo");
+        let mut r = Request::new(Kind::Status, "servo");
+        r.kind = 77;
         assert_eq!(
             ControlRequest::try_from(&r),
             Err(Malformed("unknown request kind 77".into()))
         );
-        let mut r = Request::new(kind::STATUS, "");
+        let mut r = Request::new(Kind::Status, "");
         assert_eq!(
             ControlRequest::try_from(&r),
             Err(Malformed("no axis named".into()))
@@ -271,13 +276,13 @@ mod tests {
             Err(Malformed("the axis name is not UTF-8".into()))
         );
         // A name that fills the field has no NUL.
-        let r = Request::new(kind::APPLY, &"a".repeat(NAME_LEN));
+        let r = Request::new(Kind::Apply, &"a".repeat(NAME_LEN));
         assert_eq!(
             ControlRequest::try_from(&r).map(|c| c.axis().map(str::len)),
             Ok(Some(NAME_LEN))
         );
         assert_eq!(
-            ControlRequest::try_from(&Request::new(kind::LIST, "")),
+            ControlRequest::try_from(&Request::new(Kind::List, "")),
             Ok(ControlRequest::List)
         );
     }

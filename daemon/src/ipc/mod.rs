@@ -36,10 +36,10 @@ pub struct Telemetry {
     pub output: f64,
     /// Setpoint − measurement.
     pub error: f64,
-    /// 0: controller, 1: experiment, 2: safe state.
+    /// A [`wire::Mode`].
     pub mode: u32,
-    /// Bit 0: output clamped; bit 1: overrun on this tick; bit 2: an apply
-    /// (warm-up or validation window) runs.
+    /// [`wire::TickFlag`] bits: the output clamped, an overrun on this tick,
+    /// an apply (warm-up or validation window) running.
     pub flags: u32,
     /// The deadline this sample's tick ran at, counted from the start in
     /// periods (`tick × period` is the loop's time; it jumps by more than
@@ -99,22 +99,7 @@ pub fn telemetry(
 }
 
 /// Event ids on `{prefix}/{axis}/events`: clients wait on these instead of polling.
-pub mod event {
-    /// A retune finished and its design is staged.
-    pub const STAGED: usize = 1;
-    /// A retune failed (experiment aborted or design refused).
-    pub const FAILED: usize = 2;
-    /// The axis went to its safe state (stale feedback or a drive fault).
-    pub const FAULT: usize = 3;
-    /// A staged controller was applied.
-    pub const APPLIED: usize = 4;
-    /// The axis rolled back (on request or after a failed validation).
-    pub const ROLLED_BACK: usize = 5;
-    /// The validation window after an apply passed.
-    pub const VALIDATED: usize = 6;
-    /// The axis left its safe state.
-    pub const REARMED: usize = 7;
-}
+pub use wire::Notice;
 
 /// The event service name of an axis.
 pub fn events_service(prefix: &str, axis: &str) -> String {

@@ -1,6 +1,8 @@
 //! The wire: every `#[repr(C)]` type the control service carries
-//! ([`Request`], [`Response`]), its codes ([`Code`], [`kind`], [`method`],
-//! [`retune`], [`flags`], [`outcome`], [`mode`], [`tick_flag`]), its version
+//! ([`Request`], [`Response`]), its codes (each a `#[repr(u32)]` enum with
+//! `wire`, `from_wire`, `name` and `ALL`: [`Code`], [`Kind`], [`TuneMethod`],
+//! [`RetuneState`], [`StatusFlag`], [`Outcome`], [`Mode`], [`TickFlag`],
+//! [`Fault`], [`Checked`], [`Notice`]), its version
 //! and its layouts, as other languages must mirror them. The loops (`rt`)
 //! and the service (`control`) build on it; it names neither.
 //!
@@ -21,24 +23,112 @@ use serde_json::{Value, json};
 /// misread.
 pub const VERSION: u32 = 2;
 
-/// What an axis is doing (telemetry and status `mode`).
-pub mod mode {
-    /// Running its controller.
-    pub const CONTROLLER: u32 = 0;
-    /// Running an experiment in place of the controller.
-    pub const EXPERIMENT: u32 = 1;
-    /// Holding its safe output.
-    pub const SAFE: u32 = 2;
+/// A code on the wire: a `#[repr(u32)]` enum with its wire value, the
+/// value's name users and scripts see, and the list of every value (what
+/// [`describe`] prints and the Python client mirrors).
+macro_rules! wire_codes {
+    ($(#[$meta:meta])* pub enum $name:ident {
+        $($(#[$vmeta:meta])* $variant:ident = $value:expr => $text:literal,)+
+    }) => {
+        $(#[$meta])*
+        #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+        #[repr(u32)]
+        pub enum $name {
+            $($(#[$vmeta])* $variant = $value,)+
+        }
+
+        impl $name {
+            /// Every value, in wire order.
+            pub const ALL: &'static [$name] = &[$($name::$variant,)+];
+
+            /// The value as the wire carries it.
+            pub const fn wire(self) -> u32 {
+                self as u32
+            }
+
+            /// The value a wire word names (`None`: not one of ours).
+            pub fn from_wire(v: u32) -> Option<Self> {
+                Self::ALL.iter().copied().find(|c| c.wire() == v)
+            }
+
+            /// The name users and scripts see.
+            pub const fn name(self) -> &'static str {
+                match self {
+                    $($name::$variant => $text,)+
+                }
+            }
+
+            /// The name of a wire word (`unknown` for none of ours).
+            pub fn name_of(v: u32) -> &'static str {
+                Self::from_wire(v).map_or("unknown", Self::name)
+            }
+
+            /// Every value as `{name: wire value}` (for [`describe`]).
+            pub fn table() -> serde_json::Map<String, Value> {
+                Self::ALL
+                    .iter()
+                    .map(|c| (c.name().to_string(), json!(c.wire())))
+                    .collect()
+            }
+        }
+    };
 }
 
-/// Telemetry flag bits of one tick (status `flags` carries `VALIDATING` too).
-pub mod tick_flag {
-    /// The output was clamped on this tick.
-    pub const CLAMPED: u32 = 1;
-    /// The tick overran its deadline.
-    pub const OVERRUN: u32 = 1 << 1;
-    /// A validation window after an apply runs.
-    pub const VALIDATING: u32 = 1 << 2;
+/// The bits of a flag word: set, tested and listed by their enum.
+macro_rules! wire_bits {
+    ($name:ident) => {
+        impl $name {
+            /// Whether this flag is set in `bits`.
+            pub const fn is_set(self, bits: u32) -> bool {
+                bits & self.wire() != 0
+            }
+
+            /// `bits` with this flag set when `on`.
+            pub const fn put(self, bits: u32, on: bool) -> u32 {
+                if on { bits | self.wire() } else { bits }
+            }
+        }
+    };
+}
+
+wire_codes! {
+    /// What an axis is doing (telemetry and status `mode`).
+    pub enum Mode {
+        /// Running its controller.
+        Controller = 0 => "controller",
+        /// Running an experiment in place of the controller.
+        Experiment = 1 => "experiment",
+        /// Holding its safe output.
+        Safe = 2 => "safe",
+    }
+}
+
+wire_codes! {
+    /// Telemetry flag bits of one tick (status `flags` carries `Validating` too).
+    pub enum TickFlag {
+        /// The output was clamped on this tick.
+        Clamped = 1 => "clamped",
+        /// The tick overran its deadline.
+        Overrun = 1 << 1 => "overrun",
+        /// A validation window after an apply runs.
+        Validating = 1 << 2 => "validating",
+    }
+}
+wire_bits!(TickFlag);
+
+wire_codes! {
+    /// Why an axis holds its safe output ([`Response`] via the loop's
+    /// `fault` word; 0: it does not).
+    pub enum Fault {
+        /// No fault.
+        None = 0 => "none",
+        /// No fresh feedback within `safety.comm_timeout_ms`.
+        StaleFeedback = 1 => "stale-feedback",
+        /// The drive reports a fault.
+        DriveFault = 2 => "drive-fault",
+        /// The drive has not sent its first feedback yet (it starts by itself).
+        WaitingForDrive = 3 => "waiting-for-drive",
+    }
 }
 
 /// Longest axis name on the wire.
@@ -46,182 +136,163 @@ pub const NAME_LEN: usize = 32;
 /// Longest reply message.
 pub const MESSAGE_LEN: usize = 256;
 
-/// Request kinds.
-pub mod kind {
-    /// Names of all axes (in the message, comma-separated).
-    pub const LIST: u32 = 1;
-    /// Status of one axis.
-    pub const STATUS: u32 = 2;
-    /// Set an axis's setpoint to `value`.
-    pub const SETPOINT: u32 = 3;
-    /// Start a retune experiment (`method`, `wc_rad_s`, `pm_deg`, `amplitude`; NaN: the axis default).
-    pub const TUNE: u32 = 4;
-    /// Abort the running experiment.
-    pub const ABORT: u32 = 5;
-    /// Apply the staged controller (through the gate); `value`: the stage id
-    /// the client expects (0: whatever is staged).
-    pub const APPLY: u32 = 6;
-    /// Return to the previous controller.
-    pub const ROLLBACK: u32 = 7;
-    /// Where the latest stage's report is (its directory, in the message).
-    pub const REPORT: u32 = 8;
-    /// Leave the safe state (once the drive is healthy).
-    pub const REARM: u32 = 9;
-}
-
-/// Retune methods of a [`kind::TUNE`] request.
-pub mod method {
-    /// The axis's configured default.
-    pub const DEFAULT: u32 = 0;
-    /// Relay with artificial delay → PI^λD^μ.
-    pub const RELAY: u32 = 1;
-    /// Sine test → FO-KC FO-PI.
-    pub const SINE: u32 = 2;
-    /// Step test → identification → AFOPI FO-PI.
-    pub const STEP: u32 = 3;
-}
-
-/// Retune states of an axis ([`Response::retune`]).
-pub mod retune {
-    /// Nothing staged, nothing running.
-    pub const IDLE: u32 = 0;
-    /// An experiment runs.
-    pub const RUNNING: u32 = 1;
-    /// The experiment finished; the design is being computed.
-    pub const DESIGNING: u32 = 2;
-    /// A design is staged (see the gate flag).
-    pub const STAGED: u32 = 3;
-    /// The last retune failed (message says why).
-    pub const FAILED: u32 = 4;
-    /// The name of a state.
-    pub fn name(state: u32) -> &'static str {
-        match state {
-            IDLE => "idle",
-            RUNNING => "running",
-            DESIGNING => "designing",
-            STAGED => "staged",
-            FAILED => "failed",
-            _ => "unknown",
-        }
+wire_codes! {
+    /// Request kinds ([`Request::kind`]).
+    pub enum Kind {
+        /// Names of all axes (in the message, comma-separated).
+        List = 1 => "list",
+        /// Status of one axis.
+        Status = 2 => "status",
+        /// Set an axis's setpoint to `value`.
+        Setpoint = 3 => "setpoint",
+        /// Start a retune experiment (`method`, `wc_rad_s`, `pm_deg`,
+        /// `amplitude`; NaN: the axis default).
+        Tune = 4 => "tune",
+        /// Abort the running experiment.
+        Abort = 5 => "abort",
+        /// Apply the staged controller (through the gate); `value`: the
+        /// stage id the client expects (0: whatever is staged).
+        Apply = 6 => "apply",
+        /// Return to the previous controller.
+        Rollback = 7 => "rollback",
+        /// Where the latest stage's report is (its directory, in the message).
+        Report = 8 => "report",
+        /// Leave the safe state (once the drive is healthy).
+        Rearm = 9 => "rearm",
     }
 }
 
-/// [`Response::flags`] bits.
-pub mod flags {
-    /// A validation window after an apply runs (the loop's own flag, passed
-    /// through).
-    pub const VALIDATING: u32 = super::tick_flag::VALIDATING;
-    /// The staged design passes the apply gate.
-    pub const GATE_PASSED: u32 = 1 << 8;
-    /// A previous controller exists (rollback possible).
-    pub const CAN_ROLL_BACK: u32 = 1 << 9;
-    /// The loop is settled: an experiment may start.
-    pub const SETTLED: u32 = 1 << 10;
-}
-
-/// What last happened to an axis's controller ([`Response::outcome`]).
-pub mod outcome {
-    /// Nothing since the daemon started.
-    pub const NONE: u32 = 0;
-    /// An apply was sent to the loop (warming up).
-    pub const APPLYING: u32 = 1;
-    /// The loop runs the applied controller (its validation window, if any, runs).
-    pub const APPLIED: u32 = 2;
-    /// The applied controller passed its validation window.
-    pub const VALIDATED: u32 = 3;
-    /// The gate refused the staged design (the message names each check).
-    pub const REFUSED: u32 = 4;
-    /// Rolled back on request.
-    pub const ROLLED_BACK: u32 = 5;
-    /// Rolled back by the validation window (the message has the figure and the limit).
-    pub const VALIDATION_ROLLBACK: u32 = 6;
-    /// The loop runs a controller that could not be persisted (a restart
-    /// would run an older one); the message says why.
-    pub const NOT_PERSISTED: u32 = 7;
-    /// The name of an outcome.
-    pub fn name(o: u32) -> &'static str {
-        match o {
-            NONE => "none",
-            APPLYING => "applying",
-            APPLIED => "applied",
-            VALIDATED => "validated",
-            REFUSED => "refused",
-            ROLLED_BACK => "rolled-back",
-            VALIDATION_ROLLBACK => "validation-rollback",
-            NOT_PERSISTED => "not-persisted",
-            _ => "unknown",
-        }
+wire_codes! {
+    /// Retune methods of a [`Kind::Tune`] request ([`Request::method`]).
+    pub enum TuneMethod {
+        /// The axis's configured default.
+        Default = 0 => "default",
+        /// Relay with artificial delay → PI^λD^μ.
+        Relay = 1 => "relay",
+        /// Sine test → FO-KC FO-PI.
+        Sine = 2 => "sine",
+        /// Step test → identification → AFOPI FO-PI.
+        Step = 3 => "step",
     }
 }
 
-/// A reply's code; the wire carries it as its `u32` ([`Code::wire`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[repr(u32)]
-pub enum Code {
-    /// Done.
-    Ok = 0,
-    /// No axis of that name.
-    UnknownAxis = 1,
-    /// The request is malformed or its value is refused.
-    Invalid = 2,
-    /// The axis is busy (an experiment or validation runs).
-    Busy = 3,
-    /// Nothing to act on (nothing staged, no previous controller, no report).
-    Nothing = 4,
-    /// The staged design fails the apply gate.
-    Refused = 5,
-    /// The daemon failed (I/O); the message says what.
-    Failed = 6,
-    /// The loop is not settled yet (a retune waits for it): the request was
-    /// fine, waiting will cure it.
-    NotSettled = 7,
-    /// `apply` with nothing staged (nothing designed yet, an experiment
-    /// still running, or the last retune failed): refused at once.
-    NothingStaged = 8,
+wire_codes! {
+    /// Retune states of an axis ([`Response::retune`]).
+    pub enum RetuneState {
+        /// Nothing staged, nothing running.
+        Idle = 0 => "idle",
+        /// An experiment runs.
+        Running = 1 => "running",
+        /// The experiment finished; the design is being computed.
+        Designing = 2 => "designing",
+        /// A design is staged (see [`StatusFlag::GatePassed`]).
+        Staged = 3 => "staged",
+        /// The last retune failed (message says why).
+        Failed = 4 => "failed",
+    }
 }
 
-impl Code {
-    /// Every code, in wire order.
-    pub const ALL: [Code; 9] = [
-        Code::Ok,
-        Code::UnknownAxis,
-        Code::Invalid,
-        Code::Busy,
-        Code::Nothing,
-        Code::Refused,
-        Code::Failed,
-        Code::NotSettled,
-        Code::NothingStaged,
-    ];
-
-    /// The code as the wire carries it.
-    pub fn wire(self) -> u32 {
-        self as u32
+wire_codes! {
+    /// [`Response::flags`] bits.
+    pub enum StatusFlag {
+        /// A validation window after an apply runs (the loop's own
+        /// [`TickFlag::Validating`], passed through).
+        Validating = TickFlag::Validating.wire() => "validating",
+        /// The staged design passes the apply gate.
+        GatePassed = 1 << 8 => "gate_passed",
+        /// A previous controller exists (rollback possible).
+        CanRollBack = 1 << 9 => "can_roll_back",
+        /// The loop is settled: an experiment may start.
+        Settled = 1 << 10 => "settled",
     }
+}
+wire_bits!(StatusFlag);
 
-    /// The code a wire value names (`None`: not one of ours).
-    pub fn from_wire(v: u32) -> Option<Code> {
-        Code::ALL.into_iter().find(|c| c.wire() == v)
+wire_codes! {
+    /// What last happened to an axis's controller ([`Response::outcome`]).
+    pub enum Outcome {
+        /// Nothing since the daemon started.
+        None = 0 => "none",
+        /// An apply was sent to the loop (warming up).
+        Applying = 1 => "applying",
+        /// The loop runs the applied controller (its validation window, if any, runs).
+        Applied = 2 => "applied",
+        /// The applied controller passed its validation window.
+        Validated = 3 => "validated",
+        /// The gate refused the staged design (the message names each check).
+        Refused = 4 => "refused",
+        /// Rolled back on request.
+        RolledBack = 5 => "rolled-back",
+        /// Rolled back by the validation window (the message has the figure and the limit).
+        ValidationRollback = 6 => "validation-rollback",
+        /// The loop runs a controller that could not be persisted (a restart
+        /// would run an older one); the message says why.
+        NotPersisted = 7 => "not-persisted",
     }
+}
 
-    /// The name users and scripts see (`ok`, `not-settled`, …).
-    pub fn name(self) -> &'static str {
-        match self {
-            Code::Ok => "ok",
-            Code::UnknownAxis => "unknown-axis",
-            Code::Invalid => "invalid",
-            Code::Busy => "busy",
-            Code::Nothing => "nothing",
-            Code::Refused => "refused",
-            Code::Failed => "failed",
-            Code::NotSettled => "not-settled",
-            Code::NothingStaged => "nothing-staged",
-        }
+wire_codes! {
+    /// How the running controller got through the door ([`Response::checked`]).
+    pub enum Checked {
+        /// It passed the gate.
+        Passed = 0 => "passed",
+        /// The axis has no model (`apply.allow_unchecked_start`).
+        NoModel = 1 => "unchecked: no model",
+        /// It failed and runs forced (`apply.force_configured_controller`).
+        Forced = 2 => "unchecked: forced",
     }
+}
 
-    /// The name of a wire value (`unknown` for none of ours).
-    pub fn name_of(v: u32) -> &'static str {
-        Code::from_wire(v).map_or("unknown", Code::name)
+wire_codes! {
+    /// A reply's code ([`Response::code`]).
+    pub enum Code {
+        /// Done.
+        Ok = 0 => "ok",
+        /// No axis of that name.
+        UnknownAxis = 1 => "unknown-axis",
+        /// The request is malformed or its value is refused.
+        Invalid = 2 => "invalid",
+        /// The axis is busy (an experiment or validation runs).
+        Busy = 3 => "busy",
+        /// Nothing to act on (nothing staged, no previous controller, no report).
+        Nothing = 4 => "nothing",
+        /// The staged design fails the apply gate.
+        Refused = 5 => "refused",
+        /// The daemon failed (I/O); the message says what.
+        Failed = 6 => "failed",
+        /// The loop is not settled yet (a retune waits for it): the request
+        /// was fine, waiting will cure it.
+        NotSettled = 7 => "not-settled",
+        /// `apply` with nothing staged (nothing designed yet, an experiment
+        /// still running, or the last retune failed): refused at once.
+        NothingStaged = 8 => "nothing-staged",
+    }
+}
+
+wire_codes! {
+    /// The event ids of an axis's event service (`{prefix}/{axis}/events`).
+    pub enum Notice {
+        /// A retune finished and its design is staged.
+        Staged = 1 => "staged",
+        /// A retune failed (experiment aborted or design refused).
+        Failed = 2 => "failed",
+        /// The axis went to its safe state (stale feedback or a drive fault).
+        Fault = 3 => "fault",
+        /// A staged controller was applied.
+        Applied = 4 => "applied",
+        /// The axis rolled back (on request or after a failed validation).
+        RolledBack = 5 => "rolled_back",
+        /// The validation window after an apply passed.
+        Validated = 6 => "validated",
+        /// The axis left its safe state.
+        Rearmed = 7 => "rearmed",
+    }
+}
+
+impl Notice {
+    /// Its iceoryx2 event id.
+    pub const fn id(self) -> usize {
+        self as usize
     }
 }
 
@@ -230,9 +301,9 @@ impl Code {
 #[repr(C)]
 #[type_name("FractuneRequest.v2")]
 pub struct Request {
-    /// One of [`kind`].
+    /// A [`Kind`].
     pub kind: u32,
-    /// One of [`method`] (tune only).
+    /// A [`TuneMethod`] (tune only).
     pub method: u32,
     /// Axis name, NUL-padded UTF-8.
     pub axis: [u8; NAME_LEN],
@@ -248,10 +319,10 @@ pub struct Request {
 
 impl Request {
     /// A request of `kind` on `axis` with every tune parameter at its default.
-    pub fn new(kind: u32, axis: &str) -> Self {
+    pub fn new(kind: Kind, axis: &str) -> Self {
         Request {
-            kind,
-            method: method::DEFAULT,
+            kind: kind.wire(),
+            method: TuneMethod::Default.wire(),
             axis: pack(axis),
             value: 0.0,
             wc_rad_s: f64::NAN,
@@ -268,7 +339,7 @@ impl Request {
 pub struct Response {
     /// A [`Code`] as its wire value ([`Response::code`] reads it).
     pub code: u32,
-    /// Mode of the axis (0: controller).
+    /// A [`Mode`].
     pub mode: u32,
     /// Ticks run.
     pub ticks: u64,
@@ -280,9 +351,9 @@ pub struct Response {
     pub output: f64,
     /// Loop rate (Hz).
     pub rate_hz: f64,
-    /// One of [`retune`].
+    /// A [`RetuneState`].
     pub retune: u32,
-    /// [`flags`] bits.
+    /// [`StatusFlag`] bits.
     pub flags: u32,
     /// Id of the staged (or last) retune; 0: none.
     pub stage_id: u64,
@@ -314,7 +385,7 @@ pub struct Response {
     pub drive_status: u32,
     /// The drive's last EMCY code (0: none).
     pub drive_emcy: u32,
-    /// What last happened to the axis's controller: one of [`outcome`].
+    /// What last happened to the axis's controller: an [`Outcome`].
     pub outcome: u32,
     /// 1 when the controller running is persisted (a restart runs it).
     pub persisted: u32,
@@ -347,10 +418,7 @@ pub struct Response {
     pub validation_rollbacks: u64,
     /// Seconds from the last retune's request to its stage or failure (NaN: none yet).
     pub last_retune_s: f64,
-    /// How the running controller got through the door: 0 passed the gate,
-    /// 1 unchecked (no model, `apply.allow_unchecked_start`), 2 unchecked
-    /// (forced, `apply.force_configured_controller`); names in
-    /// `fractune_daemon::gate::door::Standing::name_of`.
+    /// How the running controller got through the door: a [`Checked`].
     pub checked: u32,
     /// Reserved (keeps the message 8-byte aligned); 0.
     pub reserved: u32,
@@ -362,6 +430,26 @@ impl Response {
     /// The reply's code (`None`: a value this build does not know).
     pub fn code(&self) -> Option<Code> {
         Code::from_wire(self.code)
+    }
+
+    /// The axis's mode (`None`: a value this build does not know).
+    pub fn mode(&self) -> Option<Mode> {
+        Mode::from_wire(self.mode)
+    }
+
+    /// The retune's state (`None`: a value this build does not know).
+    pub fn retune(&self) -> Option<RetuneState> {
+        RetuneState::from_wire(self.retune)
+    }
+
+    /// What last happened to the controller (`None`: unknown value).
+    pub fn outcome(&self) -> Option<Outcome> {
+        Outcome::from_wire(self.outcome)
+    }
+
+    /// Whether `flag` is set.
+    pub fn has(&self, flag: StatusFlag) -> bool {
+        flag.is_set(self.flags)
     }
 }
 
@@ -375,7 +463,7 @@ impl Default for Response {
             measurement: 0.0,
             output: 0.0,
             rate_hz: 0.0,
-            retune: retune::IDLE,
+            retune: RetuneState::Idle.wire(),
             flags: 0,
             stage_id: 0,
             active_id: 0,
@@ -391,7 +479,7 @@ impl Default for Response {
             drive_last_error: 0,
             drive_status: 0,
             drive_emcy: 0,
-            outcome: outcome::NONE,
+            outcome: Outcome::None.wire(),
             persisted: 1,
             outcome_id: 0,
             overruns: 0,
@@ -571,10 +659,6 @@ pub fn describe() -> Value {
             )
         })
         .collect();
-    let codes: serde_json::Map<String, Value> = Code::ALL
-        .into_iter()
-        .map(|c| (c.name().to_string(), json!(c.wire())))
-        .collect();
     json!({
         "wire_version": VERSION,
         "types": types,
@@ -583,37 +667,17 @@ pub fn describe() -> Value {
             "MESSAGE_LEN": MESSAGE_LEN,
             "TELEMETRY_BUFFER": super::TELEMETRY_BUFFER,
         },
-        "codes": codes,
-        "kinds": {
-            "list": kind::LIST, "status": kind::STATUS,
-            "setpoint": kind::SETPOINT, "tune": kind::TUNE,
-            "abort": kind::ABORT, "apply": kind::APPLY,
-            "rollback": kind::ROLLBACK, "report": kind::REPORT,
-            "rearm": kind::REARM,
-        },
-        "methods": {
-            "default": method::DEFAULT, "relay": method::RELAY,
-            "sine": method::SINE, "step": method::STEP,
-        },
-        "modes": {
-            "controller": mode::CONTROLLER, "experiment": mode::EXPERIMENT, "safe": mode::SAFE,
-        },
-        "tick_flags": {
-            "clamped": tick_flag::CLAMPED, "overrun": tick_flag::OVERRUN,
-            "validating": tick_flag::VALIDATING,
-        },
-        "flags": {
-            "gate_passed": flags::GATE_PASSED,
-            "can_roll_back": flags::CAN_ROLL_BACK,
-            "settled": flags::SETTLED,
-            "validating": flags::VALIDATING,
-        },
-        "events": {
-            "staged": super::event::STAGED, "failed": super::event::FAILED,
-            "fault": super::event::FAULT, "applied": super::event::APPLIED,
-            "rolled_back": super::event::ROLLED_BACK, "validated": super::event::VALIDATED,
-            "rearmed": super::event::REARMED,
-        },
+        "codes": Code::table(),
+        "kinds": Kind::table(),
+        "methods": TuneMethod::table(),
+        "modes": Mode::table(),
+        "tick_flags": TickFlag::table(),
+        "flags": StatusFlag::table(),
+        "events": Notice::table(),
+        "retune_states": RetuneState::table(),
+        "outcomes": Outcome::table(),
+        "checked": Checked::table(),
+        "faults": Fault::table(),
     })
 }
 
@@ -692,6 +756,102 @@ mod tests {
                 l.size
             );
         }
+    }
+
+    /// Every code of every enum round-trips through its wire value, names
+    /// are unique within an enum, and [`describe`] lists every one of them
+    /// (a variant added to an enum is on the list by construction).
+    #[test]
+    fn every_wire_code_round_trips_and_is_described() {
+        fn check<T: Copy + PartialEq + std::fmt::Debug>(
+            key: &str,
+            all: &[T],
+            wire: fn(T) -> u32,
+            from: fn(u32) -> Option<T>,
+            name: fn(T) -> &'static str,
+        ) {
+            let described = describe();
+            let table = described[key].as_object().expect(key);
+            assert_eq!(table.len(), all.len(), "{key}: every value described");
+            let mut names = std::collections::HashSet::new();
+            for &c in all {
+                assert_eq!(from(wire(c)), Some(c), "{key}: {c:?}");
+                assert!(names.insert(name(c)), "{key}: `{}` twice", name(c));
+                assert_eq!(table[name(c)], json!(wire(c)), "{key}: {c:?}");
+            }
+            assert_eq!(from(0xdead_beef), None, "{key}");
+        }
+        check("codes", Code::ALL, Code::wire, Code::from_wire, Code::name);
+        check("kinds", Kind::ALL, Kind::wire, Kind::from_wire, Kind::name);
+        check(
+            "methods",
+            TuneMethod::ALL,
+            TuneMethod::wire,
+            TuneMethod::from_wire,
+            TuneMethod::name,
+        );
+        check("modes", Mode::ALL, Mode::wire, Mode::from_wire, Mode::name);
+        check(
+            "tick_flags",
+            TickFlag::ALL,
+            TickFlag::wire,
+            TickFlag::from_wire,
+            TickFlag::name,
+        );
+        check(
+            "flags",
+            StatusFlag::ALL,
+            StatusFlag::wire,
+            StatusFlag::from_wire,
+            StatusFlag::name,
+        );
+        check(
+            "events",
+            Notice::ALL,
+            Notice::wire,
+            Notice::from_wire,
+            Notice::name,
+        );
+        check(
+            "retune_states",
+            RetuneState::ALL,
+            RetuneState::wire,
+            RetuneState::from_wire,
+            RetuneState::name,
+        );
+        check(
+            "outcomes",
+            Outcome::ALL,
+            Outcome::wire,
+            Outcome::from_wire,
+            Outcome::name,
+        );
+        check(
+            "checked",
+            Checked::ALL,
+            Checked::wire,
+            Checked::from_wire,
+            Checked::name,
+        );
+        check(
+            "faults",
+            Fault::ALL,
+            Fault::wire,
+            Fault::from_wire,
+            Fault::name,
+        );
+        // Flag words: one bit each, no two sharing one.
+        for bits in [
+            TickFlag::ALL.iter().map(|f| f.wire()).collect::<Vec<_>>(),
+            StatusFlag::ALL.iter().map(|f| f.wire()).collect(),
+        ] {
+            assert!(bits.iter().all(|b| b.count_ones() == 1), "{bits:?}");
+            assert_eq!(
+                bits.iter().fold(0, |a, b| a | b).count_ones() as usize,
+                bits.len()
+            );
+        }
+        assert_eq!(StatusFlag::Validating.wire(), TickFlag::Validating.wire());
     }
 
     #[test]

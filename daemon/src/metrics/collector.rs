@@ -10,8 +10,7 @@ use prometheus_client::encoding::{DescriptorEncoder, NoLabelSet};
 use prometheus_client::metrics::MetricType;
 use prometheus_client::registry::Unit;
 
-use crate::ipc::control::{self, Response};
-use crate::rt::mode;
+use crate::ipc::control::{Mode, Response, RetuneState};
 use crate::rt::stats::PeriodHistogram;
 
 /// Upper bounds (µs) of the period-error histogram's buckets: a 1-2-5
@@ -129,20 +128,6 @@ fn flag(b: bool) -> f64 {
     if b { 1.0 } else { 0.0 }
 }
 
-const MODES: [(u32, &str); 3] = [
-    (mode::CONTROLLER, "controller"),
-    (mode::EXPERIMENT, "experiment"),
-    (mode::SAFE, "safe"),
-];
-
-const RETUNE_STATES: [u32; 5] = [
-    control::retune::IDLE,
-    control::retune::RUNNING,
-    control::retune::DESIGNING,
-    control::retune::STAGED,
-    control::retune::FAILED,
-];
-
 impl Collector for BoardCollector {
     fn encode(&self, mut enc: DescriptorEncoder) -> fmt::Result {
         let axes = self.0.axes();
@@ -258,7 +243,7 @@ impl Collector for BoardCollector {
                     "fractune_axis_safe_state",
                     "1 while the axis holds its safe output (a fault, a lost drive, or waiting for the drive)",
                 ),
-                |r| Some(Value::Level(flag(r.mode == mode::SAFE))),
+                |r| Some(Value::Level(flag(r.mode() == Some(Mode::Safe)))),
             ),
             (
                 gauge(
@@ -273,7 +258,8 @@ impl Collector for BoardCollector {
                     "Id of the staged retune (absent: none staged)",
                 ),
                 |r| {
-                    (r.retune == control::retune::STAGED).then_some(Value::Level(r.stage_id as f64))
+                    (r.retune() == Some(RetuneState::Staged))
+                        .then_some(Value::Level(r.stage_id as f64))
                 },
             ),
             (
@@ -317,10 +303,10 @@ impl Collector for BoardCollector {
         let mode_samples: Vec<_> = axes
             .iter()
             .flat_map(|a| {
-                MODES.iter().map(move |&(m, name)| {
+                Mode::ALL.iter().map(move |&m| {
                     (
-                        vec![("axis", a.name.as_str()), ("mode", name)],
-                        Value::Level(flag(a.status.mode == m)),
+                        vec![("axis", a.name.as_str()), ("mode", m.name())],
+                        Value::Level(flag(a.status.mode() == Some(m))),
                     )
                 })
             })
@@ -336,13 +322,10 @@ impl Collector for BoardCollector {
         let retune_samples: Vec<_> = axes
             .iter()
             .flat_map(|a| {
-                RETUNE_STATES.iter().map(move |&s| {
+                RetuneState::ALL.iter().map(move |&s| {
                     (
-                        vec![
-                            ("axis", a.name.as_str()),
-                            ("state", control::retune::name(s)),
-                        ],
-                        Value::Level(flag(a.status.retune == s)),
+                        vec![("axis", a.name.as_str()), ("state", s.name())],
+                        Value::Level(flag(a.status.retune() == Some(s))),
                     )
                 })
             })

@@ -41,7 +41,7 @@
 use super::command::{Active, Command, Event, FaultReason, RollbackReason, Validation};
 use super::stats::TimingStats;
 use super::window::SlidingMean;
-use super::{AxisShared, mode};
+use super::{AxisShared, Fault, Mode};
 use crate::config::ReadyAxis;
 use fractune_drivers::Drive;
 use fractune_tuning::autotune::AnyExperiment;
@@ -124,7 +124,6 @@ pub(super) struct AxisLoop {
     pub(super) measurement: f64,
     /// The last error the controller saw (held over skipped periods).
     last_error: f64,
-    pub(super) mode: u32,
     /// The slew or output limit cut the output on the last tick.
     pub(super) clamped: bool,
     pub(super) stats: TimingStats,
@@ -183,7 +182,6 @@ impl AxisLoop {
             output,
             measurement: 0.0,
             last_error: 0.0,
-            mode: mode::SAFE,
             clamped: false,
             stats: TimingStats::default(),
             abs_error: SlidingMean::new(c.rate_hz.round() as usize),
@@ -435,7 +433,7 @@ impl AxisLoop {
             if !reading.fresh {
                 shared
                     .fault
-                    .store(super::WAITING_FOR_DRIVE, Ordering::Relaxed);
+                    .store(Fault::WaitingForDrive.wire(), Ordering::Relaxed);
                 self.hold_safe(reading.value, 0.0);
                 return;
             }
@@ -492,23 +490,17 @@ impl AxisLoop {
             );
         }
         let safe_code = match self.phase {
-            Phase::Safe(reason) => reason.code(),
-            _ => 0,
+            Phase::Safe(reason) => reason.fault(),
+            _ => Fault::None,
         };
-        shared.fault.store(safe_code, Ordering::Relaxed);
-        if safe_code != 0 {
+        shared.fault.store(safe_code.wire(), Ordering::Relaxed);
+        if safe_code != Fault::None {
             self.hold_safe(y, e);
             return;
         }
         let u = match self.experiment_step(k, y, e, shared) {
-            Some(u) => {
-                self.mode = mode::EXPERIMENT;
-                u
-            }
-            None => {
-                self.mode = mode::CONTROLLER;
-                self.control(e, elapsed, shared)
-            }
+            Some(u) => u,
+            None => self.control(e, elapsed, shared),
         };
         let limited = u
             .clamp(
@@ -535,7 +527,6 @@ impl AxisLoop {
 
     /// The safe output (waiting for the drive, or in the safe state).
     fn hold_safe(&mut self, y: f64, e: f64) {
-        self.mode = mode::SAFE;
         self.clamped = false;
         self.apply(self.safe_output, y, e);
     }
@@ -635,6 +626,17 @@ impl AxisLoop {
     /// The drive's link health.
     pub(super) fn drive_health(&self) -> fractune_drivers::Health {
         self.drive.health()
+    }
+
+    /// What the axis is doing, from its phase: the safe output until the
+    /// drive's first feedback and in the safe state, else the experiment or
+    /// the controller.
+    pub(super) fn mode(&self) -> Mode {
+        match self.phase {
+            Phase::WaitingForDrive | Phase::Safe(_) => Mode::Safe,
+            Phase::Experimenting(_) => Mode::Experiment,
+            Phase::Controlling(_) => Mode::Controller,
+        }
     }
 
     /// Id of the controller running.
@@ -888,7 +890,7 @@ mod tests {
         let mut trace = Vec::new();
         let ended = loop {
             trace.push(h.tick(1));
-            if h.lp.mode == mode::CONTROLLER && trace.len() > 10 {
+            if h.lp.mode() == Mode::Controller && trace.len() > 10 {
                 break trace.len() - 1;
             }
             assert!(trace.len() < 40_000, "the experiment did not end");

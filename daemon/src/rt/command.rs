@@ -107,11 +107,12 @@ pub enum FaultReason {
 }
 
 impl FaultReason {
-    /// Its code in [`super::AxisShared::fault`] (0: none).
-    pub fn code(self) -> u32 {
+    /// Its code on the wire (and in [`super::AxisShared::fault`]).
+    pub fn fault(self) -> crate::ipc::wire::Fault {
+        use crate::ipc::wire::Fault;
         match self {
-            FaultReason::StaleFeedback => 1,
-            FaultReason::DriveFault => 2,
+            FaultReason::StaleFeedback => Fault::StaleFeedback,
+            FaultReason::DriveFault => Fault::DriveFault,
         }
     }
 }

@@ -25,9 +25,9 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 
-/// What an axis is doing, and its per-tick flags: defined by the wire
-/// ([`crate::ipc::wire`]), which this layer reports in.
-pub use crate::ipc::wire::{mode, tick_flag as flag};
+/// What an axis is doing, why it is safe, and its per-tick flags: defined
+/// by the wire ([`crate::ipc::wire`]), which this layer reports in.
+pub use crate::ipc::wire::{Fault, Mode, TickFlag};
 
 /// What a loop reports when it stops.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -76,7 +76,7 @@ pub struct AxisShared {
     pub mean_abs_error: AtomicU64,
     /// Mean output over the last second (NaN until a second has passed).
     pub mean_output: AtomicU64,
-    /// Why the axis is in its safe state (0: it is not; see `command::FaultReason::code`).
+    /// Why the axis is in its safe state: a [`Fault`] word (read it with [`AxisShared::fault`]).
     pub fault: AtomicU32,
     /// Ticks that overran their deadline so far.
     pub overruns: AtomicU64,
@@ -101,10 +101,6 @@ pub struct AxisShared {
     /// The loop's period-error histogram (the loop records, readers copy).
     pub period: Arc<stats::PeriodHistogram>,
 }
-
-/// `AxisShared::fault` while the loop waits for a drive's first feedback
-/// (not a latched safe state: the loop starts by itself when it arrives).
-pub const WAITING_FOR_DRIVE: u32 = 3;
 
 /// A drive's link health in atomics (see `fractune_drivers::Health`).
 #[derive(Debug, Default)]
@@ -165,7 +161,7 @@ impl AxisShared {
             setpoint: AtomicU64::new(axis.config.setpoint.to_bits()),
             measurement: AtomicU64::new(0f64.to_bits()),
             output: AtomicU64::new(axis.config.safety.safe_output.to_bits()),
-            mode: AtomicU32::new(mode::CONTROLLER),
+            mode: AtomicU32::new(Mode::Controller.wire()),
             flags: AtomicU32::new(0),
             active_id: AtomicU64::new(active_id),
             lost_events: AtomicU64::new(0),
@@ -233,6 +229,12 @@ impl AxisShared {
     pub fn mean_abs_error(&self) -> f64 {
         Self::load(&self.mean_abs_error)
     }
+    /// Why the axis holds its safe output (`Fault::None`: it does not).
+    pub fn fault(&self) -> Fault {
+        // Only the loop stores it, and only `Fault` words.
+        Fault::from_wire(self.fault.load(Ordering::Relaxed)).unwrap_or(Fault::DriveFault)
+    }
+
     /// The measurement noise σ of a settled loop, from the mean |Δy| over
     /// the last second (σ = mean |Δy| · √π / 2 for white Gaussian noise; a
     /// slow transient adds almost nothing, unlike mean |e|).
@@ -256,6 +258,32 @@ impl AxisShared {
             && self.mean_abs_error() <= max_error
             && (u - latest).abs() <= max_drift
             && (latest - previous).abs() <= max_drift
+    }
+}
+
+impl AxisShared {
+    /// Publishes what tick just did for the supervisor and the metrics:
+    /// the measurement, output, mode (from the loop's phase), controller,
+    /// drive health and the sliding means a retune starts from.
+    #[inline]
+    fn publish(&self, lp: &AxisLoop) {
+        let store = |a: &AtomicU64, v: f64| a.store(v.to_bits(), Ordering::Relaxed);
+        store(&self.measurement, lp.measurement);
+        store(&self.output, lp.output);
+        self.mode.store(lp.mode().wire(), Ordering::Relaxed);
+        self.active_id.store(lp.active_id(), Ordering::Relaxed);
+        self.drive.store(&lp.drive_health());
+        store(&self.mean_abs_dy, lp.abs_dy.mean());
+        store(&self.mean_abs_error, lp.abs_error.mean());
+        let (previous, latest) = lp.mean_output.wrap_means();
+        store(&self.settled_output, latest);
+        store(&self.previous_output, previous);
+        let mean = if lp.mean_output.is_full() {
+            lp.mean_output.mean()
+        } else {
+            f64::NAN
+        };
+        store(&self.mean_output, mean);
     }
 }
 
@@ -283,35 +311,7 @@ fn run_loop(
         let deadline = start + (k + 1) * lp.period_ns;
         lp.follow_setpoint(shared.setpoint());
         lp.tick(k, elapsed, shared);
-        shared
-            .measurement
-            .store(lp.measurement.to_bits(), Ordering::Relaxed);
-        shared.output.store(lp.output.to_bits(), Ordering::Relaxed);
-        shared.mode.store(lp.mode, Ordering::Relaxed);
-        shared.active_id.store(lp.active_id(), Ordering::Relaxed);
-        shared.drive.store(&lp.drive_health());
-        shared
-            .mean_abs_dy
-            .store(lp.abs_dy.mean().to_bits(), Ordering::Relaxed);
-        shared
-            .mean_abs_error
-            .store(lp.abs_error.mean().to_bits(), Ordering::Relaxed);
-        let (previous, latest) = lp.mean_output.wrap_means();
-        shared
-            .settled_output
-            .store(latest.to_bits(), Ordering::Relaxed);
-        shared
-            .previous_output
-            .store(previous.to_bits(), Ordering::Relaxed);
-        shared.mean_output.store(
-            if lp.mean_output.is_full() {
-                lp.mean_output.mean()
-            } else {
-                f64::NAN
-            }
-            .to_bits(),
-            Ordering::Relaxed,
-        );
+        shared.publish(&lp);
         let done = clock::now_ns();
         let late = done > deadline;
         // The next tick runs at the first deadline still ahead: no
@@ -328,9 +328,9 @@ fn run_loop(
         }
         elapsed = next - k;
         k = next;
-        let flags = if late { flag::OVERRUN } else { 0 }
-            | if lp.clamped { flag::CLAMPED } else { 0 }
-            | if lp.validating() { flag::VALIDATING } else { 0 };
+        let flags = TickFlag::Overrun.put(0, late);
+        let flags = TickFlag::Clamped.put(flags, lp.clamped);
+        let flags = TickFlag::Validating.put(flags, lp.validating());
         shared.flags.store(flags, Ordering::Relaxed);
         published += 1;
         if let Some((_, _, publisher)) = &ipc {
@@ -341,7 +341,7 @@ fn run_loop(
                 measurement: lp.measurement,
                 output: lp.output,
                 error: lp.setpoint - lp.measurement,
-                mode: lp.mode,
+                mode: lp.mode().wire(),
                 flags,
                 tick: k,
             };
@@ -359,7 +359,7 @@ fn run_loop(
     // Stopping: the drive gets its safe output.
     lp.safe_stop();
     shared.output.store(lp.output.to_bits(), Ordering::Relaxed);
-    shared.mode.store(mode::SAFE, Ordering::Relaxed);
+    shared.mode.store(Mode::Safe.wire(), Ordering::Relaxed);
     LoopReport {
         name: lp.name.clone(),
         ticks: k,

@@ -6,120 +6,36 @@
 //! channels and the control server every 5 ms. Design jobs (seconds of
 //! numerics and file writes) run on worker threads.
 
-mod events;
 mod ports;
-mod requests;
+mod refusal;
 mod restore;
 pub mod retune;
+mod status;
 pub mod store;
 
 use ports::{Notifier, control_server, notifier};
-use requests::{answer, fault_text};
+pub use refusal::{NotStaged, Refusal};
+use restore::restore;
 pub use restore::{check_stored_shape, verify_stored};
-use restore::{checked_for, coefficients_of, restore};
+use retune::{Controllers, OperatingPoint, Retune, Staged};
+use status::fault_text;
 
 use crate::config::{DaemonConfig, ReadyAxis};
 use crate::gate::door::Standing;
-use crate::ipc::control::{ControlRequest, TuneParams};
-use crate::ipc::{self, control, event};
-use crate::report::margin_text;
-use crate::rt::command::{Active, Command, Event, RollbackReason, Validation};
-use crate::rt::{self, LoopHandle, LoopReport, flag, mode, systemd};
+use crate::ipc::control::ControlRequest;
+use crate::ipc::{self, Notice, control};
+use crate::rt::command::{Active, Event};
+use crate::rt::{self, LoopHandle, LoopReport, Mode, TickFlag, systemd};
 use anyhow::Result;
-use fractune_tuning::discrete::DiscreteCoefficients;
-use fractune_tuning::discrete::auto;
-use fractune_tuning::experiment::{Experiment, Progress};
-use retune::{DesignJob, Staged};
-use std::path::PathBuf;
 use std::sync::atomic::Ordering;
 use std::sync::{Arc, mpsc};
 use std::time::{Duration, Instant};
-use store::{AppliedController, Store};
+use store::Store;
 
-/// Where an axis's retune stands.
-#[derive(Debug)]
-enum Retune {
-    Idle,
-    Running {
-        id: u64,
-        request: fractune_tuning::autotune::Request,
-        started: Instant,
-    },
-    Designing {
-        id: u64,
-    },
-    Staged(Box<Staged>),
-    Failed {
-        id: u64,
-        message: String,
-    },
-}
-
-/// The supervisor's view of one axis.
+/// The supervisor's view of one axis: its loop and its retune.
 struct AxisControl {
-    axis: ReadyAxis,
     handle: LoopHandle,
-    store: Store,
-    /// The controller the loop runs (as stored).
-    current: AppliedController,
-    /// How it got through the door.
-    standing: Standing,
-    /// The loop's rollback target, and how it got through the door.
-    previous: Option<(AppliedController, Standing)>,
-    /// The id a restart would run now (what `applied.json` holds).
-    persisted_id: u64,
     retune: Retune,
-    /// An apply sent to the loop and not yet confirmed.
-    installing: Option<Box<Staged>>,
-    /// The next stage id (`None`: every id up to `store::MAX_STAGE_ID` is used).
-    next_id: Option<u64>,
-    /// Directory of the newest stage (for `report`).
-    last_stage: Option<PathBuf>,
-    /// What last happened to the controller (`control::outcome`) and its id.
-    outcome: Outcome,
-    /// The controller the loop runs is on disk (a restart runs it).
-    persisted: bool,
-    /// The last event, in words (`status.message` when nothing else is said).
-    last_event: String,
-    /// `[daemon] keep_stages`.
-    keep_stages: usize,
-    /// Applied controllers that passed / failed their validation window.
-    validations: Validations,
-    /// When the retune in progress was requested.
-    retune_started: Option<Instant>,
-    /// How long the last retune took, request to stage or failure (s).
-    last_retune_s: Option<f64>,
-    /// The validation window running: the applied id, its start, what the
-    /// loop did in it so far (sampled each supervisor cycle, for the page).
-    validation: Option<ValidationWindow>,
-}
-
-/// What last happened to an axis's controller, and to which.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-struct Outcome {
-    /// One of `control::outcome`.
-    code: u32,
-    /// The controller (retune) id it is about.
-    id: u64,
-}
-
-/// A validation window running after an apply: what the loop did in it.
-struct ValidationWindow {
-    /// The applied controller's id.
-    id: u64,
-    /// When it was installed.
-    start: Instant,
-    /// y, setpoint and u sampled each supervisor cycle, for the page.
-    trace: crate::report::validation::Trace,
-}
-
-/// How the validation windows of an axis's applies ended.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-struct Validations {
-    /// Applied controllers that passed their window.
-    passed: u64,
-    /// Applied controllers the window rolled back.
-    rolled_back: u64,
 }
 
 /// A design job's answer.
@@ -198,29 +114,23 @@ pub fn run(
                 start.notes.join("; ")
             )
         };
-        controls.push(AxisControl {
-            axis: axis.clone(),
-            handle,
-            next_id,
-            store,
+        let controllers = Controllers {
             persisted_id: current.id,
             standing: admitted.standing,
             current,
             previous: start.previous.map(|(p, adm)| (p, adm.standing)),
-            retune: Retune::Idle,
-            installing: None,
-            last_stage: None,
-            outcome: Outcome {
-                code: control::outcome::NONE,
-                id: 0,
-            },
             persisted: true,
-            last_event,
-            keep_stages: daemon.keep_stages,
-            validations: Validations::default(),
-            retune_started: None,
-            last_retune_s: None,
-            validation: None,
+        };
+        controls.push(AxisControl {
+            handle,
+            retune: Retune::new(
+                axis.clone(),
+                store,
+                controllers,
+                next_id,
+                daemon.keep_stages,
+                last_event,
+            ),
         });
     }
     // Metrics before READY: a taken port fails the start, naming it.
@@ -254,13 +164,13 @@ fn supervise(controls: &mut [AxisControl], prefix: &str, board: Option<&crate::m
     let notifiers: Vec<Option<Notifier>> = match &server {
         Some((node, _, _)) => controls
             .iter()
-            .map(|c| notifier(node, prefix, &c.axis.config.name))
+            .map(|c| notifier(node, prefix, c.name()))
             .collect(),
         None => controls.iter().map(|_| None).collect(),
     };
-    let notify = |i: usize, id: usize| {
+    let notify = |i: usize, notice: Notice| {
         if let Some((_, n)) = &notifiers[i] {
-            let _ = n.notify_with_custom_event_id(iceoryx2::prelude::EventId::new(id));
+            let _ = n.notify_with_custom_event_id(iceoryx2::prelude::EventId::new(notice.id()));
         }
     };
     let (done_tx, done_rx) = mpsc::channel::<DesignDone>();
@@ -313,10 +223,12 @@ fn supervise(controls: &mut [AxisControl], prefix: &str, board: Option<&crate::m
         }
         while let Ok(done) = done_rx.try_recv() {
             let c = &mut controls[done.axis];
-            notify(done.axis, c.on_design(done.id, done.result));
+            notify(done.axis, c.retune.on_design(done.id, done.result));
         }
         for c in controls.iter_mut() {
-            c.sample_validation();
+            let sh = &c.handle.shared;
+            c.retune
+                .sample(sh.setpoint(), sh.measurement(), sh.output());
         }
         // The metrics board: every axis's status, at most 100 ms old.
         if last_board.elapsed() >= Duration::from_millis(100) {
@@ -367,6 +279,173 @@ fn supervise(controls: &mut [AxisControl], prefix: &str, board: Option<&crate::m
 
 impl AxisControl {
     fn name(&self) -> &str {
-        &self.axis.config.name
+        &self.retune.axis().config.name
+    }
+
+    /// What the loop sees now, for a tune request.
+    fn operating_point(&self) -> OperatingPoint {
+        let sh = &self.handle.shared;
+        OperatingPoint {
+            mean_output: sh.mean_output(),
+            mean_abs_error: sh.mean_abs_error(),
+            measurement: sh.measurement(),
+            setpoint: sh.setpoint(),
+            noise_sigma: sh.noise_sigma(),
+            settled: self.settled(),
+            controller_running: sh.mode.load(Ordering::Relaxed) == Mode::Controller.wire(),
+            validating: TickFlag::Validating.is_set(sh.flags.load(Ordering::Relaxed)),
+        }
+    }
+
+    /// Whether an experiment may start: see [`rt::AxisShared::settled`]; the
+    /// output may drift by 1 % of the experiment amplitude limit per second.
+    fn settled(&self) -> bool {
+        let c = &self.retune.axis().config;
+        let settle = c
+            .tuning
+            .max_start_error
+            .unwrap_or(0.1 * c.safety.max_deviation);
+        self.handle
+            .shared
+            .settled(settle, 0.01 * c.safety.max_amplitude)
+    }
+
+    /// Handles one loop event; returns the IPC event to notify, if any.
+    fn on_event(
+        &mut self,
+        ev: Event,
+        index: usize,
+        done: &mpsc::Sender<DesignDone>,
+    ) -> Option<Notice> {
+        let r = &mut self.retune;
+        match ev {
+            Event::ExperimentDone {
+                id,
+                running,
+                result,
+            } => {
+                drop(running);
+                let job = r.on_experiment_done(id, result)?;
+                self.spawn_design(job, index, done)
+            }
+            Event::ExperimentAborted {
+                id,
+                running,
+                abort,
+                fault,
+            } => {
+                drop(running);
+                r.on_experiment_aborted(id, abort.as_ref(), fault);
+                Some(Notice::Failed)
+            }
+            Event::Installed { id } => r.on_installed(id).then_some(Notice::Applied),
+            Event::Validated { id } => {
+                r.on_validated(id);
+                Some(Notice::Validated)
+            }
+            Event::RolledBack { from, to, reason } => r
+                .on_rolled_back(from, to, reason)
+                .then_some(Notice::RolledBack),
+            Event::Retired(active) => {
+                drop(active);
+                None
+            }
+            Event::Fault { reason } => {
+                let why = fault_text(reason.fault(), &self.handle.shared.drive.load());
+                tracing::warn!(
+                    axis = self.name(),
+                    event = "safe-state",
+                    "axis {}: safe state ({why}): output {}",
+                    self.name(),
+                    self.retune.axis().config.safety.safe_output
+                );
+                self.retune.on_fault(why);
+                Some(Notice::Fault)
+            }
+            Event::Rearmed => {
+                tracing::info!(
+                    axis = self.name(),
+                    event = "rearmed",
+                    "axis {}: re-armed, the controller runs again",
+                    self.name()
+                );
+                let id = self.retune.controllers().current.id;
+                self.retune
+                    .note(format!("re-armed: controller #{id} runs again"));
+                Some(Notice::Rearmed)
+            }
+            Event::Refused { why, command } => {
+                tracing::warn!("axis {}: the loop refused a command: {why}", self.name());
+                self.retune.on_refused(why, &command)
+            }
+        }
+    }
+
+    /// Runs a design job on a worker thread; its answer comes back on `done`.
+    fn spawn_design(
+        &mut self,
+        job: retune::DesignJob,
+        index: usize,
+        done: &mpsc::Sender<DesignDone>,
+    ) -> Option<Notice> {
+        let (id, tx) = (job.id, done.clone());
+        let spawned = std::thread::Builder::new()
+            .name(format!("design-{}", self.name()))
+            .spawn(move || {
+                let result = retune::run_design(job);
+                let _ = tx.send(DesignDone {
+                    axis: index,
+                    id,
+                    result,
+                });
+            });
+        match spawned {
+            Ok(_) => None,
+            Err(e) => Some(
+                self.retune
+                    .on_design(id, Err(format!("cannot start the design job: {e}"))),
+            ),
+        }
+    }
+}
+
+/// Answers one request: decoded once ([`ControlRequest`]), then dispatched
+/// to the axis's retune or loop; every refusal is a typed [`Refusal`].
+fn answer(req: &control::Request, controls: &mut [AxisControl]) -> control::Response {
+    let req = match ControlRequest::try_from(req) {
+        Ok(r) => r,
+        Err(control::Malformed(m)) => return Refusal::Malformed(m).reply(),
+    };
+    let names: Vec<String> = controls.iter().map(|c| c.name().to_string()).collect();
+    let Some(axis) = req.axis() else {
+        return control::Response {
+            message: control::pack(&names.join(",")),
+            ..control::Response::default()
+        };
+    };
+    let Some(c) = controls.iter_mut().find(|c| c.name() == axis) else {
+        return Refusal::UnknownAxis {
+            axis: axis.to_string(),
+            known: names,
+        }
+        .reply();
+    };
+    let done = match &req {
+        // (A list was answered above: it names no axis.)
+        ControlRequest::List | ControlRequest::Status(_) => Ok(String::new()),
+        ControlRequest::Setpoint(_, value) => c.setpoint(*value),
+        ControlRequest::Tune(_, params) => {
+            let at = c.operating_point();
+            c.retune.start(params, at, &mut c.handle.commands)
+        }
+        ControlRequest::Abort(_) => c.retune.abort(&mut c.handle.commands),
+        ControlRequest::Apply(_, expected) => c.retune.apply(*expected, &mut c.handle.commands),
+        ControlRequest::Rollback(_) => c.retune.rollback(&mut c.handle.commands),
+        ControlRequest::Rearm(_) => c.rearm(),
+        ControlRequest::Report(_) => c.retune.report(),
+    };
+    match done {
+        Ok(m) => c.status(m),
+        Err(r) => r.reply(),
     }
 }

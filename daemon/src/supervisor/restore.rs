@@ -8,11 +8,14 @@
 //! model now. A file of an earlier release (no `checked_for`) is re-checked
 //! the same way and rewritten with what it was checked for, once.
 
-use super::store::{CheckedFor, ModelRecord, SetAside, fingerprint};
-use super::*;
+use super::store::{
+    self, AppliedController, CheckedFor, ModelRecord, SetAside, Store, fingerprint,
+};
+use crate::config::ReadyAxis;
 use crate::gate::door::{self, Candidate, Standing};
 use fractune_tuning::Plant;
 use fractune_tuning::discrete::Section;
+use fractune_tuning::discrete::{DiscreteCoefficients, auto};
 
 /// A controller admitted to run on an axis.
 #[derive(Debug, Clone)]

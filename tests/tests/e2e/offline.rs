@@ -1437,7 +1437,7 @@ fn the_daemon_layers_import_only_downwards() {
         ("supervisor/planted.rs", "use crate::{gate, cli::ctl};"),
         (
             "ipc/planted.rs",
-            "const X: u32 = crate::rt::flag::VALIDATING;",
+            "const X: u32 = crate::rt::TickFlag::Validating.wire();",
         ),
     ] {
         let p = planted.join(file);
@@ -1561,4 +1561,95 @@ fn no_two_files_of_one_folder_import_each_other() {
         sibling_cycles(&planted),
         ["autotune::design → autotune::verify → autotune::design"]
     );
+}
+
+/// The `.rs` paths a document names in backticks (`retune/mod.rs`,
+/// `supervisor/mod.rs::answer`, `cli/ctl/`): each as the path without a
+/// `::item` suffix.
+fn named_paths(doc: &str) -> Vec<String> {
+    doc.split('`')
+        .skip(1)
+        .step_by(2)
+        .filter_map(|t| {
+            let path = t.split("::").next()?;
+            (path.ends_with(".rs") && !path.contains(' ')).then(|| path.to_string())
+        })
+        .collect()
+}
+
+/// ARCHITECTURE.md's codemap matches the tree: every source file of the
+/// three crates is named (by its file name; a `mod.rs` by its folder), and
+/// every `.rs` path it names exists (no file renamed or removed under it).
+#[test]
+fn the_architecture_codemap_names_every_source_file_and_no_missing_one() {
+    let root = workspace_root();
+    let doc = std::fs::read_to_string(root.join("ARCHITECTURE.md")).expect("ARCHITECTURE.md");
+    fn files(d: &std::path::Path, out: &mut Vec<std::path::PathBuf>) {
+        for e in std::fs::read_dir(d).expect("read_dir").flatten() {
+            let p = e.path();
+            if p.is_dir() && !p.ends_with("target") {
+                files(&p, out);
+            } else if p.extension().is_some_and(|x| x == "rs") {
+                out.push(p);
+            }
+        }
+    }
+    let mut sources = Vec::new();
+    for krate in ["daemon/src", "drivers/src", "tuning/src"] {
+        files(&root.join(krate), &mut sources);
+    }
+    let rel: Vec<String> = sources
+        .iter()
+        .map(|p| {
+            p.strip_prefix(&root)
+                .expect("under root")
+                .to_string_lossy()
+                .into_owned()
+        })
+        .collect();
+    let unnamed: Vec<&String> = rel
+        .iter()
+        .filter(|r| {
+            let p = std::path::Path::new(r.as_str());
+            let name = p.file_name().expect("name").to_string_lossy();
+            let folder = p
+                .parent()
+                .and_then(|f| f.file_name())
+                .expect("folder")
+                .to_string_lossy();
+            let named = if name == "mod.rs" {
+                // A folder's own module: the folder is named (`rt/`, `cli/ctl/`).
+                doc.contains(&format!("`{folder}/")) || doc.contains(&format!("/{folder}/"))
+            } else {
+                doc.contains(&format!("`{name}")) || doc.contains(&format!("/{name}"))
+            };
+            !named
+        })
+        .collect();
+    assert!(
+        unnamed.is_empty(),
+        "source files ARCHITECTURE.md does not name: {unnamed:?}"
+    );
+    // Named paths may be any file of the repository (tests, fuzz targets).
+    let mut everything = Vec::new();
+    for dir in ["daemon", "drivers", "tuning", "tests"] {
+        files(&root.join(dir), &mut everything);
+    }
+    let everything: Vec<String> = everything
+        .iter()
+        .map(|p| p.to_string_lossy().into_owned())
+        .collect();
+    let missing: Vec<String> = named_paths(&doc)
+        .into_iter()
+        .filter(|n| !n.contains('*'))
+        .filter(|n| !everything.iter().any(|r| r.ends_with(&format!("/{n}"))))
+        .collect();
+    assert!(
+        missing.is_empty(),
+        "ARCHITECTURE.md names files that do not exist: {missing:?}"
+    );
+    // The check can fail: a stale name is caught.
+    let stale = named_paths("`supervisor/events.rs` and `retune/mod.rs::Retune::start`");
+    assert_eq!(stale, ["supervisor/events.rs", "retune/mod.rs"]);
+    assert!(!rel.iter().any(|r| r.ends_with("supervisor/events.rs")));
 }

@@ -42,6 +42,8 @@ OUTCOMES = {
     5: "rolled-back", 6: "validation-rollback", 7: "not-persisted",
 }
 CHECKED = {0: "passed", 1: "unchecked: no model", 2: "unchecked: forced"}
+#: Why an axis holds its safe output (not on the reply: in the status message).
+FAULTS = {0: "none", 1: "stale-feedback", 2: "drive-fault", 3: "waiting-for-drive"}
 
 
 class Telemetry(ctypes.Structure):
@@ -160,6 +162,10 @@ def layouts() -> dict[str, Any]:
         "tick_flags": TICK_FLAGS,
         "flags": FLAGS,
         "events": EVENTS,
+        "retune_states": {name: code for code, name in RETUNE.items()},
+        "outcomes": {name: code for code, name in OUTCOMES.items()},
+        "checked": {name: code for code, name in CHECKED.items()},
+        "faults": {name: code for code, name in FAULTS.items()},
     }
 
 

@@ -3,12 +3,12 @@
 //! design job that runs on a worker thread when the experiment finishes:
 //! design, check, discretise, judge the gate, write the stage's report.
 
-use super::store::AppliedController;
 use crate::config::ReadyAxis;
 use crate::gate::door::{self, Candidate};
 use crate::gate::{Evidence, Gate, judge};
 use crate::ipc::control::TuneParams;
 use crate::report;
+use crate::supervisor::store::{self, AppliedController};
 use fractune_tuning::Plant;
 use fractune_tuning::autotune::{self, Finished, Method, Request};
 use fractune_tuning::error::Compact;
@@ -183,7 +183,7 @@ pub fn run_design(job: DesignJob) -> Result<Staged, String> {
         return Err(format!("{e:#}"));
     }
     let fail = |what: String| {
-        let _ = super::store::write_atomic(
+        let _ = store::write_atomic(
             &dir.join("failed.json"),
             json!({"id": id, "status": "failed", "error": what, "request": report::request_json(&request)})
                 .to_string()
@@ -292,7 +292,7 @@ fn stage_unchecked(
         "discrete": Value::Object(discrete),
     });
     let text = serde_json::to_string_pretty(&v).map_err(|e| fail(e.to_string()))?;
-    super::store::write_atomic(&dir.join("report.json"), text.as_bytes())
+    store::write_atomic(&dir.join("report.json"), text.as_bytes())
         .map_err(|e| fail(format!("{e:#}")))?;
     report::html::write(dir).map_err(|e| fail(format!("{e:#}")))?;
     Ok(Staged {
@@ -326,7 +326,7 @@ pub fn record_abort(
     if let Some(a) = abort {
         let _ = report::write_samples(dir, &a.record);
     }
-    let _ = super::store::write_atomic(
+    let _ = store::write_atomic(
         &dir.join("failed.json"),
         json!({"id": id, "status": "failed", "error": message, "request": report::request_json(request)})
             .to_string()

@@ -1,0 +1,345 @@
+//! One axis's status as `ctl` shows it: [`StatusView`], built once from the
+//! daemon's reply, serialised as the JSON scripts read (`--json`) and
+//! printed as the one line people read; nothing is read back by key.
+
+use super::super::progress::describe as describe_progress;
+use crate::ipc::control::{self, Checked, Mode, RetuneState, StatusFlag};
+use crate::present::{margin_text, margin_value};
+use fractune_tuning::experiment::{Progress, Stage};
+use serde::Serialize;
+use serde_json::Value;
+
+/// The running experiment's progress.
+#[derive(Debug, Clone, Serialize)]
+pub struct ExperimentView {
+    /// Its stage.
+    pub stage: Stage,
+    /// Relay tests or sine periods done in that stage.
+    pub done: u32,
+    /// Of how many (0: no fixed count).
+    pub total: u32,
+    /// In words (`relay test 2 of 3`).
+    pub text: String,
+}
+
+/// The loop's period timing since the start.
+#[derive(Debug, Clone, Serialize)]
+pub struct TimingView {
+    /// Periods measured.
+    pub periods: u64,
+    /// Median |period − nominal| (µs).
+    pub p50_us: f64,
+    /// Its 99th percentile (µs).
+    pub p99_us: f64,
+    /// Its maximum (µs).
+    pub max_us: f64,
+    /// Ticks that overran their deadline.
+    pub overruns: u64,
+    /// Deadlines skipped after overruns.
+    pub skipped: u64,
+}
+
+/// How the validation windows ended.
+#[derive(Debug, Clone, Serialize)]
+pub struct ValidationsView {
+    /// Passed.
+    pub passed: u64,
+    /// Rolled back.
+    pub rolled_back: u64,
+}
+
+/// The drive link.
+#[derive(Debug, Clone, Serialize)]
+pub struct DriveView {
+    /// Connected now.
+    pub connected: bool,
+    /// Feedback samples delivered.
+    pub samples: u64,
+    /// Failed exchanges.
+    pub errors: u64,
+    /// Of those, protocol exceptions and malformed replies.
+    pub exceptions: u64,
+    /// Times the link was established.
+    pub connects: u64,
+    /// The drive's state word (a CiA 402 statusword; 0: none).
+    pub status: u32,
+    /// The drive's last EMCY code (0: none).
+    pub emcy: u32,
+    /// The latest failure, in words.
+    pub last_error: String,
+}
+
+/// One axis's status (`ctl status --json` prints a list of these).
+#[derive(Debug, Clone, Serialize)]
+pub struct StatusView {
+    /// Axis name.
+    pub axis: String,
+    /// Ticks run.
+    pub ticks: u64,
+    /// Loop rate (Hz).
+    pub rate_hz: f64,
+    /// Setpoint.
+    pub setpoint: f64,
+    /// Last measurement.
+    pub measurement: f64,
+    /// Last output.
+    pub output: f64,
+    /// `controller`, `experiment` or `safe`.
+    pub mode: &'static str,
+    /// `idle`, `running`, `designing`, `staged` or `failed`.
+    pub retune: &'static str,
+    /// The retune it is about (0: none).
+    pub stage_id: u64,
+    /// The controller running (0: the configured one).
+    pub active_id: u64,
+    /// How the running controller got through the door.
+    pub checked: &'static str,
+    /// Seconds the running experiment has run.
+    pub elapsed_s: f64,
+    /// Its planned duration (`null`: none running).
+    pub planned_s: Option<f64>,
+    /// Its progress (`null`: none running).
+    pub experiment: Option<ExperimentView>,
+    /// The staged design's phase margin (deg; `null`: none).
+    pub staged_pm_deg: Option<f64>,
+    /// Its gain margin (dB, `"infinite"`, or `null`).
+    pub staged_gm_db: Value,
+    /// Its gain decrease margin (dB, `"infinite"`, or `null`).
+    pub staged_gm_decrease_db: Value,
+    /// The staged design passes the gate.
+    pub gate_passed: bool,
+    /// A validation window runs.
+    pub validating: bool,
+    /// A previous controller exists.
+    pub can_roll_back: bool,
+    /// The loop is settled (a retune may start).
+    pub settled: bool,
+    /// What last happened to the controller.
+    pub outcome: &'static str,
+    /// Which controller that is about.
+    pub outcome_id: u64,
+    /// A restart runs the controller running now.
+    pub persisted: bool,
+    /// Ticks that overran (also in `timing`).
+    pub overruns: u64,
+    /// The loop's period timing.
+    pub timing: TimingView,
+    /// How validation windows ended.
+    pub validations: ValidationsView,
+    /// Seconds from the last retune's request to its stage or failure.
+    pub last_retune_s: Option<f64>,
+    /// The drive link.
+    pub drive: DriveView,
+    /// The daemon's message.
+    pub message: String,
+    #[serde(skip)]
+    gm: (f64, f64),
+}
+
+/// A figure off the wire: NaN is "none".
+fn given(v: f64) -> Option<f64> {
+    (!v.is_nan()).then_some(v)
+}
+
+impl StatusView {
+    /// The view of `axis` in the reply `r`.
+    pub fn of(axis: &str, r: &control::Response) -> Self {
+        let retune = r.retune();
+        let progress = Progress {
+            stage: Stage::from_code(u8::try_from(r.experiment_stage).unwrap_or(0)),
+            done: r.experiment_done,
+            total: r.experiment_total,
+        };
+        let experiment = (retune == Some(RetuneState::Running) && progress.stage != Stage::None)
+            .then(|| ExperimentView {
+                stage: progress.stage,
+                done: progress.done,
+                total: progress.total,
+                text: describe_progress(progress),
+            });
+        StatusView {
+            axis: axis.to_string(),
+            ticks: r.ticks,
+            rate_hz: r.rate_hz,
+            setpoint: r.setpoint,
+            measurement: r.measurement,
+            output: r.output,
+            mode: Mode::name_of(r.mode),
+            retune: RetuneState::name_of(r.retune),
+            stage_id: r.stage_id,
+            active_id: r.active_id,
+            checked: Checked::name_of(r.checked),
+            elapsed_s: r.elapsed_s,
+            planned_s: given(r.planned_s).filter(|v| v.is_finite()),
+            experiment,
+            staged_pm_deg: given(r.staged_pm_deg).filter(|v| v.is_finite()),
+            staged_gm_db: margin_value(given(r.staged_gm_db)),
+            staged_gm_decrease_db: margin_value(given(r.staged_gm_decrease_db)),
+            gate_passed: r.has(StatusFlag::GatePassed),
+            validating: r.has(StatusFlag::Validating),
+            can_roll_back: r.has(StatusFlag::CanRollBack),
+            settled: r.has(StatusFlag::Settled),
+            outcome: control::Outcome::name_of(r.outcome),
+            outcome_id: r.outcome_id,
+            persisted: r.persisted != 0,
+            overruns: r.overruns,
+            timing: TimingView {
+                periods: r.periods,
+                p50_us: r.period_p50_us,
+                p99_us: r.period_p99_us,
+                max_us: r.period_max_us,
+                overruns: r.overruns,
+                skipped: r.skipped,
+            },
+            validations: ValidationsView {
+                passed: r.validations_passed,
+                rolled_back: r.validation_rollbacks,
+            },
+            last_retune_s: given(r.last_retune_s).filter(|v| v.is_finite()),
+            drive: DriveView {
+                connected: r.drive_connected != 0,
+                samples: r.drive_samples,
+                errors: r.drive_errors,
+                exceptions: r.drive_exceptions,
+                connects: r.drive_connects,
+                status: r.drive_status,
+                emcy: r.drive_emcy,
+                last_error: fractune_drivers::LinkError::from_code(r.drive_last_error).describe(),
+            },
+            message: control::unpack(&r.message),
+            gm: (r.staged_gm_db, r.staged_gm_decrease_db),
+        }
+    }
+
+    /// As JSON (the keys `--json` has always printed).
+    pub fn json(&self) -> Value {
+        serde_json::to_value(self).unwrap_or(Value::Null)
+    }
+
+    /// The staged design's margins for people: `GM …, gain decrease margin …`.
+    pub fn staged_margins(&self) -> String {
+        format!(
+            "predicted PM {:.2}°, GM {}, gain decrease margin {}",
+            self.staged_pm_deg.unwrap_or(f64::NAN),
+            margin_text(given(self.gm.0)),
+            margin_text(given(self.gm.1))
+        )
+    }
+
+    /// What the axis runs, for the status line.
+    fn running(&self) -> String {
+        match self.mode {
+            "experiment" => format!(
+                "experiment of retune #{} (controller #{} waits)",
+                self.stage_id, self.active_id
+            ),
+            "safe" => format!("safe (controller #{})", self.active_id),
+            m if self.checked == Checked::Passed.name() => format!("{m} #{}", self.active_id),
+            m => format!("{m} #{} ({})", self.active_id, self.checked),
+        }
+    }
+
+    /// Where the retune stands, for the status line.
+    fn retune_words(&self) -> String {
+        match (self.retune, self.stage_id) {
+            ("idle", _) | (_, 0) => self.retune.to_string(),
+            ("running", id) => format!(
+                "#{id} running {:.0} / ≈ {:.0} s planned{}",
+                self.elapsed_s,
+                self.planned_s.unwrap_or(f64::NAN),
+                self.experiment
+                    .as_ref()
+                    .map_or(String::new(), |e| format!(", {}", e.text))
+            ),
+            (r, id) => format!("#{id} {r}"),
+        }
+    }
+}
+
+impl std::fmt::Display for StatusView {
+    /// The status line.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{:<12} {:>10} ticks at {} Hz  setpoint {:>10.5}  y {:>10.5}  u {:>10.5}  {}  retune {}{}",
+            self.axis,
+            self.ticks,
+            self.rate_hz,
+            self.setpoint,
+            self.measurement,
+            self.output,
+            self.running(),
+            self.retune_words(),
+            if self.validating { "  validating" } else { "" }
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The JSON keeps the keys and types scripts read, NaN figures are
+    /// `null`, an infinite margin is `"infinite"`, and the line names the
+    /// running experiment.
+    #[test]
+    fn a_reply_is_viewed_once_as_json_and_as_a_line() {
+        let mut r = control::Response {
+            ticks: 1200,
+            rate_hz: 1000.0,
+            setpoint: 0.5,
+            mode: Mode::Experiment.wire(),
+            retune: RetuneState::Running.wire(),
+            stage_id: 3,
+            active_id: 1,
+            elapsed_s: 4.2,
+            planned_s: 30.0,
+            staged_gm_db: f64::INFINITY,
+            flags: StatusFlag::Settled.wire() | StatusFlag::CanRollBack.wire(),
+            outcome: control::Outcome::Validated.wire(),
+            message: control::pack("retune #3 of `servo` started"),
+            ..control::Response::default()
+        };
+        r.experiment_stage = 0;
+        let v = StatusView::of("servo", &r);
+        let j = v.json();
+        assert_eq!(j["mode"], "experiment");
+        assert_eq!(j["retune"], "running");
+        assert_eq!(j["planned_s"], 30.0);
+        assert_eq!(j["staged_pm_deg"], Value::Null);
+        assert_eq!(j["staged_gm_db"], "infinite");
+        assert_eq!(j["staged_gm_decrease_db"], Value::Null);
+        assert_eq!(j["last_retune_s"], Value::Null);
+        assert_eq!(j["experiment"], Value::Null, "no stage reported yet");
+        assert_eq!(
+            (j["settled"].as_bool(), j["can_roll_back"].as_bool()),
+            (Some(true), Some(true))
+        );
+        assert_eq!(j["gate_passed"], false);
+        assert_eq!(j["outcome"], "validated");
+        assert_eq!(j["checked"], "passed");
+        assert_eq!(j["timing"]["periods"], 0);
+        assert_eq!(j["drive"]["connected"], false);
+        assert!(
+            j.get("gm").is_none(),
+            "internal figures stay out of the JSON"
+        );
+        let line = v.to_string();
+        assert!(
+            line.starts_with("servo              1200 ticks at 1000 Hz"),
+            "{line}"
+        );
+        assert!(
+            line.contains("experiment of retune #3 (controller #1 waits)  retune #3 running 4 / ≈ 30 s planned"),
+            "{line}"
+        );
+        r.checked = Checked::Forced.wire();
+        r.mode = Mode::Controller.wire();
+        r.retune = RetuneState::Idle.wire();
+        let line = StatusView::of("servo", &r).to_string();
+        assert!(
+            line.contains("controller #1 (unchecked: forced)  retune idle"),
+            "{line}"
+        );
+    }
+}

@@ -1,0 +1,602 @@
+//! Every transition of the retune, without a daemon: events fed by hand (or
+//! an experiment run on the axis's simulated plant), the state, the
+//! outcome, the files and the commands the loop would have been sent
+//! asserted.
+
+use super::*;
+use crate::config::{DEFAULT_CONFIG, load};
+use crate::gate::Gate;
+use crate::ipc::control::Code;
+use fractune_tuning::experiment::{Experiment, Step};
+use fractune_tuning::simulate::ZohPlant;
+use std::path::Path;
+
+/// A loop's command queue: records what it takes; `full` refuses.
+#[derive(Default)]
+struct Recorder {
+    sent: Vec<Command>,
+    full: bool,
+}
+
+impl LoopPort for Recorder {
+    fn send(&mut self, command: Command) -> Result<(), Command> {
+        if self.full {
+            return Err(command);
+        }
+        self.sent.push(command);
+        Ok(())
+    }
+}
+
+impl Recorder {
+    fn names(&self) -> Vec<&'static str> {
+        self.sent
+            .iter()
+            .map(|c| match c {
+                Command::Experiment { .. } => "experiment",
+                Command::Abort => "abort",
+                Command::Install { .. } => "install",
+                Command::Rollback => "rollback",
+                Command::Rearm => "rearm",
+            })
+            .collect()
+    }
+}
+
+fn scratch(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("fractune-retune-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+/// An idle retune of the default config's axis `index` (0 servo, 1 vtol),
+/// running its configured controller, with its store under `state`.
+fn retune_of(index: usize, state: &Path) -> Retune {
+    let axis = load(DEFAULT_CONFIG, "sim.toml")
+        .expect("the default config loads")
+        .axes
+        .remove(index);
+    let standing = Standing::Passed {
+        basis: "simulated plant".into(),
+    };
+    let current = super::super::restore::configured(&axis, &standing);
+    let store = Store::new(state, &axis.config.name);
+    let controllers = Controllers {
+        current,
+        standing,
+        previous: None,
+        persisted_id: 0,
+        persisted: true,
+    };
+    Retune::new(axis, store, controllers, Some(1), 10, String::new())
+}
+
+/// Settled at rest, running its controller.
+fn at_rest() -> OperatingPoint {
+    OperatingPoint {
+        mean_output: 0.0,
+        mean_abs_error: 0.0,
+        measurement: 0.0,
+        setpoint: 0.0,
+        noise_sigma: 0.0,
+        settled: true,
+        controller_running: true,
+        validating: false,
+    }
+}
+
+/// A gate verdict with its margins.
+fn gate(passed: bool) -> Gate {
+    Gate {
+        passed,
+        phase_margin_deg: Some(60.0),
+        gain_margin_db: Some(12.0),
+        gain_decrease_margin_db: Some(f64::INFINITY),
+        stable: Some(passed),
+        basis: "simulated plant".into(),
+        saturated: None,
+        effort: None,
+        reasons: if passed {
+            vec![]
+        } else {
+            vec!["phase margin 20° < 45°".into()]
+        },
+        checks: vec![],
+    }
+}
+
+/// Stage `id`: the axis's configured controller under a new id.
+fn staged(r: &Retune, id: u64, passed: bool) -> Staged {
+    let mut applied = r.controllers().current.clone();
+    applied.id = id;
+    applied.checked_for = None;
+    Staged {
+        id,
+        applied,
+        gate: gate(passed),
+        identified: None,
+    }
+}
+
+/// Runs the experiment `command` carries on the axis's simulated plant,
+/// from rest, to its end.
+fn run_on_plant(r: &Retune, command: Command) -> (u64, Finished) {
+    let Command::Experiment { id, mut running } = command else {
+        panic!("not an experiment: {command:?}");
+    };
+    let axis = r.axis();
+    let plant = axis.plant.as_ref().expect("a simulated axis has a plant");
+    let ts = 1.0 / axis.config.rate_hz;
+    let mut zoh = ZohPlant::new(plant, ts).expect("the plant discretises");
+    let mut u = running.safe_output();
+    for k in 0..2_000_000u64 {
+        zoh.step(u);
+        match running.step(k as f64 * ts, zoh.output()) {
+            Step::Output(next) => u = next,
+            Step::Done(finished) => return (id, finished),
+            Step::Aborted(a) => panic!("the experiment aborted: {:?}", a.reason),
+        }
+    }
+    panic!("the experiment did not end");
+}
+
+/// The whole happy path on the VTOL's simulated plant: a step experiment
+/// run for real, designed and gated by the real job, applied, installed,
+/// persisted and validated; the loop is sent exactly one experiment and one
+/// install, and a restart's store holds the applied id.
+#[test]
+fn a_retune_goes_from_idle_through_every_state_to_a_validated_controller() {
+    let state = scratch("happy");
+    let mut r = retune_of(1, &state);
+    let mut port = Recorder::default();
+    let said = r
+        .start(&TuneParams::default(), at_rest(), &mut port)
+        .expect("starts");
+    assert!(said.starts_with("retune #1 of `vtol` started"), "{said}");
+    assert!(matches!(r.state(), State::Running { id: 1, .. }));
+    assert_eq!(port.names(), ["experiment"]);
+    assert_eq!(r.view().code, RetuneState::Running);
+    assert!(r.view().planned_s > 0.0);
+
+    let (id, finished) = run_on_plant(&r, port.sent.remove(0));
+    let job = r.on_experiment_done(id, finished).expect("a design job");
+    assert!(matches!(r.state(), State::Designing { id: 1, .. }));
+    assert_eq!(job.dir, state.join("axes/vtol/stages/1"));
+    let result = run_design(job);
+    let staged = result.as_ref().expect("designed");
+    assert!(staged.gate.passed, "the gate: {:?}", staged.gate.reasons);
+    assert_eq!(r.on_design(1, result), Notice::Staged);
+    assert!(matches!(r.state(), State::Staged(s) if s.id == 1));
+    assert!(state.join("axes/vtol/stages/1/report.json").is_file());
+    let view = r.view();
+    assert_eq!(
+        (view.code, view.stage_id, view.gate_passed),
+        (RetuneState::Staged, 1, true)
+    );
+    assert!(view.margins.0 > 0.0, "{view:?}");
+    assert!(r.last_retune_s().expect("timed") >= 0.0);
+
+    let said = r.apply(Some(1), &mut port).expect("applies");
+    assert!(said.starts_with("applying #1 (PM "), "{said}");
+    assert_eq!(port.names(), ["install"]);
+    let Command::Install { active, validation } = &port.sent[0] else {
+        unreachable!()
+    };
+    assert_eq!(active.id, 1);
+    assert_eq!(
+        validation.expect("a window").ticks,
+        (20.0 * 153.846f64).ceil() as u64,
+        "apply.validation_s 20 at 153.846 Hz"
+    );
+    assert_eq!(r.outcome().code, WireOutcome::Applying);
+    assert!(matches!(r.state(), State::Installing(_)));
+
+    assert!(r.on_installed(1));
+    assert!(matches!(r.state(), State::Validating(w) if w.id == 1));
+    let c = r.controllers();
+    assert_eq!((c.current.id, c.persisted_id, c.persisted), (1, 1, true));
+    assert_eq!(c.previous.as_ref().map(|p| p.0.id), Some(0));
+    assert_eq!(
+        r.outcome(),
+        Outcome {
+            code: WireOutcome::Applied,
+            id: 1
+        }
+    );
+    let stored = Store::new(&state, "vtol").restore(&|_| Ok(()));
+    assert_eq!(
+        stored.applied.map(|(a, ())| a.id),
+        Some(1),
+        "a restart runs #1"
+    );
+
+    r.sample(0.5, 0.49, 6.0);
+    r.on_validated(1);
+    assert!(matches!(r.state(), State::Idle));
+    assert_eq!(
+        r.outcome(),
+        Outcome {
+            code: WireOutcome::Validated,
+            id: 1
+        }
+    );
+    assert_eq!(
+        r.validations(),
+        Validations {
+            passed: 1,
+            rolled_back: 0
+        }
+    );
+    assert_eq!(port.sent.len(), 1, "nothing else was sent");
+    let _ = std::fs::remove_dir_all(&state);
+}
+
+/// A second tune while one runs, a tune while validating or off the
+/// controller, a bad parameter and an unsettled loop are each refused with
+/// their own variant and code, and send nothing.
+#[test]
+fn a_tune_is_refused_without_a_command_while_busy_unsettled_or_out_of_bounds() {
+    let state = scratch("busy");
+    let mut r = retune_of(0, &state);
+    let mut port = Recorder::default();
+    let p = TuneParams::default();
+    let bad = TuneParams {
+        wc_rad_s: Some(1e9),
+        ..TuneParams::default()
+    };
+    let e = r.start(&bad, at_rest(), &mut port).expect_err("wc 1e9");
+    assert!(
+        matches!(&e, Refusal::BadRequest { reason } if reason.contains("Nyquist")),
+        "{e}"
+    );
+    assert_eq!(e.code(), Code::Invalid);
+    // A bad request is reported before "not settled", which waiting never cures.
+    let unsettled = OperatingPoint {
+        settled: false,
+        mean_abs_error: 0.3,
+        ..at_rest()
+    };
+    assert!(matches!(
+        r.start(&bad, unsettled, &mut port),
+        Err(Refusal::BadRequest { .. })
+    ));
+    let e = r.start(&p, unsettled, &mut port).expect_err("unsettled");
+    assert!(
+        matches!(e, Refusal::NotSettled { mean_error, .. } if mean_error == 0.3),
+        "{e}"
+    );
+    assert_eq!(e.code(), Code::NotSettled);
+    let off = OperatingPoint {
+        controller_running: false,
+        ..at_rest()
+    };
+    assert_eq!(
+        r.start(&p, off, &mut port).expect_err("safe"),
+        Refusal::NotRunningController {
+            axis: "servo".into()
+        }
+    );
+    let validating = OperatingPoint {
+        validating: true,
+        ..at_rest()
+    };
+    assert_eq!(
+        r.start(&p, validating, &mut port)
+            .expect_err("validating")
+            .code(),
+        Code::Busy
+    );
+    assert!(port.sent.is_empty());
+    assert!(matches!(r.state(), State::Idle));
+
+    r.start(&p, at_rest(), &mut port).expect("starts");
+    let e = r.start(&p, at_rest(), &mut port).expect_err("in progress");
+    assert_eq!(
+        e,
+        Refusal::InProgress {
+            axis: "servo".into(),
+            id: 1
+        }
+    );
+    assert_eq!(e.code(), Code::Busy);
+    assert_eq!(port.names(), ["experiment"]);
+    let _ = std::fs::remove_dir_all(&state);
+}
+
+/// A loop that does not take the command leaves the retune idle and the id
+/// unused; the last stage id refuses further tunes naming the bound.
+#[test]
+fn a_command_the_loop_does_not_take_changes_nothing_and_ids_end_at_the_bound() {
+    let state = scratch("full");
+    let mut r = retune_of(0, &state);
+    let mut port = Recorder {
+        full: true,
+        ..Recorder::default()
+    };
+    let p = TuneParams::default();
+    assert_eq!(
+        r.start(&p, at_rest(), &mut port).expect_err("full"),
+        Refusal::LoopNotTaking {
+            axis: "servo".into()
+        }
+    );
+    assert!(matches!(r.state(), State::Idle));
+    port.full = false;
+    r.start(&p, at_rest(), &mut port).expect("starts");
+    assert!(
+        matches!(r.state(), State::Running { id: 1, .. }),
+        "id 1 was not used up"
+    );
+
+    let mut last = retune_of(0, &state);
+    last.next_id = Some(store::MAX_STAGE_ID);
+    last.start(&p, at_rest(), &mut port).expect("the last id");
+    last.on_experiment_aborted(store::MAX_STAGE_ID, None, false);
+    let e = last
+        .start(&p, at_rest(), &mut port)
+        .expect_err("no id left");
+    assert_eq!(
+        e,
+        Refusal::IdsExhausted {
+            axis: "servo".into(),
+            max: store::MAX_STAGE_ID
+        }
+    );
+    assert_eq!(e.code(), Code::Failed);
+    let _ = std::fs::remove_dir_all(&state);
+}
+
+/// Abort asks the loop; the loop's answer fails the retune with the reason
+/// on record in `failed.json`; a failed design fails it too, and a new tune
+/// starts over from a failure.
+#[test]
+fn an_aborted_experiment_or_a_failed_design_leaves_the_retune_failed_with_its_reason() {
+    let state = scratch("abort");
+    let mut r = retune_of(0, &state);
+    let mut port = Recorder::default();
+    assert_eq!(
+        r.abort(&mut port).expect_err("nothing runs"),
+        Refusal::NoExperiment {
+            axis: "servo".into()
+        }
+    );
+    r.start(&TuneParams::default(), at_rest(), &mut port)
+        .expect("starts");
+    assert_eq!(r.abort(&mut port).expect("asks"), "aborting retune #1");
+    assert_eq!(port.names(), ["experiment", "abort"]);
+    assert!(r.experiment_running(), "running until the loop answers");
+    r.on_experiment_aborted(1, None, false);
+    assert!(
+        matches!(r.state(), State::Failed { id: 1, message } if message == "experiment aborted on request")
+    );
+    let failed = std::fs::read_to_string(state.join("axes/servo/stages/1/failed.json"))
+        .expect("failed.json");
+    assert!(failed.contains("experiment aborted on request"), "{failed}");
+    assert_eq!(r.view().code, RetuneState::Failed);
+    assert!(r.report().expect("a report").ends_with("stages/1"));
+    assert!(matches!(
+        r.apply(None, &mut port),
+        Err(Refusal::NothingStaged {
+            why: NotStaged::Failed(1),
+            ..
+        })
+    ));
+
+    r.start(&TuneParams::default(), at_rest(), &mut port)
+        .expect("starts over");
+    let Some(Command::Experiment { id: 2, running }) = port.sent.pop() else {
+        panic!("experiment #2")
+    };
+    let (id, finished) = run_on_plant(&r, Command::Experiment { id: 2, running });
+    assert!(
+        r.on_experiment_done(7, finished.clone()).is_none(),
+        "not the one running"
+    );
+    assert!(r.on_experiment_done(id, finished).is_some());
+    assert_eq!(r.on_design(2, Err("no crossover".into())), Notice::Failed);
+    assert!(matches!(r.state(), State::Failed { id: 2, message } if message == "no crossover"));
+    assert_eq!(r.message(), "retune #2 failed: no crossover");
+    let _ = std::fs::remove_dir_all(&state);
+}
+
+/// `apply` is refused with nothing staged (saying what runs instead), for
+/// another stage id, and for a design the gate refused (then the outcome is
+/// `refused` and the stage stays); none of them sends anything.
+#[test]
+fn apply_is_refused_unless_the_stage_asked_for_is_staged_and_passed() {
+    let state = scratch("apply");
+    let mut r = retune_of(0, &state);
+    let mut port = Recorder::default();
+    let e = r.apply(None, &mut port).expect_err("nothing");
+    assert_eq!(
+        e,
+        Refusal::NothingStaged {
+            axis: "servo".into(),
+            why: NotStaged::Nothing
+        }
+    );
+    assert_eq!(e.code(), Code::NothingStaged);
+    assert_eq!(e.to_string(), "nothing is staged on `servo`");
+    r.start(&TuneParams::default(), at_rest(), &mut port)
+        .expect("starts");
+    let e = r.apply(None, &mut port).expect_err("running");
+    assert!(
+        e.to_string()
+            .contains("retune #1 is still running its experiment"),
+        "{e}"
+    );
+    port.sent.clear();
+
+    let refused = staged(&r, 1, false);
+    r.state = State::Designing {
+        id: 1,
+        started: Instant::now(),
+    };
+    assert!(matches!(
+        r.apply(None, &mut port),
+        Err(Refusal::NothingStaged {
+            why: NotStaged::Designing(1),
+            ..
+        })
+    ));
+    r.on_design(1, Ok(refused));
+    assert_eq!(
+        r.apply(Some(3), &mut port).expect_err("another id"),
+        Refusal::WrongStage {
+            axis: "servo".into(),
+            want: 3,
+            staged: 1
+        }
+    );
+    let e = r.apply(Some(1), &mut port).expect_err("the gate");
+    assert_eq!(e.code(), Code::Refused);
+    assert_eq!(
+        e.to_string(),
+        "#1 refused by the gate: phase margin 20° < 45°"
+    );
+    assert_eq!(
+        r.outcome(),
+        Outcome {
+            code: WireOutcome::Refused,
+            id: 1
+        }
+    );
+    assert!(matches!(r.state(), State::Staged(s) if s.id == 1));
+    assert!(r.message().starts_with("#1 refused by the gate"));
+    assert!(port.sent.is_empty());
+    let _ = std::fs::remove_dir_all(&state);
+}
+
+/// A fault while an apply installs cancels it and keeps the stage (apply
+/// again works); a fault while validating ends the window; the loop handing
+/// an install back restores the stage with the outcome `refused`.
+#[test]
+fn a_fault_or_a_refused_install_puts_the_stage_back_and_a_fault_ends_the_window() {
+    let state = scratch("fault");
+    let mut r = retune_of(0, &state);
+    let mut port = Recorder::default();
+    r.state = State::Staged(Box::new(staged(&r, 4, true)));
+    r.apply(None, &mut port).expect("applies");
+    assert_eq!(
+        r.apply(None, &mut port).expect_err("twice"),
+        Refusal::ApplyInProgress
+    );
+    assert_eq!(
+        r.rollback(&mut port).expect_err("none yet"),
+        Refusal::NoPrevious {
+            axis: "servo".into()
+        }
+    );
+    r.on_fault("the drive reports a fault".into());
+    assert!(matches!(r.state(), State::Staged(s) if s.id == 4));
+    assert_eq!(
+        r.last_event(),
+        "safe state: the drive reports a fault; the apply of #4 was cancelled"
+    );
+    assert!(!r.on_installed(4), "no apply in progress");
+
+    r.apply(Some(4), &mut port).expect("again");
+    let Some(command) = port.sent.pop() else {
+        panic!("install")
+    };
+    assert_eq!(
+        r.on_refused("the axis is in its safe state", &command),
+        Some(Notice::Failed)
+    );
+    assert!(matches!(r.state(), State::Staged(s) if s.id == 4));
+    assert_eq!(
+        r.outcome(),
+        Outcome {
+            code: WireOutcome::Refused,
+            id: 4
+        }
+    );
+
+    r.apply(Some(4), &mut port).expect("a third time");
+    assert!(r.on_installed(4));
+    assert!(matches!(r.state(), State::Validating(_)));
+    assert_eq!(
+        r.rollback(&mut port).expect("a target"),
+        "rolling back to #0"
+    );
+    r.on_fault("no fresh feedback".into());
+    assert!(
+        matches!(r.state(), State::Idle),
+        "the window ends in the safe state"
+    );
+    assert_eq!(r.view().code, RetuneState::Idle);
+    let _ = std::fs::remove_dir_all(&state);
+}
+
+/// The validation window rolling back puts the previous controller back,
+/// persisted, counts the rollback, and names the figure; a rollback that
+/// cannot be persisted says so and what a restart runs.
+#[test]
+fn a_validation_rollback_restores_the_previous_controller_and_says_what_a_restart_runs() {
+    let state = scratch("rollback");
+    let mut r = retune_of(0, &state);
+    let mut port = Recorder::default();
+    r.state = State::Staged(Box::new(staged(&r, 2, true)));
+    r.apply(None, &mut port).expect("applies");
+    assert!(r.on_installed(2));
+    assert!(r.on_rolled_back(
+        2,
+        0,
+        RollbackReason::Error {
+            error: 0.75,
+            limit: 0.5
+        }
+    ));
+    assert!(matches!(r.state(), State::Idle));
+    assert_eq!(
+        r.outcome(),
+        Outcome {
+            code: WireOutcome::ValidationRollback,
+            id: 2
+        }
+    );
+    assert_eq!(
+        r.validations(),
+        Validations {
+            passed: 0,
+            rolled_back: 1
+        }
+    );
+    let c = r.controllers();
+    assert_eq!((c.current.id, c.persisted_id, c.persisted), (0, 0, true));
+    assert!(c.previous.is_none());
+    assert_eq!(
+        r.last_event(),
+        "validation-rollback (error 0.7500 beyond apply.max_error 0.5): #2 → #0"
+    );
+    assert!(
+        !r.on_rolled_back(2, 0, RollbackReason::Requested),
+        "no target left"
+    );
+
+    // A state dir that cannot be written: applied but not persisted.
+    let blocked = scratch("blocked");
+    std::fs::write(&blocked, b"a file where the state dir should be").expect("write");
+    let mut r = retune_of(0, &blocked);
+    r.state = State::Staged(Box::new(staged(&r, 3, true)));
+    r.apply(None, &mut port).expect("applies");
+    assert!(r.on_installed(3));
+    assert_eq!(
+        r.outcome(),
+        Outcome {
+            code: WireOutcome::NotPersisted,
+            id: 3
+        }
+    );
+    assert!(!r.controllers().persisted);
+    assert!(
+        r.last_event().contains("a restart would run #0"),
+        "{}",
+        r.last_event()
+    );
+    assert!(r.on_rolled_back(3, 0, RollbackReason::Requested));
+    assert!(r.controllers().persisted, "#0 is what a restart runs");
+    assert_eq!(r.controllers().current.id, 0);
+    let _ = std::fs::remove_file(&blocked);
+    let _ = std::fs::remove_dir_all(&state);
+}
