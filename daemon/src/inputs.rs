@@ -312,7 +312,10 @@ mod tests {
         // A dangling link as the output writes its target: an input there is caught.
         let to_input = d.join("to-input");
         std::os::unix::fs::symlink(&input, &to_input).expect("link");
-        assert!(guard_outputs(&[("CSV", &input)], &[("--csv", &to_input)]).is_err());
+        let e = guard_outputs(&[("CSV", &input)], &[("--csv", &to_input)])
+            .expect_err("the link's target is the input")
+            .to_string();
+        assert!(e.contains("--csv") && e.contains("CSV"), "{e}");
         let _ = std::fs::remove_dir_all(&d);
     }
 }

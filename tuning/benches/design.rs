@@ -103,7 +103,7 @@ fn discrete_tick_order_8(b: divan::Bencher) {
 #[divan::bench(sample_count = 10)]
 fn discretize_auto_afopi(b: divan::Bencher) {
     use fractune_tuning::Controller;
-    use fractune_tuning::discrete::auto::select;
+    use fractune_tuning::auto_discrete::select;
     let c = Controller::FoPi {
         kp: 0.0025,
         ki: 38.3771,

@@ -25,6 +25,7 @@
 #![forbid(unsafe_code)]
 
 pub mod analysis;
+pub mod auto_discrete;
 pub mod autotune;
 pub mod controller;
 pub mod design;

@@ -374,7 +374,14 @@ fn astrom_hagglund_pi_places_a_delayed_relay_point() {
     let l = c.response(1.0) * g;
     assert!((l.norm() - 1.0).abs() < 1e-12);
     assert!((l.arg().to_degrees() + 135.0).abs() < 1e-9);
-    assert!(astrom_hagglund_pi(Complex64::new(-0.1, 0.0), 5.0, 45.0).is_err());
+    // At the ultimate point a PI cannot add the lead the margin needs.
+    assert!(matches!(
+        astrom_hagglund_pi(Complex64::new(-0.1, 0.0), 5.0, 45.0),
+        Err(TuningError::Infeasible {
+            method: "astrom-hagglund pi",
+            ..
+        })
+    ));
 }
 
 #[test]
@@ -386,7 +393,10 @@ fn simc_fopdt_rule() {
     assert!(rel(kp, 10.0 / (2.0 * 2.0)) < 1e-12);
     assert!(rel(kp / ki, 8.0) < 1e-12);
     assert_eq!(kd, 0.0);
-    assert!(simc(&vtol(), None, 10.0).is_err());
+    assert!(matches!(
+        simc(&vtol(), None, 10.0),
+        Err(TuningError::NotApplicable { test: "SIMC", .. })
+    ));
 }
 
 // ---------------------------------------------------------------- analysis

@@ -236,33 +236,33 @@ pub fn run(a: AutotuneArgs) -> Result<()> {
     };
     shown.finish();
     let outcome = outcome?;
-    let mut v = serde_json::to_value(&outcome)?;
-    if let Value::Object(map) = &mut v {
-        map.insert("method".into(), json!(method));
-        map.insert("request".into(), crate::report::request_json(&req));
-        map.insert(
-            "plan".into(),
+    let mut report = crate::report::stage::StageReport {
+        method: Some(method),
+        request: Some(crate::report::request_json(&req)),
+        plan: Some(
             json!({"duration_s": plan.duration_s, "max_duration_s": req.envelope.max_duration,
-                   "periods_of_wc": outcome.experiment.duration_s * a.wc / (2.0 * std::f64::consts::PI)}),
-        );
-        map.insert(
-            "discrete".into(),
-            Value::Object(crate::report::discrete_json(&outcome.discrete, a.wc)?),
-        );
-        if a.gain_sweep {
-            let gains: Vec<f64> = (0..=6).map(|i| 0.7 + 0.1 * f64::from(i)).collect();
-            let fo = overshoot_over_gains(&truth, &outcome.controller, a.ts, a.wc, &gains)?;
-            let mut sweep = json!({"gains": gains, "overshoot_pct": fo, "spread_pct": spread(&fo)});
-            if let Some(b) = &outcome.baseline {
-                let bo = overshoot_over_gains(&truth, &b.controller, a.ts, a.wc, &gains)?;
-                sweep["baseline_overshoot_pct"] = json!(bo);
-                sweep["baseline_spread_pct"] = json!(spread(&bo));
-            }
-            map.insert("iso_damping".into(), sweep);
+                          "periods_of_wc": outcome.experiment.duration_s * a.wc / (2.0 * std::f64::consts::PI)}),
+        ),
+        discrete: Some(Value::Object(crate::report::discrete_json(
+            &outcome.discrete,
+            a.wc,
+        )?)),
+        ..crate::report::stage::StageReport::of(&outcome)?
+    };
+    if a.gain_sweep {
+        let gains: Vec<f64> = (0..=6).map(|i| 0.7 + 0.1 * f64::from(i)).collect();
+        let fo = overshoot_over_gains(&truth, &outcome.controller, a.ts, a.wc, &gains)?;
+        let mut sweep = json!({"gains": gains, "overshoot_pct": fo, "spread_pct": spread(&fo)});
+        if let Some(b) = &outcome.baseline {
+            let bo = overshoot_over_gains(&truth, &b.controller, a.ts, a.wc, &gains)?;
+            sweep["baseline_overshoot_pct"] = json!(bo);
+            sweep["baseline_spread_pct"] = json!(spread(&bo));
         }
+        report.other.insert("iso_damping".into(), sweep);
     }
+    let v = serde_json::to_value(&report)?;
     if let Some(dir) = &a.report {
-        crate::report::write(dir, &v, &outcome, &truth, a.pm)?;
+        crate::report::write(dir, &report, &outcome, &truth, a.pm)?;
     }
     if a.json
         && let Value::Object(map) = &v

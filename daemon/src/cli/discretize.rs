@@ -6,7 +6,7 @@ use crate::files::{load_controller, load_plant};
 use crate::report::plot::{self, Curve};
 use anyhow::{Result, bail};
 use clap::{Args, ValueEnum};
-use fractune_tuning::discrete::auto::{self, AutoChoice, LoopCheck};
+use fractune_tuning::auto_discrete::{self as auto, AutoChoice, LoopCheck};
 use fractune_tuning::discrete::{
     DiscreteCoefficients, Discretization, DiscretizeSpec, Method, band, discretize,
     structure_response,

@@ -208,9 +208,15 @@ mod tests {
             parse_complex("-0.5,-0.25").expect("ok"),
             Complex64::new(-0.5, -0.25)
         );
-        assert!(parse_complex("1").is_err());
-        assert!(parse_complex("1,nan").is_err());
-        assert!(parse_complex("1,2,3").is_err());
+        for (bad, says) in [
+            ("1", "expected RE,IM"),
+            ("1,2,3", "expected RE,IM"),
+            ("1,x", "`x` is not a number"),
+            ("1,nan", "nan"),
+        ] {
+            let e = parse_complex(bad).expect_err(bad);
+            assert!(e.contains(says), "{bad}: {e}");
+        }
     }
 
     #[test]

@@ -7,7 +7,7 @@ use crate::files::{load_controller, load_plant};
 use crate::report::plot::{self, Curve};
 use anyhow::{Context, Result};
 use clap::Args;
-use fractune_tuning::discrete::auto::LoopCheck;
+use fractune_tuning::auto_discrete::LoopCheck;
 use fractune_tuning::simulate::{
     SimulationSpec, StepMetrics, Trace, closed_loop, continuous_reference, output_mse,
 };

@@ -5,7 +5,7 @@
 use crate::files::{config_plant, line_col, parse_toml};
 use anyhow::{Result, anyhow};
 use fractune_drivers::modbus::{LinkSettings, Register, StatusWord, Table, Transport, ValueType};
-use fractune_tuning::discrete::auto::{self};
+use fractune_tuning::auto_discrete as auto;
 use fractune_tuning::discrete::{DiscreteCoefficients, Discretization};
 use fractune_tuning::{Controller, Plant};
 use serde::Deserialize;

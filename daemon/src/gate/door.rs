@@ -318,7 +318,13 @@ mod tests {
         );
         assert!(why.contains("unstable") || why.contains("margin"), "{why}");
         let negated = vtol_with("-0.0025225");
-        assert!(admit_configured(&negated).is_err());
+        let Err(Refused(why)) = admit_configured(&negated) else {
+            panic!("a negated kp must be refused");
+        };
+        assert!(
+            why.contains("fails the gate on the simulated plant"),
+            "{why}"
+        );
         let mut forced = loud.clone();
         forced.config.apply.force_configured_controller = true;
         let (standing, _) = admit_configured(&forced).expect("forced");

@@ -84,7 +84,7 @@ impl std::fmt::Display for Compact {
 /// Writes the report files into `dir` (created if needed).
 pub fn write(
     dir: &Path,
-    json: &serde_json::Value,
+    json: &super::stage::StageReport,
     outcome: &Outcome,
     truth: &Plant,
     pm: f64,

@@ -7,7 +7,9 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result};
+use super::stage::{MarginsRecord, StageFile, or_null};
+use super::validation::ValidationRecord;
+use anyhow::{Context, Result, anyhow};
 use serde_json::Value;
 
 /// The page's file name in a stage directory.
@@ -15,14 +17,11 @@ pub const FILE: &str = "report.html";
 
 /// Writes `dir/report.html` from what the stage directory holds; returns its path.
 pub fn write(dir: &Path) -> Result<PathBuf> {
-    let read_json = |name: &str| -> Option<Value> {
-        let text = crate::inputs::read_text(&dir.join(name), crate::inputs::Limit::State).ok()?;
-        serde_json::from_str(&text).ok()
-    };
-    let report = read_json("report.json")
-        .or_else(|| read_json("failed.json"))
-        .with_context(|| format!("{}: no report.json or failed.json", dir.display()))?;
-    let validation = read_json("validation.json");
+    let report = read_stage(dir)?;
+    let validation =
+        crate::inputs::read_text(&dir.join("validation.json"), crate::inputs::Limit::State)
+            .ok()
+            .and_then(|text| serde_json::from_str::<ValidationRecord>(&text).ok());
     let svg = |name: &str| {
         crate::inputs::read_text(&dir.join(name), crate::inputs::Limit::State)
             .ok()
@@ -34,6 +33,22 @@ pub fn write(dir: &Path) -> Result<PathBuf> {
     std::fs::write(&tmp, page).with_context(|| format!("cannot write {}", tmp.display()))?;
     std::fs::rename(&tmp, &path).with_context(|| format!("cannot write {}", path.display()))?;
     Ok(path)
+}
+
+/// What a stage directory holds: `report.json` if it has one, else
+/// `failed.json`; a file that does not parse is an error naming it.
+pub fn read_stage(dir: &Path) -> Result<StageFile> {
+    for (name, failed) in [("report.json", false), ("failed.json", true)] {
+        let path = dir.join(name);
+        if !path.exists() {
+            continue;
+        }
+        let text = crate::inputs::read_text(&path, crate::inputs::Limit::State)
+            .with_context(|| format!("cannot read the report {}", path.display()))?;
+        return StageFile::parse(&text, failed)
+            .with_context(|| format!("{} is not a stage report", path.display()));
+    }
+    Err(anyhow!("{}: no report.json or failed.json", dir.display()))
 }
 
 /// An SVG file as an element to put in a page (its XML prolog dropped).
@@ -110,25 +125,24 @@ fn figure(out: &mut String, svg: Option<String>, caption: &str) {
 }
 
 /// The verdict's words and the badge's class.
-fn status_of(report: &Value, validation: Option<&Value>) -> (String, &'static str) {
+fn status_of(report: &StageFile, validation: Option<&ValidationRecord>) -> (String, &'static str) {
+    use super::stage::StageStatus;
     if let Some(v) = validation {
-        return match v["outcome"].as_str() {
-            Some("validated") => ("applied and validated".into(), "good"),
-            Some(o) => (
-                format!("applied, then {o}: {}", v["reason"].as_str().unwrap_or("")),
-                "bad",
-            ),
-            None => ("applied".into(), "warn"),
+        return match v.outcome.as_str() {
+            "validated" => ("applied and validated".into(), "good"),
+            o => (format!("applied, then {o}: {}", v.reason), "bad"),
         };
     }
-    match report["status"].as_str() {
-        Some("failed") => ("failed".into(), "bad"),
-        Some("staged") if report["gate"]["passed"] == true => {
-            ("staged; the gate passed it".into(), "good")
-        }
-        Some("staged") => ("staged; the gate refuses it".into(), "bad"),
-        Some(s) => (s.to_string(), "warn"),
-        None => ("designed (offline)".into(), "warn"),
+    match report {
+        StageFile::Failed(_) => ("failed".into(), "bad"),
+        StageFile::Staged(r) => match (r.status, &r.gate) {
+            (Some(StageStatus::Staged), Some(g)) if g.passed => {
+                ("staged; the gate passed it".into(), "good")
+            }
+            (Some(StageStatus::Staged), _) => ("staged; the gate refuses it".into(), "bad"),
+            (Some(StageStatus::Failed), _) => ("failed".into(), "bad"),
+            (None, _) => ("designed (offline)".into(), "warn"),
+        },
     }
 }
 
@@ -145,21 +159,17 @@ ul{margin:4px 0}.pass{color:#1b5e20;font-weight:600}.fail{color:#8b1a1a;font-wei
 
 /// The page. `svg` gives a stage file's SVG element when the file exists.
 fn render(
-    report: &Value,
-    validation: Option<&Value>,
+    stage: &StageFile,
+    validation: Option<&ValidationRecord>,
     svg: &dyn Fn(&str) -> Option<String>,
 ) -> String {
     let mut out = String::with_capacity(256 * 1024);
-    let id = report["id"].as_u64();
-    let method = report["method"]
-        .as_str()
-        .or_else(|| report["request"]["method"].as_str())
-        .unwrap_or("?");
-    let title = match id {
+    let method = stage.method().unwrap_or_else(|| "?".into());
+    let title = match stage.id() {
         Some(id) => format!("fractune retune #{id} ({method})"),
         None => format!("fractune autotune ({method})"),
     };
-    let (status, class) = status_of(report, validation);
+    let (status, class) = status_of(stage, validation);
     let _ = write!(
         out,
         "<!DOCTYPE html><html lang=\"en\"><head><meta charset=\"utf-8\">\
@@ -170,31 +180,35 @@ fn render(
         esc(&title),
         esc(&status)
     );
-    if let Some(e) = report["error"].as_str() {
-        let _ = write!(out, "<p class=\"fail\">{}</p>", esc(e));
+    if let StageFile::Failed(f) = stage {
+        let _ = write!(out, "<p class=\"fail\">{}</p>", esc(&f.error));
     }
 
     out.push_str("<h2>Specification</h2>");
-    let spec = if report["request"].is_object() {
-        &report["request"]
-    } else {
-        &report["plan"]
+    let request = stage.request();
+    let spec = match stage {
+        StageFile::Staged(r) if !request.is_object() => r.plan.as_ref().unwrap_or(request),
+        _ => request,
     };
     table(&mut out, spec, &["envelope"]);
-    if report["request"]["envelope"].is_object() {
+    if request["envelope"].is_object() {
         out.push_str("<p>Experiment envelope:</p>");
-        table(&mut out, &report["request"]["envelope"], &[]);
+        table(&mut out, &request["envelope"], &[]);
     }
 
     out.push_str("<h2>Experiment</h2>");
-    let exp = &report["experiment"];
-    if exp.is_object() {
+    let report = match stage {
+        StageFile::Staged(r) => Some(&**r),
+        StageFile::Failed(_) => None,
+    };
+    let exp = report.and_then(|r| r.experiment.as_ref());
+    if let Some(exp) = exp {
         let _ = write!(
             out,
             "<p>{} experiment: {} s, {} samples.</p>",
-            esc(&shown(&exp["kind"])),
-            esc(&shown(&exp["duration_s"])),
-            esc(&shown(&exp["samples"]))
+            esc(&shown(or_null(&exp.kind))),
+            esc(&shown(or_null(&exp.duration_s))),
+            esc(&shown(or_null(&exp.samples)))
         );
     }
     figure(
@@ -202,76 +216,70 @@ fn render(
         svg("experiment.svg"),
         "the experiment's output y and input u as the drive saw them (experiment.csv)",
     );
-    if exp["estimates"].is_object() {
+    if let Some(estimates) = exp
+        .and_then(|e| e.estimates.as_ref())
+        .filter(|e| e.is_object())
+    {
         out.push_str("<h2>Estimate</h2>");
-        table(&mut out, &exp["estimates"], &["tests", "quality"]);
-        if let Some(q) = exp["estimates"]["quality"].as_object() {
+        table(&mut out, estimates, &["tests", "quality"]);
+        if let Some(q) = estimates["quality"].as_object() {
             out.push_str("<p>Data quality:</p>");
             table(&mut out, &Value::Object(q.clone()), &[]);
         }
     }
 
-    if report["controller"].is_object() {
+    if let Some((r, controller)) = report.and_then(|r| r.controller.as_ref().map(|c| (r, c))) {
         out.push_str("<h2>Design</h2>");
-        let described =
-            serde_json::from_value::<fractune_tuning::Controller>(report["controller"].clone())
-                .map_or_else(
-                    |_| shown(&report["controller"]),
-                    |c| crate::present::describe(&c),
-                );
         let _ = write!(
             out,
             "<p><code id=\"controller\">{}</code></p>",
-            esc(&described)
+            esc(&crate::present::describe(controller))
         );
-        match report["relaxed"].as_array() {
-            Some(r) if !r.is_empty() => {
-                out.push_str("<p>Relaxed to exist:</p><ul>");
-                for x in r {
-                    let _ = write!(
-                        out,
-                        "<li><b>{}</b>: {}</li>",
-                        esc(&shown(&x["what"])),
-                        esc(&shown(&x["detail"]))
-                    );
-                }
-                out.push_str("</ul>");
-            }
-            _ => out.push_str("<p>The method as published (nothing relaxed).</p>"),
-        }
-        if let Some(w) = report["warnings"].as_array().filter(|w| !w.is_empty()) {
-            out.push_str("<p>Warnings:</p><ul>");
-            for x in w {
-                let _ = write!(out, "<li>{}</li>", esc(&shown(x)));
+        if r.relaxed.is_empty() {
+            out.push_str("<p>The method as published (nothing relaxed).</p>");
+        } else {
+            out.push_str("<p>Relaxed to exist:</p><ul>");
+            for x in &r.relaxed {
+                let _ = write!(out, "<li><b>{}</b>: {}</li>", esc(&x.what), esc(&x.detail));
             }
             out.push_str("</ul>");
         }
-        if report["discrete"].is_object() {
+        if !r.warnings.is_empty() {
+            out.push_str("<p>Warnings:</p><ul>");
+            for x in &r.warnings {
+                let _ = write!(out, "<li>{}</li>", esc(x));
+            }
+            out.push_str("</ul>");
+        }
+        if let Some(d) = r.discrete.as_ref().filter(|d| d.is_object()) {
             out.push_str("<p>Discrete controller at the loop rate:</p>");
-            table(&mut out, &report["discrete"], &["sos", "recurrence", "fir"]);
+            table(&mut out, d, &["sos", "recurrence", "fir"]);
         }
 
         out.push_str("<h2>Loop</h2><table><tr><th></th><th>phase margin</th><th>gain crossover</th><th>gain margin</th><th>gain decrease margin</th><th>stable</th></tr>");
-        let on = report["checked_on"].as_str().unwrap_or("true plant");
-        for (name, m) in [
+        let on = r
+            .checked_on
+            .clone()
+            .flatten()
+            .unwrap_or_else(|| "true plant".into());
+        let rows: [(String, Option<&MarginsRecord>); 2] = [
             (
-                "predicted (from the experiment)".to_string(),
-                &report["predicted"],
+                "predicted (from the experiment)".into(),
+                r.predicted.as_ref(),
             ),
-            (format!("on the {on}"), &report["verified"]),
-        ] {
-            if !m.is_object() {
-                continue;
-            }
+            (format!("on the {on}"), r.verified.as_ref()),
+        ];
+        for (name, m) in rows {
+            let Some(m) = m else { continue };
             let _ = write!(
                 out,
                 "<tr><th>{}</th><td>{}°</td><td>{} rad/s</td><td>{}</td><td>{}</td><td>{}</td></tr>",
                 esc(&name),
-                esc(&shown(&m["phase_margin_deg"])),
-                esc(&shown(&m["gain_crossover"])),
-                esc(&db(&m["gain_margin_db"])),
-                esc(&db(&m["gain_decrease_margin_db"])),
-                esc(&shown(&m["stable"]))
+                esc(&shown(or_null(&m.phase_margin_deg))),
+                esc(&shown(or_null(&m.gain_crossover))),
+                esc(&db(or_null(&m.gain_margin_db))),
+                esc(&db(or_null(&m.gain_decrease_margin_db))),
+                esc(&shown(or_null(&m.stable)))
             );
         }
         out.push_str("</table>");
@@ -295,8 +303,8 @@ fn render(
             let _ = write!(
                 out,
                 "<p id=\"validation\">Validation window ({} s): {}.</p>",
-                esc(&shown(&v["window_s"])),
-                esc(v["summary"].as_str().unwrap_or(""))
+                esc(&crate::present::significant(v.window_s)),
+                esc(&v.summary)
             );
             figure(
                 &mut out,
@@ -306,34 +314,30 @@ fn render(
         }
     }
 
-    if report["gate"].is_object() {
-        let g = &report["gate"];
-        let passed = g["passed"] == true;
+    if let Some(g) = report.and_then(|r| r.gate.as_ref()) {
         let _ = write!(
             out,
             "<h2>Gate</h2><p><span class=\"badge {}\" id=\"gate\">{}</span> margins from the {}</p>",
-            if passed { "good" } else { "bad" },
-            if passed { "passed" } else { "refused" },
-            esc(g["basis"].as_str().unwrap_or("?"))
+            if g.passed { "good" } else { "bad" },
+            if g.passed { "passed" } else { "refused" },
+            esc(&g.basis)
         );
         out.push_str("<table id=\"checks\"><tr><th>check</th><th>found</th><th>required</th><th>verdict</th></tr>");
-        for c in g["checks"].as_array().into_iter().flatten() {
-            let ok = c["passed"] == true;
+        for c in &g.checks {
+            let verdict = if c.passed { "pass" } else { "fail" };
             let _ = write!(
                 out,
-                "<tr><td>{}</td><td>{}</td><td>{}</td><td class=\"{}\">{}</td></tr>",
-                esc(&shown(&c["name"])),
-                esc(&shown(&c["value"])),
-                esc(&shown(&c["limit"])),
-                if ok { "pass" } else { "fail" },
-                if ok { "pass" } else { "fail" }
+                "<tr><td>{}</td><td>{}</td><td>{}</td><td class=\"{verdict}\">{verdict}</td></tr>",
+                esc(&c.name),
+                esc(&c.value),
+                esc(&c.limit),
             );
         }
         out.push_str("</table>");
-        if let Some(r) = g["reasons"].as_array().filter(|r| !r.is_empty()) {
+        if !g.reasons.is_empty() {
             out.push_str("<ul>");
-            for x in r {
-                let _ = write!(out, "<li>{}</li>", esc(&shown(x)));
+            for x in &g.reasons {
+                let _ = write!(out, "<li>{}</li>", esc(x));
             }
             out.push_str("</ul>");
         }
@@ -359,6 +363,15 @@ mod tests {
     use super::*;
     use serde_json::json;
 
+    /// A stage file from its JSON (`failed.json` when its status says so).
+    fn stage(v: &Value) -> StageFile {
+        StageFile::parse(&v.to_string(), v["status"] == "failed").expect("a stage file")
+    }
+
+    fn validation(v: &Value) -> ValidationRecord {
+        serde_json::from_value(v.clone()).expect("validation.json")
+    }
+
     #[test]
     fn a_staged_report_shows_each_gate_check_and_escapes_text() {
         let report = json!({
@@ -372,7 +385,7 @@ mod tests {
                      "checks": [{"name": "phase margin", "value": "61.0°", "limit": "≥ 45°", "passed": true},
                                 {"name": "gain margin", "value": "unknown", "limit": "≥ 6 dB", "passed": false}]}
         });
-        let page = render(&report, None, &|name| {
+        let page = render(&stage(&report), None, &|name| {
             (name == "bode.svg").then(|| "<svg id=\"b\"></svg>".into())
         });
         assert!(page.starts_with("<!DOCTYPE html>"));
@@ -394,7 +407,7 @@ mod tests {
     fn a_failed_stage_shows_its_error_and_its_trace() {
         let report = json!({"id": 7, "status": "failed", "error": "experiment aborted at t = 3.1 s: deviation 2.5 > 2",
                             "request": {"method": "relay", "wc_rad_s": 2.3, "envelope": {"u_min": -1.0, "u_max": 1.0}}});
-        let page = render(&report, None, &|name| {
+        let page = render(&stage(&report), None, &|name| {
             (name == "experiment.svg").then(|| "<svg id=\"e\"></svg>".into())
         });
         assert!(page.contains("<span class=\"badge bad\" id=\"status\">failed</span>"));
@@ -412,7 +425,7 @@ mod tests {
         let report = json!({"id": 4, "status": "staged", "method": "step", "controller": {"kind": "pid", "kp": 1.0, "ki": 0.5, "kd": 0.0},
                             "gate": {"passed": true, "basis": "identified model", "checks": [], "reasons": []}});
         let v = json!({"outcome": "validated", "window_s": 10.0, "summary": "max |error| 0.02"});
-        let page = render(&report, Some(&v), &|name| {
+        let page = render(&stage(&report), Some(&validation(&v)), &|name| {
             (name == "validation.svg").then(|| "<svg id=\"v\"></svg>".into())
         });
         assert!(page.contains("applied and validated"));

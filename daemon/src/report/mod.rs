@@ -6,6 +6,7 @@
 mod files;
 pub mod html;
 pub mod plot;
+pub mod stage;
 pub mod validation;
 
 pub use files::{write, write_samples};

@@ -8,7 +8,6 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use anyhow::{Context, Result};
-use serde_json::json;
 
 use super::plot::{self, Curve};
 
@@ -73,6 +72,30 @@ fn predicted_step(dir: &Path) -> Vec<(f64, f64)> {
             Some((f.next()??, f.next()??))
         })
         .collect()
+}
+
+/// `validation.json`: how a validation window ended.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ValidationRecord {
+    /// `validated`, `rollback` or `validation-rollback`.
+    pub outcome: String,
+    /// Why it rolled back (empty: it did not).
+    #[serde(default)]
+    pub reason: String,
+    /// The window's length (s).
+    pub window_s: f64,
+    /// Samples recorded.
+    #[serde(default)]
+    pub samples: usize,
+    /// Largest |error| in the window.
+    #[serde(default)]
+    pub max_abs_error: f64,
+    /// A setpoint step within the window, if any.
+    #[serde(default)]
+    pub setpoint_step: Option<f64>,
+    /// In words, for the page.
+    #[serde(default)]
+    pub summary: String,
 }
 
 /// Writes the window's files into the stage `dir` and rewrites its page.
@@ -164,15 +187,15 @@ pub fn write(dir: &Path, trace: &Trace, outcome: &str, reason: &str, window_s: f
             )?;
         }
     }
-    let v = json!({
-        "outcome": outcome,
-        "reason": reason,
-        "window_s": window_s,
-        "samples": trace.t.len(),
-        "max_abs_error": max_error,
-        "setpoint_step": step.map(|(_, d)| d),
-        "summary": summary,
-    });
+    let v = ValidationRecord {
+        outcome: outcome.to_string(),
+        reason: reason.to_string(),
+        window_s,
+        samples: trace.t.len(),
+        max_abs_error: max_error,
+        setpoint_step: step.map(|(_, d)| d),
+        summary,
+    };
     std::fs::write(
         dir.join("validation.json"),
         serde_json::to_string_pretty(&v)?,

@@ -778,7 +778,7 @@ mod tests {
             lambda: 0.95,
         };
         let ts = h.lp.ts;
-        let d = fractune_tuning::discrete::auto::select(&c, ts, 0.4, None)
+        let d = fractune_tuning::auto_discrete::select(&c, ts, 0.4, None)
             .expect("discretise")
             .chosen;
         let k = DiscreteCoefficients::with_fir(d.sections, d.fir, ts, 0.0, 12.0).expect("ok");

@@ -9,13 +9,14 @@
 //! the same way and rewritten with what it was checked for, once.
 
 use super::store::{
-    self, AppliedController, CheckedFor, ModelRecord, SetAside, Store, fingerprint,
+    self, AppliedController, CheckedFor, ControllerEvent, ModelRecord, SetAside, Store, fingerprint,
 };
 use crate::config::ReadyAxis;
 use crate::gate::door::{self, Candidate, Standing};
 use fractune_tuning::Plant;
+use fractune_tuning::auto_discrete as auto;
+use fractune_tuning::discrete::DiscreteCoefficients;
 use fractune_tuning::discrete::Section;
-use fractune_tuning::discrete::{DiscreteCoefficients, auto};
 
 /// A controller admitted to run on an axis.
 #[derive(Debug, Clone)]
@@ -74,11 +75,11 @@ pub(super) fn configured(axis: &ReadyAxis, standing: &Standing) -> AppliedContro
     AppliedController {
         id: 0,
         applied_unix_s: 0.0,
-        event: "config".into(),
+        event: ControllerEvent::Config,
         controller: axis.config.controller.clone(),
         wc_rad_s: axis.wc_rad_s,
         ts: axis.discrete.ts,
-        method: format!("{:?}", axis.discrete.method),
+        method: axis.discrete.method,
         sections: axis.discrete.sections.clone(),
         fir: axis.discrete.fir.clone(),
         checked_for: Some(checked_for(axis, standing, None)),

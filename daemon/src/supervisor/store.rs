@@ -22,6 +22,38 @@ use serde::{Deserialize, Serialize};
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
 
+/// What put a controller in place, as `applied.json` and the history record it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ControllerEvent {
+    /// The configured controller (id 0, never stored by an event).
+    Config,
+    /// An apply of a staged design.
+    Apply,
+    /// A rollback asked for.
+    Rollback,
+    /// A rollback by the validation window.
+    ValidationRollback,
+}
+
+impl ControllerEvent {
+    /// Its name in files and logs.
+    pub fn name(self) -> &'static str {
+        match self {
+            ControllerEvent::Config => "config",
+            ControllerEvent::Apply => "apply",
+            ControllerEvent::Rollback => "rollback",
+            ControllerEvent::ValidationRollback => "validation-rollback",
+        }
+    }
+}
+
+impl std::fmt::Display for ControllerEvent {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 /// One applied controller, as stored.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -30,16 +62,17 @@ pub struct AppliedController {
     pub id: u64,
     /// Wall-clock time of the change (Unix seconds).
     pub applied_unix_s: f64,
-    /// `apply`, `rollback` or `validation-rollback`.
-    pub event: String,
+    /// What put it there.
+    pub event: ControllerEvent,
     /// The continuous controller.
     pub controller: Controller,
     /// Band centre used to discretise it (rad/s).
     pub wc_rad_s: f64,
     /// Sampling period of the sections (s).
     pub ts: f64,
-    /// Discretisation method.
-    pub method: String,
+    /// Discretisation method (files of earlier releases carry its Rust
+    /// name, `RefinedOustaloup`, read as the same method).
+    pub method: fractune_tuning::discrete::Method,
     /// Sections the loop runs.
     pub sections: Vec<Section>,
     /// FIR taps in parallel.
@@ -220,9 +253,13 @@ impl Store {
     }
 
     /// Records a change: a new history entry, then `applied.json`.
-    pub fn save(&self, mut a: AppliedController, event: &str) -> Result<AppliedController> {
+    pub fn save(
+        &self,
+        mut a: AppliedController,
+        event: ControllerEvent,
+    ) -> Result<AppliedController> {
         a.applied_unix_s = unix_now();
-        a.event = event.to_string();
+        a.event = event;
         let text = serde_json::to_vec_pretty(&a)?;
         let seq = match self.history().last() {
             None => 1,
@@ -371,7 +408,7 @@ impl Store {
     pub fn rollback_target(&self) -> Option<Option<AppliedController>> {
         let h = self.history();
         let (_, newest) = h.last()?;
-        if Self::read(newest).ok()?.event != "apply" {
+        if Self::read(newest).ok()?.event != ControllerEvent::Apply {
             return None;
         }
         h.len()
@@ -427,7 +464,7 @@ mod tests {
         AppliedController {
             id,
             applied_unix_s: 0.0,
-            event: String::new(),
+            event: ControllerEvent::Apply,
             controller: Controller::FoPi {
                 kp: 1.0,
                 ki: 2.0,
@@ -435,7 +472,7 @@ mod tests {
             },
             wc_rad_s: 1.0,
             ts: 0.001,
-            method: "tustin".into(),
+            method: fractune_tuning::discrete::Method::Oustaloup,
             sections: vec![Section {
                 b: [1.0, -0.5, 0.0],
                 a: [-1.0, 0.0],
@@ -453,6 +490,44 @@ mod tests {
 
     fn ok(_: &AppliedController) -> std::result::Result<(), SetAside> {
         Ok(())
+    }
+
+    /// `applied.json` as the previous release wrote it (the method under its
+    /// Rust name, the event as a string) loads with typed fields, and what
+    /// this release writes reads back equal, with the method in kebab case.
+    #[test]
+    fn applied_files_of_the_previous_release_load_and_new_ones_round_trip() {
+        use fractune_tuning::discrete::Method;
+        for (text, method) in [
+            (
+                include_str!("../../../tests/fuzz/seeds/applied_json/vtol.json"),
+                Method::RefinedOustaloup,
+            ),
+            (
+                include_str!("../../../tests/fuzz/seeds/applied_json/servo.json"),
+                Method::Nrtf,
+            ),
+        ] {
+            let a: AppliedController =
+                serde_json::from_str(text).expect("a file of the previous release");
+            assert_eq!((a.method, a.event), (method, ControllerEvent::Apply));
+            let written = serde_json::to_string(&a).expect("serialise");
+            assert!(written.contains(&format!(
+                    "\"method\":\"{}\"",
+                    serde_json::to_value(method)
+                        .expect("m")
+                        .as_str()
+                        .expect("str")
+                )));
+            assert_eq!(
+                serde_json::from_str::<AppliedController>(&written).expect("reads back"),
+                a
+            );
+        }
+        let bad = include_str!("../../../tests/fuzz/seeds/applied_json/vtol.json")
+            .replace("\"apply\"", "\"applied\"");
+        let e = serde_json::from_str::<AppliedController>(&bad).expect_err("an unknown event");
+        assert!(e.to_string().contains("unknown variant `applied`"), "{e}");
     }
 
     #[test]
@@ -479,8 +554,8 @@ mod tests {
         let root = temp_dir("corrupt");
         let store = Store::new(&root, "x");
         assert!(store.restore(&ok).applied.is_none());
-        store.save(sample(3), "apply").expect("save");
-        store.save(sample(5), "apply").expect("save");
+        store.save(sample(3), ControllerEvent::Apply).expect("save");
+        store.save(sample(5), ControllerEvent::Apply).expect("save");
         let r = store.restore(&ok);
         assert_eq!(r.applied.as_ref().map(|(a, _)| a.id), Some(5));
         assert!(r.warnings.is_empty());
@@ -520,8 +595,8 @@ mod tests {
     fn unverifiable_files_are_set_aside() {
         let root = temp_dir("tampered");
         let store = Store::new(&root, "x");
-        store.save(sample(3), "apply").expect("save");
-        store.save(sample(5), "apply").expect("save");
+        store.save(sample(3), ControllerEvent::Apply).expect("save");
+        store.save(sample(5), ControllerEvent::Apply).expect("save");
         let verify = |a: &AppliedController| {
             if a.id == 5 {
                 Err(SetAside::Corrupt("sections do not match".to_string()))
@@ -558,7 +633,7 @@ mod tests {
         for special in ["fifo", "dangling"] {
             let root = temp_dir(special);
             let store = Store::new(&root, "x");
-            store.save(sample(3), "apply").expect("save");
+            store.save(sample(3), ControllerEvent::Apply).expect("save");
             let applied = root.join("axes/x/applied.json");
             std::fs::remove_file(&applied).expect("rm");
             if special == "fifo" {

@@ -632,7 +632,17 @@ mod tests {
             Sdo::decode(&[0x41, 0, 0, 0, 0, 0, 0, 0], true).is_err(),
             "segmented"
         );
-        assert!(Sdo::decode(&[0x2F, 0x60], false).is_err(), "short");
+        assert!(
+            matches!(
+                Sdo::decode(&[0x2F, 0x60], false),
+                Err(DriverError::ReplyLength {
+                    what: "SDO",
+                    got: 2,
+                    ..
+                })
+            ),
+            "short"
+        );
     }
 
     #[test]

@@ -78,9 +78,12 @@ impl Cia402Settings {
             )));
         }
         if self.heartbeat_ms == 0 {
-            return Err(bad(
-                "heartbeat_ms must be positive (the node's liveness)".into()
-            ));
+            return Err(DriverError::Setting {
+                what: format!("CiA 402 drive {} node {}", self.interface, self.node),
+                setting: "heartbeat_ms",
+                value: 0.0,
+                rule: "positive (the node's liveness)",
+            });
         }
         if self.master_heartbeat_ms > 0 {
             CobIds::of(self.master_node)?;
@@ -96,7 +99,12 @@ impl Cia402Settings {
             ("feedback_scale", self.feedback_scale),
         ] {
             if !(v.is_finite() && v != 0.0) {
-                return Err(bad(format!("{k} {v} must be finite and non-zero")));
+                return Err(DriverError::Setting {
+                    what: format!("CiA 402 drive {} node {}", self.interface, self.node),
+                    setting: k,
+                    value: v,
+                    rule: "finite and non-zero",
+                });
             }
         }
         Ok(())

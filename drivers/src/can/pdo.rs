@@ -394,7 +394,28 @@ mod tests {
             decode(&position, &d[..n]).expect("decodes")[..2],
             [0x0627, -7]
         );
-        assert!(decode(&position, &d[..4]).is_err(), "a short PDO");
-        assert!(decode(&torque, &d[..6]).is_err(), "a long PDO");
+        assert!(
+            matches!(
+                decode(&position, &d[..4]),
+                Err(DriverError::ReplyLength {
+                    what: "PDO",
+                    expected: 6,
+                    got: 4,
+                    ..
+                })
+            ),
+            "a short PDO"
+        );
+        assert!(
+            matches!(
+                decode(&torque, &d[..6]),
+                Err(DriverError::ReplyLength {
+                    what: "PDO",
+                    got: 6,
+                    ..
+                })
+            ),
+            "a long PDO"
+        );
     }
 }

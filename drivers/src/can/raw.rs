@@ -58,27 +58,34 @@ impl Field {
             what: format!("raw CAN {what}"),
             reason,
         };
-        let max_id = if self.extended { 0x1FFF_FFFF } else { 0x7FF };
+        let (max_id, bits) = if self.extended {
+            (0x1FFF_FFFF, 29)
+        } else {
+            (0x7FF, 11)
+        };
         if self.id > max_id {
-            return Err(bad(format!(
-                "id {:#x} exceeds {:#x} ({} ids)",
-                self.id,
-                max_id,
-                if self.extended { "29-bit" } else { "11-bit" }
-            )));
+            return Err(DriverError::CanId {
+                what: format!("raw CAN {what}"),
+                id: self.id,
+                max: max_id,
+                bits,
+            });
         }
         if ![1, 2, 4].contains(&self.length) {
-            return Err(bad(format!(
-                "length {} must be 1, 2 or 4 bytes",
-                self.length
-            )));
+            return Err(DriverError::Setting {
+                what: format!("raw CAN {what}"),
+                setting: "length",
+                value: f64::from(self.length),
+                rule: "1, 2 or 4 bytes",
+            });
         }
         let end = usize::from(self.offset) + usize::from(self.length);
         if end > 8 {
-            return Err(bad(format!(
-                "bytes {}..{end} pass the end of an 8-byte frame",
-                self.offset
-            )));
+            return Err(DriverError::FrameOverflow {
+                what: format!("raw CAN {what}"),
+                start: usize::from(self.offset),
+                end,
+            });
         }
         if let Some(d) = self.dlc
             && (usize::from(d) < end || d > 8)
@@ -93,10 +100,12 @@ impl Field {
             && self.value_offset.is_finite()
             && self.value_offset.abs() <= crate::drive::MAX_SCALE)
         {
-            return Err(bad(format!(
-                "scale {} must be non-zero and value_offset {} finite, both within ±1e30",
-                self.scale, self.value_offset
-            )));
+            return Err(DriverError::Scale {
+                what: format!("raw CAN {what}"),
+                scale: self.scale,
+                offset: self.value_offset,
+                offset_name: "value_offset",
+            });
         }
         Ok(())
     }
@@ -213,8 +222,40 @@ mod tests {
             scale: 1e308,
             ..field(4, Endian::Little, false)
         };
-        let e = huge.validate("feedback").expect_err("refused").to_string();
-        assert!(e.contains("within ±1e30"), "{e}");
+        let e = huge.validate("feedback").expect_err("refused");
+        assert!(
+            matches!(e, DriverError::Scale { scale, offset_name: "value_offset", .. } if scale == 1e308),
+            "{e:?}"
+        );
+        assert!(e.to_string().contains("within ±1e30"), "{e}");
+        let far = Field {
+            id: 0x800,
+            ..field(4, Endian::Little, false)
+        };
+        assert!(
+            matches!(
+                far.validate("feedback"),
+                Err(DriverError::CanId {
+                    id: 0x800,
+                    max: 0x7FF,
+                    bits: 11,
+                    ..
+                })
+            ),
+            "an 11-bit id past 0x7ff"
+        );
+        let over = Field {
+            offset: 6,
+            ..field(4, Endian::Little, false)
+        };
+        assert!(matches!(
+            over.validate("feedback"),
+            Err(DriverError::FrameOverflow {
+                start: 6,
+                end: 10,
+                ..
+            })
+        ));
         let most = Field {
             scale: -1e30,
             value_offset: 1e30,
@@ -240,7 +281,10 @@ mod tests {
             ..f
         };
         assert_eq!(f.decode(&[0, 0, 0x00, 0x80]).expect("ok"), -32_768.0);
-        assert!(f.encode(40_000.0, &mut d).is_err(), "no wrap");
+        assert!(
+            matches!(f.encode(40_000.0, &mut d), Err(DriverError::Range { value, .. }) if value == 40_000.0),
+            "no wrap"
+        );
         let e = f.decode(&[0, 0, 1]).expect_err("short").to_string();
         assert!(e.contains("0x123") && e.contains("bytes 2..4"), "{e}");
         assert!(

@@ -96,13 +96,20 @@ impl LinkSettings {
             return Err(bad("period and timeout must be positive".into()));
         }
         if self.feedback_every == 0 {
-            return Err(bad("feedback_every must be at least 1".into()));
+            return Err(DriverError::Setting {
+                what: format!("Modbus drive {}", self.transport),
+                setting: "feedback_every",
+                value: 0.0,
+                rule: "at least 1",
+            });
         }
         if self.unit_id == 0 || self.unit_id > 247 {
-            return Err(bad(format!(
-                "unit id {} must be in 1..=247 (0 is broadcast: no replies)",
-                self.unit_id
-            )));
+            return Err(DriverError::Setting {
+                what: format!("Modbus drive {}", self.transport),
+                setting: "unit id",
+                value: f64::from(self.unit_id),
+                rule: "in 1..=247 (0 is broadcast: no replies)",
+            });
         }
         if let Transport::Rtu { baud, .. } = &self.transport
             && *baud == 0

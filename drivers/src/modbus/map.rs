@@ -102,17 +102,19 @@ impl Register {
             && self.offset.is_finite()
             && self.offset.abs() <= crate::drive::MAX_SCALE)
         {
-            return Err(bad(format!(
-                "scale {} must be non-zero and offset {} finite, both within ±1e30",
-                self.scale, self.offset
-            )));
+            return Err(DriverError::Scale {
+                what: format!("register map {what}"),
+                scale: self.scale,
+                offset: self.offset,
+                offset_name: "offset",
+            });
         }
         if u32::from(self.address) + u32::from(self.words()) > 0x1_0000 {
-            return Err(bad(format!(
-                "{} register(s) from address {} pass the end of the table",
-                self.words(),
-                self.address
-            )));
+            return Err(DriverError::RegisterRange {
+                what: format!("register map {what}"),
+                address: self.address,
+                words: self.words(),
+            });
         }
         if writable && self.table != Table::Holding {
             return Err(bad("a command must be in the holding registers".into()));
@@ -286,10 +288,31 @@ mod tests {
     #[test]
     fn map_entries_are_validated() {
         let mut r = reg(ValueType::U32, WordOrder::HighFirst, 0.0, 0.0);
-        assert!(r.validate("command", true).is_err(), "zero scale");
+        assert!(
+            matches!(
+                r.validate("command", true),
+                Err(DriverError::Scale { scale, offset_name: "offset", .. }) if scale == 0.0
+            ),
+            "zero scale"
+        );
         r.scale = 1.0;
         r.address = 0xFFFF;
-        assert!(r.validate("command", true).is_err(), "past the end");
+        let e = r.validate("command", true).expect_err("past the end");
+        assert!(
+            matches!(
+                e,
+                DriverError::RegisterRange {
+                    address: 0xFFFF,
+                    words: 2,
+                    ..
+                }
+            ),
+            "{e:?}"
+        );
+        assert_eq!(
+            e.to_string(),
+            "invalid register map command: 2 register(s) from address 65535 pass the end of the table"
+        );
         r.address = 0;
         r.table = Table::Input;
         let e = r

@@ -4,12 +4,12 @@
 
 use serde::Serialize;
 
+use crate::auto_discrete::{self as auto, LoopCheck};
 use crate::design::{
     AfopiSpec, FoKcSpec, PidType, Relaxation, RelayFopidSpec, afopi, astrom_hagglund_pi,
     flat_fo_pi, fo_kc, relay_fopid, simc, ziegler_nichols,
 };
 use crate::discrete::Discretization;
-use crate::discrete::auto::{self, LoopCheck};
 use crate::experiment::{Record, RelayResult, SineMode};
 use crate::frequency::{FrequencyResponse, phase_slope};
 use crate::identify::{self, IdentifyOptions, Quality, identify};

@@ -3,8 +3,8 @@
 
 use serde::Serialize;
 
+use crate::auto_discrete as auto;
 use crate::design::Relaxation;
-use crate::discrete::auto;
 use crate::discrete::{DiscreteCoefficients, Discretization, Section};
 use crate::experiment::Record;
 use crate::simulate::{SimulationSpec, StepMetrics, Trace, closed_loop};

@@ -1,7 +1,6 @@
 //! From a continuous FO controller to an IIR the loop runs (afopi section 3,
 //! eq. 25-28): approximation, discretisation, band-error report, runtime.
 
-pub mod auto;
 mod direct;
 pub mod oustaloup;
 pub mod runtime;
@@ -14,24 +13,30 @@ pub use sos::{Recurrence, Section, recurrence};
 use crate::controller::Controller;
 use crate::error::{Result, TuningError, frequency, in_open, in_unit_interval, positive};
 use crate::frequency::{FrequencyResponse, logspace, wrap_pi};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
 
-/// Discretisation method.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+/// Discretisation method. Read also under its Rust name (`RefinedOustaloup`),
+/// the form stored controllers of earlier releases carry.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Method {
     /// Oustaloup on the fractional remainder, then Tustin pre-warped at ωc.
+    #[serde(alias = "Oustaloup")]
     Oustaloup,
     /// Refined (Xue) Oustaloup on the fractional remainder, then pre-warped Tustin.
+    #[serde(alias = "RefinedOustaloup")]
     RefinedOustaloup,
     /// Continued-fraction expansion of the eq. 25 operator's power (default
     /// operator Al-Alaoui, `alpha = 1/7`; `alpha = 1` is Tustin).
+    #[serde(alias = "Cfe")]
     Cfe,
     /// Direct discrete fit through the eq. 25 operator (NRTF; `alpha`
     /// searched over [0, 1] unless given).
+    #[serde(alias = "Nrtf")]
     Nrtf,
     /// Grünwald–Letnikov sum with a finite memory (an FIR of `memory + 1` taps).
+    #[serde(alias = "Gl")]
     Gl,
 }
 

@@ -443,7 +443,7 @@ mod tests {
             lambda: 0.932,
         };
         let ts = 0.0065;
-        let d = crate::discrete::auto::select(&c, ts, 0.4, None)
+        let d = crate::auto_discrete::select(&c, ts, 0.4, None)
             .expect("discretise")
             .chosen;
         let k = DiscreteCoefficients::with_fir(d.sections, d.fir, ts, 0.0, 12.0).expect("valid");
@@ -474,7 +474,13 @@ mod tests {
 
     #[test]
     fn rejects_bad_coefficients() {
-        assert!(DiscreteCoefficients::new(vec![], 0.1, -1.0, 1.0).is_err());
+        assert!(matches!(
+            DiscreteCoefficients::new(vec![], 0.1, -1.0, 1.0),
+            Err(TuningError::Invalid {
+                what: "discrete controller",
+                ..
+            })
+        ));
         assert!(
             DiscreteCoefficients::new(
                 vec![Section {

@@ -134,7 +134,7 @@ fn servo_relay_design() -> Controller {
 fn bumpless_swap_does_not_kick_a_high_gain_lead() {
     let c = servo_relay_design();
     let ts = 0.001;
-    let d = fractune_tuning::discrete::auto::select(&c, ts, 2.3, None)
+    let d = fractune_tuning::auto_discrete::select(&c, ts, 2.3, None)
         .expect("discretises")
         .chosen;
     let coeffs = DiscreteCoefficients::with_fir(d.sections, d.fir, ts, -10.0, 10.0).expect("valid");
@@ -157,7 +157,7 @@ fn bumpless_swap_does_not_kick_a_high_gain_lead() {
 fn shift_to_keeps_the_dynamics_and_moves_the_output() {
     let c = servo_relay_design();
     let ts = 0.001;
-    let d = fractune_tuning::discrete::auto::select(&c, ts, 2.3, None)
+    let d = fractune_tuning::auto_discrete::select(&c, ts, 2.3, None)
         .expect("discretises")
         .chosen;
     let coeffs =
@@ -196,7 +196,7 @@ fn saturated_servo_step_keeps_its_shape() {
     let c = servo_relay_design();
     let ts = 0.001;
     let plant = Plant::tf(&[0.55], &[0.6, 1.0, 0.0], 0.05).expect("servo");
-    let d = fractune_tuning::discrete::auto::select(&c, ts, 2.3, None)
+    let d = fractune_tuning::auto_discrete::select(&c, ts, 2.3, None)
         .expect("discretises")
         .chosen;
     let limited =

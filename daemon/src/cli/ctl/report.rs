@@ -2,7 +2,8 @@
 
 use super::{ReportArgs, request};
 use crate::ipc::control::{self, Kind};
-use anyhow::{Context, Result};
+use crate::report::stage::{StageFile, or_null};
+use anyhow::Result;
 
 /// A margin in a JSON report (number, `"infinite"` or `null`) for people.
 fn margin_of(v: &serde_json::Value) -> String {
@@ -28,64 +29,64 @@ pub(super) fn report(prefix: &str, a: &ReportArgs) -> Result<()> {
         println!("{}", page.display());
         return Ok(());
     }
-    let staged = dir.join("report.json");
-    let path = if staged.exists() {
-        staged
-    } else {
-        dir.join("failed.json")
-    };
-    let text = crate::inputs::read_text(&path, crate::inputs::Limit::State)
-        .with_context(|| format!("cannot read the report {}", path.display()))?;
-    let v: serde_json::Value = serde_json::from_str(&text)
-        .with_context(|| format!("{} is not valid JSON", path.display()))?;
+    let stage = crate::report::html::read_stage(&dir)?;
     if a.json {
+        let v = match &stage {
+            StageFile::Staged(r) => serde_json::to_value(r)?,
+            StageFile::Failed(f) => serde_json::to_value(f)?,
+        };
         println!("{v}");
         return Ok(());
     }
-    println!(
-        "retune #{} of {}: {}",
-        v["id"],
-        a.axis,
-        v["status"].as_str().unwrap_or("?")
-    );
-    if let Some(e) = v["error"].as_str() {
-        println!("  error: {e}");
-    }
-    if v["controller"].is_object() {
-        println!("  controller: {}", v["controller"]);
-        let p = &v["predicted"];
-        println!(
-            "  predicted: PM {} deg at {} rad/s, GM {}, gain decrease margin {}",
-            p["phase_margin_deg"],
-            p["gain_crossover"],
-            margin_of(&p["gain_margin_db"]),
-            margin_of(&p["gain_decrease_margin_db"])
-        );
-        let g = &v["gate"];
-        println!(
-            "  gate: {} on the {}: PM {} deg, GM {}, gain decrease margin {}, stable {}{}",
-            if g["passed"].as_bool() == Some(true) {
-                "passed"
-            } else {
-                "refused"
-            },
-            g["basis"].as_str().unwrap_or("?"),
-            g["phase_margin_deg"],
-            margin_of(&g["gain_margin_db"]),
-            margin_of(&g["gain_decrease_margin_db"]),
-            g["stable"],
-            match g["reasons"].as_array() {
-                Some(r) if !r.is_empty() => format!("; {}", g["reasons"]),
-                _ => String::new(),
-            }
-        );
-        if let Some(s) = g["saturated"].as_object() {
+    let id = stage.id().map_or("?".to_string(), |id| id.to_string());
+    let report = match &stage {
+        StageFile::Failed(f) => {
+            println!("retune #{id} of {}: failed", a.axis);
+            println!("  error: {}", f.error);
+            None
+        }
+        StageFile::Staged(r) => {
+            println!("retune #{id} of {}: staged", a.axis);
+            Some(r)
+        }
+    };
+    if let Some((r, c)) = report.and_then(|r| r.controller.as_ref().map(|c| (r, c))) {
+        println!("  controller: {}", serde_json::to_value(c)?);
+        if let Some(p) = &r.predicted {
             println!(
-                "  with the output limited to {}: a step of {} overshoots {:.2} %",
-                s["u_limits"],
-                s["step"],
-                s["metrics"]["overshoot_pct"].as_f64().unwrap_or(f64::NAN)
+                "  predicted: PM {} deg at {} rad/s, GM {}, gain decrease margin {}",
+                or_null(&p.phase_margin_deg),
+                or_null(&p.gain_crossover),
+                margin_of(or_null(&p.gain_margin_db)),
+                margin_of(or_null(&p.gain_decrease_margin_db))
             );
+        }
+        if let Some(g) = &r.gate {
+            println!(
+                "  gate: {} on the {}: PM {} deg, GM {}, gain decrease margin {}, stable {}{}",
+                if g.passed { "passed" } else { "refused" },
+                g.basis,
+                serde_json::json!(g.phase_margin_deg),
+                margin_of(&g.gain_margin_db),
+                margin_of(&g.gain_decrease_margin_db),
+                serde_json::json!(g.stable),
+                if g.reasons.is_empty() {
+                    String::new()
+                } else {
+                    format!("; {}", serde_json::to_value(&g.reasons)?)
+                }
+            );
+            if let Some(s) = &g.saturated {
+                println!(
+                    "  with the output limited to {}: a step of {} overshoots {:.2} %",
+                    serde_json::to_value(s.u_limits)?,
+                    serde_json::json!(s.step),
+                    s.metrics
+                        .get("overshoot_pct")
+                        .and_then(serde_json::Value::as_f64)
+                        .unwrap_or(f64::NAN)
+                );
+            }
         }
     }
     println!("  files: {}", dir.display());

@@ -8,12 +8,13 @@ use crate::gate::door::{self, Candidate};
 use crate::gate::{Evidence, Gate, judge};
 use crate::ipc::control::TuneParams;
 use crate::report;
-use crate::supervisor::store::{self, AppliedController};
+use crate::report::stage::{FailedReport, GateRecord, StageReport, StageStatus, recorded};
+use crate::supervisor::store::{self, AppliedController, ControllerEvent};
 use fractune_tuning::Plant;
 use fractune_tuning::autotune::{self, Finished, Method, Request};
 use fractune_tuning::error::Compact;
 use fractune_tuning::experiment::{Abort, Envelope};
-use serde_json::{Value, json};
+use serde_json::Value;
 use std::path::PathBuf;
 
 /// The full experiment request for `axis`, or why it is refused.
@@ -183,13 +184,10 @@ pub fn run_design(job: DesignJob) -> Result<Staged, String> {
         return Err(format!("{e:#}"));
     }
     let fail = |what: String| {
-        let _ = store::write_atomic(
-            &dir.join("failed.json"),
-            json!({"id": id, "status": "failed", "error": what, "request": report::request_json(&request)})
-                .to_string()
-                .as_bytes(),
+        write_failed(
+            &dir,
+            &FailedReport::new(id, &what, report::request_json(&request)),
         );
-        let _ = report::html::write(&dir);
         what
     };
     let design = autotune::design(&request, finished).map_err(|e| fail(format!("{e:#}")))?;
@@ -212,22 +210,20 @@ pub fn run_design(job: DesignJob) -> Result<Staged, String> {
         u_limits,
     )
     .map_err(|e| fail(format!("the gate's checks: {e}")))?;
-    let mut v = serde_json::to_value(&outcome).map_err(|e| fail(e.to_string()))?;
-    if let Value::Object(map) = &mut v {
-        map.insert("id".into(), json!(id));
-        map.insert("status".into(), json!("staged"));
-        map.insert("method".into(), json!(request.method));
-        map.insert("request".into(), report::request_json(&request));
-        map.insert("gate".into(), json!(gate));
-        map.insert("checked_on".into(), json!(checked_on));
-        match crate::report::discrete_json(&outcome.discrete, request.wc) {
-            Ok(d) => {
-                map.insert("discrete".into(), Value::Object(d));
-            }
-            Err(e) => return Err(fail(format!("{e:#}"))),
-        }
-    }
-    report::write(&dir, &v, &outcome, &plant, request.pm).map_err(|e| fail(format!("{e:#}")))?;
+    let discrete =
+        report::discrete_json(&outcome.discrete, request.wc).map_err(|e| fail(format!("{e:#}")))?;
+    let stage = StageReport {
+        id: Some(id),
+        status: Some(StageStatus::Staged),
+        method: Some(request.method),
+        request: Some(report::request_json(&request)),
+        gate: Some(GateRecord::of(&gate).map_err(|e| fail(e.to_string()))?),
+        checked_on: Some(Some(checked_on.to_string())),
+        discrete: Some(Value::Object(discrete)),
+        ..StageReport::of(&outcome).map_err(|e| fail(e.to_string()))?
+    };
+    report::write(&dir, &stage, &outcome, &plant, request.pm)
+        .map_err(|e| fail(format!("{e:#}")))?;
     Ok(Staged {
         id,
         applied: applied_of(id, &request, &outcome.controller, &outcome.discrete),
@@ -245,11 +241,11 @@ fn applied_of(
     AppliedController {
         id,
         applied_unix_s: 0.0,
-        event: String::new(),
+        event: ControllerEvent::Apply,
         controller: controller.clone(),
         wc_rad_s: request.wc,
         ts: d.ts,
-        method: format!("{:?}", d.method),
+        method: d.method,
         sections: d.sections.clone(),
         fir: d.fir.clone(),
         checked_for: None,
@@ -278,20 +274,22 @@ fn stage_unchecked(
     );
     let discrete = crate::report::discrete_json(&design.discrete, request.wc)
         .map_err(|e| fail(format!("{e:#}")))?;
-    let v = json!({
-        "id": id,
-        "status": "staged",
-        "method": request.method,
-        "request": report::request_json(request),
-        "experiment": design.experiment,
-        "controller": design.controller,
-        "predicted": design.predicted,
-        "warnings": design.warnings,
-        "gate": gate,
-        "checked_on": Value::Null,
-        "discrete": Value::Object(discrete),
-    });
-    let text = serde_json::to_string_pretty(&v).map_err(|e| fail(e.to_string()))?;
+    let stage = StageReport {
+        id: Some(id),
+        status: Some(StageStatus::Staged),
+        method: Some(request.method),
+        request: Some(report::request_json(request)),
+        gate: Some(GateRecord::of(&gate).map_err(|e| fail(e.to_string()))?),
+        checked_on: Some(None),
+        discrete: Some(Value::Object(discrete)),
+        experiment: Some(recorded(&design.experiment).map_err(|e| fail(e.to_string()))?),
+        controller: Some(design.controller.clone()),
+        predicted: Some(recorded(&design.predicted).map_err(|e| fail(e.to_string()))?),
+        relaxed: recorded(&design.relaxed).map_err(|e| fail(e.to_string()))?,
+        warnings: design.warnings.clone(),
+        ..StageReport::default()
+    };
+    let text = serde_json::to_string_pretty(&stage).map_err(|e| fail(e.to_string()))?;
     store::write_atomic(&dir.join("report.json"), text.as_bytes())
         .map_err(|e| fail(format!("{e:#}")))?;
     report::html::write(dir).map_err(|e| fail(format!("{e:#}")))?;
@@ -326,12 +324,18 @@ pub fn record_abort(
     if let Some(a) = abort {
         let _ = report::write_samples(dir, &a.record);
     }
-    let _ = store::write_atomic(
-        &dir.join("failed.json"),
-        json!({"id": id, "status": "failed", "error": message, "request": report::request_json(request)})
-            .to_string()
-            .as_bytes(),
+    write_failed(
+        dir,
+        &FailedReport::new(id, &message, report::request_json(request)),
     );
-    let _ = report::html::write(dir);
     message
+}
+
+/// Writes `failed.json` and the stage's page (best effort: the failure
+/// itself is what the caller reports).
+fn write_failed(dir: &std::path::Path, failed: &FailedReport) {
+    if let Ok(text) = serde_json::to_string(failed) {
+        let _ = store::write_atomic(&dir.join("failed.json"), text.as_bytes());
+    }
+    let _ = report::html::write(dir);
 }

@@ -32,7 +32,7 @@ pub use job::{DesignJob, Staged, record_abort, request, run_design};
 
 use super::refusal::{NotStaged, Refusal};
 use super::restore::{checked_for, coefficients_of};
-use super::store::{self, AppliedController, Store};
+use super::store::{self, AppliedController, ControllerEvent, Store};
 use crate::config::ReadyAxis;
 use crate::gate::door::Standing;
 use crate::ipc::Notice;
@@ -599,7 +599,7 @@ impl Retune {
             std::mem::replace(&mut c.standing, standing),
         );
         c.previous = Some(before);
-        match self.store.save(applied, "apply") {
+        match self.store.save(applied, ControllerEvent::Apply) {
             Ok(saved) => {
                 c.current = saved;
                 c.persisted_id = id;
@@ -701,19 +701,23 @@ impl Retune {
                 "validation-rollback (error oscillated: {crossings} sign changes, apply.max_oscillations {limit})"
             ),
         };
-        let (event_name, code) = if reason == RollbackReason::Requested {
-            ("rollback", WireOutcome::RolledBack)
+        let (event, code) = if reason == RollbackReason::Requested {
+            (ControllerEvent::Rollback, WireOutcome::RolledBack)
         } else {
             self.validations.rolled_back += 1;
-            ("validation-rollback", WireOutcome::ValidationRollback)
+            (
+                ControllerEvent::ValidationRollback,
+                WireOutcome::ValidationRollback,
+            )
         };
+        let event_name = event.name();
         debug_assert_eq!(back.id, to);
         self.end_window(from, event_name, what.clone());
         self.outcome = Outcome { code, id: from };
         self.last_event = format!("{what}: #{from} → #{to}");
         let c = &mut self.controllers;
         c.standing = back_standing;
-        match self.store.save(back.clone(), event_name) {
+        match self.store.save(back.clone(), event) {
             Ok(saved) => {
                 c.current = saved;
                 c.persisted_id = to;

@@ -1,11 +1,14 @@
-//! `--method auto`: every method and order, ranked by in-band error against
-//! the exact `C(jω)`; with a plant, the best few are also compared in closed
-//! loop against the near-continuous FO loop and the closest loop wins.
+//! `--method auto`: every method and order of [`crate::discrete`], ranked by
+//! in-band error against the exact `C(jω)`; with a plant, the best few are
+//! also compared in closed loop ([`crate::simulate`]) against the
+//! near-continuous FO loop and the closest loop wins. It sits above both, so
+//! that `simulate` builds on `discrete` and nothing builds back.
 
-use super::{
-    AL_ALAOUI, BandError, DiscreteCoefficients, Discretization, DiscretizeSpec, Method, discretize,
-};
 use crate::controller::Controller;
+use crate::discrete::{
+    AL_ALAOUI, BandError, DiscreteCoefficients, Discretization, DiscretizeSpec, Method, band,
+    discretize, structure_response,
+};
 use crate::error::{Result, TuningError};
 use crate::frequency::FrequencyResponse as _;
 use crate::plant::Plant;
@@ -203,7 +206,7 @@ pub fn select_orders(
 /// the design never had.
 pub fn rings_above_band(c: &Controller, d: &Discretization, wc: f64) -> bool {
     let ts = d.ts;
-    let [_, hi] = super::band(wc, ts);
+    let [_, hi] = band(wc, ts);
     let nyquist = std::f64::consts::PI / ts;
     if hi >= nyquist {
         return false;
@@ -212,7 +215,7 @@ pub fn rings_above_band(c: &Controller, d: &Discretization, wc: f64) -> bool {
     for i in 0..=60 {
         let w = hi * (0.999 * nyquist / hi).powf(f64::from(i) / 60.0);
         own = own.max(c.response(w).norm());
-        peak = peak.max(super::structure_response(&d.sections, &d.fir, w, ts).norm());
+        peak = peak.max(structure_response(&d.sections, &d.fir, w, ts).norm());
     }
     own.is_finite() && peak > 3.0 * own
 }
@@ -258,13 +261,8 @@ mod tests {
         let peak = (1..=200)
             .map(|i| std::f64::consts::PI / 0.01 * f64::from(i) / 200.0 * 0.999)
             .map(|w| {
-                super::super::structure_response(
-                    &choice.chosen.sections,
-                    &choice.chosen.fir,
-                    w,
-                    0.01,
-                )
-                .norm()
+                super::structure_response(&choice.chosen.sections, &choice.chosen.fir, w, 0.01)
+                    .norm()
             })
             .fold(0.0, f64::max);
         assert!(peak < 3000.0, "peak gain {peak}");
