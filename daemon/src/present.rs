@@ -107,6 +107,16 @@ pub fn margin_value(v: Option<f64>) -> Value {
     }
 }
 
+/// A margin as a report carries it (a number, `"infinite"`, or `null`) for
+/// people: the same words as [`margin_text`].
+pub fn margin_value_text(v: &Value) -> String {
+    match v {
+        Value::Number(n) => margin_text(n.as_f64()),
+        Value::String(s) => s.clone(),
+        _ => margin_text(None),
+    }
+}
+
 /// A margin for people: `21.35 dB`, `infinite`, or `unknown`.
 pub fn margin_text(v: Option<f64>) -> String {
     v.map_or_else(|| "unknown".into(), fractune_tuning::margins::margin_text)

@@ -210,7 +210,7 @@ fn walk_all(
             max_swap_dy: dy,
             max_swap_du: du,
             max_error_after_experiment: after_experiments(&samples, rate),
-            overruns: status.overruns,
+            overruns: status.timing.overruns,
             samples: samples.len(),
             failures: std::mem::take(&mut *failures[i].lock().map_err(|_| anyhow!("lock"))?),
         });

@@ -175,7 +175,7 @@ pub fn service(
                 super::wire::mismatch(
                     &name,
                     MessagingPattern::RequestResponse,
-                    "FractuneRequest.v2"
+                    "FractuneRequest.v3"
                 )
             ),
             e => anyhow!("service `{name}`: {e:?}"),

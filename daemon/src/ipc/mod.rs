@@ -21,7 +21,7 @@ pub const TELEMETRY_BUFFER: usize = 1024;
 /// One telemetry sample (C layout, shared with other languages by type name).
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("FractuneTelemetry.v2")]
+#[type_name("FractuneTelemetry.v3")]
 pub struct Telemetry {
     /// CLOCK_MONOTONIC time of the tick (ns).
     pub time_ns: u64,
@@ -91,7 +91,7 @@ pub fn telemetry(
                 wire::mismatch(
                     &name,
                     MessagingPattern::PublishSubscribe,
-                    "FractuneTelemetry.v2"
+                    "FractuneTelemetry.v3"
                 )
             ),
             e => anyhow!("service `{name}`: {e:?}"),

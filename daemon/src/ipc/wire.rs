@@ -7,7 +7,7 @@
 //! and the service (`control`) build on it; it names neither.
 //!
 //! Every `#[repr(C)]` type on the wire carries [`VERSION`] in its iceoryx2
-//! type name (`FractuneRequest.v2`): iceoryx2 refuses to open a service whose
+//! type name (`FractuneRequest.v3`): iceoryx2 refuses to open a service whose
 //! types differ in name, size or alignment, so a client and a daemon of
 //! incompatible versions never exchange garbage; [`mismatch`] turns that
 //! refusal into one line naming both versions. [`layouts`] lists every
@@ -21,7 +21,7 @@ use serde_json::{Value, json};
 /// The version of the IPC wire (the layouts and the meaning of their
 /// values). Raised on any change a client of the previous version would
 /// misread.
-pub const VERSION: u32 = 2;
+pub const VERSION: u32 = 3;
 
 /// A code on the wire: a `#[repr(u32)]` enum with its wire value, the
 /// value's name users and scripts see, and the list of every value (what
@@ -299,7 +299,7 @@ impl Notice {
 /// A request.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
-#[type_name("FractuneRequest.v2")]
+#[type_name("FractuneRequest.v3")]
 pub struct Request {
     /// A [`Kind`].
     pub kind: u32,
@@ -332,15 +332,151 @@ impl Request {
     }
 }
 
-/// A reply.
+/// A reply's retune part: where the axis's retune stands and what its staged
+/// design predicts.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
-#[type_name("FractuneResponse.v2")]
+#[type_name("FractuneRetuneStatus.v3")]
+pub struct RetuneStatus {
+    /// A [`RetuneState`].
+    pub state: u32,
+    /// The running experiment's stage (`fractune_tuning::experiment::Stage`
+    /// code; 0: none).
+    pub experiment_stage: u32,
+    /// Id of the staged (or last) retune; 0: none.
+    pub stage_id: u64,
+    /// Seconds the running experiment has run.
+    pub elapsed_s: f64,
+    /// The running experiment's planned duration (s; NaN: none running).
+    pub planned_s: f64,
+    /// Relay tests or sine periods done in that stage.
+    pub experiment_done: u32,
+    /// Of how many (0: no fixed count).
+    pub experiment_total: u32,
+    /// Predicted phase margin of the staged design (deg); NaN: none.
+    pub staged_pm_deg: f64,
+    /// Predicted (or simulator-checked) gain margin of the staged design (dB):
+    /// how far the loop gain may rise; +∞: no limit; NaN: unknown.
+    pub staged_gm_db: f64,
+    /// Its gain decrease margin (dB): how far the loop gain may fall; +∞: no
+    /// limit; NaN: unknown.
+    pub staged_gm_decrease_db: f64,
+    /// Seconds from the last retune's request to its stage or failure (NaN: none yet).
+    pub last_retune_s: f64,
+}
+
+impl Default for RetuneStatus {
+    fn default() -> Self {
+        RetuneStatus {
+            state: RetuneState::Idle.wire(),
+            experiment_stage: 0,
+            stage_id: 0,
+            elapsed_s: 0.0,
+            planned_s: f64::NAN,
+            experiment_done: 0,
+            experiment_total: 0,
+            staged_pm_deg: f64::NAN,
+            staged_gm_db: f64::NAN,
+            staged_gm_decrease_db: f64::NAN,
+            last_retune_s: f64::NAN,
+        }
+    }
+}
+
+/// A reply's controller part: what runs, what last happened to it.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[repr(C)]
+#[type_name("FractuneControllerStatus.v3")]
+pub struct ControllerStatus {
+    /// Id of the controller running (0: the configured one).
+    pub active_id: u64,
+    /// The controller (retune) id the outcome is about.
+    pub outcome_id: u64,
+    /// What last happened to the axis's controller: an [`Outcome`].
+    pub outcome: u32,
+    /// 1 when the controller running is persisted (a restart runs it).
+    pub persisted: u32,
+    /// How the running controller got through the door: a [`Checked`].
+    pub checked: u32,
+    /// Reserved (keeps the counters 8-byte aligned); 0.
+    pub reserved: u32,
+    /// Applied controllers that passed their validation window.
+    pub validations_passed: u64,
+    /// Applied controllers the validation window rolled back.
+    pub validation_rollbacks: u64,
+}
+
+impl Default for ControllerStatus {
+    fn default() -> Self {
+        ControllerStatus {
+            active_id: 0,
+            outcome_id: 0,
+            outcome: Outcome::None.wire(),
+            persisted: 1,
+            checked: Checked::Passed.wire(),
+            reserved: 0,
+            validations_passed: 0,
+            validation_rollbacks: 0,
+        }
+    }
+}
+
+/// A reply's drive part: the link's health.
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("FractuneDriveStatus.v3")]
+pub struct DriveStatus {
+    /// Feedback samples delivered.
+    pub samples: u64,
+    /// Failed exchanges.
+    pub errors: u64,
+    /// Of those, protocol exceptions and malformed replies.
+    pub exceptions: u64,
+    /// Times it was established.
+    pub connects: u64,
+    /// 1 when connected.
+    pub connected: u32,
+    /// Code of the latest failure (`fractune_drivers::LinkError::code`).
+    pub last_error: u32,
+    /// The drive's state word (a CiA 402 statusword; 0: none).
+    pub status: u32,
+    /// The drive's last EMCY code (0: none).
+    pub emcy: u32,
+}
+
+/// A reply's timing part: the loop's deadlines since the start.
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("FractuneTimingStatus.v3")]
+pub struct TimingStatus {
+    /// Periods measured.
+    pub periods: u64,
+    /// Ticks that overran their deadline.
+    pub overruns: u64,
+    /// Deadlines skipped after overruns.
+    pub skipped: u64,
+    /// Median period error |period − nominal| (µs).
+    pub p50_us: f64,
+    /// Its 99th percentile (µs; the upper edge of its 1 µs bin).
+    pub p99_us: f64,
+    /// Its maximum (µs).
+    pub max_us: f64,
+}
+
+/// A reply: the code and the loop's values, then one part each for the
+/// retune, the controller, the drive and the timing.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[repr(C)]
+#[type_name("FractuneResponse.v3")]
 pub struct Response {
     /// A [`Code`] as its wire value ([`Response::code`] reads it).
     pub code: u32,
     /// A [`Mode`].
     pub mode: u32,
+    /// [`StatusFlag`] bits.
+    pub flags: u32,
+    /// Reserved (keeps the values 8-byte aligned); 0.
+    pub reserved: u32,
     /// Ticks run.
     pub ticks: u64,
     /// Setpoint.
@@ -351,77 +487,14 @@ pub struct Response {
     pub output: f64,
     /// Loop rate (Hz).
     pub rate_hz: f64,
-    /// A [`RetuneState`].
-    pub retune: u32,
-    /// [`StatusFlag`] bits.
-    pub flags: u32,
-    /// Id of the staged (or last) retune; 0: none.
-    pub stage_id: u64,
-    /// Id of the controller running (0: the configured one).
-    pub active_id: u64,
-    /// Seconds the running experiment has run.
-    pub elapsed_s: f64,
-    /// Predicted phase margin of the staged design (deg); NaN: none.
-    pub staged_pm_deg: f64,
-    /// Predicted (or simulator-checked) gain margin of the staged design (dB):
-    /// how far the loop gain may rise; +∞: no limit; NaN: unknown.
-    pub staged_gm_db: f64,
-    /// Its gain decrease margin (dB): how far the loop gain may fall; +∞: no
-    /// limit; NaN: unknown.
-    pub staged_gm_decrease_db: f64,
-    /// Drive link: feedback samples delivered.
-    pub drive_samples: u64,
-    /// Drive link: failed exchanges.
-    pub drive_errors: u64,
-    /// Drive link: of those, protocol exceptions and malformed replies.
-    pub drive_exceptions: u64,
-    /// Drive link: times it was established.
-    pub drive_connects: u64,
-    /// Drive link: 1 when connected.
-    pub drive_connected: u32,
-    /// Drive link: code of the latest failure (`fractune_drivers::LinkError::code`).
-    pub drive_last_error: u32,
-    /// The drive's state word (a CiA 402 statusword; 0: none).
-    pub drive_status: u32,
-    /// The drive's last EMCY code (0: none).
-    pub drive_emcy: u32,
-    /// What last happened to the axis's controller: an [`Outcome`].
-    pub outcome: u32,
-    /// 1 when the controller running is persisted (a restart runs it).
-    pub persisted: u32,
-    /// The controller (retune) id the outcome is about.
-    pub outcome_id: u64,
-    /// Ticks that overran their deadline since the start.
-    pub overruns: u64,
-    /// The running experiment's planned duration (s; NaN: none running).
-    pub planned_s: f64,
-    /// The running experiment's stage (`fractune_tuning::experiment::Stage`
-    /// code; 0: none).
-    pub experiment_stage: u32,
-    /// Relay tests or sine periods done in that stage.
-    pub experiment_done: u32,
-    /// Of how many (0: no fixed count).
-    pub experiment_total: u32,
-    /// Deadlines skipped after overruns since the start.
-    pub skipped: u64,
-    /// Periods measured since the start.
-    pub periods: u64,
-    /// Median period error |period − nominal| since the start (µs).
-    pub period_p50_us: f64,
-    /// Its 99th percentile (µs; the upper edge of its 1 µs bin).
-    pub period_p99_us: f64,
-    /// Its maximum (µs).
-    pub period_max_us: f64,
-    /// Applied controllers that passed their validation window.
-    pub validations_passed: u64,
-    /// Applied controllers the validation window rolled back.
-    pub validation_rollbacks: u64,
-    /// Seconds from the last retune's request to its stage or failure (NaN: none yet).
-    pub last_retune_s: f64,
-    /// How the running controller got through the door: a [`Checked`].
-    pub checked: u32,
-    /// Reserved (keeps the message 8-byte aligned); 0.
-    pub reserved: u32,
+    /// The retune.
+    pub retune: RetuneStatus,
+    /// The controller.
+    pub controller: ControllerStatus,
+    /// The drive link.
+    pub drive: DriveStatus,
+    /// The loop's timing.
+    pub timing: TimingStatus,
     /// Human-readable message (NUL-padded UTF-8).
     pub message: [u8; MESSAGE_LEN],
 }
@@ -439,12 +512,12 @@ impl Response {
 
     /// The retune's state (`None`: a value this build does not know).
     pub fn retune(&self) -> Option<RetuneState> {
-        RetuneState::from_wire(self.retune)
+        RetuneState::from_wire(self.retune.state)
     }
 
     /// What last happened to the controller (`None`: unknown value).
     pub fn outcome(&self) -> Option<Outcome> {
-        Outcome::from_wire(self.outcome)
+        Outcome::from_wire(self.controller.outcome)
     }
 
     /// Whether `flag` is set.
@@ -456,47 +529,19 @@ impl Response {
 impl Default for Response {
     fn default() -> Self {
         Response {
-            code: Code::Ok as u32,
-            mode: 0,
+            code: Code::Ok.wire(),
+            mode: Mode::Controller.wire(),
+            flags: 0,
+            reserved: 0,
             ticks: 0,
             setpoint: 0.0,
             measurement: 0.0,
             output: 0.0,
             rate_hz: 0.0,
-            retune: RetuneState::Idle.wire(),
-            flags: 0,
-            stage_id: 0,
-            active_id: 0,
-            elapsed_s: 0.0,
-            staged_pm_deg: f64::NAN,
-            staged_gm_db: f64::NAN,
-            staged_gm_decrease_db: f64::NAN,
-            drive_samples: 0,
-            drive_errors: 0,
-            drive_exceptions: 0,
-            drive_connects: 0,
-            drive_connected: 0,
-            drive_last_error: 0,
-            drive_status: 0,
-            drive_emcy: 0,
-            outcome: Outcome::None.wire(),
-            persisted: 1,
-            outcome_id: 0,
-            overruns: 0,
-            planned_s: f64::NAN,
-            experiment_stage: 0,
-            experiment_done: 0,
-            experiment_total: 0,
-            skipped: 0,
-            periods: 0,
-            period_p50_us: 0.0,
-            period_p99_us: 0.0,
-            period_max_us: 0.0,
-            validations_passed: 0,
-            validation_rollbacks: 0,
-            last_retune_s: f64::NAN,
-            checked: 0,
-            reserved: 0,
+            retune: RetuneStatus::default(),
+            controller: ControllerStatus::default(),
+            drive: DriveStatus::default(),
+            timing: TimingStatus::default(),
             message: [0; MESSAGE_LEN],
         }
     }
@@ -571,7 +616,7 @@ pub fn layouts() -> Vec<Layout> {
     vec![
         layout!(
             Telemetry,
-            "FractuneTelemetry.v2",
+            "FractuneTelemetry.v3",
             time_ns,
             seq,
             setpoint,
@@ -584,7 +629,7 @@ pub fn layouts() -> Vec<Layout> {
         ),
         layout!(
             Request,
-            "FractuneRequest.v2",
+            "FractuneRequest.v3",
             kind,
             method,
             axis,
@@ -595,49 +640,70 @@ pub fn layouts() -> Vec<Layout> {
         ),
         layout!(
             Response,
-            "FractuneResponse.v2",
+            "FractuneResponse.v3",
             code,
             mode,
+            flags,
+            reserved,
             ticks,
             setpoint,
             measurement,
             output,
             rate_hz,
             retune,
-            flags,
+            controller,
+            drive,
+            timing,
+            message,
+        ),
+        layout!(
+            RetuneStatus,
+            "FractuneRetuneStatus.v3",
+            state,
+            experiment_stage,
             stage_id,
-            active_id,
             elapsed_s,
+            planned_s,
+            experiment_done,
+            experiment_total,
             staged_pm_deg,
             staged_gm_db,
             staged_gm_decrease_db,
-            drive_samples,
-            drive_errors,
-            drive_exceptions,
-            drive_connects,
-            drive_connected,
-            drive_last_error,
-            drive_status,
-            drive_emcy,
+            last_retune_s,
+        ),
+        layout!(
+            ControllerStatus,
+            "FractuneControllerStatus.v3",
+            active_id,
+            outcome_id,
             outcome,
             persisted,
-            outcome_id,
-            overruns,
-            planned_s,
-            experiment_stage,
-            experiment_done,
-            experiment_total,
-            skipped,
-            periods,
-            period_p50_us,
-            period_p99_us,
-            period_max_us,
-            validations_passed,
-            validation_rollbacks,
-            last_retune_s,
             checked,
             reserved,
-            message,
+            validations_passed,
+            validation_rollbacks,
+        ),
+        layout!(
+            DriveStatus,
+            "FractuneDriveStatus.v3",
+            samples,
+            errors,
+            exceptions,
+            connects,
+            connected,
+            last_error,
+            status,
+            emcy,
+        ),
+        layout!(
+            TimingStatus,
+            "FractuneTimingStatus.v3",
+            periods,
+            overruns,
+            skipped,
+            p50_us,
+            p99_us,
+            max_us,
         ),
     ]
 }
@@ -864,6 +930,10 @@ mod tests {
                 <Telemetry as ZeroCopySend>::type_name(),
                 <Request as ZeroCopySend>::type_name(),
                 <Response as ZeroCopySend>::type_name(),
+                <RetuneStatus as ZeroCopySend>::type_name(),
+                <ControllerStatus as ZeroCopySend>::type_name(),
+                <DriveStatus as ZeroCopySend>::type_name(),
+                <TimingStatus as ZeroCopySend>::type_name(),
             ]
         };
         let listed: Vec<&str> = layouts().iter().map(|l| l.type_name).collect();

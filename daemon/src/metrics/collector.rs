@@ -149,60 +149,60 @@ impl Collector for BoardCollector {
                     "fractune_loop_overruns",
                     "Ticks whose work ended past the next deadline",
                 ),
-                |r| Some(Value::Count(r.overruns)),
+                |r| Some(Value::Count(r.timing.overruns)),
             ),
             (
                 counter(
                     "fractune_loop_skipped_deadlines",
                     "Deadlines skipped after overruns (the output was held over them)",
                 ),
-                |r| Some(Value::Count(r.skipped)),
+                |r| Some(Value::Count(r.timing.skipped)),
             ),
             (
                 counter(
                     "fractune_drive_samples",
                     "Feedback samples the drive link delivered",
                 ),
-                |r| Some(Value::Count(r.drive_samples)),
+                |r| Some(Value::Count(r.drive.samples)),
             ),
             (
                 counter("fractune_drive_errors", "Failed exchanges with the drive"),
-                |r| Some(Value::Count(r.drive_errors)),
+                |r| Some(Value::Count(r.drive.errors)),
             ),
             (
                 counter(
                     "fractune_drive_exceptions",
                     "Of the failed exchanges: protocol exceptions and malformed replies",
                 ),
-                |r| Some(Value::Count(r.drive_exceptions)),
+                |r| Some(Value::Count(r.drive.exceptions)),
             ),
             (
                 counter(
                     "fractune_drive_connects",
                     "Times the drive link was established (the first connect and each reconnect)",
                 ),
-                |r| Some(Value::Count(r.drive_connects)),
+                |r| Some(Value::Count(r.drive.connects)),
             ),
             (
                 counter(
                     "fractune_drive_reconnects",
                     "Times the drive link was re-established after a loss",
                 ),
-                |r| Some(Value::Count(r.drive_connects.saturating_sub(1))),
+                |r| Some(Value::Count(r.drive.connects.saturating_sub(1))),
             ),
             (
                 counter(
                     "fractune_validations_passed",
                     "Applied controllers that passed their validation window",
                 ),
-                |r| Some(Value::Count(r.validations_passed)),
+                |r| Some(Value::Count(r.controller.validations_passed)),
             ),
             (
                 counter(
                     "fractune_validation_rollbacks",
                     "Applied controllers the validation window rolled back",
                 ),
-                |r| Some(Value::Count(r.validation_rollbacks)),
+                |r| Some(Value::Count(r.controller.validation_rollbacks)),
             ),
         ];
         for (f, get) in &counters {
@@ -250,7 +250,7 @@ impl Collector for BoardCollector {
                     "fractune_controller_active_id",
                     "Id of the controller the loop runs (0: the configured one)",
                 ),
-                |r| Some(Value::Level(r.active_id as f64)),
+                |r| Some(Value::Level(r.controller.active_id as f64)),
             ),
             (
                 gauge(
@@ -259,7 +259,7 @@ impl Collector for BoardCollector {
                 ),
                 |r| {
                     (r.retune() == Some(RetuneState::Staged))
-                        .then_some(Value::Level(r.stage_id as f64))
+                        .then_some(Value::Level(r.retune.stage_id as f64))
                 },
             ),
             (
@@ -267,32 +267,34 @@ impl Collector for BoardCollector {
                     "fractune_staged_phase_margin_degrees",
                     "Phase margin of the staged design",
                 ),
-                |r| finite(r.staged_pm_deg),
+                |r| finite(r.retune.staged_pm_deg),
             ),
             (
                 gauge(
                     "fractune_staged_gain_margin_decibels",
                     "Gain margin of the staged design (+Inf: no phase crossover limits it)",
                 ),
-                |r| (!r.staged_gm_db.is_nan()).then_some(Value::Level(r.staged_gm_db)),
+                |r| {
+                    (!r.retune.staged_gm_db.is_nan()).then_some(Value::Level(r.retune.staged_gm_db))
+                },
             ),
             (
                 gauge("fractune_drive_connected", "1 while the drive link is up"),
-                |r| Some(Value::Level(flag(r.drive_connected != 0))),
+                |r| Some(Value::Level(flag(r.drive.connected != 0))),
             ),
             (
                 gauge(
                     "fractune_drive_emcy_code",
                     "The drive's last CiA 301 EMCY error code (0: none)",
                 ),
-                |r| Some(Value::Level(f64::from(r.drive_emcy))),
+                |r| Some(Value::Level(f64::from(r.drive.emcy))),
             ),
             (
                 gauge(
                     "fractune_retune_last_duration_seconds",
                     "How long the last retune took, from its request to its stage or failure",
                 ),
-                |r| finite(r.last_retune_s),
+                |r| finite(r.retune.last_retune_s),
             ),
         ];
         for (f, get) in &gauges {

@@ -277,8 +277,12 @@ fn render(
                 esc(&name),
                 esc(&shown(or_null(&m.phase_margin_deg))),
                 esc(&shown(or_null(&m.gain_crossover))),
-                esc(&db(or_null(&m.gain_margin_db))),
-                esc(&db(or_null(&m.gain_decrease_margin_db))),
+                esc(&crate::present::margin_value_text(or_null(
+                    &m.gain_margin_db
+                ))),
+                esc(&crate::present::margin_value_text(or_null(
+                    &m.gain_decrease_margin_db
+                ))),
                 esc(&shown(or_null(&m.stable)))
             );
         }
@@ -344,18 +348,6 @@ fn render(
     }
     out.push_str("<p style=\"color:#777;font-size:12px\">Written by fractune from the stage directory (report.json, experiment.csv and the SVG files beside this page).</p></main></body></html>\n");
     out
-}
-
-/// A margin in dB from a report: the number, `infinite`, or `unknown`.
-fn db(v: &Value) -> String {
-    match v {
-        Value::Number(n) => format!(
-            "{} dB",
-            crate::present::significant(n.as_f64().unwrap_or(f64::NAN))
-        ),
-        Value::String(s) => s.clone(),
-        _ => "unknown".into(),
-    }
 }
 
 #[cfg(test)]

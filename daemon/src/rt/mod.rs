@@ -192,21 +192,28 @@ impl AxisShared {
             measurement: self.measurement(),
             output: self.output(),
             rate_hz: self.rate_hz,
-            active_id: self.active_id.load(Ordering::Relaxed),
-            drive_samples: drive.samples,
-            drive_errors: drive.errors,
-            drive_exceptions: drive.exceptions,
-            drive_connects: drive.connects,
-            drive_connected: u32::from(drive.connected),
-            drive_last_error: drive.last_error.code(),
-            drive_status: drive.status,
-            drive_emcy: u32::from(drive.emcy),
-            overruns: self.overruns.load(Ordering::Relaxed),
-            skipped: self.skipped.load(Ordering::Relaxed),
-            periods: period.count(),
-            period_p50_us: period.percentile_us(0.5),
-            period_p99_us: period.percentile_us(0.99),
-            period_max_us: period.max_ns as f64 / 1000.0,
+            controller: crate::ipc::wire::ControllerStatus {
+                active_id: self.active_id.load(Ordering::Relaxed),
+                ..Default::default()
+            },
+            drive: crate::ipc::wire::DriveStatus {
+                samples: drive.samples,
+                errors: drive.errors,
+                exceptions: drive.exceptions,
+                connects: drive.connects,
+                connected: u32::from(drive.connected),
+                last_error: drive.last_error.code(),
+                status: drive.status,
+                emcy: u32::from(drive.emcy),
+            },
+            timing: crate::ipc::wire::TimingStatus {
+                periods: period.count(),
+                overruns: self.overruns.load(Ordering::Relaxed),
+                skipped: self.skipped.load(Ordering::Relaxed),
+                p50_us: period.percentile_us(0.5),
+                p99_us: period.percentile_us(0.99),
+                max_us: period.max_ns as f64 / 1000.0,
+            },
             ..Default::default()
         }
     }

@@ -77,11 +77,11 @@ pub enum Refusal {
         axis: String,
     },
     /// Tune parameters the axis refuses (outside the envelope, the band, …).
-    #[error("{reason}")]
-    BadRequest {
-        /// Why, naming the parameter and its bound.
-        reason: String,
-    },
+    #[error(transparent)]
+    BadRequest(#[from] super::retune::RequestError),
+    /// The experiment cannot be built from the request.
+    #[error("{0}")]
+    Experiment(fractune_tuning::TuningError),
     /// A tune before the loop settled (waiting cures it).
     #[error(
         "`{axis}` is not settled (mean |e| {mean_error:.4} over the last second, at most {limit}; output drifting): wait, or raise tuning.max_start_error"
@@ -193,7 +193,8 @@ impl Refusal {
             Malformed(_)
             | SetpointNotFinite { .. }
             | SetpointOutside { .. }
-            | BadRequest { .. } => Code::Invalid,
+            | BadRequest(_)
+            | Experiment(_) => Code::Invalid,
             UnknownAxis { .. } => Code::UnknownAxis,
             ExperimentRunning { .. }
             | InProgress { .. }

@@ -4,6 +4,7 @@
 use super::{AxisControl, Refusal};
 use crate::ipc::control;
 use crate::ipc::control::StatusFlag;
+use crate::ipc::wire::{ControllerStatus, RetuneStatus};
 use crate::rt::command::Command;
 use crate::rt::{Fault, TickFlag};
 use fractune_tuning::experiment::Progress;
@@ -40,28 +41,34 @@ impl AxisControl {
         let flags = StatusFlag::CanRollBack.put(flags, r.controllers().previous.is_some());
         let flags = StatusFlag::Settled.put(flags, self.settled());
         let (outcome, validations) = (r.outcome(), r.validations());
+        let looped = sh.loop_status();
         control::Response {
             code: control::Code::Ok.wire(),
-            retune: view.code.wire(),
             flags,
-            stage_id: view.stage_id,
-            elapsed_s: view.elapsed_s,
-            staged_pm_deg: view.margins.0,
-            staged_gm_db: view.margins.1,
-            staged_gm_decrease_db: view.margins.2,
-            outcome: outcome.code.wire(),
-            persisted: u32::from(r.controllers().persisted),
-            outcome_id: outcome.id,
-            planned_s: view.planned_s,
-            experiment_stage: u32::from(progress.stage as u8),
-            experiment_done: progress.done,
-            experiment_total: progress.total,
-            validations_passed: validations.passed,
-            validation_rollbacks: validations.rolled_back,
-            last_retune_s: r.last_retune_s().unwrap_or(f64::NAN),
-            checked: r.controllers().standing.wire().wire(),
+            retune: RetuneStatus {
+                state: view.code.wire(),
+                experiment_stage: u32::from(progress.stage as u8),
+                stage_id: view.stage_id,
+                elapsed_s: view.elapsed_s,
+                planned_s: view.planned_s,
+                experiment_done: progress.done,
+                experiment_total: progress.total,
+                staged_pm_deg: view.margins.0,
+                staged_gm_db: view.margins.1,
+                staged_gm_decrease_db: view.margins.2,
+                last_retune_s: r.last_retune_s().unwrap_or(f64::NAN),
+            },
+            controller: ControllerStatus {
+                outcome: outcome.code.wire(),
+                persisted: u32::from(r.controllers().persisted),
+                outcome_id: outcome.id,
+                validations_passed: validations.passed,
+                validation_rollbacks: validations.rolled_back,
+                checked: r.controllers().standing.wire().wire(),
+                ..looped.controller
+            },
             message: control::pack(&message),
-            ..sh.loop_status()
+            ..looped
         }
     }
 

@@ -186,7 +186,7 @@ fn the_python_clients_layouts_are_the_rust_definitions() {
         String::from_utf8_lossy(&out.stderr)
     );
     let python: Value = serde_json::from_slice(&out.stdout).expect("JSON");
-    assert_eq!(f(&rust, "wire_version"), 2.0, "{rust}");
+    assert_eq!(f(&rust, "wire_version"), 3.0, "{rust}");
     let sections = |v: &Value| {
         v.as_object()
             .expect("object")
@@ -270,13 +270,13 @@ fn the_python_package_raises_typed_errors_on_both_transports_and_checks_the_wire
     assert_eq!(code, 1, "{err}");
     assert_eq!(err.trim_end().lines().count(), 1, "{err}");
     assert!(
-        err.contains("wire version 1 (FractuneRequest)") && err.contains("wire version 2"),
+        err.contains("wire version 1 (FractuneRequest)") && err.contains("wire version 3"),
         "{err}"
     );
     let old = &v["old_client"];
     assert_eq!(old["class"], "WireMismatch", "{v}");
     assert!(
-        old["message"].as_str().unwrap_or("").contains("version 2"),
+        old["message"].as_str().unwrap_or("").contains("version 3"),
         "{v}"
     );
 

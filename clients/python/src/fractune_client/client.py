@@ -60,14 +60,16 @@ class AxisStatus:
         return AxisStatus(
             axis=axis, ticks=r.ticks, rate_hz=r.rate_hz, setpoint=r.setpoint,
             measurement=r.measurement, output=r.output,
-            mode=wire.MODES.get(r.mode, "unknown"), retune=wire.RETUNE.get(r.retune, "unknown"),
-            stage_id=r.stage_id, active_id=r.active_id, checked=wire.CHECKED.get(r.checked, "unknown"),
+            mode=wire.MODES.get(r.mode, "unknown"), retune=wire.RETUNE.get(r.retune.state, "unknown"),
+            stage_id=r.retune.stage_id, active_id=r.controller.active_id,
+            checked=wire.CHECKED.get(r.controller.checked, "unknown"),
             gate_passed=bool(f & wire.FLAGS["gate_passed"]), validating=bool(f & wire.FLAGS["validating"]),
             can_roll_back=bool(f & wire.FLAGS["can_roll_back"]), settled=bool(f & wire.FLAGS["settled"]),
-            outcome=wire.OUTCOMES.get(r.outcome, "unknown"), outcome_id=r.outcome_id,
-            persisted=r.persisted != 0, overruns=r.overruns,
-            staged_pm_deg=wire.finite_or_none(r.staged_pm_deg), staged_gm_db=wire.margin(r.staged_gm_db),
-            drive_connected=r.drive_connected != 0, message=wire.unpack(r.message),
+            outcome=wire.OUTCOMES.get(r.controller.outcome, "unknown"), outcome_id=r.controller.outcome_id,
+            persisted=r.controller.persisted != 0, overruns=r.timing.overruns,
+            staged_pm_deg=wire.finite_or_none(r.retune.staged_pm_deg),
+            staged_gm_db=wire.margin(r.retune.staged_gm_db),
+            drive_connected=r.drive.connected != 0, message=wire.unpack(r.message),
         )
 
     @staticmethod

@@ -1,6 +1,6 @@
 """The IPC wire of fractune: ctypes mirrors of daemon/src/ipc (`#[repr(C)]`).
 
-Every type name carries the wire version (``FractuneRequest.v2``): iceoryx2
+Every type name carries the wire version (``FractuneRequest.v3``): iceoryx2
 refuses to open a service whose types differ, so a client and a daemon of
 different versions never exchange garbage. The repository's test compares
 :func:`layouts` with ``fractune ctl layouts`` field for field.
@@ -13,7 +13,7 @@ import math
 from typing import Any
 
 #: The wire version this client speaks (daemon/src/ipc/wire.rs ``VERSION``).
-WIRE_VERSION = 2
+WIRE_VERSION = 3
 
 NAME_LEN = 32
 MESSAGE_LEN = 256
@@ -84,51 +84,101 @@ class Request(ctypes.Structure):
         return f"FractuneRequest.v{WIRE_VERSION}"
 
 
+class RetuneStatus(ctypes.Structure):
+    """A reply's retune part (``Response.retune``)."""
+
+    _fields_ = [
+        ("state", ctypes.c_uint32),
+        ("experiment_stage", ctypes.c_uint32),
+        ("stage_id", ctypes.c_uint64),
+        ("elapsed_s", ctypes.c_double),
+        ("planned_s", ctypes.c_double),
+        ("experiment_done", ctypes.c_uint32),
+        ("experiment_total", ctypes.c_uint32),
+        ("staged_pm_deg", ctypes.c_double),
+        ("staged_gm_db", ctypes.c_double),
+        ("staged_gm_decrease_db", ctypes.c_double),
+        ("last_retune_s", ctypes.c_double),
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        return f"FractuneRetuneStatus.v{WIRE_VERSION}"
+
+
+class ControllerStatus(ctypes.Structure):
+    """A reply's controller part (``Response.controller``)."""
+
+    _fields_ = [
+        ("active_id", ctypes.c_uint64),
+        ("outcome_id", ctypes.c_uint64),
+        ("outcome", ctypes.c_uint32),
+        ("persisted", ctypes.c_uint32),
+        ("checked", ctypes.c_uint32),
+        ("reserved", ctypes.c_uint32),
+        ("validations_passed", ctypes.c_uint64),
+        ("validation_rollbacks", ctypes.c_uint64),
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        return f"FractuneControllerStatus.v{WIRE_VERSION}"
+
+
+class DriveStatus(ctypes.Structure):
+    """A reply's drive part (``Response.drive``)."""
+
+    _fields_ = [
+        ("samples", ctypes.c_uint64),
+        ("errors", ctypes.c_uint64),
+        ("exceptions", ctypes.c_uint64),
+        ("connects", ctypes.c_uint64),
+        ("connected", ctypes.c_uint32),
+        ("last_error", ctypes.c_uint32),
+        ("status", ctypes.c_uint32),
+        ("emcy", ctypes.c_uint32),
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        return f"FractuneDriveStatus.v{WIRE_VERSION}"
+
+
+class TimingStatus(ctypes.Structure):
+    """A reply's timing part (``Response.timing``)."""
+
+    _fields_ = [
+        ("periods", ctypes.c_uint64),
+        ("overruns", ctypes.c_uint64),
+        ("skipped", ctypes.c_uint64),
+        ("p50_us", ctypes.c_double),
+        ("p99_us", ctypes.c_double),
+        ("max_us", ctypes.c_double),
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        return f"FractuneTimingStatus.v{WIRE_VERSION}"
+
+
 class Response(ctypes.Structure):
-    """A control reply: a code, the axis's status and a message."""
+    """A control reply: a code, the loop's values, one part each for the
+    retune, the controller, the drive and the timing, and a message."""
 
     _fields_ = [
         ("code", ctypes.c_uint32),
         ("mode", ctypes.c_uint32),
+        ("flags", ctypes.c_uint32),
+        ("reserved", ctypes.c_uint32),
         ("ticks", ctypes.c_uint64),
         ("setpoint", ctypes.c_double),
         ("measurement", ctypes.c_double),
         ("output", ctypes.c_double),
         ("rate_hz", ctypes.c_double),
-        ("retune", ctypes.c_uint32),
-        ("flags", ctypes.c_uint32),
-        ("stage_id", ctypes.c_uint64),
-        ("active_id", ctypes.c_uint64),
-        ("elapsed_s", ctypes.c_double),
-        ("staged_pm_deg", ctypes.c_double),
-        ("staged_gm_db", ctypes.c_double),
-        ("staged_gm_decrease_db", ctypes.c_double),
-        ("drive_samples", ctypes.c_uint64),
-        ("drive_errors", ctypes.c_uint64),
-        ("drive_exceptions", ctypes.c_uint64),
-        ("drive_connects", ctypes.c_uint64),
-        ("drive_connected", ctypes.c_uint32),
-        ("drive_last_error", ctypes.c_uint32),
-        ("drive_status", ctypes.c_uint32),
-        ("drive_emcy", ctypes.c_uint32),
-        ("outcome", ctypes.c_uint32),
-        ("persisted", ctypes.c_uint32),
-        ("outcome_id", ctypes.c_uint64),
-        ("overruns", ctypes.c_uint64),
-        ("planned_s", ctypes.c_double),
-        ("experiment_stage", ctypes.c_uint32),
-        ("experiment_done", ctypes.c_uint32),
-        ("experiment_total", ctypes.c_uint32),
-        ("skipped", ctypes.c_uint64),
-        ("periods", ctypes.c_uint64),
-        ("period_p50_us", ctypes.c_double),
-        ("period_p99_us", ctypes.c_double),
-        ("period_max_us", ctypes.c_double),
-        ("validations_passed", ctypes.c_uint64),
-        ("validation_rollbacks", ctypes.c_uint64),
-        ("last_retune_s", ctypes.c_double),
-        ("checked", ctypes.c_uint32),
-        ("reserved", ctypes.c_uint32),
+        ("retune", RetuneStatus),
+        ("controller", ControllerStatus),
+        ("drive", DriveStatus),
+        ("timing", TimingStatus),
         ("message", ctypes.c_uint8 * MESSAGE_LEN),
     ]
 
@@ -137,7 +187,9 @@ class Response(ctypes.Structure):
         return f"FractuneResponse.v{WIRE_VERSION}"
 
 
-STRUCTURES: tuple[type[ctypes.Structure], ...] = (Telemetry, Request, Response)
+STRUCTURES: tuple[type[ctypes.Structure], ...] = (
+    Telemetry, Request, Response, RetuneStatus, ControllerStatus, DriveStatus, TimingStatus,
+)
 
 
 def layouts() -> dict[str, Any]:

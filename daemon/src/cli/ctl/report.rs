@@ -2,17 +2,9 @@
 
 use super::{ReportArgs, request};
 use crate::ipc::control::{self, Kind};
+use crate::present::margin_value_text;
 use crate::report::stage::{StageFile, or_null};
 use anyhow::Result;
-
-/// A margin in a JSON report (number, `"infinite"` or `null`) for people.
-fn margin_of(v: &serde_json::Value) -> String {
-    match v {
-        serde_json::Value::Number(n) => format!("{:.2} dB", n.as_f64().unwrap_or(f64::NAN)),
-        serde_json::Value::String(s) => s.clone(),
-        _ => "unknown".into(),
-    }
-}
 
 pub(super) fn report(prefix: &str, a: &ReportArgs) -> Result<()> {
     let dir = std::path::PathBuf::from(control::unpack(
@@ -57,8 +49,8 @@ pub(super) fn report(prefix: &str, a: &ReportArgs) -> Result<()> {
                 "  predicted: PM {} deg at {} rad/s, GM {}, gain decrease margin {}",
                 or_null(&p.phase_margin_deg),
                 or_null(&p.gain_crossover),
-                margin_of(or_null(&p.gain_margin_db)),
-                margin_of(or_null(&p.gain_decrease_margin_db))
+                margin_value_text(or_null(&p.gain_margin_db)),
+                margin_value_text(or_null(&p.gain_decrease_margin_db))
             );
         }
         if let Some(g) = &r.gate {
@@ -67,8 +59,8 @@ pub(super) fn report(prefix: &str, a: &ReportArgs) -> Result<()> {
                 if g.passed { "passed" } else { "refused" },
                 g.basis,
                 serde_json::json!(g.phase_margin_deg),
-                margin_of(&g.gain_margin_db),
-                margin_of(&g.gain_decrease_margin_db),
+                margin_value_text(&g.gain_margin_db),
+                margin_value_text(&g.gain_decrease_margin_db),
                 serde_json::json!(g.stable),
                 if g.reasons.is_empty() {
                     String::new()

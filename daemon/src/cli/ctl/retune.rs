@@ -15,9 +15,9 @@ use std::time::{Duration, Instant};
 /// The running experiment's progress off the wire.
 fn progress_of(r: &control::Response) -> Progress {
     Progress {
-        stage: Stage::from_code(u8::try_from(r.experiment_stage).unwrap_or(0)),
-        done: r.experiment_done,
-        total: r.experiment_total,
+        stage: Stage::from_code(u8::try_from(r.retune.experiment_stage).unwrap_or(0)),
+        done: r.retune.experiment_done,
+        total: r.retune.experiment_total,
     }
 }
 
@@ -77,7 +77,7 @@ pub(super) fn tune(prefix: &str, t: &TuneArgs) -> Result<()> {
             _ => break reply,
         }
     };
-    let id = started.stage_id;
+    let id = started.retune.stage_id;
     let Some(listener) = listener else {
         if t.json {
             println!("{}", StatusView::of(&t.axis, &started).json());
@@ -90,7 +90,7 @@ pub(super) fn tune(prefix: &str, t: &TuneArgs) -> Result<()> {
         eprintln!("{}", control::unpack(&started.message));
     }
     let ended = |s: &control::Response| {
-        s.stage_id != id
+        s.retune.stage_id != id
             || matches!(
                 s.retune(),
                 Some(RetuneState::Staged | RetuneState::Failed | RetuneState::Idle)
@@ -113,7 +113,7 @@ pub(super) fn tune(prefix: &str, t: &TuneArgs) -> Result<()> {
             Err(_) if Instant::now() < deadline => {
                 let s = request(prefix, Kind::Status, &t.axis, 0.0)?;
                 if s.retune() == Some(RetuneState::Running) {
-                    shown.update(s.elapsed_s, s.planned_s, progress_of(&s));
+                    shown.update(s.retune.elapsed_s, s.retune.planned_s, progress_of(&s));
                 } else if s.retune() == Some(RetuneState::Designing) && !designing {
                     designing = true;
                     shown.finish();
@@ -129,7 +129,7 @@ pub(super) fn tune(prefix: &str, t: &TuneArgs) -> Result<()> {
     let report = request(prefix, Kind::Report, &t.axis, 0.0)
         .ok()
         .map(|r| control::unpack(&r.message));
-    let failed = end.retune() != Some(RetuneState::Staged) || end.stage_id != id;
+    let failed = end.retune() != Some(RetuneState::Staged) || end.retune.stage_id != id;
     if t.json {
         let mut v = StatusView::of(&t.axis, &end).json();
         v["report_dir"] = json!(report);
@@ -187,19 +187,19 @@ pub(super) fn swap(prefix: &str, a: &SwapArgs, kind: Kind) -> Result<()> {
     let mut req = control::Request::new(kind, &a.axis);
     if kind == Kind::Apply {
         // The stage this client saw staged, and no other, is applied.
-        req.value = before.stage_id as f64;
+        req.value = before.retune.stage_id as f64;
     }
     let sent = call(prefix, req)?;
     let message = control::unpack(&sent.message);
     let end = wait_for(prefix, &a.axis, &listener, timeout, |s| {
-        s.active_id != before.active_id
+        s.controller.active_id != before.controller.active_id
             || matches!(s.outcome(), Some(Outcome::Refused | Outcome::NotPersisted))
-                && s.outcome_id != before.outcome_id
+                && s.controller.outcome_id != before.controller.outcome_id
     })?;
     let end = if a.wait && kind == Kind::Apply && end.outcome() == Some(Outcome::Applied) {
-        let id = end.outcome_id;
+        let id = end.controller.outcome_id;
         wait_for(prefix, &a.axis, &listener, timeout, |s| {
-            s.outcome_id != id || s.outcome() != Some(Outcome::Applied)
+            s.controller.outcome_id != id || s.outcome() != Some(Outcome::Applied)
         })?
     } else {
         end
@@ -212,7 +212,7 @@ pub(super) fn swap(prefix: &str, a: &SwapArgs, kind: Kind) -> Result<()> {
     } else {
         println!(
             "{}: {message}; now running #{}: {what}",
-            a.axis, end.active_id
+            a.axis, end.controller.active_id
         );
     }
     match end.outcome() {

@@ -146,9 +146,9 @@ impl StatusView {
     pub fn of(axis: &str, r: &control::Response) -> Self {
         let retune = r.retune();
         let progress = Progress {
-            stage: Stage::from_code(u8::try_from(r.experiment_stage).unwrap_or(0)),
-            done: r.experiment_done,
-            total: r.experiment_total,
+            stage: Stage::from_code(u8::try_from(r.retune.experiment_stage).unwrap_or(0)),
+            done: r.retune.experiment_done,
+            total: r.retune.experiment_total,
         };
         let experiment = (retune == Some(RetuneState::Running) && progress.stage != Stage::None)
             .then(|| ExperimentView {
@@ -165,49 +165,49 @@ impl StatusView {
             measurement: r.measurement,
             output: r.output,
             mode: Mode::name_of(r.mode),
-            retune: RetuneState::name_of(r.retune),
-            stage_id: r.stage_id,
-            active_id: r.active_id,
-            checked: Checked::name_of(r.checked),
-            elapsed_s: r.elapsed_s,
-            planned_s: given(r.planned_s).filter(|v| v.is_finite()),
+            retune: RetuneState::name_of(r.retune.state),
+            stage_id: r.retune.stage_id,
+            active_id: r.controller.active_id,
+            checked: Checked::name_of(r.controller.checked),
+            elapsed_s: r.retune.elapsed_s,
+            planned_s: given(r.retune.planned_s).filter(|v| v.is_finite()),
             experiment,
-            staged_pm_deg: given(r.staged_pm_deg).filter(|v| v.is_finite()),
-            staged_gm_db: margin_value(given(r.staged_gm_db)),
-            staged_gm_decrease_db: margin_value(given(r.staged_gm_decrease_db)),
+            staged_pm_deg: given(r.retune.staged_pm_deg).filter(|v| v.is_finite()),
+            staged_gm_db: margin_value(given(r.retune.staged_gm_db)),
+            staged_gm_decrease_db: margin_value(given(r.retune.staged_gm_decrease_db)),
             gate_passed: r.has(StatusFlag::GatePassed),
             validating: r.has(StatusFlag::Validating),
             can_roll_back: r.has(StatusFlag::CanRollBack),
             settled: r.has(StatusFlag::Settled),
-            outcome: control::Outcome::name_of(r.outcome),
-            outcome_id: r.outcome_id,
-            persisted: r.persisted != 0,
-            overruns: r.overruns,
+            outcome: control::Outcome::name_of(r.controller.outcome),
+            outcome_id: r.controller.outcome_id,
+            persisted: r.controller.persisted != 0,
+            overruns: r.timing.overruns,
             timing: TimingView {
-                periods: r.periods,
-                p50_us: r.period_p50_us,
-                p99_us: r.period_p99_us,
-                max_us: r.period_max_us,
-                overruns: r.overruns,
-                skipped: r.skipped,
+                periods: r.timing.periods,
+                p50_us: r.timing.p50_us,
+                p99_us: r.timing.p99_us,
+                max_us: r.timing.max_us,
+                overruns: r.timing.overruns,
+                skipped: r.timing.skipped,
             },
             validations: ValidationsView {
-                passed: r.validations_passed,
-                rolled_back: r.validation_rollbacks,
+                passed: r.controller.validations_passed,
+                rolled_back: r.controller.validation_rollbacks,
             },
-            last_retune_s: given(r.last_retune_s).filter(|v| v.is_finite()),
+            last_retune_s: given(r.retune.last_retune_s).filter(|v| v.is_finite()),
             drive: DriveView {
-                connected: r.drive_connected != 0,
-                samples: r.drive_samples,
-                errors: r.drive_errors,
-                exceptions: r.drive_exceptions,
-                connects: r.drive_connects,
-                status: r.drive_status,
-                emcy: r.drive_emcy,
-                last_error: fractune_drivers::LinkError::from_code(r.drive_last_error).describe(),
+                connected: r.drive.connected != 0,
+                samples: r.drive.samples,
+                errors: r.drive.errors,
+                exceptions: r.drive.exceptions,
+                connects: r.drive.connects,
+                status: r.drive.status,
+                emcy: r.drive.emcy,
+                last_error: fractune_drivers::LinkError::from_code(r.drive.last_error).describe(),
             },
             message: control::unpack(&r.message),
-            gm: (r.staged_gm_db, r.staged_gm_decrease_db),
+            gm: (r.retune.staged_gm_db, r.retune.staged_gm_decrease_db),
         }
     }
 
@@ -289,18 +289,23 @@ mod tests {
             rate_hz: 1000.0,
             setpoint: 0.5,
             mode: Mode::Experiment.wire(),
-            retune: RetuneState::Running.wire(),
-            stage_id: 3,
-            active_id: 1,
-            elapsed_s: 4.2,
-            planned_s: 30.0,
-            staged_gm_db: f64::INFINITY,
+            retune: crate::ipc::wire::RetuneStatus {
+                state: RetuneState::Running.wire(),
+                stage_id: 3,
+                elapsed_s: 4.2,
+                planned_s: 30.0,
+                staged_gm_db: f64::INFINITY,
+                ..Default::default()
+            },
+            controller: crate::ipc::wire::ControllerStatus {
+                active_id: 1,
+                outcome: control::Outcome::Validated.wire(),
+                ..Default::default()
+            },
             flags: StatusFlag::Settled.wire() | StatusFlag::CanRollBack.wire(),
-            outcome: control::Outcome::Validated.wire(),
             message: control::pack("retune #3 of `servo` started"),
             ..control::Response::default()
         };
-        r.experiment_stage = 0;
         let v = StatusView::of("servo", &r);
         let j = v.json();
         assert_eq!(j["mode"], "experiment");
@@ -333,9 +338,9 @@ mod tests {
             line.contains("experiment of retune #3 (controller #1 waits)  retune #3 running 4 / ≈ 30 s planned"),
             "{line}"
         );
-        r.checked = Checked::Forced.wire();
+        r.controller.checked = Checked::Forced.wire();
         r.mode = Mode::Controller.wire();
-        r.retune = RetuneState::Idle.wire();
+        r.retune.state = RetuneState::Idle.wire();
         let line = StatusView::of("servo", &r).to_string();
         assert!(
             line.contains("controller #1 (unchecked: forced)  retune idle"),

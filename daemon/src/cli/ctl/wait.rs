@@ -43,7 +43,7 @@ pub(super) fn wait_for(
             bail!(
                 "still waiting on `{axis}` after {:.0} s (retune {}, message: {})",
                 timeout.as_secs_f64(),
-                RetuneState::name_of(status.retune),
+                RetuneState::name_of(status.retune.state),
                 control::unpack(&status.message)
             );
         }

@@ -17,6 +17,61 @@ use fractune_tuning::experiment::{Abort, Envelope};
 use serde_json::Value;
 use std::path::PathBuf;
 
+/// Why a tune request is refused before anything runs: each variant carries
+/// its figures and the bound it broke.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum RequestError {
+    /// No crossover given and none configured.
+    #[error("axis `{axis}` has no tuning.wc_rad_s: give --wc")]
+    NoCrossover {
+        /// The axis.
+        axis: String,
+    },
+    /// A crossover at or above half the Nyquist frequency (or not positive).
+    #[error("wc {} rad/s must be positive and below half the Nyquist frequency ({max:.1} rad/s)", Compact(*wc))]
+    Crossover {
+        /// The crossover asked for (rad/s).
+        wc: f64,
+        /// Half the Nyquist frequency (rad/s).
+        max: f64,
+    },
+    /// A phase margin outside (0, 90)°.
+    #[error("pm {}° must be in (0, 90)", Compact(*pm))]
+    PhaseMargin {
+        /// The margin asked for (deg).
+        pm: f64,
+    },
+    /// A zero or non-finite amplitude.
+    #[error("amplitude {} must be finite and non-zero", Compact(*amplitude))]
+    Amplitude {
+        /// The amplitude asked for.
+        amplitude: f64,
+    },
+    /// An amplitude above `safety.max_amplitude`.
+    #[error("amplitude {} is above the envelope of axis `{axis}` (safety.max_amplitude {max})", Compact(*amplitude))]
+    AboveEnvelope {
+        /// The amplitude asked for.
+        amplitude: f64,
+        /// The axis.
+        axis: String,
+        /// `safety.max_amplitude`.
+        max: f64,
+    },
+    /// The experiment's output would leave the axis's output limits.
+    #[error("output {shown} would leave the output limits [{min}, {max}]")]
+    OutsideLimits {
+        /// The output range it would span (`0.5000 ± 1`).
+        shown: String,
+        /// `output_min`.
+        min: f64,
+        /// `output_max`.
+        max: f64,
+    },
+    /// The experiment's plan does not fit `safety.max_duration_s`.
+    #[error("{0}")]
+    Plan(fractune_tuning::TuningError),
+}
+
 /// The full experiment request for `axis`, or why it is refused.
 /// `(u0, y_measured, setpoint)` is the operating point now; `noise_sigma`
 /// is the measurement noise the loop sees (a real drive's sets the relay
@@ -28,41 +83,36 @@ pub fn request(
     y_measured: f64,
     setpoint: f64,
     noise_sigma: f64,
-) -> Result<(Request, f64, f64), String> {
+) -> Result<(Request, f64, f64), RequestError> {
     let c = &axis.config;
     let t = &c.tuning;
     let method = p.method.unwrap_or(t.method);
     let wc = p
         .wc_rad_s
         .or(t.wc_rad_s)
-        .ok_or_else(|| format!("axis `{}` has no tuning.wc_rad_s: give --wc", c.name))?;
+        .ok_or_else(|| RequestError::NoCrossover {
+            axis: c.name.clone(),
+        })?;
     let ts = 1.0 / c.rate_hz;
-    if !(wc.is_finite() && wc > 0.0 && wc < 0.5 * std::f64::consts::PI / ts) {
-        return Err(format!(
-            "wc {} rad/s must be positive and below half the Nyquist frequency ({:.1} rad/s)",
-            Compact(wc),
-            0.5 * std::f64::consts::PI / ts
-        ));
+    let max_wc = 0.5 * std::f64::consts::PI / ts;
+    if !(wc.is_finite() && wc > 0.0 && wc < max_wc) {
+        return Err(RequestError::Crossover { wc, max: max_wc });
     }
     let pm = p.pm_deg.unwrap_or(t.pm_deg);
     if !(pm > 0.0 && pm < 90.0) {
-        return Err(format!("pm {}° must be in (0, 90)", Compact(pm)));
+        return Err(RequestError::PhaseMargin { pm });
     }
     let s = &c.safety;
     let amplitude = p.amplitude.or(t.amplitude).unwrap_or(0.5 * s.max_amplitude);
     if !(amplitude.is_finite() && amplitude != 0.0) {
-        return Err(format!(
-            "amplitude {} must be finite and non-zero",
-            Compact(amplitude)
-        ));
+        return Err(RequestError::Amplitude { amplitude });
     }
     if amplitude.abs() > s.max_amplitude {
-        return Err(format!(
-            "amplitude {} is above the envelope of axis `{}` (safety.max_amplitude {})",
-            Compact(amplitude),
-            c.name,
-            s.max_amplitude
-        ));
+        return Err(RequestError::AboveEnvelope {
+            amplitude,
+            axis: c.name.clone(),
+            max: s.max_amplitude,
+        });
     }
     // The experiment may move the output by max_amplitude about u0, within the limits.
     let envelope = Envelope {
@@ -83,10 +133,11 @@ pub fn request(
         )
     };
     if hi > envelope.u_max || lo < envelope.u_min {
-        return Err(format!(
-            "output {shown} would leave the output limits [{}, {}]",
-            c.output_min, c.output_max
-        ));
+        return Err(RequestError::OutsideLimits {
+            shown,
+            min: c.output_min,
+            max: c.output_max,
+        });
     }
     let noise_sigma = match c.drive {
         crate::config::DriveConfig::Sim { noise_sigma, .. } => noise_sigma,
@@ -120,7 +171,7 @@ pub fn request(
     match s.max_duration_s {
         Some(_) => {
             req.check_plan("safety.max_duration_s")
-                .map_err(|e| format!("{e:#}"))?;
+                .map_err(RequestError::Plan)?;
         }
         None => req.envelope.max_duration = autotune::PLAN_MARGIN * req.plan().duration_s,
     }

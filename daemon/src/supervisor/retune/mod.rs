@@ -28,7 +28,7 @@ mod job;
 #[cfg(test)]
 mod tests;
 
-pub use job::{DesignJob, Staged, record_abort, request, run_design};
+pub use job::{DesignJob, RequestError, Staged, record_abort, request, run_design};
 
 use super::refusal::{NotStaged, Refusal};
 use super::restore::{checked_for, coefficients_of};
@@ -308,7 +308,7 @@ impl Retune {
             at.setpoint,
             at.noise_sigma,
         )
-        .map_err(|reason| Refusal::BadRequest { reason })?;
+        .map_err(Refusal::BadRequest)?;
         if !at.settled {
             let c = &self.axis.config;
             return Err(Refusal::NotSettled {
@@ -320,10 +320,7 @@ impl Retune {
                     .unwrap_or(0.1 * c.safety.max_deviation),
             });
         }
-        let mut running =
-            AnyExperiment::start(&request, u0, y0).map_err(|e| Refusal::BadRequest {
-                reason: format!("{e:#}"),
-            })?;
+        let mut running = AnyExperiment::start(&request, u0, y0).map_err(Refusal::Experiment)?;
         running.reserve((request.envelope.max_duration / request.ts).ceil() as usize + 16);
         let Some(id) = self.next_id else {
             return Err(Refusal::IdsExhausted {

@@ -246,7 +246,12 @@ fn a_tune_is_refused_without_a_command_while_busy_unsettled_or_out_of_bounds() {
     };
     let e = r.start(&bad, at_rest(), &mut port).expect_err("wc 1e9");
     assert!(
-        matches!(&e, Refusal::BadRequest { reason } if reason.contains("Nyquist")),
+        matches!(&e, Refusal::BadRequest(RequestError::Crossover { wc, .. }) if *wc == 1e9),
+        "{e:?}"
+    );
+    assert!(
+        e.to_string()
+            .contains("below half the Nyquist frequency (1570.8 rad/s)"),
         "{e}"
     );
     assert_eq!(e.code(), Code::Invalid);
