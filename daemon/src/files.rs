@@ -187,7 +187,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn builtins_parse() {
+    fn every_built_in_plant_and_controller_parses() {
         for (name, _) in BUILTIN_PLANTS {
             load_plant(name).expect(name);
         }

@@ -543,7 +543,7 @@ mod tests {
     }
 
     #[test]
-    fn factors_reproduce_response() {
+    fn the_root_factors_reproduce_the_plant_response() {
         for c in all() {
             for &w in &[0.01, 0.7, 5.0, 300.0] {
                 let f = c.factors(w);

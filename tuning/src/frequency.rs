@@ -91,7 +91,7 @@ mod tests {
     }
 
     #[test]
-    fn wrap_and_branch() {
+    fn phases_wrap_into_the_principal_branch() {
         assert!((wrap_pi(3.0 * std::f64::consts::PI) - std::f64::consts::PI).abs() < 1e-12);
         assert!((nearest_branch(0.1, 6.3) - (0.1 + std::f64::consts::TAU)).abs() < 1e-12);
     }

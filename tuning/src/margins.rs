@@ -376,7 +376,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn textbook_third_order() {
+    fn a_textbook_third_order_loop_has_its_published_margins() {
         // L = k/(s+1)^3 : phase crossover at √3, |G| = 1/8 there, GM = 20log(8/k).
         let plant = Plant::tf(&[1.0], &[1.0, 3.0, 3.0, 1.0], 0.0).expect("plant");
         let c = Controller::Pid {

@@ -71,7 +71,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn illinois_finds_roots() {
+    fn illinois_finds_a_bracketed_root() {
         let r = illinois(|x| x * x - 2.0, 0.0, 2.0, 1e-15);
         assert!((r - 2f64.sqrt()).abs() < 1e-14);
         let r = illinois(|x| (x - 0.3).powi(3), -1.0, 1.0, 1e-15);
@@ -79,7 +79,7 @@ mod tests {
     }
 
     #[test]
-    fn golden_finds_minimum() {
+    fn the_golden_section_finds_a_unimodal_minimum() {
         let m = golden_min(|x| (x - 1.234).powi(2), 0.0, 3.0, 1e-10);
         assert!((m - 1.234).abs() < 1e-8);
     }

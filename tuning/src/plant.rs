@@ -339,7 +339,7 @@ mod tests {
     use crate::frequency::wrap_pi;
 
     #[test]
-    fn sopdt_forms_agree() {
+    fn the_sopdt_forms_give_one_response() {
         let a = Plant::sopdt_wn(
             4.27,
             1.0 / 0.1817f64.sqrt(),

@@ -553,7 +553,7 @@ mod tests {
     }
 
     #[test]
-    fn unstable_plant_stabilised() {
+    fn an_unstable_plant_is_stabilised_and_its_rhp_poles_counted() {
         // 1/(s-1) with P gain 2: closed loop s+1 → stable; gain 0.5 → unstable.
         let plant = Plant::tf(&[1.0], &[1.0, -1.0], 0.0).expect("plant");
         assert!(argument_principle(&plant, &p(2.0)).expect("ap").stable);
@@ -571,7 +571,7 @@ mod tests {
     }
 
     #[test]
-    fn rational_approximation_works() {
+    fn the_rational_approximation_follows_s_to_the_alpha_on_its_band() {
         assert_eq!(rational_approximation(0.75, 100), (3, 4));
         assert_eq!(rational_approximation(1.2, 100), (6, 5));
         let (p, q) = rational_approximation(std::f64::consts::PI, 1000);

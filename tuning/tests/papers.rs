@@ -385,7 +385,7 @@ fn astrom_hagglund_pi_places_a_delayed_relay_point() {
 }
 
 #[test]
-fn simc_fopdt_rule() {
+fn simc_gives_the_fopdt_rule_and_refuses_other_models() {
     let p = Plant::fopdt(2.0, 10.0, 1.0).expect("p");
     let Controller::Pid { kp, ki, kd, .. } = simc(&p, None, 10.0).expect("simc") else {
         panic!()

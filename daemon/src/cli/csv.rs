@@ -141,7 +141,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn reads_both_forms() {
+    fn a_step_csv_is_read_in_both_column_forms() {
         let c = parse_step_csv(
             "# comment\ny, extra ,t,u\n1,x,0,0\n2,y,0.1,1\n",
             "s.csv",

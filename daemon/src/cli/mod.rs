@@ -203,7 +203,7 @@ mod tests {
     }
 
     #[test]
-    fn complex_parsing() {
+    fn a_complex_point_parses_as_re_comma_im_or_is_refused_naming_why() {
         assert_eq!(
             parse_complex("-0.5,-0.25").expect("ok"),
             Complex64::new(-0.5, -0.25)

@@ -100,7 +100,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn describes_each_stage() {
+    fn each_experiment_stage_is_described_in_words() {
         let p = |stage, done, total| Progress { stage, done, total };
         assert_eq!(
             describe(p(Stage::RelaySearch, 2, 12)),

@@ -7,8 +7,7 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use super::stage::{MarginsRecord, StageFile, or_null};
-use super::validation::ValidationRecord;
+use super::stage::{MarginsRecord, StageFile, ValidationRecord, or_null};
 use anyhow::{Context, Result, anyhow};
 use serde_json::Value;
 

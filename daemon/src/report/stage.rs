@@ -1,6 +1,6 @@
 //! The files a retune's stage holds, as types: [`StageReport`]
-//! (`report.json`, also what `autotune --report` writes) and [`FailedReport`]
-//! (`failed.json`). Every writer builds one and every reader (the stage's
+//! (`report.json`, also what `autotune --report` writes), [`FailedReport`]
+//! (`failed.json`) and [`ValidationRecord`] (`validation.json`). Every writer builds one and every reader (the stage's
 //! page, `ctl report`) parses one; what the page only tabulates (the
 //! request, the estimates, the discretisation) stays a JSON object, what
 //! code decides on is typed. Files of the previous release load unchanged
@@ -302,6 +302,30 @@ impl FailedReport {
             request,
         }
     }
+}
+
+/// `validation.json`: how a validation window ended.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ValidationRecord {
+    /// `validated`, `rollback` or `validation-rollback`.
+    pub outcome: String,
+    /// Why it rolled back (empty: it did not).
+    #[serde(default)]
+    pub reason: String,
+    /// The window's length (s).
+    pub window_s: f64,
+    /// Samples recorded.
+    #[serde(default)]
+    pub samples: usize,
+    /// Largest |error| in the window.
+    #[serde(default)]
+    pub max_abs_error: f64,
+    /// A setpoint step within the window, if any.
+    #[serde(default)]
+    pub setpoint_step: Option<f64>,
+    /// In words, for the page.
+    #[serde(default)]
+    pub summary: String,
 }
 
 /// What a stage directory holds: its design, or why it has none.

@@ -10,6 +10,7 @@ use std::path::Path;
 use anyhow::{Context, Result};
 
 use super::plot::{self, Curve};
+use super::stage::ValidationRecord;
 
 /// Samples of the window (seconds since the apply).
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -72,30 +73,6 @@ fn predicted_step(dir: &Path) -> Vec<(f64, f64)> {
             Some((f.next()??, f.next()??))
         })
         .collect()
-}
-
-/// `validation.json`: how a validation window ended.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct ValidationRecord {
-    /// `validated`, `rollback` or `validation-rollback`.
-    pub outcome: String,
-    /// Why it rolled back (empty: it did not).
-    #[serde(default)]
-    pub reason: String,
-    /// The window's length (s).
-    pub window_s: f64,
-    /// Samples recorded.
-    #[serde(default)]
-    pub samples: usize,
-    /// Largest |error| in the window.
-    #[serde(default)]
-    pub max_abs_error: f64,
-    /// A setpoint step within the window, if any.
-    #[serde(default)]
-    pub setpoint_step: Option<f64>,
-    /// In words, for the page.
-    #[serde(default)]
-    pub summary: String,
 }
 
 /// Writes the window's files into the stage `dir` and rewrites its page.

@@ -200,7 +200,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn percentiles_from_bins() {
+    fn the_percentiles_are_read_from_the_histogram_bins() {
         let s = TimingStats::default();
         for i in 0..100u64 {
             s.record_period(i * 1000 + 500);

@@ -256,7 +256,7 @@ mod tests {
     }
 
     #[test]
-    fn noise_is_seeded() {
+    fn the_same_seed_gives_the_same_noise() {
         let p = Plant::fopdt(1.0, 1.0, 0.0).expect("plant");
         let opts = SimOptions {
             noise_sigma: 0.1,

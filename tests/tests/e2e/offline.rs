@@ -141,7 +141,7 @@ fn design_relay_fopid_from_relay_data_and_from_model() {
 }
 
 #[test]
-fn design_zn_keys() {
+fn design_ziegler_nichols_prints_its_keys() {
     let v = run_json(&[
         "design",
         "zn",
@@ -471,7 +471,7 @@ fn simulate_reports_metrics_against_the_continuous_loop() {
 }
 
 #[test]
-fn identify_feeds_design() {
+fn an_identified_model_feeds_design() {
     let dir = tempdir();
     let csv = dir.join("vtol.csv");
     std::fs::write(&csv, vtol_record()).expect("write");

@@ -473,7 +473,7 @@ mod tests {
     }
 
     #[test]
-    fn rejects_bad_coefficients() {
+    fn bad_coefficients_are_refused_naming_what_is_wrong() {
         assert!(matches!(
             DiscreteCoefficients::new(vec![], 0.1, -1.0, 1.0),
             Err(TuningError::Invalid {

@@ -78,7 +78,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn first_order_metrics() {
+    fn a_first_order_step_has_the_textbook_metrics() {
         // y = 1 - e^{-t}: rise ln 9 ≈ 2.197 s, 2 % settling ln 50 ≈ 3.912 s, IAE = 1.
         let ts = 1e-3;
         let y: Vec<f64> = (0..20_000)
