@@ -16,7 +16,7 @@ pub mod store;
 use ports::{Notifier, control_server, notifier};
 pub use refusal::{NotStaged, Refusal};
 use restore::restore;
-pub use restore::{check_stored_shape, verify_stored};
+pub use restore::{StoredError, check_stored_shape, verify_stored};
 use retune::{Controllers, OperatingPoint, Retune, Staged};
 use status::fault_text;
 

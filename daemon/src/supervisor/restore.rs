@@ -18,6 +18,75 @@ use fractune_tuning::auto_discrete as auto;
 use fractune_tuning::discrete::DiscreteCoefficients;
 use fractune_tuning::discrete::Section;
 
+/// Why a stored controller cannot run: each variant carries its figures.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum StoredError {
+    /// A sampling period or band centre that is not positive.
+    #[error("ts {ts} s and wc_rad_s {wc} must be positive")]
+    Timing {
+        /// `ts` (s).
+        ts: f64,
+        /// `wc_rad_s`.
+        wc: f64,
+    },
+    /// A band centre at or above the Nyquist frequency.
+    #[error("wc_rad_s {wc} is not below the Nyquist frequency π/ts")]
+    AboveNyquist {
+        /// `wc_rad_s`.
+        wc: f64,
+    },
+    /// An id no stage can have.
+    #[error("id {id} is beyond the largest stage id {max}")]
+    IdBeyond {
+        /// The id.
+        id: u64,
+        /// `store::MAX_STAGE_ID`.
+        max: u64,
+    },
+    /// A controller that does not validate.
+    #[error("its controller: {0}")]
+    Controller(fractune_tuning::TuningError),
+    /// No recurrence at all.
+    #[error("no sections and no FIR taps")]
+    Empty,
+    /// More than a discretisation has.
+    #[error("{sections} sections and {fir} FIR taps: more than a discretisation has (64 / 4096)")]
+    TooLarge {
+        /// Sections stored.
+        sections: usize,
+        /// FIR taps stored.
+        fir: usize,
+    },
+    /// A NaN or infinite coefficient.
+    #[error("a coefficient is not finite")]
+    NotFinite,
+    /// Its controller cannot be discretised (to compare its sections with).
+    #[error("its controller cannot be discretised: {0}")]
+    NotDiscretisable(fractune_tuning::TuningError),
+    /// Its sections are not its controller's (edited, or another's).
+    #[error(
+        "its sections do not discretise its controller: in-band error {:.1} % / {:.1}° (a fresh discretisation: {:.1} % / {:.1}°)",
+        100.0 * stored.0, stored.1, 100.0 * fresh.0, fresh.1
+    )]
+    NotItsSections {
+        /// The stored sections' in-band error (relative magnitude, phase °).
+        stored: (f64, f64),
+        /// A fresh discretisation's.
+        fresh: (f64, f64),
+    },
+    /// Stored at another rate and cannot be re-discretised at this one.
+    #[error("cannot re-discretise at {rate_hz} Hz: {source}")]
+    Rediscretise {
+        /// The axis's rate (Hz).
+        rate_hz: f64,
+        /// Why.
+        source: fractune_tuning::TuningError,
+    },
+    /// Coefficients the loop refuses (the axis's output limits).
+    #[error("{0}")]
+    Coefficients(fractune_tuning::TuningError),
+}
+
 /// A controller admitted to run on an axis.
 #[derive(Debug, Clone)]
 pub(super) struct Admitted {
@@ -96,7 +165,7 @@ struct AtRate {
 
 /// The recurrence a stored controller runs at the axis's rate (re-discretised
 /// if it was stored at another one, with a note saying so).
-fn recurrence_at_rate(a: &AppliedController, axis: &ReadyAxis) -> Result<AtRate, String> {
+fn recurrence_at_rate(a: &AppliedController, axis: &ReadyAxis) -> Result<AtRate, StoredError> {
     let ts = 1.0 / axis.config.rate_hz;
     if (a.ts - ts).abs() <= 1e-9 * ts {
         return Ok(AtRate {
@@ -106,7 +175,10 @@ fn recurrence_at_rate(a: &AppliedController, axis: &ReadyAxis) -> Result<AtRate,
         });
     }
     let d = auto::select(&a.controller, ts, a.wc_rad_s, None)
-        .map_err(|e| format!("cannot re-discretise at {} Hz: {e}", axis.config.rate_hz))?
+        .map_err(|source| StoredError::Rediscretise {
+            rate_hz: axis.config.rate_hz,
+            source,
+        })?
         .chosen;
     Ok(AtRate {
         sections: d.sections,
@@ -124,7 +196,7 @@ fn runtime_coefficients(
     sections: Vec<Section>,
     fir: Vec<f64>,
     axis: &ReadyAxis,
-) -> Result<DiscreteCoefficients, String> {
+) -> Result<DiscreteCoefficients, StoredError> {
     DiscreteCoefficients::with_fir(
         sections,
         fir,
@@ -132,14 +204,14 @@ fn runtime_coefficients(
         axis.config.output_min,
         axis.config.output_max,
     )
-    .map_err(|e| e.to_string())
+    .map_err(StoredError::Coefficients)
 }
 
 /// Runtime coefficients of a stored controller at the axis's rate and limits.
 pub(super) fn coefficients_of(
     a: &AppliedController,
     axis: &ReadyAxis,
-) -> Result<(DiscreteCoefficients, Option<String>), String> {
+) -> Result<(DiscreteCoefficients, Option<String>), StoredError> {
     let AtRate {
         sections,
         fir,
@@ -187,7 +259,7 @@ fn binding_mismatch(b: &CheckedFor, axis: &ReadyAxis) -> Option<String> {
 
 /// The door for a stored controller on `axis` (see the module doc).
 pub(super) fn admit_stored(a: &AppliedController, axis: &ReadyAxis) -> Result<Admitted, SetAside> {
-    verify_stored(a).map_err(SetAside::Corrupt)?;
+    verify_stored(a).map_err(|e| SetAside::Corrupt(e.to_string()))?;
     if let Some(b) = &a.checked_for
         && let Some(why) = binding_mismatch(b, axis)
     {
@@ -197,7 +269,7 @@ pub(super) fn admit_stored(a: &AppliedController, axis: &ReadyAxis) -> Result<Ad
         sections,
         fir,
         note: rate_note,
-    } = recurrence_at_rate(a, axis).map_err(SetAside::Refused)?;
+    } = recurrence_at_rate(a, axis).map_err(|e| SetAside::Refused(e.to_string()))?;
     let identified = a
         .checked_for
         .as_ref()
@@ -218,7 +290,8 @@ pub(super) fn admit_stored(a: &AppliedController, axis: &ReadyAxis) -> Result<Ad
         identified.as_ref().map(|p| (p, "identified model")),
     )
     .map_err(|door::Refused(why)| SetAside::Refused(why))?;
-    let coefficients = runtime_coefficients(sections, fir, axis).map_err(SetAside::Refused)?;
+    let coefficients =
+        runtime_coefficients(sections, fir, axis).map_err(|e| SetAside::Refused(e.to_string()))?;
     let mut notes: Vec<String> = rate_note.into_iter().collect();
     if a.checked_for.is_none() {
         notes.push(format!(
@@ -238,42 +311,35 @@ pub(super) fn admit_stored(a: &AppliedController, axis: &ReadyAxis) -> Result<Ad
 /// compared: a valid controller, a positive `ts` and `wc_rad_s` below the
 /// Nyquist frequency, finite coefficients, at most 64 sections and 4096 FIR
 /// taps (a discretisation has far fewer; a file with more is not ours).
-pub fn check_stored_shape(a: &AppliedController) -> Result<(), String> {
+pub fn check_stored_shape(a: &AppliedController) -> Result<(), StoredError> {
     if !(a.ts.is_finite() && a.ts > 0.0 && a.wc_rad_s.is_finite() && a.wc_rad_s > 0.0) {
-        return Err(format!(
-            "ts {} s and wc_rad_s {} must be positive",
-            a.ts, a.wc_rad_s
-        ));
+        return Err(StoredError::Timing {
+            ts: a.ts,
+            wc: a.wc_rad_s,
+        });
     }
     if a.wc_rad_s >= std::f64::consts::PI / a.ts {
-        return Err(format!(
-            "wc_rad_s {} is not below the Nyquist frequency π/ts",
-            a.wc_rad_s
-        ));
+        return Err(StoredError::AboveNyquist { wc: a.wc_rad_s });
     }
     if a.id > store::MAX_STAGE_ID {
-        return Err(format!(
-            "id {} is beyond the largest stage id {}",
-            a.id,
-            store::MAX_STAGE_ID
-        ));
+        return Err(StoredError::IdBeyond {
+            id: a.id,
+            max: store::MAX_STAGE_ID,
+        });
     }
-    a.controller
-        .validate()
-        .map_err(|e| format!("its controller: {e}"))?;
+    a.controller.validate().map_err(StoredError::Controller)?;
     if a.sections.is_empty() && a.fir.is_empty() {
-        return Err("no sections and no FIR taps".into());
+        return Err(StoredError::Empty);
     }
     if a.sections.len() > 64 || a.fir.len() > 4096 {
-        return Err(format!(
-            "{} sections and {} FIR taps: more than a discretisation has (64 / 4096)",
-            a.sections.len(),
-            a.fir.len()
-        ));
+        return Err(StoredError::TooLarge {
+            sections: a.sections.len(),
+            fir: a.fir.len(),
+        });
     }
     let coefficients = a.sections.iter().flat_map(|s| s.b.iter().chain(&s.a));
     if !coefficients.chain(&a.fir).all(|c| c.is_finite()) {
-        return Err("a coefficient is not finite".into());
+        return Err(StoredError::NotFinite);
     }
     Ok(())
 }
@@ -283,10 +349,10 @@ pub fn check_stored_shape(a: &AppliedController) -> Result<(), String> {
 /// within the error of a fresh discretisation at the same `Ts` and ωc
 /// (1.5 × its error + 2 % in magnitude, + 2° in phase): a file whose
 /// sections were edited, or belong to another controller, is refused.
-pub fn verify_stored(a: &AppliedController) -> Result<(), String> {
+pub fn verify_stored(a: &AppliedController) -> Result<(), StoredError> {
     check_stored_shape(a)?;
     let fresh = auto::select(&a.controller, a.ts, a.wc_rad_s, None)
-        .map_err(|e| format!("its controller cannot be discretised: {e}"))?
+        .map_err(StoredError::NotDiscretisable)?
         .chosen
         .band_error;
     let stored =
@@ -296,13 +362,10 @@ pub fn verify_stored(a: &AppliedController) -> Result<(), String> {
         1.5 * fresh.max_phase_deg + 2.0,
     );
     if !(stored.max_rel_mag <= mag_tol && stored.max_phase_deg <= ph_tol) {
-        return Err(format!(
-            "its sections do not discretise its controller: in-band error {:.1} % / {:.1}° (a fresh discretisation: {:.1} % / {:.1}°)",
-            100.0 * stored.max_rel_mag,
-            stored.max_phase_deg,
-            100.0 * fresh.max_rel_mag,
-            fresh.max_phase_deg
-        ));
+        return Err(StoredError::NotItsSections {
+            stored: (stored.max_rel_mag, stored.max_phase_deg),
+            fresh: (fresh.max_rel_mag, fresh.max_phase_deg),
+        });
     }
     Ok(())
 }
@@ -312,7 +375,7 @@ pub fn verify_stored(a: &AppliedController) -> Result<(), String> {
 fn configured_admitted(
     axis: &ReadyAxis,
     standing: &Standing,
-) -> Result<(AppliedController, Admitted), String> {
+) -> Result<(AppliedController, Admitted), StoredError> {
     let a = configured(axis, standing);
     let (coefficients, _) = coefficients_of(&a, axis)?;
     Ok((
@@ -336,7 +399,7 @@ pub(super) fn restore(
     let mut notes = restored.warnings;
     let Some((stored, admitted)) = restored.applied else {
         return Ok(Start {
-            current: configured_admitted(axis, configured)?,
+            current: configured_admitted(axis, configured).map_err(|e| e.to_string())?,
             previous: None,
             notes,
         });
@@ -379,4 +442,45 @@ pub(super) fn restore(
         previous,
         notes,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{DEFAULT_CONFIG, load};
+
+    /// The configured controller's stored form verifies; each kind of
+    /// damage is refused with its own variant and figures.
+    #[test]
+    fn a_stored_controller_is_refused_with_the_figure_that_is_wrong() {
+        let axis = load(DEFAULT_CONFIG, "sim.toml")
+            .expect("loads")
+            .axes
+            .remove(1);
+        let good = configured(&axis, &Standing::NoModel);
+        verify_stored(&good).expect("the configured controller is its own discretisation");
+        let mut a = good.clone();
+        a.ts = -1.0;
+        assert_eq!(
+            check_stored_shape(&a),
+            Err(StoredError::Timing {
+                ts: -1.0,
+                wc: good.wc_rad_s
+            })
+        );
+        let mut a = good.clone();
+        a.id = store::MAX_STAGE_ID + 1;
+        assert!(
+            matches!(check_stored_shape(&a), Err(StoredError::IdBeyond { id, .. }) if id == store::MAX_STAGE_ID + 1)
+        );
+        let mut a = good.clone();
+        a.sections[0].b = a.sections[0].b.map(|b| 5.0 * b);
+        let Err(StoredError::NotItsSections { stored, fresh }) = verify_stored(&a) else {
+            panic!("sections × 5 are not its controller's");
+        };
+        assert!(stored.0 > 1.0 && fresh.0 < 0.1, "{stored:?} vs {fresh:?}");
+        let mut a = good;
+        a.fir = vec![f64::NAN];
+        assert_eq!(check_stored_shape(&a), Err(StoredError::NotFinite));
+    }
 }

@@ -519,7 +519,9 @@ impl Retune {
             return Err(refusal);
         }
         let coefficients = coefficients_of(&staged.applied, &self.axis)
-            .map_err(|reason| Refusal::NotInstallable { reason })?
+            .map_err(|e| Refusal::NotInstallable {
+                reason: e.to_string(),
+            })?
             .0;
         let a = &self.axis.config.apply;
         let validation = (a.validation_s > 0.0).then(|| {
