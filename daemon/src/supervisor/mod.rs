@@ -42,7 +42,7 @@ struct AxisControl {
 struct DesignDone {
     axis: usize,
     id: u64,
-    result: Result<Staged, String>,
+    result: Result<Staged, retune::DesignError>,
 }
 
 /// Runs every axis on its own thread for `duration_s` (forever if `None`,
@@ -403,7 +403,7 @@ impl AxisControl {
             Ok(_) => None,
             Err(e) => Some(
                 self.retune
-                    .on_design(id, Err(format!("cannot start the design job: {e}"))),
+                    .on_design(id, Err(retune::DesignError::Spawn(e.to_string()))),
             ),
         }
     }

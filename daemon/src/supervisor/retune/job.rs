@@ -72,6 +72,27 @@ pub enum RequestError {
     Plan(fractune_tuning::TuningError),
 }
 
+/// Why a design job staged nothing (the text goes to `failed.json`, the
+/// status message and the log).
+#[derive(Debug, thiserror::Error)]
+pub enum DesignError {
+    /// The experiment's samples could not be written (nothing else is tried).
+    #[error("cannot keep the experiment's samples: {0}")]
+    Samples(String),
+    /// The pipeline found no design, or it fails its own check on the estimate.
+    #[error("{0}")]
+    Design(fractune_tuning::TuningError),
+    /// The gate could not make its checks (the closed loop could not be run).
+    #[error("the gate's checks: {0}")]
+    Gate(String),
+    /// The stage's report could not be written.
+    #[error("the stage's report: {0}")]
+    Report(String),
+    /// No worker thread could be started for the job.
+    #[error("cannot start the design job: {0}")]
+    Spawn(String),
+}
+
 /// The full experiment request for `axis`, or why it is refused.
 /// `(u0, y_measured, setpoint)` is the operating point now; `noise_sigma`
 /// is the measurement noise the loop sees (a real drive's sets the relay
@@ -219,7 +240,7 @@ pub struct DesignJob {
 
 /// Designs, verifies and writes the stage (`report.json`, `experiment.csv`,
 /// SVG plots); a failure leaves `failed.json` and the samples.
-pub fn run_design(job: DesignJob) -> Result<Staged, String> {
+pub fn run_design(job: DesignJob) -> Result<Staged, DesignError> {
     let DesignJob {
         id,
         request,
@@ -232,23 +253,24 @@ pub fn run_design(job: DesignJob) -> Result<Staged, String> {
     } = job;
     // The samples first: whatever happens next, they are kept.
     if let Err(e) = report::write_samples(&dir, finished.record()) {
-        return Err(format!("{e:#}"));
+        return Err(DesignError::Samples(format!("{e:#}")));
     }
-    let fail = |what: String| {
+    let fail = |e: DesignError| {
         write_failed(
             &dir,
-            &FailedReport::new(id, &what, report::request_json(&request)),
+            &FailedReport::new(id, &e.to_string(), report::request_json(&request)),
         );
-        what
+        e
     };
-    let design = autotune::design(&request, finished).map_err(|e| fail(format!("{e:#}")))?;
+    let report_error = |e: &dyn std::fmt::Display| DesignError::Report(format!("{e:#}"));
+    let design = autotune::design(&request, finished).map_err(|e| fail(DesignError::Design(e)))?;
     let (plant, checked_on, identified) = match (plant, &design.model) {
         (Some(p), _) => (p, plant_source, None),
         (None, Some(m)) => (m.clone(), "identified model", Some(m.clone())),
         (None, None) => return stage_unchecked(id, &request, design, &apply, &dir, fail),
     };
-    let outcome =
-        autotune::verify_design(&request, design, &plant).map_err(|e| fail(format!("{e:#}")))?;
+    let outcome = autotune::verify_design(&request, design, &plant)
+        .map_err(|e| fail(DesignError::Design(e)))?;
     // The door's checks on the model (the axis's own, else the identified
     // one, which is then the design's own prediction).
     let predicted = identified.is_none().then_some(&outcome.predicted);
@@ -260,21 +282,21 @@ pub fn run_design(job: DesignJob) -> Result<Staged, String> {
         request.noise_sigma,
         u_limits,
     )
-    .map_err(|e| fail(format!("the gate's checks: {e}")))?;
+    .map_err(|e| fail(DesignError::Gate(e)))?;
     let discrete =
-        report::discrete_json(&outcome.discrete, request.wc).map_err(|e| fail(format!("{e:#}")))?;
+        report::discrete_json(&outcome.discrete, request.wc).map_err(|e| fail(report_error(&e)))?;
     let stage = StageReport {
         id: Some(id),
         status: Some(StageStatus::Staged),
         method: Some(request.method),
         request: Some(report::request_json(&request)),
-        gate: Some(GateRecord::of(&gate).map_err(|e| fail(e.to_string()))?),
+        gate: Some(GateRecord::of(&gate).map_err(|e| fail(report_error(&e)))?),
         checked_on: Some(Some(checked_on.to_string())),
         discrete: Some(Value::Object(discrete)),
-        ..StageReport::of(&outcome).map_err(|e| fail(e.to_string()))?
+        ..StageReport::of(&outcome).map_err(|e| fail(report_error(&e)))?
     };
     report::write(&dir, &stage, &outcome, &plant, request.pm)
-        .map_err(|e| fail(format!("{e:#}")))?;
+        .map_err(|e| fail(report_error(&e)))?;
     Ok(Staged {
         id,
         applied: applied_of(id, &request, &outcome.controller, &outcome.discrete),
@@ -312,8 +334,9 @@ fn stage_unchecked(
     design: autotune::Design,
     apply: &crate::config::ApplyConfig,
     dir: &std::path::Path,
-    fail: impl Fn(String) -> String,
-) -> Result<Staged, String> {
+    fail: impl Fn(DesignError) -> DesignError,
+) -> Result<Staged, DesignError> {
+    let report_error = |e: &dyn std::fmt::Display| DesignError::Report(format!("{e:#}"));
     let gate = judge(
         apply,
         Evidence::Experiment {
@@ -324,26 +347,26 @@ fn stage_unchecked(
         None,
     );
     let discrete = crate::report::discrete_json(&design.discrete, request.wc)
-        .map_err(|e| fail(format!("{e:#}")))?;
+        .map_err(|e| fail(report_error(&e)))?;
     let stage = StageReport {
         id: Some(id),
         status: Some(StageStatus::Staged),
         method: Some(request.method),
         request: Some(report::request_json(request)),
-        gate: Some(GateRecord::of(&gate).map_err(|e| fail(e.to_string()))?),
+        gate: Some(GateRecord::of(&gate).map_err(|e| fail(report_error(&e)))?),
         checked_on: Some(None),
         discrete: Some(Value::Object(discrete)),
-        experiment: Some(recorded(&design.experiment).map_err(|e| fail(e.to_string()))?),
+        experiment: Some(recorded(&design.experiment).map_err(|e| fail(report_error(&e)))?),
         controller: Some(design.controller.clone()),
-        predicted: Some(recorded(&design.predicted).map_err(|e| fail(e.to_string()))?),
-        relaxed: recorded(&design.relaxed).map_err(|e| fail(e.to_string()))?,
+        predicted: Some(recorded(&design.predicted).map_err(|e| fail(report_error(&e)))?),
+        relaxed: recorded(&design.relaxed).map_err(|e| fail(report_error(&e)))?,
         warnings: design.warnings.clone(),
         ..StageReport::default()
     };
-    let text = serde_json::to_string_pretty(&stage).map_err(|e| fail(e.to_string()))?;
+    let text = serde_json::to_string_pretty(&stage).map_err(|e| fail(report_error(&e)))?;
     store::write_atomic(&dir.join("report.json"), text.as_bytes())
-        .map_err(|e| fail(format!("{e:#}")))?;
-    report::html::write(dir).map_err(|e| fail(format!("{e:#}")))?;
+        .map_err(|e| fail(report_error(&e)))?;
+    report::html::write(dir).map_err(|e| fail(report_error(&e)))?;
     Ok(Staged {
         id,
         applied: applied_of(id, request, &design.controller, &design.discrete),

@@ -28,7 +28,7 @@ mod job;
 #[cfg(test)]
 mod tests;
 
-pub use job::{DesignJob, RequestError, Staged, record_abort, request, run_design};
+pub use job::{DesignError, DesignJob, RequestError, Staged, record_abort, request, run_design};
 
 use super::refusal::{NotStaged, Refusal};
 use super::restore::{checked_for, coefficients_of};
@@ -430,7 +430,7 @@ impl Retune {
 
     /// The design job of `id` answered: staged (whatever the gate said) or
     /// failed; old stages are pruned.
-    pub fn on_design(&mut self, id: u64, result: Result<Staged, String>) -> Notice {
+    pub fn on_design(&mut self, id: u64, result: Result<Staged, DesignError>) -> Notice {
         self.last_stage = Some(self.store.stage_dir(id));
         let event = match result {
             Ok(staged) => {
@@ -457,7 +457,8 @@ impl Retune {
                 self.state = State::Staged(Box::new(staged));
                 Notice::Staged
             }
-            Err(message) => {
+            Err(e) => {
+                let message = e.to_string();
                 tracing::info!(
                     axis = self.name(),
                     retune_id = id,

@@ -398,9 +398,17 @@ fn an_aborted_experiment_or_a_failed_design_leaves_the_retune_failed_with_its_re
         "not the one running"
     );
     assert!(r.on_experiment_done(id, finished).is_some());
-    assert_eq!(r.on_design(2, Err("no crossover".into())), Notice::Failed);
-    assert!(matches!(r.state(), State::Failed { id: 2, message } if message == "no crossover"));
-    assert_eq!(r.message(), "retune #2 failed: no crossover");
+    assert_eq!(
+        r.on_design(2, Err(DesignError::Gate("no crossover".into()))),
+        Notice::Failed
+    );
+    assert!(
+        matches!(r.state(), State::Failed { id: 2, message } if message == "the gate's checks: no crossover")
+    );
+    assert_eq!(
+        r.message(),
+        "retune #2 failed: the gate's checks: no crossover"
+    );
     let _ = std::fs::remove_dir_all(&state);
 }
 
