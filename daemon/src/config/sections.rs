@@ -402,6 +402,14 @@ impl ApplyConfig {
 }
 
 impl AxisConfig {
+    /// The largest mean |e| over the last second an experiment may start
+    /// from: `tuning.max_start_error`, else a tenth of `safety.max_deviation`.
+    pub fn start_error_limit(&self) -> f64 {
+        self.tuning
+            .max_start_error
+            .unwrap_or(0.1 * self.safety.max_deviation)
+    }
+
     /// Checks the axis's own keys and its `safety`, `tuning` and `apply`
     /// sections; `true` when a bad rate or bad limits end this axis's checks
     /// (no cascading errors).

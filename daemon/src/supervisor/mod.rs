@@ -301,13 +301,9 @@ impl AxisControl {
     /// output may drift by 1 % of the experiment amplitude limit per second.
     fn settled(&self) -> bool {
         let c = &self.retune.axis().config;
-        let settle = c
-            .tuning
-            .max_start_error
-            .unwrap_or(0.1 * c.safety.max_deviation);
         self.handle
             .shared
-            .settled(settle, 0.01 * c.safety.max_amplitude)
+            .settled(c.start_error_limit(), 0.01 * c.safety.max_amplitude)
     }
 
     /// Handles one loop event; returns the IPC event to notify, if any.

@@ -3,23 +3,13 @@
 //! with `--wait`, the validation verdict).
 
 use super::super::progress::ExperimentProgress;
-use super::status_view::StatusView;
+use super::status_view::{StatusView, progress_of};
 use super::wait::{listen, wait_for};
 use super::{CALL_TIMEOUT, SwapArgs, TuneArgs, call, check_name, request};
 use crate::ipc::control::{self, Kind, Outcome, RetuneState, StatusFlag, TuneMethod};
 use anyhow::{Result, bail};
-use fractune_tuning::experiment::{Progress, Stage};
 use serde_json::json;
 use std::time::{Duration, Instant};
-
-/// The running experiment's progress off the wire.
-fn progress_of(r: &control::Response) -> Progress {
-    Progress {
-        stage: Stage::from_code(u8::try_from(r.retune.experiment_stage).unwrap_or(0)),
-        done: r.retune.experiment_done,
-        total: r.retune.experiment_total,
-    }
-}
 
 pub(super) fn tune(prefix: &str, t: &TuneArgs) -> Result<()> {
     use crate::cli::autotune::MethodArg;

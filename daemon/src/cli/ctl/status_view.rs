@@ -4,7 +4,7 @@
 
 use super::super::progress::describe as describe_progress;
 use crate::ipc::control::{self, Checked, Mode, RetuneState, StatusFlag};
-use crate::present::{margin_text, margin_value};
+use crate::present::{margin_value, margin_value_text};
 use fractune_tuning::experiment::{Progress, Stage};
 use serde::Serialize;
 use serde_json::Value;
@@ -132,8 +132,15 @@ pub struct StatusView {
     pub drive: DriveView,
     /// The daemon's message.
     pub message: String,
-    #[serde(skip)]
-    gm: (f64, f64),
+}
+
+/// The running experiment's progress off the wire.
+pub(super) fn progress_of(r: &control::Response) -> Progress {
+    Progress {
+        stage: Stage::from_code(u8::try_from(r.retune.experiment_stage).unwrap_or(0)),
+        done: r.retune.experiment_done,
+        total: r.retune.experiment_total,
+    }
 }
 
 /// A figure off the wire: NaN is "none".
@@ -145,11 +152,7 @@ impl StatusView {
     /// The view of `axis` in the reply `r`.
     pub fn of(axis: &str, r: &control::Response) -> Self {
         let retune = r.retune();
-        let progress = Progress {
-            stage: Stage::from_code(u8::try_from(r.retune.experiment_stage).unwrap_or(0)),
-            done: r.retune.experiment_done,
-            total: r.retune.experiment_total,
-        };
+        let progress = progress_of(r);
         let experiment = (retune == Some(RetuneState::Running) && progress.stage != Stage::None)
             .then(|| ExperimentView {
                 stage: progress.stage,
@@ -207,7 +210,6 @@ impl StatusView {
                 last_error: fractune_drivers::LinkError::from_code(r.drive.last_error).describe(),
             },
             message: control::unpack(&r.message),
-            gm: (r.retune.staged_gm_db, r.retune.staged_gm_decrease_db),
         }
     }
 
@@ -221,8 +223,8 @@ impl StatusView {
         format!(
             "predicted PM {:.2}°, GM {}, gain decrease margin {}",
             self.staged_pm_deg.unwrap_or(f64::NAN),
-            margin_text(given(self.gm.0)),
-            margin_text(given(self.gm.1))
+            margin_value_text(&self.staged_gm_db),
+            margin_value_text(&self.staged_gm_decrease_db)
         )
     }
 
@@ -314,6 +316,12 @@ mod tests {
         assert_eq!(j["staged_pm_deg"], Value::Null);
         assert_eq!(j["staged_gm_db"], "infinite");
         assert_eq!(j["staged_gm_decrease_db"], Value::Null);
+        assert!(
+            v.staged_margins()
+                .ends_with("GM infinite, gain decrease margin unknown"),
+            "{}",
+            v.staged_margins()
+        );
         assert_eq!(j["last_retune_s"], Value::Null);
         assert_eq!(j["experiment"], Value::Null, "no stage reported yet");
         assert_eq!(
@@ -325,10 +333,6 @@ mod tests {
         assert_eq!(j["checked"], "passed");
         assert_eq!(j["timing"]["periods"], 0);
         assert_eq!(j["drive"]["connected"], false);
-        assert!(
-            j.get("gm").is_none(),
-            "internal figures stay out of the JSON"
-        );
         let line = v.to_string();
         assert!(
             line.starts_with("servo              1200 ticks at 1000 Hz"),

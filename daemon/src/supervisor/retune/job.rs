@@ -93,6 +93,11 @@ pub enum DesignError {
     Spawn(String),
 }
 
+/// A stage file that could not be written or serialised.
+fn report_error(e: &dyn std::fmt::Display) -> DesignError {
+    DesignError::Report(format!("{e:#}"))
+}
+
 /// The full experiment request for `axis`, or why it is refused.
 /// `(u0, y_measured, setpoint)` is the operating point now; `noise_sigma`
 /// is the measurement noise the loop sees (a real drive's sets the relay
@@ -262,7 +267,6 @@ pub fn run_design(job: DesignJob) -> Result<Staged, DesignError> {
         );
         e
     };
-    let report_error = |e: &dyn std::fmt::Display| DesignError::Report(format!("{e:#}"));
     let design = autotune::design(&request, finished).map_err(|e| fail(DesignError::Design(e)))?;
     let (plant, checked_on, identified) = match (plant, &design.model) {
         (Some(p), _) => (p, plant_source, None),
@@ -336,7 +340,6 @@ fn stage_unchecked(
     dir: &std::path::Path,
     fail: impl Fn(DesignError) -> DesignError,
 ) -> Result<Staged, DesignError> {
-    let report_error = |e: &dyn std::fmt::Display| DesignError::Report(format!("{e:#}"));
     let gate = judge(
         apply,
         Evidence::Experiment {

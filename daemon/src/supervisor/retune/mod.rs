@@ -310,14 +310,10 @@ impl Retune {
         )
         .map_err(Refusal::BadRequest)?;
         if !at.settled {
-            let c = &self.axis.config;
             return Err(Refusal::NotSettled {
                 axis,
                 mean_error: at.mean_abs_error,
-                limit: c
-                    .tuning
-                    .max_start_error
-                    .unwrap_or(0.1 * c.safety.max_deviation),
+                limit: self.axis.config.start_error_limit(),
             });
         }
         let mut running = AnyExperiment::start(&request, u0, y0).map_err(Refusal::Experiment)?;
@@ -599,11 +595,8 @@ impl Retune {
             std::mem::replace(&mut c.standing, standing),
         );
         c.previous = Some(before);
-        match self.store.save(applied, ControllerEvent::Apply) {
-            Ok(saved) => {
-                c.current = saved;
-                c.persisted_id = id;
-                c.persisted = true;
+        match self.persist(applied, ControllerEvent::Apply) {
+            Ok(()) => {
                 self.outcome = Outcome {
                     code: WireOutcome::Applied,
                     id,
@@ -615,14 +608,9 @@ impl Retune {
                 };
             }
             Err(e) => {
-                c.persisted = false;
-                self.outcome = Outcome {
-                    code: WireOutcome::NotPersisted,
-                    id,
-                };
                 self.last_event = format!(
-                    "applied #{id} but NOT persisted ({e:#}): a restart would run #{}",
-                    c.persisted_id
+                    "applied #{id} but NOT persisted ({e}): a restart would run #{}",
+                    self.controllers.persisted_id
                 );
                 tracing::error!("axis {}: {}", self.name(), self.last_event);
             }
@@ -715,27 +703,13 @@ impl Retune {
         self.end_window(from, event_name, what.clone());
         self.outcome = Outcome { code, id: from };
         self.last_event = format!("{what}: #{from} → #{to}");
-        let c = &mut self.controllers;
-        c.standing = back_standing;
-        match self.store.save(back.clone(), event) {
-            Ok(saved) => {
-                c.current = saved;
-                c.persisted_id = to;
-                c.persisted = true;
-            }
-            Err(e) => {
-                c.current = back;
-                c.persisted = c.persisted_id == to;
-                self.outcome = Outcome {
-                    code: WireOutcome::NotPersisted,
-                    id: to,
-                };
-                self.last_event = format!(
-                    "{what}: #{from} → #{to}, NOT persisted ({e:#}): a restart would run #{}",
-                    c.persisted_id
-                );
-                tracing::error!("axis {}: {}", self.name(), self.last_event);
-            }
+        self.controllers.standing = back_standing;
+        if let Err(e) = self.persist(back, event) {
+            self.last_event = format!(
+                "{what}: #{from} → #{to}, NOT persisted ({e}): a restart would run #{}",
+                self.controllers.persisted_id
+            );
+            tracing::error!("axis {}: {}", self.name(), self.last_event);
         }
         tracing::info!(
             axis = self.name(),
@@ -745,6 +719,32 @@ impl Retune {
             self.name()
         );
         true
+    }
+
+    /// Makes `a` (put in place by `event`) the running controller and stores
+    /// it: a restart then runs it. If the store fails the loop still runs it,
+    /// the outcome is `not-persisted` and the error comes back for the
+    /// event's message.
+    fn persist(&mut self, a: AppliedController, event: ControllerEvent) -> Result<(), String> {
+        let id = a.id;
+        let c = &mut self.controllers;
+        match self.store.save(a.clone(), event) {
+            Ok(saved) => {
+                c.current = saved;
+                c.persisted_id = id;
+                c.persisted = true;
+                Ok(())
+            }
+            Err(e) => {
+                c.current = a;
+                c.persisted = c.persisted_id == id;
+                self.outcome = Outcome {
+                    code: WireOutcome::NotPersisted,
+                    id,
+                };
+                Err(format!("{e:#}"))
+            }
+        }
     }
 
     /// The axis went to its safe state (`why` in words): a validation window
