@@ -99,6 +99,16 @@ pub enum DriverError {
         /// The id given.
         node: u8,
     },
+    /// An EDS / DCF (CiA 306) that cannot be read as one.
+    #[error("{path}:{line}: {reason}")]
+    Eds {
+        /// The file.
+        path: String,
+        /// The line (1-based).
+        line: usize,
+        /// What is wrong there.
+        reason: String,
+    },
     /// A value cannot be represented on the wire.
     #[error("{what}: {value} cannot be sent ({reason})")]
     Range {

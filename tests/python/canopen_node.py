@@ -1,19 +1,32 @@
 """A CiA 402 drive built on a third-party CANopen stack, for the vcan suite.
 
 Usage: canopen_node.py IFACE NODE SECONDS REPORT [--mode torque|position|velocity]
-       [--mapping predefined|standard] [--fault START:DURATION] [--stop-heartbeat AT]
+       [--mapping predefined|standard] [--eds FILE] [--fault START:DURATION]
+       [--stop-heartbeat AT] [--signal-node N]
+
+NODE may be several ids (`21,22,23`), with one --mode and --eds for all or
+one each (comma-separated): several nodes in one process on one network
+(one `import canopen`: in an emulated guest that alone takes seconds), and
+REPORT then holds one report per node id. SIGUSR1 stops the heartbeat of
+--signal-node (default: every node) at once, its PDOs go on, as
+--stop-heartbeat does at AT seconds; SIGTERM ends it early, with the report.
 
 The Python `canopen` package's LocalNode (its object dictionary, SDO server
 and NMT slave with the heartbeat producer), driven by python-can on IFACE.
-What a CiA 402 node adds is written here from the CiA 301 / CiA 402 texts,
-not from fractune's master:
+Its object dictionary is built here, or with `--eds FILE` read by
+python-canopen from that EDS (CiA 306): the same file the master checks its
+configuration against, written by neither. What a CiA 402 node adds is
+written here from the CiA 301 / CiA 402 texts, not from fractune's master:
 
 - PDO parameters 0x1400/0x1600 (RPDO1) and 0x1800/0x1A00 (TPDO1): the
   mapping may change only while the PDO is invalid (COB-ID bit 31) and its
-  count is 0 (else abort 0x08000022), only with mappable objects at their
-  CiA 402 sizes (0x06040041), at most 64 bits (0x06040042). `predefined`
-  boots with the CiA 402 predefined mapping (controlword / statusword only),
-  `standard` with the mapping of its mode already in place.
+  count is 0 (else abort 0x08000022), only with objects the dictionary
+  marks mappable, at their sizes (0x06040041), at most 64 bits (0x06040042)
+  and at most as many entries as the mapping record has (0x06090030).
+  `predefined` boots with the CiA 402 predefined mapping (controlword /
+  statusword only), `standard` with the mapping of its mode already in place.
+- 0x6060 accepts only a mode 0x6502 (supported drive modes) lists
+  (abort 0x06090030).
 - RPDO1 as mapped (a wrong length: EMCY 0x8210 shorter, 0x8220 longer, not
   processed), TPDO1 as mapped on every SYNC (transmission types 1-240).
 - The CiA 402 power state machine (CiA 402 figure 10, table 7 commands);
@@ -21,17 +34,30 @@ not from fractune's master:
   gone (an injected fault: EMCY 0x2310).
 - The master heartbeat consumer 0x1016:1 with 0x6007 = 1: a lost master
   heartbeat in operation enabled is a fault (EMCY 0x8130).
-- A plant: 0.55 / (s (0.15 s + 1)) (the e2e tests' servo4), y as the actual
-  value of the mode (10^-3 for the 16-bit torque objects, 10^-4 otherwise).
+- A motor and the drive's own loops, as a drive in each cyclic synchronous
+  mode closes them: the velocity answers the torque as 0.55 / (T s + 1)
+  (T = --motor-tau, 0.15 s: the e2e tests' servo4 with its integrator, the
+  position; 0.6 s: the relay paper's servo); in velocity mode a PI velocity
+  loop whose zero cancels that pole (the velocity follows its target as
+  1 / (T s + 1)); in position mode a P position loop around it (gain
+  1 / (4 T): critically damped); in torque mode the target torque
+  is the torque. Position 0x6064, velocity 0x606C and torque 0x6077 are the
+  motor's own (10^-3 for the 16-bit torque objects, 10^-4 otherwise),
+  whatever the mode.
 
 After SECONDS it writes REPORT (JSON): the mapping it ended with, the master
 heartbeat gaps (ms), fault resets received, EMCY codes sent, RPDO length
-errors, RPDOs and TPDOs seen, the last statusword.
+errors, RPDOs, SYNCs and TPDOs seen, the last statusword, and the motor's
+final position, velocity and torque.
 """
 
 import argparse
 import json
+import logging
+import signal
+import socket
 import struct
+import sys
 import threading
 import time
 
@@ -62,6 +88,12 @@ TRANSMIT = {STATUSWORD, 0x6064, 0x606C, 0x6077}
 MODES = {"position": (8, 0x607A, 0x6064), "velocity": (9, 0x60FF, 0x606C),
          "torque": (10, 0x6071, 0x6077)}
 SIGNED = {I8, I16, I32}
+BITS = {I8: 8, U8: 8, I16: 16, U16: 16, I32: 32, U32: 32}
+# 0x6502 bits of the cyclic synchronous modes (CiA 402 §6.2.4).
+SUPPORTED_BIT = {8: 7, 9: 8, 10: 9}
+
+# The drive's own loops (see the module text); --motor-tau sets MOTOR_T.
+MOTOR_GAIN, MOTOR_T = 0.55, 0.15
 
 
 def var(name, index, sub, dtype, default, access="rw"):
@@ -101,24 +133,35 @@ def dictionary(node_id, mode, mapping):
             m.add_member(var(f"Mapped object {k}", mp, k, U32, value))
         d.add_object(m)
     for index, (name, dtype, _) in OBJECTS.items():
-        d.add_object(var(name, index, 0, dtype, 0))
+        v = var(name, index, 0, dtype, 0)
+        v.pdo_mappable = index in RECEIVE | TRANSMIT
+        d.add_object(v)
+    # Every cyclic synchronous mode (CiA 402 0x6502 bits 7-9).
+    d.add_object(var("Supported drive modes", 0x6502, 0, U32, 0x380, "ro"))
     return d
 
 
 class Drive:
     """The CiA 402 side of the node, on top of the LocalNode."""
 
-    def __init__(self, args):
+    def __init__(self, args, network, node_id, mode, eds):
         self.args = args
-        self.network = canopen.Network()
-        self.node = canopen.LocalNode(args.node, dictionary(args.node, args.mode, args.mapping))
+        self.id = node_id
+        self.network = network
+        source = eds or dictionary(node_id, mode, args.mapping)
+        self.node = canopen.LocalNode(node_id, source)
+        self.od = self.node.object_dictionary
+        self.memo = {}
         self.node.add_write_callback(self.on_write)
         self.network.add_node(self.node)
         self.lock = threading.Lock()
         self.state = "switch on disabled"
         self.last_cw = 0
         self.command = 0.0
-        self.y, self.v = 0.0, 0.0
+        self.mode = MODES[mode][0]
+        self.p, self.v, self.torque, self.v_integral = 0.0, 0.0, 0.0, 0.0
+        self.syncs = 0
+        self.bus_time = 0.0
         self.fault_cause = False
         self.master_seen = None
         self.master_times = []
@@ -132,9 +175,19 @@ class Drive:
 
     # -- object dictionary ----------------------------------------------
     def raw(self, index, sub=0):
-        o = self.node.object_dictionary[index]
-        v = o if isinstance(o, od.ODVariable) else o[sub]
-        return v.decode_raw(self.node.get_data(index, sub))
+        """A value as stored, memoised: on_write keeps the memo true (a
+        python-canopen read costs more than an emulated guest can spare at
+        every SYNC for several nodes)."""
+        key = (index, sub)
+        v = self.memo.get(key)
+        if v is None:
+            v = self.var(index, sub).decode_raw(self.node.get_data(index, sub))
+            self.memo[key] = v
+        return v
+
+    def var(self, index, sub):
+        o = self.od[index]
+        return o if isinstance(o, od.ODVariable) else o[sub]
 
     def pdo(self, comm, mp):
         cob = self.raw(comm, 1)
@@ -142,8 +195,41 @@ class Drive:
         entries = [self.raw(mp, k) for k in range(1, count + 1)]
         return cob, self.raw(comm, 2), entries
 
+    def size(self, index):
+        """The object's length in bits, from the dictionary (None: no such object)."""
+        if index not in self.od:
+            return None
+        o = self.od[index]
+        return BITS.get(o.data_type) if isinstance(o, od.ODVariable) else None
+
+    def mappable(self, entry, allowed):
+        obj, size = entry >> 16, entry & 0xFF
+        if obj not in allowed or (entry >> 8) & 0xFF or self.size(obj) != size:
+            return False
+        return self.od[obj].pdo_mappable
+
+    def max_entries(self, mp):
+        """How many objects the mapping record holds (its highest sub-index)."""
+        return max(k for k in self.od[mp].subindices if k > 0)
+
+    def signed(self, index):
+        return self.od[index].data_type in SIGNED
+
     def on_write(self, index, subindex, data, **_):
+        """A download: refused by check_write (an abort), or stored."""
+        self.check_write(index, subindex, data)
+        self.memo[(index, subindex)] = self.var(index, subindex).decode_raw(data)
+
+    def check_write(self, index, subindex, data):
         """CiA 301 §7.4.8: when and what a PDO mapping may become."""
+        if index == 0x6060:
+            code = struct.unpack("<b", data[:1])[0]
+            if 0x6502 in self.od and code in SUPPORTED_BIT:
+                if not self.raw(0x6502) >> SUPPORTED_BIT[code] & 1:
+                    raise SdoAbortedError(0x06090030)
+            if code in SUPPORTED_BIT:
+                self.mode = code
+            return
         for comm, mp, allowed in ((0x1400, 0x1600, RECEIVE), (0x1800, 0x1A00, TRANSMIT)):
             valid = not (self.raw(comm, 1) & 0x80000000)
             if index == comm and subindex == 1:
@@ -156,23 +242,20 @@ class Drive:
                 raise SdoAbortedError(0x08000022)
             if subindex == 0:
                 n = data[0]
-                if n > 8:
+                if n > self.max_entries(mp):
                     raise SdoAbortedError(0x06090030)
                 bits = 0
                 for k in range(1, n + 1):
                     entry = self.raw(mp, k)
-                    obj, size = entry >> 16, entry & 0xFF
-                    if obj not in allowed or OBJECTS[obj][2] != size:
+                    if not self.mappable(entry, allowed):
                         raise SdoAbortedError(0x06040041)
-                    bits += size
+                    bits += entry & 0xFF
                 if bits > 64:
                     raise SdoAbortedError(0x06040042)
             else:
                 if self.raw(mp, 0) != 0:
                     raise SdoAbortedError(0x08000022)
-                entry = struct.unpack("<I", data)[0]
-                obj, size = entry >> 16, entry & 0xFF
-                if obj not in allowed or OBJECTS[obj][2] != size or (entry >> 8) & 0xFF:
+                if not self.mappable(struct.unpack("<I", data)[0], allowed):
                     raise SdoAbortedError(0x06040041)
 
     # -- CiA 402 power state machine (drive side) ------------------------
@@ -217,7 +300,29 @@ class Drive:
 
     # -- process data -----------------------------------------------------
     def unit(self, index):
-        return 1e-3 if OBJECTS[index][2] == 16 else 1e-4
+        return 1e-3 if self.size(index) == 16 else 1e-4
+
+    def actual(self, index):
+        """The motor's own value behind an actual-value object."""
+        return {0x6064: self.p, 0x606C: self.v, 0x6077: self.torque}.get(index, 0.0)
+
+    def advance(self, dt, enabled):
+        """The motor and the drive's loops over dt (1 ms steps)."""
+        steps = max(1, round(dt / 0.001))
+        h = dt / steps
+        for _ in range(steps):
+            if not enabled:
+                self.torque, self.v_integral = 0.0, 0.0
+            elif self.mode == 10:
+                self.torque = self.command
+            else:
+                tau = self.args.motor_tau
+                target = self.command if self.mode == 9 else (self.command - self.p) / (4 * tau)
+                e = target - self.v
+                self.v_integral += h * e
+                self.torque = (e + self.v_integral / tau) / MOTOR_GAIN
+            self.v += h * (MOTOR_GAIN * self.torque - self.v) / self.args.motor_tau
+            self.p += h * self.v
 
     def on_rpdo(self, can_id, data, timestamp):
         if self.node.nmt.state != "OPERATIONAL":
@@ -240,16 +345,18 @@ class Drive:
         with self.lock:
             for e in entries:
                 obj, n = e >> 16, (e & 0xFF) // 8
-                raw = int.from_bytes(data[at:at + n], "little", signed=OBJECTS[obj][1] in SIGNED)
+                raw = int.from_bytes(data[at:at + n], "little", signed=self.signed(obj))
                 at += n
                 if obj == CONTROLWORD:
                     self.on_controlword(raw)
-                elif obj == MODES[self.args.mode][1]:
+                elif obj == {8: 0x607A, 9: 0x60FF, 10: 0x6071}.get(self.mode):
                     self.command = raw * self.unit(obj)
 
     def on_sync(self, can_id, data, timestamp):
         if self.node.nmt.state != "OPERATIONAL":
             return
+        self.syncs += 1
+        self.bus_time = max(self.bus_time, timestamp)
         cob, kind, entries = self.pdo(0x1800, 0x1A00)
         if cob & 0x80000000 or not 1 <= kind <= 240:
             return
@@ -261,10 +368,21 @@ class Drive:
                     v = self.statusword()
                 else:
                     lo, hi = -(1 << (8 * n - 1)), (1 << (8 * n - 1)) - 1
-                    v = max(lo, min(hi, round(self.y / self.unit(obj))))
-                out += v.to_bytes(n, "little", signed=OBJECTS[obj][1] in SIGNED)
+                    v = max(lo, min(hi, round(self.actual(obj) / self.unit(obj))))
+                out += v.to_bytes(n, "little", signed=self.signed(obj))
         self.tpdos += 1
         self.network.send_message(cob & 0x7FF, out)
+
+    def master_lost(self, now, limit):
+        """No master heartbeat for `limit` of bus time: the kernel stamps of
+        the frames this process has handled (the SYNCs go on while only the
+        heartbeat stops), so a process running behind its queue in an
+        emulated guest is not a master gone; five limits of wall time
+        without one (the whole master gone, no SYNC either) is a loss too."""
+        stamps = self.master_times
+        if stamps and self.bus_time - stamps[-1] > limit:
+            return True
+        return now - self.master_seen > 5 * limit
 
     def on_master_heartbeat(self, can_id, data, timestamp):
         self.master_seen = time.monotonic()
@@ -273,47 +391,49 @@ class Drive:
         self.master_times.append(timestamp)
 
     # -- time --------------------------------------------------------------
-    def run(self):
-        a = self.args
-        self.network.connect(interface="socketcan", channel=a.iface)
-        self.network.subscribe(0x200 + a.node, self.on_rpdo)
+    def begin(self):
+        self.network.subscribe(0x200 + self.id, self.on_rpdo)
         self.network.subscribe(0x080, self.on_sync)
-        self.network.send_message(0x700 + a.node, [0])  # boot-up
+        self.network.send_message(0x700 + self.id, [0])  # boot-up
         self.node.nmt.state = "PRE-OPERATIONAL"
-        consumer_id = None
-        fault = [float(x) for x in a.fault.split(":")] if a.fault else None
-        last = time.monotonic()
-        stopped_heartbeat = False
-        while time.monotonic() - self.start < a.seconds:
-            time.sleep(0.001)
-            now = time.monotonic()
-            t = now - self.start
-            dt, last = min(now - last, 0.01), now
-            with self.lock:
-                u = self.command if self.state == "operation enabled" else 0.0
-                steps = max(1, int(dt / 0.0005))
-                h = dt / steps
-                for _ in range(steps):
-                    self.v += h * (0.55 * u - self.v) / 0.15
-                    self.y += h * self.v
-                cause = fault is not None and fault[0] <= t < fault[0] + fault[1]
-                self.fault_cause = cause
-                if cause:
-                    self.fault(0x2310)
-                consumer = self.raw(0x1016, 1)
-                if consumer and (consumer >> 16) != consumer_id:
-                    consumer_id = consumer >> 16
-                    self.network.subscribe(0x700 + consumer_id, self.on_master_heartbeat)
-                    self.master_seen = now
-                limit = (consumer & 0xFFFF) / 1000.0
-                if (limit and self.raw(0x6007) == 1 and self.state == "operation enabled"
-                        and self.master_seen and now - self.master_seen > limit):
-                    self.fault(0x8130)
-            if a.stop_heartbeat is not None and t >= a.stop_heartbeat and not stopped_heartbeat:
-                stopped_heartbeat = True
-                self.node.nmt.stop_heartbeat()
-        gaps = [1e3 * (b - a_) for a_, b in zip(self.master_times, self.master_times[1:])]
-        report = {
+        self.consumer_id = None
+        self.fault_window = ([float(x) for x in self.args.fault.split(":")]
+                             if self.args.fault else None)
+        self.heartbeat_stopped = False
+
+    def step(self, now, dt, stop_heartbeat):
+        t = now - self.start
+        fault = self.fault_window
+        with self.lock:
+            self.advance(dt, self.state == "operation enabled")
+            cause = fault is not None and fault[0] <= t < fault[0] + fault[1]
+            self.fault_cause = cause
+            if cause:
+                self.fault(0x2310)
+            consumer = self.raw(0x1016, 1) if 0x1016 in self.od else 0
+            if consumer and (consumer >> 16) != self.consumer_id:
+                self.consumer_id = consumer >> 16
+                self.network.subscribe(0x700 + self.consumer_id, self.on_master_heartbeat)
+                self.master_seen = now
+            limit = (consumer & 0xFFFF) / 1000.0
+            abort = self.raw(0x6007) if 0x6007 in self.od else 0
+            if (limit and abort == 1 and self.state == "operation enabled"
+                    and self.master_seen and self.master_lost(now, limit)):
+                if self.state != "fault":
+                    stamps = self.master_times
+                    print(f"canopen_node {self.id}: master heartbeat lost: "
+                          f"{len(stamps)} seen, the last {self.bus_time - stamps[-1] if stamps else None} s "
+                          f"of bus time and {now - self.master_seen:.3f} s ago, limit {limit} s",
+                          file=sys.stderr, flush=True)
+                self.fault(0x8130)
+        at = self.args.stop_heartbeat
+        if (stop_heartbeat or (at is not None and t >= at)) and not self.heartbeat_stopped:
+            self.heartbeat_stopped = True
+            self.node.nmt.stop_heartbeat()
+
+    def report(self):
+        gaps = [1e3 * (b - a) for a, b in zip(self.master_times, self.master_times[1:])]
+        return {
             "rpdo_mapping": self.pdo(0x1400, 0x1600)[2],
             "tpdo_mapping": self.pdo(0x1800, 0x1A00)[2],
             "rpdo_transmission": self.raw(0x1400, 2),
@@ -326,23 +446,82 @@ class Drive:
             "tpdos": self.tpdos,
             "statusword": self.statusword(),
             "mode": self.raw(0x6060),
+            "syncs": self.syncs,
+            "position": self.p,
+            "velocity": self.v,
+            "torque": self.torque,
         }
-        with open(a.report, "w") as f:
-            json.dump(report, f)
-        self.network.disconnect()
+
+
+def run(args):
+    """Every node of NODE on one network, stepped together."""
+    # python-canopen logs a callback's exception and goes on: show it.
+    logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
+    ids = [int(n) for n in args.node.split(",")]
+    modes = args.mode.split(",")
+    eds = args.eds.split(",") if args.eds else [None]
+    if len(modes) == 1:
+        modes *= len(ids)
+    if len(eds) == 1:
+        eds *= len(ids)
+    if not len(ids) == len(modes) == len(eds) or any(m not in MODES for m in modes):
+        raise SystemExit("canopen_node.py: one --mode (and --eds) for all nodes or one each")
+    network = canopen.Network()
+    # The kernel passes only what these nodes answer to (NMT, SYNC, their
+    # RPDOs and SDO requests, every heartbeat for the master's): the other
+    # nodes' TPDOs and SDO replies never reach this process.
+    wanted = [0x000, 0x080] + [base + n for n in ids for base in (0x200, 0x600)]
+    filters = [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in wanted]
+    filters.append({"can_id": 0x700, "can_mask": 0x780, "extended": False})
+    network.connect(interface="socketcan", channel=args.iface, can_filters=filters)
+    # A receive queue for seconds of traffic: an emulated guest may stall this
+    # process that long, and a full socket drops frames (a master heartbeat
+    # among them) without a word.
+    # SO_RCVBUFFORCE (root, as in the vcan guest) passes net.core.rmem_max.
+    sock = network.bus.socket
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, getattr(socket, "SO_RCVBUFFORCE", 33), 8 << 20)
+    except OSError:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)
+    drives = [Drive(args, network, n, m, e) for n, m, e in zip(ids, modes, eds)]
+    for d in drives:
+        d.begin()
+    # SIGUSR1: the heartbeat of --signal-node (default: every node) stops
+    # now, its PDOs go on; SIGTERM: end now, with the report.
+    stop_now, ended = [], []
+    signal.signal(signal.SIGUSR1, lambda *_: stop_now.append(True))
+    signal.signal(signal.SIGTERM, lambda *_: ended.append(True))
+    start = min(d.start for d in drives)
+    last = time.monotonic()
+    while time.monotonic() - start < args.seconds and not ended:
+        # 10 ms steps (several nodes share an emulated guest's vCPUs); a late
+        # wake-up is caught up (up to 50 ms) so the motors keep wall time.
+        time.sleep(0.01)
+        now = time.monotonic()
+        dt, last = min(now - last, 0.05), now
+        for d in drives:
+            d.step(now, dt, bool(stop_now) and args.signal_node in (None, d.id))
+    reports = {str(d.id): d.report() for d in drives}
+    with open(args.report, "w") as f:
+        json.dump(reports[str(ids[0])] if len(ids) == 1 else reports, f)
+    network.disconnect()
 
 
 def main():
     p = argparse.ArgumentParser()
     p.add_argument("iface")
-    p.add_argument("node", type=int)
+    p.add_argument("node", help="a node id, or several: 21,22,23")
     p.add_argument("seconds", type=float)
     p.add_argument("report")
-    p.add_argument("--mode", default="torque", choices=sorted(MODES))
+    p.add_argument("--mode", default="torque", help="torque|position|velocity, or one per node")
     p.add_argument("--mapping", default="predefined", choices=["predefined", "standard"])
+    p.add_argument("--eds", help="build the object dictionary from this EDS (CiA 306)")
     p.add_argument("--fault")
     p.add_argument("--stop-heartbeat", type=float)
-    Drive(p.parse_args()).run()
+    p.add_argument("--signal-node", type=int, help="the node SIGUSR1 silences (default: all)")
+    p.add_argument("--motor-tau", type=float, default=MOTOR_T,
+                   help="the motor's time constant (s): 0.15 is servo4, 0.6 the relay paper's servo")
+    run(p.parse_args())
 
 
 if __name__ == "__main__":

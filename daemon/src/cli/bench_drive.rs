@@ -108,6 +108,7 @@ pub fn run(a: &DriveArgs) -> Result<()> {
                     interface: a.interface.clone(),
                     node,
                     mode: Mode::Torque,
+                    feedback: Mode::Torque.own_feedback(),
                     sync: true,
                     period,
                     heartbeat_ms: 100,

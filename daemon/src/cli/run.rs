@@ -84,6 +84,14 @@ pub fn check(a: CheckConfigArgs) -> Result<()> {
             standing.describe()
         );
     }
+    for axis in axes {
+        if let Some(structure) = axis.config.drive.structure() {
+            println!("axis {}: {structure}", axis.config.name);
+        }
+    }
+    for bus in &loaded.buses {
+        println!("bus: {bus}");
+    }
     for w in &loaded.warnings {
         println!("warning: {w}");
     }

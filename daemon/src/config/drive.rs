@@ -46,6 +46,12 @@ pub struct CanopenConfig {
     pub node_id: u8,
     /// `position`, `velocity` or `torque` (cyclic synchronous modes 8, 9, 10).
     pub mode: fractune_drivers::can::cia402::Mode,
+    /// The actual value the loop closes on: `position` (0x6064), `velocity`
+    /// (0x606C) or `torque` (0x6077); none: the mode's own. A position loop
+    /// over a drive in velocity mode: `mode = "velocity"`, `feedback =
+    /// "position"`.
+    #[serde(default)]
+    pub feedback: Option<fractune_drivers::can::cia402::Feedback>,
     /// Produce SYNC after each RPDO (off: another master produces it).
     #[serde(default = "default_sync")]
     pub sync: bool,
@@ -71,6 +77,18 @@ pub struct CanopenConfig {
     /// A model of the plant for the gate (as for Modbus drives).
     #[serde(default)]
     pub model: Option<String>,
+    /// The node's EDS or DCF (CiA 306): the configuration is checked
+    /// against it before the node is touched (a relative path is taken
+    /// from the working directory, as `model` is).
+    #[serde(default)]
+    pub eds: Option<PathBuf>,
+}
+
+impl CanopenConfig {
+    /// The configured feedback, else the mode's own actual value.
+    pub fn feedback(&self) -> fractune_drivers::can::cia402::Feedback {
+        self.feedback.unwrap_or(self.mode.own_feedback())
+    }
 }
 
 /// `[axis.drive]` of a raw-frame CAN drive.
@@ -300,13 +318,8 @@ impl DriveConfig {
             DriveConfig::Canopen(c) => {
                 let model = load_model(c.model.as_deref(), bad);
                 let link = canopen_link(c, a, bad);
-                if let (Some(rate), Some(_), true) = (c.bitrate, &link, rate_ok(a)) {
-                    bus_loads.push(BusLoad {
-                        interface: c.interface.clone(),
-                        bitrate: rate,
-                        rate_hz: a.rate_hz,
-                        axis: a.name.clone(),
-                    });
+                if let (Some(l), true) = (&link, rate_ok(a)) {
+                    bus_loads.push(BusLoad::of(l, c.bitrate, a));
                 }
                 (model, link.map(Backend::Cia402))
             }
@@ -362,6 +375,14 @@ impl DriveConfig {
                 m.port.as_deref().unwrap_or(Path::new("?")).display(),
                 m.unit_id
             ),
+            // A feedback other than the mode's own is another loop: a
+            // controller checked for one is not for the other.
+            DriveConfig::Canopen(c) if c.feedback() != c.mode.own_feedback() => format!(
+                "canopen {} node {} ({})",
+                c.interface,
+                c.node_id,
+                c.mode.structure(c.feedback())
+            ),
             DriveConfig::Canopen(c) => format!("canopen {} node {}", c.interface, c.node_id),
             DriveConfig::CanRaw(c) => format!(
                 "can-raw {} id {:#x}{}",
@@ -370,6 +391,26 @@ impl DriveConfig {
                 if c.command.extended { " (29-bit)" } else { "" }
             ),
         }
+    }
+
+    /// The control structure of a CiA 402 drive in words, with the objects
+    /// its PDOs carry: `canopen can0 node 5: position loop over cyclic
+    /// synchronous velocity: RPDO1 0x6040 + 0x60ff, TPDO1 0x6041 + 0x6064`
+    /// (`None`: another kind).
+    pub fn structure(&self) -> Option<String> {
+        let DriveConfig::Canopen(c) = self else {
+            return None;
+        };
+        use fractune_drivers::can::pdo;
+        let feedback = c.feedback();
+        Some(format!(
+            "canopen {} node {}: {}: RPDO1 0x6040 + {:#06x}, TPDO1 0x6041 + {:#06x}",
+            c.interface,
+            c.node_id,
+            c.mode.structure(feedback),
+            pdo::target_of(c.mode).object.index,
+            pdo::actual(feedback).object.index
+        ))
     }
 
     /// What this drive takes for itself and no other axis may take too: a
@@ -553,10 +594,28 @@ pub(super) fn canopen_link(
             ),
         );
     }
+    let feedback = c.feedback();
+    if !c.mode.admits(feedback) {
+        bad(
+            "drive.feedback",
+            format!(
+                "\"{}\" under mode = \"{}\" closes no loop the drive leaves open: \
+                 position mode takes position feedback, velocity mode position or \
+                 velocity, torque mode any",
+                feedback.name(),
+                c.mode.name()
+            ),
+        );
+        return None;
+    }
+    if let Some(path) = &c.eds {
+        check_eds(path, c, a, feedback, bad);
+    }
     let s = fractune_drivers::can::master::Cia402Settings {
         interface: c.interface.clone(),
         node: c.node_id,
         mode: c.mode,
+        feedback,
         sync: c.sync,
         period: loop_period(a),
         heartbeat_ms: c.heartbeat_ms,
@@ -575,6 +634,44 @@ pub(super) fn canopen_link(
     }
 }
 
+/// Checks a CiA 402 axis against its node's EDS: each refusal is reported
+/// as `drive.eds` with the file, its line and the object.
+fn check_eds(
+    path: &Path,
+    c: &CanopenConfig,
+    a: &AxisConfig,
+    feedback: fractune_drivers::can::cia402::Feedback,
+    bad: &mut dyn FnMut(&str, String),
+) {
+    use fractune_drivers::can::eds::{Demand, Eds};
+    let text = match crate::inputs::read_text(path, crate::inputs::Limit::Config) {
+        Ok(t) => t,
+        Err(e) => return bad("drive.eds", format!("{e:#}")),
+    };
+    let eds = match Eds::parse(&text, &path.display().to_string()) {
+        Ok(e) => e,
+        Err(e) => return bad("drive.eds", e.to_string()),
+    };
+    let counts = [a.output_min, a.output_max].map(|u| (u / c.command_scale).round());
+    let demand = Demand {
+        node: c.node_id,
+        mode: c.mode,
+        feedback,
+        target_counts: (counts[0].min(counts[1]), counts[0].max(counts[1])),
+        master_heartbeat: c.master_heartbeat_ms > 0,
+    };
+    for r in eds.check(&demand) {
+        let line = r.line.map_or(String::new(), |l| format!("{l}:"));
+        let object = r
+            .object
+            .map_or(String::new(), |o| format!(" object {o:#06x}:"));
+        bad(
+            "drive.eds",
+            format!("{}:{line}{object} {}", path.display(), r.reason),
+        );
+    }
+}
+
 /// Bits on the wire of a classic data frame with `bytes` of data: 47 of
 /// frame overhead (11-bit id) and the data, plus ~20 % worst-case stuffing.
 pub(super) fn frame_bits(bytes: u32) -> f64 {
@@ -586,38 +683,134 @@ pub(super) fn frame_bits(bytes: u32) -> f64 {
 pub struct BusLoad {
     /// The CAN interface.
     pub interface: String,
-    /// Its configured bit rate (bit/s).
-    pub bitrate: u32,
-    /// The axis's loop rate (Hz): one RPDO, SYNC and TPDO per tick.
+    /// Its configured bit rate (bit/s; none: not checked, e.g. vcan).
+    pub bitrate: Option<u32>,
+    /// The axis's loop rate (Hz): one RPDO and TPDO per tick.
     pub rate_hz: f64,
     /// The axis.
     pub axis: String,
+    /// Its node.
+    pub node: u8,
+    /// Bytes of its RPDO1 and TPDO1 (controlword / statusword and the
+    /// mapped object at its CiA 402 size).
+    pub pdo_bytes: [u32; 2],
+    /// Whether its master takes part in the bus's SYNC.
+    pub sync: bool,
+    /// The node's heartbeat period (ms).
+    pub heartbeat_ms: u16,
+    /// Our heartbeat for it: node id and period (ms).
+    pub master_heartbeat: Option<(u8, u16)>,
 }
 
-/// The bus budget of the CiA 402 axes sharing an interface: per tick an
-/// RPDO (6 bytes), SYNC (0) and a TPDO (6). Above the bit rate is an error,
-/// above 70 % a warning (heartbeats, EMCY and SDO need the rest).
+impl BusLoad {
+    fn of(
+        s: &fractune_drivers::can::master::Cia402Settings,
+        bitrate: Option<u32>,
+        a: &AxisConfig,
+    ) -> Self {
+        use fractune_drivers::can::pdo;
+        let bytes = |entries: &[pdo::Entry]| pdo::length(entries) as u32;
+        BusLoad {
+            interface: s.interface.clone(),
+            bitrate,
+            rate_hz: a.rate_hz,
+            axis: a.name.clone(),
+            node: s.node,
+            pdo_bytes: [
+                bytes(&[pdo::CONTROLWORD, pdo::target_of(s.mode)]),
+                bytes(&[pdo::STATUSWORD, pdo::actual(s.feedback)]),
+            ],
+            sync: s.sync,
+            heartbeat_ms: s.heartbeat_ms,
+            master_heartbeat: (s.master_heartbeat_ms > 0)
+                .then_some((s.master_node, s.master_heartbeat_ms)),
+        }
+    }
+}
+
+/// The bus budget of the CiA 402 axes sharing an interface: per period one
+/// SYNC for the bus (not one per axis), each node's RPDO and TPDO at their
+/// mapped sizes, each node's heartbeat and one master heartbeat per id.
+/// Above the bit rate is an error, above 70 % a warning (EMCY and SDO need
+/// the rest); every bus gets a line in `summaries` (`check-config` prints
+/// them). The axes that share a bus's SYNC must share its period, and one
+/// master node id must beat at one period.
 pub(super) fn check_bus_loads(
     loads: &[BusLoad],
     source: &str,
     errors: &mut Vec<String>,
     warnings: &mut Vec<String>,
+    summaries: &mut Vec<String>,
 ) {
     let mut interfaces: Vec<&str> = loads.iter().map(|l| l.interface.as_str()).collect();
     interfaces.sort_unstable();
     interfaces.dedup();
     for iface in interfaces {
         let on: Vec<_> = loads.iter().filter(|l| l.interface == iface).collect();
-        let bitrate = on.iter().map(|l| l.bitrate).min().unwrap_or(1).max(1);
-        let bits_per_s: f64 = on
+        let names = |ls: &[&BusLoad], rate: bool| {
+            ls.iter()
+                .map(|l| {
+                    if rate {
+                        format!("{} ({} Hz)", l.axis, l.rate_hz)
+                    } else {
+                        format!("{} (node {})", l.axis, l.node)
+                    }
+                })
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        let synced: Vec<_> = on.iter().copied().filter(|l| l.sync).collect();
+        if synced.iter().any(|l| l.rate_hz != synced[0].rate_hz) {
+            errors.push(format!(
+                "{source}: CAN {iface}: axes {} share the bus's one SYNC per period and must \
+                 share its rate_hz",
+                names(&synced, true)
+            ));
+        }
+        let mut masters: Vec<(u8, u16)> = on.iter().filter_map(|l| l.master_heartbeat).collect();
+        masters.sort_unstable();
+        masters.dedup();
+        for w in masters.windows(2) {
+            if w[0].0 == w[1].0 {
+                errors.push(format!(
+                    "{source}: CAN {iface}: master node {} beats every {} ms for some axes and \
+                     every {} ms for others: one heartbeat producer has one period \
+                     (master_heartbeat_ms)",
+                    w[0].0, w[0].1, w[1].1
+                ));
+            }
+        }
+        let sync_hz = synced.iter().map(|l| l.rate_hz).fold(0.0, f64::max);
+        let pdo_bits: f64 = on
             .iter()
-            .map(|l| l.rate_hz * (2.0 * frame_bits(6) + frame_bits(0)))
+            .map(|l| l.rate_hz * l.pdo_bytes.iter().map(|&b| frame_bits(b)).sum::<f64>())
             .sum();
-        let share = bits_per_s / f64::from(bitrate);
-        let names: Vec<&str> = on.iter().map(|l| l.axis.as_str()).collect();
+        let beats: f64 = on
+            .iter()
+            .map(|l| 1e3 / f64::from(l.heartbeat_ms.max(1)))
+            .chain(masters.iter().map(|&(_, ms)| 1e3 / f64::from(ms.max(1))))
+            .sum();
+        let bits_per_s = pdo_bits + sync_hz * frame_bits(0) + beats * frame_bits(1);
+        let per_period = format!(
+            "per period {} SYNC, {n} RPDO, {n} TPDO",
+            if synced.is_empty() { 0 } else { 1 },
+            n = on.len()
+        );
+        let bitrate = on.iter().filter_map(|l| l.bitrate).min();
+        let Some(bitrate) = bitrate else {
+            summaries.push(format!(
+                "CAN {iface}: axes {}: {per_period}, {:.0} kbit/s with heartbeats (no bitrate \
+                 set: the budget is not checked)",
+                names(&on, false),
+                bits_per_s / 1e3
+            ));
+            continue;
+        };
+        let share = bits_per_s / f64::from(bitrate.max(1));
         let text = format!(
-            "CAN {iface} at {bitrate} bit/s: axes {} need {:.0} kbit/s of cyclic frames ({:.0} %)",
-            names.join(", "),
+            "CAN {iface} at {bitrate} bit/s: axes {}: {per_period}, {:.0} kbit/s of cyclic \
+             frames with heartbeats ({:.0} %)",
+            names(&on, false),
             bits_per_s / 1e3,
             share * 100.0
         );
@@ -626,8 +819,9 @@ pub(super) fn check_bus_loads(
                 "{source}: {text}: lower rate_hz or spread the axes over buses"
             ));
         } else if share > 0.7 {
-            warnings.push(text);
+            warnings.push(text.clone());
         }
+        summaries.push(text);
     }
 }
 

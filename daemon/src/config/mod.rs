@@ -210,6 +210,8 @@ pub struct Loaded {
     pub axes: Vec<ReadyAxis>,
     /// What is allowed but close to a limit (e.g. an RTU line near full).
     pub warnings: Vec<String>,
+    /// Each CAN bus's budget in a line (`check-config` prints them).
+    pub buses: Vec<String>,
 }
 
 /// A section's own checks: each reports its errors with the key's path in
@@ -224,7 +226,7 @@ pub fn load(text: &str, source: &str) -> Result<Loaded> {
     let mut errors = Vec::new();
     let mut warnings = Vec::new();
     let mut ready = Vec::new();
-    // The CiA 402 axes with a bit rate, for the whole-bus budget.
+    // The CiA 402 axes, for the whole-bus budgets.
     let mut bus_loads: Vec<BusLoad> = Vec::new();
     if config.axis.is_empty() {
         errors.push(format!("{source}: no [[axis]] entries"));
@@ -310,7 +312,8 @@ pub fn load(text: &str, source: &str) -> Result<Loaded> {
             });
         }
     }
-    check_bus_loads(&bus_loads, source, &mut errors, &mut warnings);
+    let mut buses = Vec::new();
+    check_bus_loads(&bus_loads, source, &mut errors, &mut warnings, &mut buses);
     check_drive_claims(&config.axis, text, source, &mut errors);
     if let Some(why) =
         crate::ipc::invalid_name(&config.daemon.ipc_prefix, crate::ipc::MAX_PREFIX_LEN)
@@ -356,6 +359,7 @@ pub fn load(text: &str, source: &str) -> Result<Loaded> {
             daemon,
             axes: ready,
             warnings,
+            buses,
         })
     } else {
         Err(anyhow!("{} error(s):\n{}", errors.len(), errors.join("\n")))
@@ -391,6 +395,49 @@ mod tests {
         let e = load(&text, "c.toml").expect_err("refused").to_string();
         assert!(
             e.contains("axis[0].drive.command_scale") && e.contains("object 0x6071"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn two_nodes_on_one_bus_share_one_sync_and_one_master_heartbeat_in_its_budget() {
+        let one = include_str!("../../../configs/canopen.toml");
+        let at = one.find("[[axis]]").expect("axis");
+        let second = one[at..]
+            .replace("name = \"servo\"", "name = \"servo2\"")
+            .replace("node_id = 5", "node_id = 6");
+        let two = format!("{one}\n{second}");
+        let line = |text: &str| {
+            let l = load(text, "c.toml").expect("loads");
+            assert_eq!(l.buses.len(), 1, "{:?}", l.buses);
+            l.buses[0].clone()
+        };
+        let kbit = |line: &str| -> f64 {
+            let end = line.find(" kbit/s").expect("kbit/s");
+            let start = line[..end].rfind(' ').expect("figure") + 1;
+            line[start..end].parse().expect("number")
+        };
+        let (a, b) = (line(one), line(&two));
+        assert!(a.contains("per period 1 SYNC, 1 RPDO, 1 TPDO"), "{a}");
+        assert!(
+            b.contains("axes servo (node 5), servo2 (node 6): per period 1 SYNC, 2 RPDO, 2 TPDO"),
+            "{b}"
+        );
+        // The second node adds its PDOs and its heartbeat, not a SYNC (1 kHz
+        // of 56.4 bits) nor a master heartbeat (50 Hz of 66 bits).
+        let shared = (1000.0 * (47.0 * 1.2) + 50.0 * (55.0 * 1.2)) / 1e3;
+        assert!(
+            (kbit(&b) - (2.0 * kbit(&a) - shared)).abs() < 1.0,
+            "{a} / {b}"
+        );
+        // A different rate on the shared SYNC is refused.
+        let fast = format!(
+            "{one}\n{}",
+            second.replace("rate_hz = 1000.0", "rate_hz = 500.0")
+        );
+        let e = load(&fast, "c.toml").expect_err("refused").to_string();
+        assert!(
+            e.contains("axes servo (1000 Hz), servo2 (500 Hz) share the bus's one SYNC"),
             "{e}"
         );
     }

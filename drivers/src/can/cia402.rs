@@ -576,6 +576,76 @@ impl Mode {
             Mode::Torque => 10,
         }
     }
+
+    /// `position`, `velocity`, `torque` (as configured).
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::Position => "position",
+            Mode::Velocity => "velocity",
+            Mode::Torque => "torque",
+        }
+    }
+
+    /// The actual value of the quantity the mode commands: the feedback
+    /// when none is configured.
+    pub fn own_feedback(self) -> Feedback {
+        match self {
+            Mode::Position => Feedback::Position,
+            Mode::Velocity => Feedback::Velocity,
+            Mode::Torque => Feedback::Torque,
+        }
+    }
+
+    /// Whether a loop on `feedback` can be closed through this mode: the
+    /// commanded quantity must act on the measured one through the drive's
+    /// own loops (a torque moves the velocity and the position, a velocity
+    /// the position), never the other way round (a position target cannot
+    /// regulate a velocity or a torque).
+    pub fn admits(self, feedback: Feedback) -> bool {
+        match self {
+            Mode::Position => feedback == Feedback::Position,
+            Mode::Velocity => matches!(feedback, Feedback::Position | Feedback::Velocity),
+            Mode::Torque => true,
+        }
+    }
+
+    /// The control structure in words: `position loop over cyclic
+    /// synchronous velocity` (the drive closes its own velocity loop,
+    /// fractune the position loop around it).
+    pub fn structure(self, feedback: Feedback) -> String {
+        format!(
+            "{} loop over cyclic synchronous {}",
+            feedback.name(),
+            self.name()
+        )
+    }
+}
+
+/// The actual value an axis closes its loop on: the object TPDO1 carries
+/// after the statusword, independent of the mode the drive runs in (a
+/// position loop over a drive in cyclic synchronous velocity is the usual
+/// cascade: the drive closes its velocity loop, the master the position
+/// loop on 0x6064).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Feedback {
+    /// Position actual value 0x6064 (INTEGER32).
+    Position,
+    /// Velocity actual value 0x606C (INTEGER32).
+    Velocity,
+    /// Torque actual value 0x6077 (INTEGER16).
+    Torque,
+}
+
+impl Feedback {
+    /// `position`, `velocity`, `torque` (as configured).
+    pub fn name(self) -> &'static str {
+        match self {
+            Feedback::Position => "position",
+            Feedback::Velocity => "velocity",
+            Feedback::Torque => "torque",
+        }
+    }
 }
 
 #[cfg(test)]
@@ -740,5 +810,33 @@ mod tests {
         );
         assert_eq!(CobIds::of(0), Err(DriverError::NodeId { node: 0 }));
         assert_eq!(CobIds::of(128), Err(DriverError::NodeId { node: 128 }));
+    }
+
+    #[test]
+    fn a_mode_admits_the_loops_its_commanded_quantity_drives() {
+        use Feedback as F;
+        let admitted: Vec<(Mode, F)> = [Mode::Position, Mode::Velocity, Mode::Torque]
+            .into_iter()
+            .flat_map(|m| [F::Position, F::Velocity, F::Torque].map(|f| (m, f)))
+            .filter(|&(m, f)| m.admits(f))
+            .collect();
+        assert_eq!(
+            admitted,
+            [
+                (Mode::Position, F::Position),
+                (Mode::Velocity, F::Position),
+                (Mode::Velocity, F::Velocity),
+                (Mode::Torque, F::Position),
+                (Mode::Torque, F::Velocity),
+                (Mode::Torque, F::Torque),
+            ]
+        );
+        for m in [Mode::Position, Mode::Velocity, Mode::Torque] {
+            assert!(m.admits(m.own_feedback()), "{m:?} closes its own loop");
+        }
+        assert_eq!(
+            Mode::Velocity.structure(F::Position),
+            "position loop over cyclic synchronous velocity"
+        );
     }
 }

@@ -8,9 +8,13 @@
 //! sizes, synchronous; [`super::pdo`]): read back first, written only where
 //! it differs (invalidate, clear, entries, count, type, validate) and then
 //! verified by upload, a refusal or a mismatch an error naming the object;
-//! NMT start. Then, each command the loop writes: RPDO1 and SYNC; the node
-//! answers TPDO1, published as feedback. Our heartbeat is produced by its own
-//! thread on absolute deadlines, whatever the exchange does. The controlword
+//! NMT start. Then, each command the loop writes: RPDO1, and the bus's SYNC
+//! once every node's RPDO of the period is out ([`super::bus::SyncRounds`]:
+//! one SYNC per bus per period); the node answers TPDO1 (statusword and the
+//! configured feedback object, which need not be the mode's own: a position
+//! loop over cyclic synchronous velocity maps 0x6064), published as
+//! feedback. Our heartbeat is the bus's too, produced by one thread on
+//! absolute deadlines, whatever the exchanges do. The controlword
 //! walks the power state machine to *Operation enabled* while the loop
 //! enables the drive (to *Switch on disabled* otherwise); a fault is reset
 //! (a rising bit 7) only when the loop asks ([`crate::Drive::reset_fault`]:
@@ -20,15 +24,15 @@
 //! down); a boot-up or a broken socket (interface down) restarts the session
 //! from configuration.
 
+use super::bus::{self, MasterHeartbeat, SyncCall};
 use super::cia402::{
-    self, CobIds, Emcy, Mode, NmtCommand, NmtState, Object, PowerState, Sdo, objects,
+    self, CobIds, Emcy, Feedback, Mode, NmtCommand, NmtState, Object, PowerState, Sdo, objects,
 };
 use super::pdo::{self, PdoConfig};
 use super::{bus_condition, frame, id_of};
 use crate::drive::{BackendDrive, LinkError, ProcessImage};
 use crate::error::{DriverError, Result};
 use socketcan::{CanFrame, EmbeddedFrame};
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 use tokio::time::Instant;
@@ -42,6 +46,9 @@ pub struct Cia402Settings {
     pub node: u8,
     /// What the drive follows.
     pub mode: Mode,
+    /// The actual value TPDO1 carries: the loop's measurement (a position
+    /// loop over a drive in velocity mode: [`Feedback::Position`]).
+    pub feedback: Feedback,
     /// Produce SYNC after each RPDO (off: another master produces it).
     pub sync: bool,
     /// Loop period (the cycle without a command to wake it).
@@ -75,6 +82,14 @@ impl Cia402Settings {
             return Err(bad(format!(
                 "interface `{}` must be 1-15 characters",
                 self.interface
+            )));
+        }
+        if !self.mode.admits(self.feedback) {
+            return Err(bad(format!(
+                "a {} loop cannot be closed over cyclic synchronous {}: position mode takes \
+                 position feedback, velocity mode position or velocity, torque mode any",
+                self.feedback.name(),
+                self.mode.name()
             )));
         }
         if self.heartbeat_ms == 0 {
@@ -335,72 +350,6 @@ async fn configure_pdo(
     Ok(())
 }
 
-/// Our heartbeat, produced by its own thread on absolute deadlines (a late
-/// wake-up is caught up by the next deadline, never shifts the ones after
-/// it), whatever the exchange is doing; it stops when dropped.
-struct MasterHeartbeat {
-    stop: Arc<AtomicBool>,
-    thread: Option<std::thread::JoinHandle<()>>,
-}
-
-impl MasterHeartbeat {
-    fn start(s: &Cia402Settings) -> Option<Self> {
-        if s.master_heartbeat_ms == 0 {
-            return None;
-        }
-        use socketcan::Socket as _;
-        let sock = match socketcan::CanSocket::open(&s.interface) {
-            Ok(sock) => sock,
-            Err(e) => {
-                tracing::warn!(
-                    "CiA 402 master heartbeat on {}: {}",
-                    s.interface,
-                    super::open_error(&s.interface, &e)
-                );
-                return None;
-            }
-        };
-        let period = Duration::from_millis(u64::from(s.master_heartbeat_ms));
-        let beat = frame(
-            0x700 + u16::from(s.master_node),
-            &[NmtState::Operational.byte()],
-        )?;
-        let stop = Arc::new(AtomicBool::new(false));
-        let flag = Arc::clone(&stop);
-        // Spawned from the backend thread: it inherits its (real-time)
-        // scheduling.
-        let thread = std::thread::Builder::new()
-            .name(format!("can-hb-{}", s.master_node))
-            .spawn(move || {
-                let mut deadline = std::time::Instant::now();
-                while !flag.load(Ordering::Relaxed) {
-                    let _ = sock.write_frame(&beat);
-                    deadline += period;
-                    let now = std::time::Instant::now();
-                    if now > deadline {
-                        // Behind by more than a period: the next one is due now.
-                        deadline = now;
-                    }
-                    std::thread::sleep(deadline.saturating_duration_since(now));
-                }
-            })
-            .ok()?;
-        Some(MasterHeartbeat {
-            stop,
-            thread: Some(thread),
-        })
-    }
-}
-
-impl Drop for MasterHeartbeat {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::Relaxed);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
-    }
-}
-
 async fn send(sock: &socketcan::tokio::CanSocket, id: u16, data: &[u8]) -> std::io::Result<()> {
     match frame(id, data) {
         Some(f) => sock.write_frame(f).await,
@@ -447,7 +396,7 @@ async fn session(
     }
     let (rpdo1, tpdo1) = (
         PdoConfig::rpdo1(s.mode, &ids),
-        PdoConfig::tpdo1(s.mode, &ids),
+        PdoConfig::tpdo1(s.feedback, &ids),
     );
     for want in [&rpdo1, &tpdo1] {
         if let Err(e) = configure_pdo(s, &ids, sock, want).await {
@@ -463,14 +412,23 @@ async fn session(
         return End::Restart;
     }
     tracing::info!(
-        "CiA 402 drive {} node {}: configured ({:?}, heartbeat {} ms), started",
+        "CiA 402 drive {} node {}: configured ({}, heartbeat {} ms), started",
         s.interface,
         s.node,
-        s.mode,
+        s.mode.structure(s.feedback),
         s.heartbeat_ms
     );
     let hb_timeout = Duration::from_millis(u64::from(s.heartbeat_ms) * 3);
-    let _master_heartbeat = MasterHeartbeat::start(s);
+    // Our heartbeat and the SYNC are the bus's: shared with the masters of
+    // the other nodes on this interface, one producer of each.
+    let _master_heartbeat = (s.master_heartbeat_ms > 0)
+        .then(|| MasterHeartbeat::shared(&s.interface, s.master_node, s.master_heartbeat_ms))
+        .flatten();
+    let sync = s
+        .sync
+        .then(|| bus::sync_rounds(&s.interface, s.period).join(s.node));
+    // The round this master waits on another member's RPDO for.
+    let mut sync_pending: Option<(Instant, u64)> = None;
     let mut last_heartbeat = Instant::now();
     let mut heartbeat_lost = false;
     let mut power = PowerState::SwitchOnDisabled;
@@ -492,11 +450,14 @@ async fn session(
         let stopping = stop.load(Ordering::Relaxed);
         // Once the heartbeat is lost its deadline is in the past: waiting
         // for it again would return at once and spin.
-        let next_tick = if heartbeat_lost {
+        let mut next_tick = if heartbeat_lost {
             cycle_due
         } else {
             cycle_due.min(last_heartbeat + hb_timeout)
         };
+        if let Some((deadline, _)) = sync_pending {
+            next_tick = next_tick.min(deadline);
+        }
         let mut cycle = stopping;
         tokio::select! {
             r = sock.read_frame() => match r {
@@ -536,6 +497,14 @@ async fn session(
             image.set_connected(true);
         }
         heartbeat_lost = lost;
+        if let (Some((deadline, round)), Some(member)) = (sync_pending, &sync)
+            && now >= deadline
+        {
+            sync_pending = None;
+            if member.overdue(round, now) && send(sock, cia402::SYNC, &[]).await.is_err() {
+                image.count_error(LinkError::Bus);
+            }
+        }
         if now >= cycle_due {
             cycle = true;
         }
@@ -580,7 +549,17 @@ async fn session(
             let ok = match pdo::encode(&rpdo1.entries, &[i64::from(cw), target]) {
                 Ok((data, n)) => {
                     send(sock, ids.rpdo1, &data[..n]).await.is_ok()
-                        && (!s.sync || send(sock, cia402::SYNC, &[]).await.is_ok())
+                        && match sync.as_ref().map(|m| m.submitted(Instant::now())) {
+                            None => true,
+                            Some(SyncCall::By { deadline, round }) => {
+                                sync_pending = Some((deadline, round));
+                                true
+                            }
+                            Some(SyncCall::Now) => {
+                                sync_pending = None;
+                                send(sock, cia402::SYNC, &[]).await.is_ok()
+                            }
+                        }
                 }
                 Err(_) => {
                     image.count_error(LinkError::Unencodable);

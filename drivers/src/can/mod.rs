@@ -5,7 +5,9 @@
 //! [`crate::ProcessImage`]. This module opens sockets with errors that say
 //! what to do, and decodes bus error frames.
 
+pub mod bus;
 pub mod cia402;
+pub mod eds;
 pub mod master;
 pub mod pdo;
 pub mod raw;

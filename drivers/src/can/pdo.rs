@@ -7,7 +7,7 @@
 //! controlword 0x6040 and statusword 0x6041 UNSIGNED16. Pure codecs: the
 //! master and the simulated node both use them.
 
-use super::cia402::{CobIds, Mode, Object};
+use super::cia402::{CobIds, Feedback, Mode, Object};
 use crate::error::{DriverError, Result};
 
 /// One mapped object: its address and its length in bits.
@@ -92,13 +92,19 @@ pub fn target_of(mode: Mode) -> Entry {
     }
 }
 
-/// The actual value of `mode` (what TPDO1 carries after the statusword).
-pub fn actual_of(mode: Mode) -> Entry {
-    match mode {
-        Mode::Position => Entry::new(0x6064, 32),
-        Mode::Velocity => Entry::new(0x606C, 32),
-        Mode::Torque => Entry::new(0x6077, 16),
+/// The actual value object of `feedback` (what TPDO1 carries after the
+/// statusword).
+pub fn actual(feedback: Feedback) -> Entry {
+    match feedback {
+        Feedback::Position => Entry::new(0x6064, 32),
+        Feedback::Velocity => Entry::new(0x606C, 32),
+        Feedback::Torque => Entry::new(0x6077, 16),
     }
+}
+
+/// The actual value of `mode`'s own quantity.
+pub fn actual_of(mode: Mode) -> Entry {
+    actual(mode.own_feedback())
 }
 
 /// The mode whose modes-of-operation code is `code` (8, 9, 10).
@@ -208,15 +214,15 @@ impl PdoConfig {
         }
     }
 
-    /// TPDO1 of `mode`: statusword + actual value, on every SYNC.
-    pub fn tpdo1(mode: Mode, ids: &CobIds) -> Self {
+    /// TPDO1 of `feedback`: statusword + that actual value, on every SYNC.
+    pub fn tpdo1(feedback: Feedback, ids: &CobIds) -> Self {
         PdoConfig {
             name: "TPDO1",
             comm: 0x1800,
             map: 0x1A00,
             cob_id: ids.tpdo1,
             transmission: SYNCHRONOUS,
-            entries: vec![STATUSWORD, actual_of(mode)],
+            entries: vec![STATUSWORD, actual(feedback)],
         }
     }
 
@@ -287,12 +293,12 @@ mod tests {
             [0x6040_0010, 0x6071_0010]
         );
         assert_eq!(length(&r.entries), 4);
-        let t = PdoConfig::tpdo1(Mode::Position, &ids);
+        let t = PdoConfig::tpdo1(Feedback::Position, &ids);
         assert_eq!(
             t.entries.iter().map(|e| e.encode()).collect::<Vec<_>>(),
             [0x6041_0010, 0x6064_0020]
         );
-        assert_eq!(length(&PdoConfig::tpdo1(Mode::Torque, &ids).entries), 4);
+        assert_eq!(length(&PdoConfig::tpdo1(Feedback::Torque, &ids).entries), 4);
         assert_eq!(actual_of(Mode::Velocity).encode(), 0x606C_0020);
         assert_eq!(mode_of(10), Some(Mode::Torque));
         // The CiA 301 order: invalidate, clear, entries, count, type, validate.

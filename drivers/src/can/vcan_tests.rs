@@ -90,6 +90,7 @@ fn settings(iface: &str, node: u8) -> Cia402Settings {
         interface: iface.into(),
         node,
         mode: Mode::Torque,
+        feedback: Mode::Torque.own_feedback(),
         sync: true,
         period: Duration::from_millis(5),
         heartbeat_ms: 50,

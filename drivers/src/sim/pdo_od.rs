@@ -196,7 +196,7 @@ mod tests {
         }
         // A TPDO object in an RPDO, or a wrong size, cannot be mapped.
         let mut r = PdoObjects::rpdo1(ids.rpdo1);
-        let mut seq = PdoConfig::tpdo1(Mode::Torque, &ids).writes();
+        let mut seq = PdoConfig::tpdo1(Mode::Torque.own_feedback(), &ids).writes();
         for (o, _, _) in &mut seq {
             o.index -= 0x400;
         }

@@ -326,7 +326,7 @@ fn modbus_rtu_drive_relay_tune_and_drive_loss() {
 /// Whether `python3` has pymodbus; without it the interop test is skipped
 /// with a notice unless `FRACTUNE_REQUIRE_PYTHON=1` (set by `.ci/run`,
 /// which installs it) makes it fail.
-fn python_with(module: &str) -> bool {
+pub(super) fn python_with(module: &str) -> bool {
     let ok = std::process::Command::new("python3")
         .args(["-c", &format!("import {module}")])
         .status()
@@ -393,7 +393,7 @@ fn pymodbus_reads_and_writes_the_sim_drive_over_tcp_and_rtu() {
 
 /// The CAN interface of the vcan suite (`tests/vcan/run`), or `None`:
 /// skipped outside it.
-fn vcan() -> Option<String> {
+pub(super) fn vcan() -> Option<String> {
     let iface = std::env::var("FRACTUNE_CAN_IFACE").ok();
     if iface.is_none() {
         fractune_e2e::skip(
@@ -513,10 +513,11 @@ fn cpu_share(daemon: &Daemon, secs: f64) -> f64 {
 }
 
 /// A CiA 402 node on the Python `canopen` stack (tests/python/canopen_node.py)
-/// for `seconds`; its report lands in `report`.
-fn canopen_node(
+/// for `seconds`, or several in one process (`node` = `21,22`); its report
+/// lands in `report`.
+pub(super) fn canopen_node(
     iface: &str,
-    node: u8,
+    node: impl std::fmt::Display,
     seconds: f64,
     report: &std::path::Path,
     extra: &[&str],
@@ -531,7 +532,12 @@ fn canopen_node(
         .expect("python3")
 }
 
-fn node_report(mut node: std::process::Child, report: &std::path::Path) -> Value {
+/// How long a python-canopen node may take to come up: its `import canopen`
+/// alone took 3-20 s in the emulated guest with the other vcan tests
+/// running. Every later wait is timed from an event the test saw.
+pub(super) const NODE_BOOT_S: f64 = 90.0;
+
+pub(super) fn node_report(mut node: std::process::Child, report: &std::path::Path) -> Value {
     let status = node.wait().expect("the node ends");
     assert!(status.success(), "the canopen node failed: {status}");
     serde_json::from_str(&std::fs::read_to_string(report).expect("report")).expect("JSON")
@@ -552,11 +558,11 @@ fn vcan_a_third_party_node_is_mapped_held_in_fault_until_rearm_and_its_loss_cost
     let node = canopen_node(
         &iface,
         11,
-        26.0,
+        40.0,
         &report,
-        &["--fault", "9:1", "--stop-heartbeat", "18"],
+        &["--fault", "9:1", "--stop-heartbeat", "30"],
     );
-    wait_status(&prefix, "servo", 20.0, |s| {
+    wait_status(&prefix, "servo", NODE_BOOT_S, |s| {
         s["drive"]["connected"] == true && (f(&s["drive"], "status") as u32) & 0x6F == 0x27
     });
     let normal = cpu_share(&daemon, 2.0);
@@ -577,12 +583,13 @@ fn vcan_a_third_party_node_is_mapped_held_in_fault_until_rearm_and_its_loss_cost
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    wait_status(&prefix, "servo", 5.0, |s| {
+    wait_status(&prefix, "servo", 10.0, |s| {
         s["mode"] == "controller" && (f(&s["drive"], "status") as u32) & 0x6F == 0x27
     });
-    // Its heartbeat stops at 18 s: the daemon goes safe and its CPU share
-    // stays at most twice the normal one + 10 %.
-    let lost = wait_status(&prefix, "servo", 15.0, |s| s["drive"]["connected"] == false);
+    // Its heartbeat stops at 30 s (21 s after its fault: the re-arm's ctl
+    // calls and state walk take seconds in an emulated guest): the daemon
+    // goes safe and its CPU share stays at most twice the normal one + 10 %.
+    let lost = wait_status(&prefix, "servo", 30.0, |s| s["drive"]["connected"] == false);
     assert_eq!(lost["mode"], "safe", "{lost}");
     let share = cpu_share(&daemon, 2.0);
     assert!(
@@ -658,7 +665,7 @@ fn vcan_third_party_nodes_in_position_and_velocity_mode_run_at_cia_402_sizes() {
             &report,
             &["--mode", mode, "--mapping", "standard"],
         );
-        wait_status(&prefix, "servo", 20.0, |s| {
+        wait_status(&prefix, "servo", NODE_BOOT_S, |s| {
             s["drive"]["connected"] == true && (f(&s["drive"], "status") as u32) & 0x6F == 0x27
         });
         let r = node_report(node_child, &report);
