@@ -495,10 +495,10 @@ def run(args):
     last = time.monotonic()
     while time.monotonic() - start < args.seconds and not ended:
         # 10 ms steps (several nodes share an emulated guest's vCPUs); a late
-        # wake-up is caught up (up to 50 ms) so the motors keep wall time.
+        # wake-up is caught up (up to 0.2 s) so the motors keep wall time.
         time.sleep(0.01)
         now = time.monotonic()
-        dt, last = min(now - last, 0.05), now
+        dt, last = min(now - last, 0.2), now
         for d in drives:
             d.step(now, dt, bool(stop_now) and args.signal_node in (None, d.id))
     reports = {str(d.id): d.report() for d in drives}

@@ -35,6 +35,10 @@ struct CellAxis {
 const SERVO_CONTROLLER: &str = "kind = \"pi-lambda-d-mu\"\nk_prime = 1.0\nx = 0.0069646\n\
     lambda1 = 0.434783\nlambda = 1.1648\nlambda2 = 3.612145\nmu = 1.192";
 
+/// The cell's loop rate: python-canopen nodes in an emulated guest keep up
+/// with 25 Hz (at 100 Hz they fell seconds behind their queues).
+const RATE_HZ: f64 = 25.0;
+
 /// The motor's time constant the nodes run with (`--motor-tau`).
 const MOTOR_TAU: &str = "0.6";
 
@@ -113,7 +117,7 @@ fn cell_config(
         text += &format!(
             r#"[[axis]]
 name = "{name}"
-rate_hz = 100.0
+rate_hz = {rate_hz:?}
 output_min = -10.0
 output_max = 10.0
 setpoint = {setpoint}
@@ -160,6 +164,7 @@ min_gm_db = 6.0
 
 "#,
             name = a.name,
+            rate_hz = RATE_HZ,
             setpoint = a.setpoint,
             node = a.node,
             mode = a.mode,
@@ -174,6 +179,31 @@ min_gm_db = 6.0
     let cfg = dir.join("cell.toml");
     std::fs::write(&cfg, text).expect("config");
     cfg.display().to_string()
+}
+
+/// Waits up to 60 s for `axis` to settle; if it does not, fails with two
+/// seconds of its (measurement, output) trace: oscillating, stuck at a
+/// limit or drifting say different things.
+fn settle(prefix: &str, axis: &str) {
+    let t0 = std::time::Instant::now();
+    while t0.elapsed().as_secs() < 60 {
+        if settled(&axis_status(prefix, axis)) {
+            return;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    let trace: Vec<String> = (0..20)
+        .map(|_| {
+            let s = axis_status(prefix, axis);
+            std::thread::sleep(std::time::Duration::from_millis(100));
+            format!("({:.3}, {:.3})", f(&s, "measurement"), f(&s, "output"))
+        })
+        .collect();
+    panic!(
+        "{axis} did not settle in 60 s; (measurement, output) every 0.1 s: {}\n{}",
+        trace.join(" "),
+        axis_status(prefix, axis)
+    );
 }
 
 /// The mean |measurement − setpoint| of `axis` over `n` statuses 100 ms apart.
@@ -212,7 +242,7 @@ struct CellRun<'a> {
 /// Runs `run`: check-config states each structure and one SYNC for the bus;
 /// the daemon and every node in one python-canopen process; each axis
 /// tracks (mean |error| < 1 % of its setpoint); a third-party listener
-/// counts one SYNC per 10 ms and each node's RPDO once per SYNC period;
+/// counts one SYNC per period and each node's RPDO once per SYNC period;
 /// then the retune and the silencing; at the end each node's own motor
 /// (its position or velocity, the object its TPDO was mapped to) is at the
 /// setpoint. The figures go to stderr.
@@ -272,7 +302,7 @@ fn run_cell(iface: &str, run: CellRun<'_>) {
         });
     }
     for a in axes {
-        wait_status(&prefix, a.name, 30.0, settled);
+        settle(&prefix, a.name);
     }
     for a in axes {
         let e = tracking_error(&prefix, a.name, 10);
@@ -283,7 +313,7 @@ fn run_cell(iface: &str, run: CellRun<'_>) {
         assert!(e < 0.01 * a.setpoint.abs(), "{}: mean error {e}", a.name);
     }
 
-    // A third-party listener: one SYNC per 10 ms period for all the nodes,
+    // A third-party listener: one SYNC per period for all the nodes,
     // each node's RPDO once between two SYNCs, one master heartbeat.
     let out = std::process::Command::new("python3")
         .arg(workspace_root().join("tests/python/bus_listen.py"))
@@ -300,11 +330,16 @@ fn run_cell(iface: &str, run: CellRun<'_>) {
     let intervals = f(&bus, "intervals");
     let gap = f(&bus, "sync_gap_median_ms");
     eprintln!("{}: bus over 3 s: {bus}", run.tag);
+    let expected = 3.0 * RATE_HZ;
     assert!(
-        intervals > 240.0 && intervals < 310.0,
-        "{intervals} SYNC intervals in 3 s at 100 Hz: {bus}"
+        intervals > 0.8 * expected && intervals < 1.03 * expected,
+        "{intervals} SYNC intervals in 3 s at {RATE_HZ} Hz: {bus}"
     );
-    assert!((gap - 10.0).abs() < 1.0, "median SYNC gap {gap} ms: {bus}");
+    let period_ms = 1e3 / RATE_HZ;
+    assert!(
+        (gap - period_ms).abs() < 0.1 * period_ms,
+        "median SYNC gap {gap} ms, period {period_ms} ms: {bus}"
+    );
     for id in &ids {
         let one = f(&bus["nodes"][id.as_str()], "one_rpdo_per_sync");
         assert!(
@@ -334,7 +369,7 @@ fn run_cell(iface: &str, run: CellRun<'_>) {
             f(&staged, "staged_pm_deg")
         );
         assert!(
-            (omega - 9.2).abs() < 0.1 * 9.2,
+            (omega - 2.3).abs() < 0.1 * 2.3,
             "relay ω = {omega}: {report}"
         );
         let id = f(&staged, "stage_id");
@@ -636,13 +671,13 @@ fn check_config_states_the_loop_structure_and_refuses_nonsense_pairings() {
         &|_| String::new(),
     );
     let text = std::fs::read_to_string(&cfg).expect("config");
-    let second = text.rfind("rate_hz = 100.0").expect("rate");
-    let text = format!("{}rate_hz = 200.0{}", &text[..second], &text[second + 15..]);
+    let second = text.rfind("rate_hz = 25.0").expect("rate");
+    let text = format!("{}rate_hz = 50.0{}", &text[..second], &text[second + 14..]);
     std::fs::write(&cfg, text).expect("write");
     let (rc, err) = run_err(&["check-config", &cfg]);
     assert_ne!(rc, 0, "{err}");
     assert!(
-        err.contains("CAN can0: axes a (100 Hz), b (200 Hz) share the bus's one SYNC"),
+        err.contains("CAN can0: axes a (25 Hz), b (50 Hz) share the bus's one SYNC"),
         "{err}"
     );
 }
