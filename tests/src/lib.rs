@@ -62,6 +62,18 @@ pub fn run_json(args: &[&str]) -> serde_json::Value {
     serde_json::from_str(text.trim()).expect("valid JSON")
 }
 
+/// Runs a helper (a Python script) expecting success; returns the JSON
+/// object it printed.
+pub fn command_json(c: &mut std::process::Command) -> serde_json::Value {
+    let out = c.output().expect("the helper starts");
+    assert!(
+        out.status.success(),
+        "{c:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("valid JSON")
+}
+
 /// Runs `fractune` expecting failure; returns (exit code, stderr).
 pub fn run_err(args: &[&str]) -> (i32, String) {
     let out = run(args);

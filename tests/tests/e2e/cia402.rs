@@ -315,18 +315,12 @@ fn run_cell(iface: &str, run: CellRun<'_>) {
 
     // A third-party listener: one SYNC per period for all the nodes,
     // each node's RPDO once between two SYNCs, one master heartbeat.
-    let out = std::process::Command::new("python3")
-        .arg(workspace_root().join("tests/python/bus_listen.py"))
-        .args([iface, "3"])
-        .args(&ids)
-        .output()
-        .expect("python3");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let bus = command_json(
+        std::process::Command::new("python3")
+            .arg(workspace_root().join("tests/python/bus_listen.py"))
+            .args([iface, "3"])
+            .args(&ids),
     );
-    let bus: Value = serde_json::from_slice(&out.stdout).expect("JSON");
     let intervals = f(&bus, "intervals");
     let gap = f(&bus, "sync_gap_median_ms");
     eprintln!("{}: bus over 3 s: {bus}", run.tag);

@@ -701,17 +701,11 @@ fn vcan_python_can_sees_the_daemons_sync_and_rpdo() {
     let daemon = spawn_daemon_ready(&cfg);
     wait_status(&prefix, "servo", 30.0, settled);
     let script = workspace_root().join("tests/python/can_observe.py");
-    let out = std::process::Command::new("python3")
-        .arg(&script)
-        .args([iface.as_str(), "9", "2"])
-        .output()
-        .expect("python3");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    let v = command_json(std::process::Command::new("python3").arg(&script).args([
+        iface.as_str(),
+        "9",
+        "2",
+    ]));
     let s = axis_status(&prefix, "servo");
     // 100 Hz: ~200 SYNC and RPDO in 2 s (a slow guest may lose some), each
     // RPDO answered by a TPDO, one heartbeat per 100 ms.

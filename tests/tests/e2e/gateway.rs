@@ -177,15 +177,7 @@ fn the_python_clients_layouts_are_the_rust_definitions() {
     // one side only fails here (the Rust list is itself checked to tile its
     // structs, daemon/src/ipc/wire.rs).
     let rust = run_json(&["ctl", "layouts"]);
-    let out = python_client(&["-m", "fractune_client", "layouts"])
-        .output()
-        .expect("python3");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let python: Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    let python = command_json(&mut python_client(&["-m", "fractune_client", "layouts"]));
     assert_eq!(f(&rust, "wire_version"), 3.0, "{rust}");
     let sections = |v: &Value| {
         v.as_object()
