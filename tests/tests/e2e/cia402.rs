@@ -23,6 +23,7 @@ struct CellAxis {
     mode: &'static str,
     feedback: &'static str,
     command_scale: f64,
+    feedback_scale: f64,
     setpoint: f64,
     /// A model file's TOML (`kind = "tf"` …).
     model: String,
@@ -54,6 +55,7 @@ fn position_over(name: &'static str, node: u8, mode: &'static str) -> CellAxis {
         } else {
             1e-3
         },
+        feedback_scale: 1e-4,
         setpoint: 1.0,
         model: "kind = \"tf\"\nnum = [0.55]\nden = [0.6, 1.0, 0.0]\ndelay = 0.05\n".into(),
         controller: SERVO_CONTROLLER,
@@ -74,6 +76,7 @@ fn velocity_over(name: &'static str, node: u8, mode: &'static str) -> CellAxis {
         } else {
             1e-3
         },
+        feedback_scale: 1e-4,
         setpoint: 0.5,
         model: "kind = \"tf\"\nnum = [0.55]\nden = [0.6, 1.0]\ndelay = 0.05\n".into(),
         controller: "kind = \"pid\"\nkp = 1.5\nki = 2.5\nkd = 0.0\ntf = 0.0",
@@ -91,10 +94,29 @@ fn position_over_position(name: &'static str, node: u8) -> CellAxis {
         mode: "position",
         feedback: "position",
         command_scale: 1e-4,
+        feedback_scale: 1e-4,
         setpoint: 1.0,
         model: "kind = \"tf\"\nnum = [0.41667]\nden = [0.6, 1.0, 0.41667]\ndelay = 0.05\n".into(),
         controller: "kind = \"pid\"\nkp = 1.0\nki = 0.4\nkd = 0.0\ntf = 0.0",
         wc: 0.5,
+    }
+}
+
+/// A torque loop over cyclic synchronous torque: the node's torque actual
+/// is its target (an ideal current loop), a static plant; an integral
+/// controller (crossover 2.5 rad/s).
+fn torque_over_torque(name: &'static str, node: u8) -> CellAxis {
+    CellAxis {
+        name,
+        node,
+        mode: "torque",
+        feedback: "torque",
+        command_scale: 1e-3,
+        feedback_scale: 1e-3,
+        setpoint: 0.8,
+        model: "kind = \"tf\"\nnum = [1.0]\nden = [1.0]\ndelay = 0.05\n".into(),
+        controller: "kind = \"pid\"\nkp = 0.1\nki = 2.5\nkd = 0.0\ntf = 0.0",
+        wc: 2.5,
     }
 }
 
@@ -135,7 +157,7 @@ heartbeat_ms = 200
 master_heartbeat_ms = 500
 sdo_timeout_ms = 2000.0
 command_scale = {command_scale:e}
-feedback_scale = 0.0001
+feedback_scale = {feedback_scale:e}
 model = "{model}"
 {extra}
 
@@ -170,6 +192,7 @@ min_gm_db = 6.0
             mode = a.mode,
             feedback = a.feedback,
             command_scale = a.command_scale,
+            feedback_scale = a.feedback_scale,
             model = model.display(),
             extra = drive_extra(a),
             controller = a.controller,
@@ -418,7 +441,8 @@ fn run_cell(iface: &str, run: CellRun<'_>) {
         );
         let object = match a.feedback {
             "position" => 0x6064_0020u32,
-            _ => 0x606C_0020,
+            "velocity" => 0x606C_0020,
+            _ => 0x6077_0010,
         };
         assert_eq!(
             r["tpdo_mapping"],
@@ -497,7 +521,8 @@ fn vcan_cascades_on_one_bus_track_share_one_sync_retune_and_lose_one_node_alone(
 }
 
 /// The other sensible pairings (position over position, velocity over
-/// torque) and the velocity cascade again, on nodes python-canopen builds
+/// torque, torque over torque) and the velocity cascade again, on nodes
+/// python-canopen builds
 /// from the shipped EDS files, the axes checked against the same files.
 #[test]
 fn vcan_nodes_built_from_their_eds_run_the_remaining_pairings_on_one_bus() {
@@ -514,11 +539,13 @@ fn vcan_nodes_built_from_their_eds_run_the_remaining_pairings_on_one_bus() {
                 position_over_position("pp", 23),
                 velocity_over("tv", 25, "torque"),
                 position_over("vp", 26, "velocity"),
+                torque_over_torque("tt", 27),
             ],
             eds: Some(vec![
                 eds("csx-drive-without-torque.eds"),
                 eds("fractune-csx-drive.eds"),
                 eds("two-object-pdo-drive.eds"),
+                eds("fractune-csx-drive.eds"),
             ]),
             retune: None,
             silence: None,
