@@ -372,6 +372,13 @@ pub struct BackendDrive {
 /// (a backend delayed by a busy machine is stale feedback, the safe state).
 static ON_BACKEND_START: std::sync::OnceLock<fn(&str)> = std::sync::OnceLock::new();
 
+/// Runs the backend-start hook (if set) on the calling thread `name`.
+pub(crate) fn run_backend_start_hook(name: &str) {
+    if let Some(hook) = ON_BACKEND_START.get() {
+        hook(name);
+    }
+}
+
 /// Sets the hook every backend thread runs first (once per process; later
 /// calls are ignored).
 pub fn on_backend_thread_start(hook: fn(&str)) {
@@ -397,9 +404,7 @@ impl BackendDrive {
         let thread = std::thread::Builder::new()
             .name(name.into())
             .spawn(move || {
-                if let Some(hook) = ON_BACKEND_START.get() {
-                    hook(&thread_name);
-                }
+                run_backend_start_hook(&thread_name);
                 let ran = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
                     runtime.block_on(backend(Arc::clone(&img), halt))
                 }));

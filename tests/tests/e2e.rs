@@ -3,6 +3,8 @@
 use fractune_e2e::*;
 use serde_json::Value;
 
+#[path = "e2e/arm.rs"]
+mod arm;
 #[path = "e2e/cia402.rs"]
 mod cia402;
 #[path = "e2e/daemon.rs"]

@@ -24,6 +24,27 @@ pub struct OptimizeArgs {
 pub enum Problem {
     /// FOPID for the two-link arm (fopid-multilink-robot-stability paper).
     Robot2link(Robot2linkArgs),
+    /// The paper's task-space move as joint setpoints, a CSV for `ctl follow`
+    /// (`t,joint1,joint2`: the quintic straight line (500, 320) mm → (200,
+    /// 600) mm in 1 s through the inverse kinematics, eq. 4-5).
+    ArmMove(ArmMoveArgs),
+}
+
+/// `fractune optimize arm-move`.
+#[derive(Debug, Args)]
+pub struct ArmMoveArgs {
+    /// Samples per second.
+    #[arg(long, default_value_t = 1000.0, value_parser = super::parse_finite)]
+    pub rate_hz: f64,
+    /// Time at the start pose before the move (s).
+    #[arg(long, default_value_t = 0.0, value_parser = super::parse_finite)]
+    pub hold_s: f64,
+    /// Time after the move (s): the paper's run is the move plus 0.5 s.
+    #[arg(long, default_value_t = robot::RUN_TIME - robot::MOVE_TIME, value_parser = super::parse_finite)]
+    pub settle_s: f64,
+    /// Column names of the two joints' axes.
+    #[arg(long, default_value = "joint1,joint2")]
+    pub axes: String,
 }
 
 /// Penalty zones.
@@ -84,7 +105,38 @@ fn parse_generations(s: &str) -> Result<usize, String> {
 pub fn run(a: OptimizeArgs) -> Result<()> {
     match a.problem {
         Problem::Robot2link(r) => robot2link(r),
+        Problem::ArmMove(m) => arm_move(&m),
     }
+}
+
+/// Prints the paper's move as joint setpoints (CSV on stdout).
+fn arm_move(m: &ArmMoveArgs) -> Result<()> {
+    if !(1.0..=20_000.0).contains(&m.rate_hz) {
+        bail!("--rate-hz {} must be in [1, 20000]", m.rate_hz);
+    }
+    for (flag, v) in [("--hold-s", m.hold_s), ("--settle-s", m.settle_s)] {
+        if !(0.0..=3600.0).contains(&v) {
+            bail!("{flag} {v} must be in [0, 3600]");
+        }
+    }
+    let names: Vec<&str> = m.axes.split(',').map(str::trim).collect();
+    if names.len() != 2 || names.iter().any(|n| n.is_empty()) {
+        bail!(
+            "--axes `{}` must name two axes: joint 1's, joint 2's",
+            m.axes
+        );
+    }
+    let p = ArmParameters::default();
+    let total = m.hold_s + robot::MOVE_TIME + m.settle_s;
+    let n = (total * m.rate_hz).round() as usize;
+    let mut out = format!("t,{},{}\n", names[0], names[1]);
+    for k in 0..=n {
+        let t = k as f64 / m.rate_hz;
+        let q = robot::joints_at(&p, (t - m.hold_s).max(0.0))?;
+        out.push_str(&format!("{t},{},{}\n", q[0], q[1]));
+    }
+    print!("{out}");
+    Ok(())
 }
 
 fn describe(p: &ArmParameters, d: &ArmDesign, zones: Zones, evaluations: usize) -> Result<Value> {

@@ -36,6 +36,19 @@ pub fn planned(t: f64) -> [f64; 2] {
     ]
 }
 
+/// The joint angles of the planned move at `t` (s from its start).
+pub fn joints_at(p: &ArmParameters, t: f64) -> Result<[f64; 2]> {
+    let target = planned(t);
+    p.inverse(target, ELBOW)
+        .ok_or_else(|| anyhow!("trajectory out of reach at t = {t}"))
+}
+
+/// The task-space error (m) of joint angles `beta` against `reference`.
+pub fn task_error(p: &ArmParameters, reference: [f64; 2], beta: [f64; 2]) -> [f64; 2] {
+    let (r, b) = (p.forward(reference), p.forward(beta));
+    [b[0] - r[0], b[1] - r[1]]
+}
+
 /// A joint controller the arm loop runs.
 #[derive(Debug, Clone)]
 enum Joint {

@@ -25,6 +25,15 @@ pub enum DriveConfig {
         /// A simulated drive fault `[start_s, duration_s]`.
         #[serde(default)]
         fault_s: Option<[f64; 2]>,
+        /// `plant = "arm2"`: the joint of the arm this axis drives (1: the
+        /// inner link, 2: the outer); its output is the joint torque (N·m),
+        /// its measurement the absolute joint angle (rad).
+        #[serde(default)]
+        joint: Option<u8>,
+        /// `plant = "arm2"`: the arm's name; the axes naming one arm drive
+        /// its joints (default `arm`).
+        #[serde(default)]
+        arm: Option<String>,
     },
     /// A drive on Modbus TCP (`address` is `host:port`).
     ModbusTcp(ModbusConfig),
@@ -149,7 +158,21 @@ pub enum Backend {
     Cia402(fractune_drivers::can::master::Cia402Settings),
     /// Raw CAN frames.
     CanRaw(fractune_drivers::can::raw_drive::RawSettings),
+    /// One joint of a simulated arm shared with another axis.
+    ArmJoint {
+        /// The arm's name (one arm per name in the process).
+        arm: String,
+        /// The joint (0: inner, 1: outer).
+        joint: usize,
+        /// How the arm runs; its start pose is both joints' setpoints
+        /// (filled in once every axis is read, see [`pair_arm_joints`]).
+        settings: fractune_drivers::sim::arm_drive::ArmSettings,
+    },
 }
+
+/// The plant name of the multilink paper's two-link arm (a live plant
+/// shared by the axes of its joints).
+pub const ARM_PLANT: &str = "arm2";
 
 impl Backend {
     /// Starts the drive (a backend's I/O thread, or the simulator) and hands
@@ -163,12 +186,19 @@ impl Backend {
             Backend::Modbus(link) => Box::new(modbus::start(link.clone())?),
             Backend::Cia402(link) => Box::new(can::master::start(link.clone())?),
             Backend::CanRaw(link) => Box::new(can::raw_drive::start(link.clone())?),
+            Backend::ArmJoint {
+                arm,
+                joint,
+                settings,
+            } => Box::new(
+                fractune_drivers::sim::arm_drive::ArmCell::shared(arm, *settings)?.joint(*joint)?,
+            ),
         })
     }
 
     /// Whether this is the simulated drive.
     pub fn is_simulated(&self) -> bool {
-        matches!(self, Backend::Sim { .. })
+        matches!(self, Backend::Sim { .. } | Backend::ArmJoint { .. })
     }
 }
 
@@ -256,12 +286,16 @@ impl DriveConfig {
         bus_loads: &mut Vec<BusLoad>,
     ) -> (Option<Option<Plant>>, Option<Backend>) {
         match self {
+            DriveConfig::Sim { plant, joint, .. } if plant == ARM_PLANT || joint.is_some() => {
+                arm_joint(self, a, bad)
+            }
             &DriveConfig::Sim {
                 ref plant,
                 dropout_s,
                 fault_s,
                 noise_sigma,
                 seed,
+                ..
             } => {
                 for (key, w) in [("drive.dropout_s", &dropout_s), ("drive.fault_s", &fault_s)] {
                     if let Some([start, duration]) = w
@@ -364,6 +398,15 @@ impl DriveConfig {
     /// /dev/ttyUSB0 unit 3`, `canopen can0 node 5`, `can-raw can0 id 0x201`.
     pub fn identity(&self) -> String {
         match self {
+            DriveConfig::Sim {
+                plant,
+                joint: Some(j),
+                arm,
+                ..
+            } if plant == ARM_PLANT => format!(
+                "sim arm {} joint {j}",
+                arm.as_deref().unwrap_or(DEFAULT_ARM)
+            ),
             DriveConfig::Sim { .. } => "sim".into(),
             DriveConfig::ModbusTcp(m) => format!(
                 "modbus-tcp {} unit {}",
@@ -420,6 +463,15 @@ impl DriveConfig {
     /// register 100`).
     pub fn claims(&self) -> Vec<String> {
         match self {
+            DriveConfig::Sim {
+                plant,
+                joint: Some(j),
+                arm,
+                ..
+            } if plant == ARM_PLANT => vec![format!(
+                "joint {j} of arm `{}`",
+                arm.as_deref().unwrap_or(DEFAULT_ARM)
+            )],
             DriveConfig::Sim { .. } => Vec::new(),
             DriveConfig::ModbusTcp(m) | DriveConfig::ModbusRtu(m) => {
                 let unit = match self {
@@ -969,4 +1021,186 @@ pub(super) fn modbus_link(
         }
     }
     Some(settings)
+}
+
+/// The arm of `[axis.drive]` without an `arm` key.
+pub const DEFAULT_ARM: &str = "arm";
+
+/// `[axis.drive] kind = "sim", plant = "arm2", joint = 1 | 2`: one joint of
+/// the multilink paper's arm. The gate's model is the joint linearised at
+/// its configured setpoint with the other joint held (eq. 12-13:
+/// `1 / (D_kk s² + c_k s + ∂G_k/∂β_k)`); the start pose is filled in by
+/// [`pair_arm_joints`] once every axis is read.
+fn arm_joint(
+    drive: &DriveConfig,
+    a: &AxisConfig,
+    bad: &mut Bad,
+) -> (Option<Option<Plant>>, Option<Backend>) {
+    let DriveConfig::Sim {
+        plant,
+        joint,
+        arm,
+        noise_sigma,
+        seed,
+        dropout_s,
+        fault_s,
+    } = drive
+    else {
+        return (None, None);
+    };
+    let mut ok = true;
+    if plant != ARM_PLANT {
+        bad(
+            "drive.joint",
+            format!("only the `{ARM_PLANT}` plant has joints, not `{plant}`"),
+        );
+        return (None, None);
+    }
+    let joint = match joint {
+        Some(j @ (1 | 2)) => usize::from(*j) - 1,
+        Some(j) => {
+            bad("drive.joint", format!("{j}: the arm has joints 1 and 2"));
+            return (None, None);
+        }
+        None => {
+            bad(
+                "drive.joint",
+                format!("required with plant = \"{ARM_PLANT}\": 1 (inner link) or 2 (outer)"),
+            );
+            return (None, None);
+        }
+    };
+    for (key, w) in [("drive.dropout_s", dropout_s), ("drive.fault_s", fault_s)] {
+        if w.is_some() {
+            bad(key, format!("not simulated on the `{ARM_PLANT}` plant"));
+            ok = false;
+        }
+    }
+    if !(noise_sigma.is_finite() && *noise_sigma >= 0.0) {
+        bad(
+            "drive.noise_sigma",
+            format!("{noise_sigma} must be finite and ≥ 0"),
+        );
+        ok = false;
+    }
+    for (key, v) in [
+        ("setpoint_min", a.setpoint_min),
+        ("setpoint_max", a.setpoint_max),
+    ] {
+        if v.is_none() {
+            bad(
+                key,
+                "required for an arm joint: its joint limits (rad, absolute angle)".into(),
+            );
+            ok = false;
+        }
+    }
+    if let Some(name) = arm
+        && let Some(why) = crate::ipc::invalid_name(name, 32)
+    {
+        bad("drive.arm", format!("`{name}` {why}"));
+        ok = false;
+    }
+    let p = fractune_drivers::sim::arm::ArmParameters::default();
+    let model = joint_model(&p, joint, a.setpoint);
+    let model = match model {
+        Ok(m) => m,
+        Err(e) => {
+            bad(
+                "setpoint",
+                format!("the joint linearised at {} rad: {e}", a.setpoint),
+            );
+            return (None, None);
+        }
+    };
+    if !ok {
+        return (None, None);
+    }
+    let settings = fractune_drivers::sim::arm_drive::ArmSettings {
+        parameters: p,
+        start: [a.setpoint; 2],
+        period: loop_period(a).as_secs_f64(),
+        noise_sigma: *noise_sigma,
+        seed: *seed,
+    };
+    let backend = Backend::ArmJoint {
+        arm: arm.clone().unwrap_or_else(|| DEFAULT_ARM.into()),
+        joint,
+        settings,
+    };
+    (Some(Some(model)), Some(backend))
+}
+
+/// Joint `joint` of the arm linearised at angle `beta` with the other joint
+/// held: `1 / (D_kk s² + c_k s + ∂G_k/∂β_k)` (eq. 13a, 13c).
+pub fn joint_model(
+    p: &fractune_drivers::sim::arm::ArmParameters,
+    joint: usize,
+    beta: f64,
+) -> Result<Plant, fractune_tuning::TuningError> {
+    let d = p.inertia([beta; 2])[joint][joint];
+    let k = p.gravity_stiffness([beta; 2])[joint];
+    Plant::tf(&[1.0], &[d, p.damping[joint], k], 0.0)
+}
+
+/// Pairs the joints of each simulated arm: one axis per joint (the claims
+/// check refuses two), both at one rate; the arm starts at rest at both
+/// joints' setpoints (a joint on no axis stays braked at the paper's start
+/// pose, with a warning).
+pub(super) fn pair_arm_joints(
+    ready: &mut [ReadyAxis],
+    text: &str,
+    source: &str,
+    errors: &mut Vec<String>,
+    warnings: &mut Vec<String>,
+    index_of: &dyn Fn(&str) -> usize,
+) {
+    use std::collections::BTreeMap;
+    let mut arms: BTreeMap<String, Vec<usize>> = BTreeMap::new();
+    for (i, r) in ready.iter().enumerate() {
+        if let Backend::ArmJoint { arm, .. } = &r.backend {
+            arms.entry(arm.clone()).or_default().push(i);
+        }
+    }
+    let p = fractune_drivers::sim::arm::ArmParameters::default();
+    let paper_start = p.inverse([0.5, 0.32], 1.0).unwrap_or([0.0; 2]);
+    for (arm, members) in arms {
+        let mut start = paper_start;
+        let mut rate: Option<(f64, &str)> = None;
+        for &i in &members {
+            let r = &ready[i];
+            if let Backend::ArmJoint { joint, .. } = r.backend {
+                start[joint] = r.config.setpoint;
+            }
+            match rate {
+                Some((hz, first)) if hz != r.config.rate_hz => {
+                    let at = locate(text, index_of(&r.config.name), "rate_hz")
+                        .map_or(String::new(), |(l, c)| format!("{l}:{c}:"));
+                    errors.push(format!(
+                        "{source}:{at} axis[{}].rate_hz: {} Hz, but axis `{first}` drives arm `{arm}` at {hz} Hz: the joints of one arm run at one rate",
+                        index_of(&r.config.name),
+                        r.config.rate_hz
+                    ));
+                }
+                Some(_) => {}
+                None => rate = Some((r.config.rate_hz, &r.config.name)),
+            }
+        }
+        if members.len() == 1 {
+            let r = &ready[members[0]];
+            warnings.push(format!(
+                "arm `{arm}`: only axis `{}` drives a joint; the other stays braked at {:.4} rad",
+                r.config.name,
+                match r.backend {
+                    Backend::ArmJoint { joint, .. } => start[1 - joint],
+                    _ => 0.0,
+                }
+            ));
+        }
+        for &i in &members {
+            if let Backend::ArmJoint { settings, .. } = &mut ready[i].backend {
+                settings.start = start;
+            }
+        }
+    }
 }

@@ -170,6 +170,10 @@ pub struct AxisConfig {
     /// The loop ramps a new setpoint at this rate (units per second; none: a step).
     #[serde(default)]
     pub setpoint_rate_per_s: Option<f64>,
+    /// A streamed setpoint trajectory with nothing due this long (ms) is
+    /// stopped: the axis holds its last setpoint and status says so.
+    #[serde(default = "default_stream_timeout_ms")]
+    pub stream_timeout_ms: f64,
     /// Safety settings.
     pub safety: SafetyConfig,
     /// Defaults for retunes.
@@ -181,6 +185,10 @@ pub struct AxisConfig {
     /// Pin the loop thread to this CPU.
     #[serde(default)]
     pub cpu: Option<usize>,
+}
+
+fn default_stream_timeout_ms() -> f64 {
+    100.0
 }
 
 /// An axis ready to run: plant, discrete controller, limits.
@@ -273,8 +281,35 @@ pub fn load(text: &str, source: &str) -> Result<Loaded> {
             );
             continue;
         }
-        let discrete = match auto::select(&a.controller, ts, wc, None) {
-            Ok(c) => c.chosen,
+        let chosen = match (a.discretization.method, a.discretization.order) {
+            (Some(method), order) => {
+                let order = order.unwrap_or(4);
+                if !(1..=12).contains(&order) {
+                    bad("discretization.order", format!("{order} must be in 1..=12"));
+                    continue;
+                }
+                let spec = fractune_tuning::discrete::DiscretizeSpec {
+                    ts,
+                    wc,
+                    order,
+                    method,
+                    alpha: None,
+                    memory: None,
+                };
+                fractune_tuning::discrete::discretize(&a.controller, &spec)
+            }
+            (None, Some(_)) => {
+                bad(
+                    "discretization.order",
+                    "only with discretization.method (the automatic choice picks its own order)"
+                        .into(),
+                );
+                continue;
+            }
+            (None, None) => auto::select(&a.controller, ts, wc, None).map(|c| c.chosen),
+        };
+        let discrete = match chosen {
+            Ok(c) => c,
             Err(e) => {
                 bad(
                     "controller",
@@ -312,6 +347,15 @@ pub fn load(text: &str, source: &str) -> Result<Loaded> {
             });
         }
     }
+    let index_of = |name: &str| config.axis.iter().position(|a| a.name == name).unwrap_or(0);
+    pair_arm_joints(
+        &mut ready,
+        text,
+        source,
+        &mut errors,
+        &mut warnings,
+        &index_of,
+    );
     let mut buses = Vec::new();
     check_bus_loads(&bus_loads, source, &mut errors, &mut warnings, &mut buses);
     check_drive_claims(&config.axis, text, source, &mut errors);
@@ -395,6 +439,95 @@ mod tests {
         let e = load(&text, "c.toml").expect_err("refused").to_string();
         assert!(
             e.contains("axis[0].drive.command_scale") && e.contains("object 0x6071"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn the_arm_joints_pair_into_one_arm_started_at_both_setpoints() {
+        let text = include_str!("../../../configs/arm.toml");
+        let l = load(text, "arm.toml").expect("loads");
+        let starts: Vec<[f64; 2]> = l
+            .axes
+            .iter()
+            .map(|a| match &a.backend {
+                Backend::ArmJoint { settings, .. } => settings.start,
+                other => panic!("{other:?}"),
+            })
+            .collect();
+        let want = [l.axes[0].config.setpoint, l.axes[1].config.setpoint];
+        assert_eq!(starts, vec![want, want]);
+        // The gate's model: the joint linearised at its setpoint, gravity
+        // pulling it away (above the horizontal: an unstable pole).
+        let p = l.axes[0].plant.as_ref().expect("a model");
+        assert!(p.poles().iter().any(|z| z.re > 0.0), "{:?}", p.poles());
+        // Errors name the key: a third joint, a joint twice, a rate apart,
+        // a joint without limits, a joint on another plant.
+        for (from, to, key) in [
+            (
+                "joint = 2",
+                "joint = 3",
+                "axis[1].drive.joint: 3: the arm has joints 1 and 2",
+            ),
+            (
+                "joint = 2",
+                "joint = 1",
+                "axis[1].drive: axis `joint1` and axis `joint2` both drive joint 1 of arm `arm`",
+            ),
+            (
+                "rate_hz = 1000.0\noutput_min = -500.0\noutput_max = 500.0\nsetpoint = -0.2237",
+                "rate_hz = 500.0\noutput_min = -500.0\noutput_max = 500.0\nsetpoint = -0.2237",
+                "axis[1].rate_hz: 500 Hz, but axis `joint1` drives arm `arm` at 1000 Hz",
+            ),
+            (
+                "setpoint_min = 0.5\n",
+                "",
+                "axis[0].setpoint_min: required for an arm joint",
+            ),
+            (
+                "plant = \"arm2\"\njoint = 1",
+                "plant = \"servo\"\njoint = 1",
+                "axis[0].drive.joint: only the `arm2` plant has joints",
+            ),
+        ] {
+            assert!(text.contains(from), "{from}");
+            let e = load(&text.replacen(from, to, 1), "arm.toml")
+                .expect_err(key)
+                .to_string();
+            assert!(e.contains(key), "{key}: {e}");
+        }
+        // One joint alone: the other stays braked, with a warning.
+        let at = text.rfind("[[axis]]").expect("second axis");
+        let l = load(&text[..at], "arm.toml").expect("one joint");
+        assert!(
+            l.warnings
+                .iter()
+                .any(|w| w.contains("only axis `joint1` drives a joint")),
+            "{:?}",
+            l.warnings
+        );
+    }
+
+    #[test]
+    fn a_pinned_discretisation_is_used_and_an_order_alone_is_refused() {
+        let text = include_str!("../../../configs/sim.toml");
+        let vtol = "[axis.discretization]\nwc_rad_s = 0.4";
+        assert!(text.contains(vtol));
+        let pinned = text.replace(vtol, &format!("{vtol}\nmethod = \"cfe\"\norder = 5"));
+        let l = load(&pinned, "sim.toml").expect("loads");
+        assert_eq!(
+            l.axes[1].discrete.method,
+            fractune_tuning::discrete::Method::Cfe
+        );
+        assert_eq!(l.axes[1].discrete.order, 5);
+        let e = load(
+            &text.replace(vtol, &format!("{vtol}\norder = 5")),
+            "sim.toml",
+        )
+        .expect_err("order alone")
+        .to_string();
+        assert!(
+            e.contains("axis[1].discretization.order: only with discretization.method"),
             "{e}"
         );
     }

@@ -11,6 +11,16 @@ pub struct DiscretizationConfig {
     /// Band centre ωc (rad/s); default: the controller's corner frequency.
     #[serde(default)]
     pub wc_rad_s: Option<f64>,
+    /// Pin the configured controller's discretisation to this method
+    /// (`oustaloup`, `refined-oustaloup`, `cfe`, `nrtf`, `gl`), e.g. to run
+    /// exactly what an offline design was simulated with; default: the
+    /// automatic choice (the most accurate stable recurrence in the band).
+    /// Retuned designs always get the automatic choice.
+    #[serde(default)]
+    pub method: Option<fractune_tuning::discrete::Method>,
+    /// The pinned method's order (Oustaloup N; CFE/NRTF order); with `method`.
+    #[serde(default)]
+    pub order: Option<usize>,
 }
 
 /// `[axis.safety]`.
@@ -422,6 +432,18 @@ impl AxisConfig {
                 format!("{} must be in [0.1, 20000]", Compact(self.rate_hz)),
             );
             fatal = true;
+        }
+        if !(self.stream_timeout_ms.is_finite()
+            && self.stream_timeout_ms > 0.0
+            && self.stream_timeout_ms <= 3_600_000.0)
+        {
+            bad(
+                "stream_timeout_ms",
+                format!(
+                    "{} must be in (0, 3600000] ms",
+                    Compact(self.stream_timeout_ms)
+                ),
+            );
         }
         let finite = self.output_min.is_finite() && self.output_max.is_finite();
         for (key, v) in [

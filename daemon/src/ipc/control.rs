@@ -175,7 +175,7 @@ pub fn service(
                 super::wire::mismatch(
                     &name,
                     MessagingPattern::RequestResponse,
-                    "FractuneRequest.v3"
+                    "FractuneRequest.v4"
                 )
             ),
             e => anyhow!("service `{name}`: {e:?}"),

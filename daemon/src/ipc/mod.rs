@@ -21,7 +21,7 @@ pub const TELEMETRY_BUFFER: usize = 1024;
 /// One telemetry sample (C layout, shared with other languages by type name).
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("FractuneTelemetry.v3")]
+#[type_name("FractuneTelemetry.v4")]
 pub struct Telemetry {
     /// CLOCK_MONOTONIC time of the tick (ns).
     pub time_ns: u64,
@@ -45,6 +45,75 @@ pub struct Telemetry {
     /// periods (`tick × period` is the loop's time; it jumps by more than
     /// one over deadlines skipped after an overrun).
     pub tick: u64,
+}
+
+/// Subscriber buffer of the setpoint stream: a client may publish up to
+/// this many samples ahead (256 ms at 1 kHz) before the loop takes them.
+pub const SETPOINT_BUFFER: usize = 256;
+
+/// Publishers one axis's setpoint stream admits at once.
+pub const SETPOINT_PUBLISHERS: usize = 4;
+
+/// One sample of a setpoint trajectory a local client streams to an axis
+/// (`{prefix}/{axis}/setpoints`; the rules the loop applies are in
+/// `rt::stream`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("FractuneSetpoint.v4")]
+pub struct SetpointSample {
+    /// CLOCK_MONOTONIC time at which it is due (ns).
+    pub time_ns: u64,
+    /// Number in its stream, consecutive from 1 (a gap is a lost sample;
+    /// 1 again starts a new stream).
+    pub seq: u64,
+    /// The setpoint.
+    pub value: f64,
+}
+
+/// The setpoint stream service name of an axis.
+pub fn setpoints_service(prefix: &str, axis: &str) -> String {
+    format!("{prefix}/{axis}/setpoints")
+}
+
+/// Opens (or creates) the setpoint stream service of an axis.
+pub fn setpoints(
+    node: &Node<ipc::Service>,
+    prefix: &str,
+    axis: &str,
+) -> Result<
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+        ipc::Service,
+        SetpointSample,
+        (),
+    >,
+> {
+    let name = setpoints_service(prefix, axis);
+    let service_name: ServiceName = name
+        .as_str()
+        .try_into()
+        .map_err(|e| anyhow!("service `{name}`: {e:?}"))?;
+    use iceoryx2::service::builder::publish_subscribe::{
+        PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
+    };
+    node.service_builder(&service_name)
+        .publish_subscribe::<SetpointSample>()
+        .subscriber_max_buffer_size(SETPOINT_BUFFER)
+        .history_size(0)
+        .max_publishers(SETPOINT_PUBLISHERS)
+        .open_or_create()
+        .map_err(|e| match e {
+            PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
+                PublishSubscribeOpenError::IncompatibleTypes,
+            ) => anyhow!(
+                "{}",
+                wire::mismatch(
+                    &name,
+                    MessagingPattern::PublishSubscribe,
+                    "FractuneSetpoint.v4"
+                )
+            ),
+            e => anyhow!("service `{name}`: {e:?}"),
+        })
 }
 
 /// The telemetry service name of an axis.
@@ -91,7 +160,7 @@ pub fn telemetry(
                 wire::mismatch(
                     &name,
                     MessagingPattern::PublishSubscribe,
-                    "FractuneTelemetry.v3"
+                    "FractuneTelemetry.v4"
                 )
             ),
             e => anyhow!("service `{name}`: {e:?}"),

@@ -7,7 +7,7 @@
 //! and the service (`control`) build on it; it names neither.
 //!
 //! Every `#[repr(C)]` type on the wire carries [`VERSION`] in its iceoryx2
-//! type name (`FractuneRequest.v3`): iceoryx2 refuses to open a service whose
+//! type name (`FractuneRequest.v4`): iceoryx2 refuses to open a service whose
 //! types differ in name, size or alignment, so a client and a daemon of
 //! incompatible versions never exchange garbage; [`mismatch`] turns that
 //! refusal into one line naming both versions. [`layouts`] lists every
@@ -21,7 +21,7 @@ use serde_json::{Value, json};
 /// The version of the IPC wire (the layouts and the meaning of their
 /// values). Raised on any change a client of the previous version would
 /// misread.
-pub const VERSION: u32 = 3;
+pub const VERSION: u32 = 4;
 
 /// A code on the wire: a `#[repr(u32)]` enum with its wire value, the
 /// value's name users and scripts see, and the list of every value (what
@@ -299,7 +299,7 @@ impl Notice {
 /// A request.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
-#[type_name("FractuneRequest.v3")]
+#[type_name("FractuneRequest.v4")]
 pub struct Request {
     /// A [`Kind`].
     pub kind: u32,
@@ -336,7 +336,7 @@ impl Request {
 /// design predicts.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
-#[type_name("FractuneRetuneStatus.v3")]
+#[type_name("FractuneRetuneStatus.v4")]
 pub struct RetuneStatus {
     /// A [`RetuneState`].
     pub state: u32,
@@ -386,7 +386,7 @@ impl Default for RetuneStatus {
 /// A reply's controller part: what runs, what last happened to it.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
-#[type_name("FractuneControllerStatus.v3")]
+#[type_name("FractuneControllerStatus.v4")]
 pub struct ControllerStatus {
     /// Id of the controller running (0: the configured one).
     pub active_id: u64,
@@ -424,7 +424,7 @@ impl Default for ControllerStatus {
 /// A reply's drive part: the link's health.
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
 #[repr(C)]
-#[type_name("FractuneDriveStatus.v3")]
+#[type_name("FractuneDriveStatus.v4")]
 pub struct DriveStatus {
     /// Feedback samples delivered.
     pub samples: u64,
@@ -447,7 +447,7 @@ pub struct DriveStatus {
 /// A reply's timing part: the loop's deadlines since the start.
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
 #[repr(C)]
-#[type_name("FractuneTimingStatus.v3")]
+#[type_name("FractuneTimingStatus.v4")]
 pub struct TimingStatus {
     /// Periods measured.
     pub periods: u64,
@@ -463,11 +463,43 @@ pub struct TimingStatus {
     pub max_us: f64,
 }
 
+/// A reply's stream part: the setpoint trajectory a client streams
+/// (counted by the rules of `rt::stream`).
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("FractuneStreamStatus.v4")]
+pub struct StreamStatus {
+    /// Samples received.
+    pub received: u64,
+    /// Samples taken as the setpoint.
+    pub applied: u64,
+    /// Samples that arrived more than a period after they were due.
+    pub late: u64,
+    /// Samples missing from the numbering.
+    pub lost: u64,
+    /// Samples dropped as out of order or repeated.
+    pub out_of_order: u64,
+    /// Samples dropped as not finite or outside the setpoint range.
+    pub out_of_range: u64,
+    /// Samples due while an experiment owned the output (not used).
+    pub held: u64,
+    /// Ticks the tracking error was summed over.
+    pub error_ticks: u64,
+    /// Mean squared tracking error since the stream's first sample (NaN: none).
+    pub mse: f64,
+    /// Largest |e| over those ticks.
+    pub max_error: f64,
+    /// 0 idle, 1 following, 2 stopped (holding the last setpoint).
+    pub state: u32,
+    /// Reserved; 0.
+    pub reserved: u32,
+}
+
 /// A reply: the code and the loop's values, then one part each for the
-/// retune, the controller, the drive and the timing.
+/// retune, the controller, the drive, the timing and the setpoint stream.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
-#[type_name("FractuneResponse.v3")]
+#[type_name("FractuneResponse.v4")]
 pub struct Response {
     /// A [`Code`] as its wire value ([`Response::code`] reads it).
     pub code: u32,
@@ -495,6 +527,8 @@ pub struct Response {
     pub drive: DriveStatus,
     /// The loop's timing.
     pub timing: TimingStatus,
+    /// The setpoint stream.
+    pub stream: StreamStatus,
     /// Human-readable message (NUL-padded UTF-8).
     pub message: [u8; MESSAGE_LEN],
 }
@@ -542,6 +576,7 @@ impl Default for Response {
             controller: ControllerStatus::default(),
             drive: DriveStatus::default(),
             timing: TimingStatus::default(),
+            stream: StreamStatus::default(),
             message: [0; MESSAGE_LEN],
         }
     }
@@ -616,7 +651,7 @@ pub fn layouts() -> Vec<Layout> {
     vec![
         layout!(
             Telemetry,
-            "FractuneTelemetry.v3",
+            "FractuneTelemetry.v4",
             time_ns,
             seq,
             setpoint,
@@ -629,7 +664,7 @@ pub fn layouts() -> Vec<Layout> {
         ),
         layout!(
             Request,
-            "FractuneRequest.v3",
+            "FractuneRequest.v4",
             kind,
             method,
             axis,
@@ -640,7 +675,7 @@ pub fn layouts() -> Vec<Layout> {
         ),
         layout!(
             Response,
-            "FractuneResponse.v3",
+            "FractuneResponse.v4",
             code,
             mode,
             flags,
@@ -654,11 +689,12 @@ pub fn layouts() -> Vec<Layout> {
             controller,
             drive,
             timing,
+            stream,
             message,
         ),
         layout!(
             RetuneStatus,
-            "FractuneRetuneStatus.v3",
+            "FractuneRetuneStatus.v4",
             state,
             experiment_stage,
             stage_id,
@@ -673,7 +709,7 @@ pub fn layouts() -> Vec<Layout> {
         ),
         layout!(
             ControllerStatus,
-            "FractuneControllerStatus.v3",
+            "FractuneControllerStatus.v4",
             active_id,
             outcome_id,
             outcome,
@@ -685,7 +721,7 @@ pub fn layouts() -> Vec<Layout> {
         ),
         layout!(
             DriveStatus,
-            "FractuneDriveStatus.v3",
+            "FractuneDriveStatus.v4",
             samples,
             errors,
             exceptions,
@@ -697,13 +733,36 @@ pub fn layouts() -> Vec<Layout> {
         ),
         layout!(
             TimingStatus,
-            "FractuneTimingStatus.v3",
+            "FractuneTimingStatus.v4",
             periods,
             overruns,
             skipped,
             p50_us,
             p99_us,
             max_us,
+        ),
+        layout!(
+            StreamStatus,
+            "FractuneStreamStatus.v4",
+            received,
+            applied,
+            late,
+            lost,
+            out_of_order,
+            out_of_range,
+            held,
+            error_ticks,
+            mse,
+            max_error,
+            state,
+            reserved,
+        ),
+        layout!(
+            super::SetpointSample,
+            "FractuneSetpoint.v4",
+            time_ns,
+            seq,
+            value
         ),
     ]
 }
@@ -732,6 +791,8 @@ pub fn describe() -> Value {
             "NAME_LEN": NAME_LEN,
             "MESSAGE_LEN": MESSAGE_LEN,
             "TELEMETRY_BUFFER": super::TELEMETRY_BUFFER,
+            "SETPOINT_BUFFER": super::SETPOINT_BUFFER,
+            "SETPOINT_PUBLISHERS": super::SETPOINT_PUBLISHERS,
         },
         "codes": Code::table(),
         "kinds": Kind::table(),
@@ -934,6 +995,8 @@ mod tests {
                 <ControllerStatus as ZeroCopySend>::type_name(),
                 <DriveStatus as ZeroCopySend>::type_name(),
                 <TimingStatus as ZeroCopySend>::type_name(),
+                <StreamStatus as ZeroCopySend>::type_name(),
+                <super::super::SetpointSample as ZeroCopySend>::type_name(),
             ]
         };
         let listed: Vec<&str> = layouts().iter().map(|l| l.type_name).collect();

@@ -149,6 +149,10 @@ pub(super) struct AxisLoop {
     last_auto_reset: Option<u64>,
     /// Ticks in one second.
     ticks_per_s: u64,
+    /// The setpoints the axis accepts (a streamed sample outside is dropped).
+    pub(super) setpoint_range: [f64; 2],
+    /// A stream with nothing due this long is stopped (ns).
+    pub(super) stream_timeout_ns: u64,
 }
 
 impl AxisLoop {
@@ -196,6 +200,8 @@ impl AxisLoop {
             rearm_by: None,
             last_auto_reset: None,
             ticks_per_s: c.rate_hz.round().max(1.0) as u64,
+            setpoint_range: axis.setpoint_range,
+            stream_timeout_ns: (c.stream_timeout_ms * 1e6).round() as u64,
         })
     }
 

@@ -12,6 +12,7 @@ pub mod clock;
 pub mod command;
 pub mod realtime;
 pub mod stats;
+pub mod stream;
 pub mod systemd;
 pub mod window;
 
@@ -100,6 +101,8 @@ pub struct AxisShared {
     pub experiment_progress: AtomicU64,
     /// The loop's period-error histogram (the loop records, readers copy).
     pub period: Arc<stats::PeriodHistogram>,
+    /// The setpoint stream's counters.
+    pub stream: stream::StreamShared,
 }
 
 /// A drive's link health in atomics (see `fractune_drivers::Health`).
@@ -178,6 +181,7 @@ impl AxisShared {
             drive: DriveHealth::default(),
             experiment_progress: AtomicU64::new(0),
             period,
+            stream: stream::StreamShared::default(),
         }
     }
     /// The loop's part of a status reply: counters, values, drive health,
@@ -214,7 +218,27 @@ impl AxisShared {
                 p99_us: period.percentile_us(0.99),
                 max_us: period.max_ns as f64 / 1000.0,
             },
+            stream: self.stream_status(),
             ..Default::default()
+        }
+    }
+    /// The stream's part of a status reply.
+    pub fn stream_status(&self) -> crate::ipc::wire::StreamStatus {
+        let s = &self.stream;
+        let n = |a: &AtomicU64| a.load(Ordering::Relaxed);
+        crate::ipc::wire::StreamStatus {
+            received: n(&s.received),
+            applied: n(&s.applied),
+            late: n(&s.late),
+            lost: n(&s.lost),
+            out_of_order: n(&s.out_of_order),
+            out_of_range: n(&s.out_of_range),
+            held: n(&s.held),
+            error_ticks: n(&s.error_ticks),
+            mse: s.mse(),
+            max_error: Self::load(&s.max_error),
+            state: s.state().wire(),
+            reserved: 0,
         }
     }
     fn load(v: &AtomicU64) -> f64 {
@@ -305,6 +329,9 @@ fn run_loop(
     realtime::apply_to_current_thread(&lp.name, rt);
     // iceoryx2 ports are !Send: created here, on the loop's own thread.
     let ipc = telemetry_publisher(prefix, &lp.name);
+    let setpoints = setpoint_subscriber(prefix, &lp.name);
+    let mut stream =
+        stream::SetpointStream::new(lp.setpoint_range, lp.period_ns, lp.stream_timeout_ns);
     let start = clock::now_ns();
     let mut last = start;
     // `k` is the index of the deadline this tick runs at (tick k runs at
@@ -316,8 +343,24 @@ fn run_loop(
     let mut published = 0u64;
     while ticks.is_none_or(|n| k < n) && !systemd::SHUTDOWN.load(Ordering::Relaxed) {
         let deadline = start + (k + 1) * lp.period_ns;
+        if let Some((_, _, subscriber)) = &setpoints {
+            let now = clock::now_ns();
+            // Bounded: at most PENDING copies a tick; the rest waits in
+            // the subscriber's buffer (no allocation: samples are copied).
+            while stream.has_room() {
+                match subscriber.receive() {
+                    Ok(Some(sample)) => stream.offer(*sample, now, &shared.stream),
+                    _ => break,
+                }
+            }
+            let hold = lp.mode() == Mode::Experiment;
+            if let Some(v) = stream.due(now, hold, &shared.stream) {
+                shared.setpoint.store(v.to_bits(), Ordering::Relaxed);
+            }
+        }
         lp.follow_setpoint(shared.setpoint());
         lp.tick(k, elapsed, shared);
+        stream.track(lp.setpoint - lp.measurement, &shared.stream);
         shared.publish(&lp);
         let done = clock::now_ns();
         let late = done > deadline;
@@ -404,6 +447,42 @@ fn telemetry_publisher(prefix: &str, axis: &str) -> Option<TelemetryPorts> {
         Ok(p) => Some(p),
         Err(e) => {
             tracing::warn!("axis {axis}: no telemetry: {e:#}");
+            None
+        }
+    }
+}
+
+type SetpointPorts = (
+    iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>,
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+        iceoryx2::prelude::ipc::Service,
+        ipc::SetpointSample,
+        (),
+    >,
+    iceoryx2::port::subscriber::Subscriber<
+        iceoryx2::prelude::ipc::Service,
+        ipc::SetpointSample,
+        (),
+    >,
+);
+
+/// The axis's setpoint stream subscriber, or `None` (with a warning) if IPC
+/// is unavailable.
+fn setpoint_subscriber(prefix: &str, axis: &str) -> Option<SetpointPorts> {
+    let made = ipc::with_retry("setpoint stream", || -> anyhow::Result<SetpointPorts> {
+        let node = ipc::node(&format!("fractune-loop-{axis}-setpoints"))?;
+        let service = ipc::setpoints(&node, prefix, axis)?;
+        let subscriber = service
+            .subscriber_builder()
+            .buffer_size(ipc::SETPOINT_BUFFER)
+            .create()
+            .map_err(|e| anyhow::anyhow!("setpoint subscriber: {e:?}"))?;
+        Ok((node, service, subscriber))
+    });
+    match made {
+        Ok(p) => Some(p),
+        Err(e) => {
+            tracing::warn!("axis {axis}: no setpoint stream: {e:#}");
             None
         }
     }

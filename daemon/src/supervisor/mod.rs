@@ -294,6 +294,7 @@ impl AxisControl {
             settled: self.settled(),
             controller_running: sh.mode.load(Ordering::Relaxed) == Mode::Controller.wire(),
             validating: TickFlag::Validating.is_set(sh.flags.load(Ordering::Relaxed)),
+            following: sh.stream.state() == crate::rt::stream::StreamState::Following,
         }
     }
 

@@ -70,6 +70,14 @@ pub enum Refusal {
         /// The axis.
         axis: String,
     },
+    /// A tune while the axis follows a streamed trajectory.
+    #[error(
+        "`{axis}` follows a setpoint stream: stop it first (a retune works about a fixed operating point)"
+    )]
+    Following {
+        /// The axis.
+        axis: String,
+    },
     /// A tune while the axis holds its safe output or runs an experiment.
     #[error("`{axis}` is not running its controller")]
     NotRunningController {
@@ -200,6 +208,7 @@ impl Refusal {
             | InProgress { .. }
             | Validating { .. }
             | NotRunningController { .. }
+            | Following { .. }
             | ApplyInProgress
             | RollbackDuringApply
             | DriveNotHealthy { .. } => Code::Busy,

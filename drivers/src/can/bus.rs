@@ -139,7 +139,7 @@ impl Drop for SyncMember {
 }
 
 /// A process-wide table of bus objects that live while someone holds them.
-fn shared<K: Eq + Hash, V>(
+pub(crate) fn shared<K: Eq + Hash, V>(
     table: &Mutex<HashMap<K, Weak<V>>>,
     key: K,
     make: impl FnOnce() -> Option<V>,

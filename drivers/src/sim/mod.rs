@@ -4,6 +4,7 @@
 //! a gain error, all seeded and reproducible.
 
 pub mod arm;
+pub mod arm_drive;
 pub mod can_peer;
 pub mod pdo_od;
 pub mod peer;

@@ -53,6 +53,9 @@ class AxisStatus:
     staged_gm_db: float | str | None
     drive_connected: bool
     message: str
+    #: The setpoint stream: state, counters since the daemon started, and
+    #: the tracking error (mse, max_error) since the stream started.
+    stream: dict[str, Any] | None = None
 
     @staticmethod
     def from_response(axis: str, r: wire.Response) -> AxisStatus:
@@ -70,6 +73,7 @@ class AxisStatus:
             staged_pm_deg=wire.finite_or_none(r.retune.staged_pm_deg),
             staged_gm_db=wire.margin(r.retune.staged_gm_db),
             drive_connected=r.drive.connected != 0, message=wire.unpack(r.message),
+            stream=_stream_of(r.stream),
         )
 
     @staticmethod
@@ -82,6 +86,7 @@ class AxisStatus:
             settled=v["settled"], outcome=v["outcome"], outcome_id=v["outcome_id"],
             persisted=v["persisted"], overruns=v["overruns"], staged_pm_deg=v["staged_pm_deg"],
             staged_gm_db=v["staged_gm_db"], drive_connected=v["drive"]["connected"], message=v["message"],
+            stream=v.get("stream"),
         )
 
 
@@ -181,6 +186,24 @@ class Watch:
 
     def __exit__(self, *_: object) -> None:
         self.close()
+
+
+def _stream_of(s: wire.StreamStatus) -> dict[str, Any]:
+    return {
+        "state": wire.STREAM_STATES.get(s.state, "unknown"), "received": s.received, "applied": s.applied,
+        "late": s.late, "lost": s.lost, "out_of_order": s.out_of_order, "out_of_range": s.out_of_range,
+        "held": s.held, "mse": wire.finite_or_none(s.mse),
+        "max_error": s.max_error if s.error_ticks > 0 else None, "error_ticks": s.error_ticks,
+    }
+
+
+@dataclass(frozen=True)
+class Followed:
+    """What ``follow()`` sent: samples per axis, and the stream's start."""
+
+    samples: int
+    start_ns: int
+    sent: dict[str, list[int]]
 
 
 def _nan(v: float | None) -> float:
@@ -347,6 +370,59 @@ class SharedMemoryClient:
                           wire.MODES.get(t.mode, "unknown"), t.flags, t.tick)
 
         return Watch(next_sample, lambda: None, axis, timeout_s)
+
+    def follow(self, trajectory: dict[str, list[float]], times: list[float], *, lead_s: float = 0.05,
+               drop: Callable[[str, int], bool] | None = None,
+               delay_s: Callable[[str, int], float] | None = None) -> Followed:
+        """Streams a setpoint trajectory: ``trajectory[axis][k]`` is due
+        ``times[k]`` seconds after one common start (so several axes start
+        on the same tick), each sample published ``lead_s`` before it is due.
+        ``drop(axis, k)`` and ``delay_s(axis, k)`` drop or hold back samples
+        on purpose (the daemon counts them lost or late). Returns what was sent."""
+        iox2 = self._iox2
+        if not trajectory:
+            raise errors.Invalid(wire.CODES["invalid"], "no axes to follow")
+        n = len(times)
+        if any(len(v) != n for v in trajectory.values()):
+            raise errors.Invalid(wire.CODES["invalid"], "every axis needs one setpoint per time")
+        if any(b < a for a, b in zip(times, times[1:])) or (times and times[0] < 0):
+            raise errors.Invalid(wire.CODES["invalid"], "times must be non-negative and non-decreasing")
+        publishers = {}
+        for axis in trajectory:
+            self.request("status", axis)
+            name = f"{self.prefix}/{axis}/setpoints"
+            try:
+                service = (
+                    self.node.service_builder(iox2.ServiceName.new(name))
+                    .publish_subscribe(wire.SetpointSample)
+                    .subscriber_max_buffer_size(wire.SETPOINT_BUFFER)
+                    .history_size(0)
+                    .max_publishers(wire.SETPOINT_PUBLISHERS)
+                    .open_or_create()
+                )
+            except Exception as e:
+                raise self._wire_error(name, e) from e
+            publishers[axis] = (service, service.publisher_builder().create())
+        start = time.monotonic_ns() + int(max(lead_s, 0.02) * 1e9)
+        # (publish time, axis, k): a delayed sample goes out later than its turn.
+        plan = []
+        sent: dict[str, list[int]] = {a: [] for a in trajectory}
+        for k, t in enumerate(times):
+            due = start + int(round(t * 1e9))
+            for axis in trajectory:
+                if drop is not None and drop(axis, k):
+                    continue
+                extra = delay_s(axis, k) if delay_s is not None else 0.0
+                plan.append((due - int(lead_s * 1e9) + int(extra * 1e9), axis, k, due))
+        plan.sort(key=lambda p: p[0])
+        for at, axis, k, due in plan:
+            wait = (at - time.monotonic_ns()) / 1e9
+            if wait > 0:
+                time.sleep(wait)
+            sample = wire.SetpointSample(time_ns=due, seq=k + 1, value=float(trajectory[axis][k]))
+            publishers[axis][1].send_copy(sample)
+            sent[axis].append(k)
+        return Followed(samples=n, start_ns=start, sent=sent)
 
 
 class GatewayClient:

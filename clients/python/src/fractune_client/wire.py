@@ -1,6 +1,6 @@
 """The IPC wire of fractune: ctypes mirrors of daemon/src/ipc (`#[repr(C)]`).
 
-Every type name carries the wire version (``FractuneRequest.v3``): iceoryx2
+Every type name carries the wire version (``FractuneRequest.v4``): iceoryx2
 refuses to open a service whose types differ, so a client and a daemon of
 different versions never exchange garbage. The repository's test compares
 :func:`layouts` with ``fractune ctl layouts`` field for field.
@@ -13,12 +13,15 @@ import math
 from typing import Any
 
 #: The wire version this client speaks (daemon/src/ipc/wire.rs ``VERSION``).
-WIRE_VERSION = 3
+WIRE_VERSION = 4
 
 NAME_LEN = 32
 MESSAGE_LEN = 256
 #: Subscriber buffer of the telemetry service: the QoS must match the daemon's.
 TELEMETRY_BUFFER = 1024
+#: The loop's setpoint-stream subscriber buffer, and the publishers one stream admits.
+SETPOINT_BUFFER = 256
+SETPOINT_PUBLISHERS = 4
 
 CODES = {
     "ok": 0, "unknown-axis": 1, "invalid": 2, "busy": 3, "nothing": 4,
@@ -161,9 +164,53 @@ class TimingStatus(ctypes.Structure):
         return f"FractuneTimingStatus.v{WIRE_VERSION}"
 
 
+class StreamStatus(ctypes.Structure):
+    """A reply's setpoint-stream part (``Response.stream``): counters since
+    the daemon started, the tracking error since the stream started."""
+
+    _fields_ = [
+        ("received", ctypes.c_uint64),
+        ("applied", ctypes.c_uint64),
+        ("late", ctypes.c_uint64),
+        ("lost", ctypes.c_uint64),
+        ("out_of_order", ctypes.c_uint64),
+        ("out_of_range", ctypes.c_uint64),
+        ("held", ctypes.c_uint64),
+        ("error_ticks", ctypes.c_uint64),
+        ("mse", ctypes.c_double),
+        ("max_error", ctypes.c_double),
+        ("state", ctypes.c_uint32),
+        ("reserved", ctypes.c_uint32),
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        return f"FractuneStreamStatus.v{WIRE_VERSION}"
+
+
+class SetpointSample(ctypes.Structure):
+    """One sample of a streamed trajectory (``{prefix}/{axis}/setpoints``):
+    due at ``time_ns`` (CLOCK_MONOTONIC), numbered from 1."""
+
+    _fields_ = [
+        ("time_ns", ctypes.c_uint64),
+        ("seq", ctypes.c_uint64),
+        ("value", ctypes.c_double),
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        return f"FractuneSetpoint.v{WIRE_VERSION}"
+
+
+#: A stream's state (``StreamStatus.state``).
+STREAM_STATES = {0: "idle", 1: "following", 2: "stopped"}
+
+
 class Response(ctypes.Structure):
     """A control reply: a code, the loop's values, one part each for the
-    retune, the controller, the drive and the timing, and a message."""
+    retune, the controller, the drive, the timing and the setpoint stream,
+    and a message."""
 
     _fields_ = [
         ("code", ctypes.c_uint32),
@@ -179,6 +226,7 @@ class Response(ctypes.Structure):
         ("controller", ControllerStatus),
         ("drive", DriveStatus),
         ("timing", TimingStatus),
+        ("stream", StreamStatus),
         ("message", ctypes.c_uint8 * MESSAGE_LEN),
     ]
 
@@ -189,6 +237,7 @@ class Response(ctypes.Structure):
 
 STRUCTURES: tuple[type[ctypes.Structure], ...] = (
     Telemetry, Request, Response, RetuneStatus, ControllerStatus, DriveStatus, TimingStatus,
+    StreamStatus, SetpointSample,
 )
 
 
@@ -206,7 +255,8 @@ def layouts() -> dict[str, Any]:
     return {
         "wire_version": WIRE_VERSION,
         "types": types,
-        "constants": {"NAME_LEN": NAME_LEN, "MESSAGE_LEN": MESSAGE_LEN, "TELEMETRY_BUFFER": TELEMETRY_BUFFER},
+        "constants": {"NAME_LEN": NAME_LEN, "MESSAGE_LEN": MESSAGE_LEN, "TELEMETRY_BUFFER": TELEMETRY_BUFFER,
+                      "SETPOINT_BUFFER": SETPOINT_BUFFER, "SETPOINT_PUBLISHERS": SETPOINT_PUBLISHERS},
         "codes": CODES,
         "kinds": KINDS,
         "methods": METHODS,

@@ -1,6 +1,7 @@
 //! `fractune ctl`: the client of a running daemon: status, setpoint, retunes
 //! (tune, abort, apply, rollback, report) and live telemetry.
 
+mod follow;
 mod report;
 mod retune;
 mod status_view;
@@ -57,6 +58,9 @@ pub enum CtlCommand {
     Rearm(AxisArgs),
     /// Live telemetry of an axis: one line per sample.
     Watch(WatchArgs),
+    /// Stream a setpoint trajectory from a CSV file (`t,setpoint`, or `t`
+    /// and one column per axis) to one or more axes, started on one tick.
+    Follow(follow::FollowArgs),
     /// The wire's version, every structure's fields (name, offset, size) and
     /// the constants, as JSON: what a client in another language mirrors.
     /// Needs no daemon.
@@ -283,6 +287,7 @@ pub fn run(a: CtlArgs) -> Result<()> {
         CtlCommand::Report(x) => report::report(&prefix, &x),
         CtlCommand::Rearm(x) => act(&prefix, Kind::Rearm, &x),
         CtlCommand::Watch(w) => watch::watch(&prefix, &w),
+        CtlCommand::Follow(f) => follow::follow(&prefix, &f),
         CtlCommand::Layouts => {
             println!("{}", ipc::wire::describe());
             Ok(())

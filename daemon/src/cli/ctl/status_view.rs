@@ -39,6 +39,34 @@ pub struct TimingView {
     pub skipped: u64,
 }
 
+/// The setpoint stream (`ctl follow`, a client's `follow()`), counted by
+/// the loop's rules (`rt::stream`).
+#[derive(Debug, Clone, Serialize)]
+pub struct StreamView {
+    /// `idle`, `following` or `stopped` (holding the last setpoint).
+    pub state: &'static str,
+    /// Samples received.
+    pub received: u64,
+    /// Taken as the setpoint.
+    pub applied: u64,
+    /// Arrived more than a period after they were due.
+    pub late: u64,
+    /// Missing from the numbering.
+    pub lost: u64,
+    /// Dropped as out of order or repeated.
+    pub out_of_order: u64,
+    /// Dropped as not finite or outside the setpoint range.
+    pub out_of_range: u64,
+    /// Due while an experiment owned the output (not used).
+    pub held: u64,
+    /// Mean squared tracking error since the stream started (null: none).
+    pub mse: Option<f64>,
+    /// Largest |e| since then.
+    pub max_error: Option<f64>,
+    /// Ticks those cover.
+    pub error_ticks: u64,
+}
+
 /// How the validation windows ended.
 #[derive(Debug, Clone, Serialize)]
 pub struct ValidationsView {
@@ -130,6 +158,8 @@ pub struct StatusView {
     pub last_retune_s: Option<f64>,
     /// The drive link.
     pub drive: DriveView,
+    /// The setpoint stream.
+    pub stream: StreamView,
     /// The daemon's message.
     pub message: String,
 }
@@ -209,8 +239,45 @@ impl StatusView {
                 emcy: r.drive.emcy,
                 last_error: fractune_drivers::LinkError::from_code(r.drive.last_error).describe(),
             },
+            stream: StreamView {
+                state: crate::rt::stream::StreamState::from_wire(r.stream.state)
+                    .map_or("unknown", |s| s.name()),
+                received: r.stream.received,
+                applied: r.stream.applied,
+                late: r.stream.late,
+                lost: r.stream.lost,
+                out_of_order: r.stream.out_of_order,
+                out_of_range: r.stream.out_of_range,
+                held: r.stream.held,
+                mse: given(r.stream.mse),
+                max_error: (r.stream.error_ticks > 0).then_some(r.stream.max_error),
+                error_ticks: r.stream.error_ticks,
+            },
             message: control::unpack(&r.message),
         }
+    }
+
+    /// The stream's words for the status line (empty if none was received).
+    fn stream_words(&self) -> String {
+        let s = &self.stream;
+        if s.received == 0 {
+            return String::new();
+        }
+        let holding = if s.state == "stopped" {
+            format!(" (holding {:.5})", self.setpoint)
+        } else {
+            String::new()
+        };
+        format!(
+            "  stream {}{holding}: {} taken, {} late, {} lost, {} out of order, {} out of range, rms error {:.3e}",
+            s.state,
+            s.applied,
+            s.late,
+            s.lost,
+            s.out_of_order,
+            s.out_of_range,
+            s.mse.map_or(f64::NAN, f64::sqrt)
+        )
     }
 
     /// As JSON (the keys `--json` has always printed).
@@ -263,7 +330,7 @@ impl std::fmt::Display for StatusView {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "{:<12} {:>10} ticks at {} Hz  setpoint {:>10.5}  y {:>10.5}  u {:>10.5}  {}  retune {}{}",
+            "{:<12} {:>10} ticks at {} Hz  setpoint {:>10.5}  y {:>10.5}  u {:>10.5}  {}  retune {}{}{}",
             self.axis,
             self.ticks,
             self.rate_hz,
@@ -272,7 +339,8 @@ impl std::fmt::Display for StatusView {
             self.output,
             self.running(),
             self.retune_words(),
-            if self.validating { "  validating" } else { "" }
+            if self.validating { "  validating" } else { "" },
+            self.stream_words()
         )
     }
 }

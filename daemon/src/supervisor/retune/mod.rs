@@ -159,6 +159,8 @@ pub struct OperatingPoint {
     pub controller_running: bool,
     /// The loop's own validation flag is up.
     pub validating: bool,
+    /// The loop follows a setpoint stream.
+    pub following: bool,
 }
 
 /// The retune's part of a status reply.
@@ -296,6 +298,7 @@ impl Retune {
             }
             _ if at.validating => return Err(Refusal::Validating { axis }),
             _ if !at.controller_running => return Err(Refusal::NotRunningController { axis }),
+            _ if at.following => return Err(Refusal::Following { axis }),
             _ => {}
         }
         // The request is checked first: a bad --wc or --pm is the error to

@@ -82,6 +82,7 @@ fn at_rest() -> OperatingPoint {
         settled: true,
         controller_running: true,
         validating: false,
+        following: false,
     }
 }
 
@@ -293,6 +294,17 @@ fn a_tune_is_refused_without_a_command_while_busy_unsettled_or_out_of_bounds() {
     );
     assert!(port.sent.is_empty());
     assert!(matches!(r.state(), State::Idle));
+    let following = OperatingPoint {
+        following: true,
+        ..at_rest()
+    };
+    assert_eq!(
+        r.start(&p, following, &mut port).expect_err("following"),
+        Refusal::Following {
+            axis: "servo".into()
+        }
+    );
+    assert!(port.sent.is_empty());
 
     r.start(&p, at_rest(), &mut port).expect("starts");
     let e = r.start(&p, at_rest(), &mut port).expect_err("in progress");

@@ -1,0 +1,233 @@
+//! The multilink paper's arm as one live, coupled plant (`configs/arm.toml`):
+//! two axes, one per joint, the paper's move streamed to both by `ctl
+//! follow`, and a client that drops, delays and garbles samples on purpose.
+
+use super::*;
+
+/// `configs/arm.toml` under a prefix and state directory of its own, with
+/// the joint controllers replaced by `controllers` (TOML bodies of
+/// `[axis.controller]`, one per joint) when given.
+fn arm_config(tag: &str, controllers: Option<[String; 2]>) -> (String, String) {
+    let dir = tempdir();
+    let prefix = format!("fractune-e2e-arm-{tag}-{}", std::process::id());
+    let mut text = std::fs::read_to_string(workspace_root().join("configs/arm.toml"))
+        .expect("arm.toml")
+        .replace(
+            "ipc_prefix = \"fractune-arm\"",
+            &format!("ipc_prefix = \"{prefix}\""),
+        )
+        .replace(
+            "state_dir = \"/tmp/fractune-arm-state\"",
+            &format!("state_dir = \"{}\"", dir.join("state").display()),
+        );
+    if let Some(bodies) = controllers {
+        let mut out = String::new();
+        let mut joint = 0;
+        let mut skipping = false;
+        for line in text.lines() {
+            if line.starts_with('[') {
+                skipping = false;
+            }
+            if line == "[axis.controller]" {
+                out.push_str(line);
+                out.push('\n');
+                out.push_str(&bodies[joint]);
+                out.push('\n');
+                joint += 1;
+                skipping = true;
+                continue;
+            }
+            if !skipping {
+                out.push_str(line);
+                out.push('\n');
+            }
+        }
+        assert_eq!(joint, 2, "two [axis.controller] sections");
+        text = out;
+    }
+    let path = dir.join("arm.toml");
+    std::fs::write(&path, text).expect("write");
+    (path.to_str().expect("utf8").to_string(), prefix)
+}
+
+/// `key = value` of the joint's `[axis.controller]` in `configs/arm.toml`.
+fn configured_gain(joint: usize, key: &str) -> f64 {
+    let text = std::fs::read_to_string(workspace_root().join("configs/arm.toml")).expect("read");
+    let section = text
+        .split("[axis.controller]")
+        .nth(joint + 1)
+        .expect("the joint's controller");
+    config_value(section, key)
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("{key} of joint {}", joint + 1))
+}
+
+/// Streams the paper's move to both joints (`ctl follow --arm --json`).
+fn follow_move(cfg: &str, csv: &std::path::Path) -> Value {
+    command_json(std::process::Command::new(fractune_bin()).args([
+        "ctl",
+        "--config",
+        cfg,
+        "follow",
+        "joint1,joint2",
+        csv.to_str().expect("utf8"),
+        "--arm",
+        "--lead-ms",
+        "100",
+        "--json",
+    ]))
+}
+
+#[test]
+fn both_joints_of_the_live_arm_track_the_papers_move_under_load_and_the_pid_run_matches_offline() {
+    // The designs `optimize` finds: the config carries the two-zone FOPID,
+    // the baseline run the integer PID of the same search.
+    let offline = run_json(&["optimize", "robot2link", "--seed", "1", "--json"]);
+    let fo = &offline["fopid_two_zone"];
+    for joint in 0..2 {
+        let g = &fo["joints"][joint];
+        let kp = f(g, "kp");
+        for (key, want) in [
+            ("kp", kp),
+            ("ki", f(g, "ki") / kp),
+            ("kd", f(g, "kd") / kp),
+            ("lambda", f(fo, "lambda")),
+            ("mu", f(fo, "mu")),
+        ] {
+            let got = configured_gain(joint, key);
+            assert!(
+                rel(got, want) < 1e-5,
+                "joint {}: {key} = {got} in configs/arm.toml, optimize finds {want}",
+                joint + 1
+            );
+        }
+    }
+    let pid = &offline["pid"];
+    let pid_bodies = [0, 1].map(|j| {
+        let g = &pid["joints"][j];
+        // The offline loop's PID: derivative filtered at 5 ms.
+        format!(
+            "kind = \"pid\"\nkp = {}\nki = {}\nkd = {}\ntf = 0.005",
+            f(g, "kp"),
+            f(g, "ki"),
+            f(g, "kd")
+        )
+    });
+    let dir = tempdir();
+    let csv = dir.join("move.csv");
+    let out = run(&["optimize", "arm-move"]);
+    assert!(out.status.success());
+    std::fs::write(&csv, &out.stdout).expect("write the move");
+    let rows = String::from_utf8_lossy(&out.stdout).lines().count() - 1;
+    assert_eq!(rows, 1501, "1.5 s at 1 kHz, both ends");
+
+    let _load = Load::on_every_core();
+    let mut live = Vec::new();
+    for (tag, controllers) in [("fopid", None), ("pid", Some(pid_bodies))] {
+        let (cfg, prefix) = arm_config(tag, controllers);
+        let daemon = spawn_daemon_ready(&cfg);
+        // At rest at the start pose before the move (the controllers hold
+        // the arm against gravity).
+        for axis in ["joint1", "joint2"] {
+            wait_status(&prefix, axis, 20.0, |s| {
+                f(s, "ticks") > 2000.0 && (f(s, "setpoint") - f(s, "measurement")).abs() < 0.01
+            });
+        }
+        let v = follow_move(&cfg, &csv);
+        for a in v["axes"].as_array().expect("axes") {
+            let s = &a["stream"];
+            assert_eq!(a["sent"], 1501, "{a}");
+            for key in ["lost", "out_of_order", "out_of_range", "held"] {
+                assert_eq!(s[key], 0, "{tag} {}: {key} in {a}", a["axis"]);
+            }
+            // Two samples due within one tick leave one of them superseded.
+            assert!(f(s, "applied") >= 1400.0, "{tag}: {a}");
+            assert_eq!(a["state"], "stopped", "{a}");
+            // Held at the end pose.
+            assert!(
+                (f(a, "setpoint") - f(a, "measurement")).abs() < 0.01,
+                "{tag}: {a}"
+            );
+        }
+        let task = &v["task_space"];
+        assert!(f(task, "ticks") >= 1400.0, "{v}");
+        assert!(
+            f(task, "max_error_m") < 0.01,
+            "{tag}: within 1 cm all along: {v}"
+        );
+        let (status, log) = stop(daemon, "-TERM");
+        assert!(status.success(), "{log}");
+        eprintln!("{tag}: live task space {task}");
+        live.push(task.clone());
+    }
+    let (fo_live, pid_live) = (&live[0], &live[1]);
+    // The integer PID's run agrees with the offline simulation of the same
+    // design (which starts with its integrators holding the arm exactly).
+    for (key, tol) in [("mse_x", 0.35), ("mse_y", 0.6)] {
+        let (l, o) = (f(pid_live, key), f(pid, key));
+        assert!(
+            rel(l, o) < tol,
+            "PID {key}: live {l:.3e}, offline {o:.3e} (tolerance {tol})"
+        );
+    }
+    // Table 5's ordering in x: the FOPID tracks the move's long axis better.
+    assert!(
+        f(fo_live, "mse_x") < 0.5 * f(pid_live, "mse_x"),
+        "FOPID x {} vs PID x {}",
+        f(fo_live, "mse_x"),
+        f(pid_live, "mse_x")
+    );
+}
+
+#[test]
+fn a_client_that_drops_delays_and_garbles_samples_is_counted_by_rule_and_the_stopped_stream_holds()
+{
+    if !python_with_iceoryx2() {
+        return;
+    }
+    let (cfg, prefix) = arm_config("counting", None);
+    let daemon = spawn_daemon_ready(&cfg);
+    let _load = Load::on_every_core();
+    let out = python_client(&[
+        workspace_root()
+            .join("tests/python/follow_check.py")
+            .to_str()
+            .expect("utf8"),
+        "--prefix",
+        &prefix,
+    ])
+    .output()
+    .expect("python3");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    let (one, two) = (&v["joint1"], &v["joint2"]);
+    let sent = |a: &Value| a["sent"].as_u64().expect("sent");
+    // joint 1: its last 5 samples held back 300 ms (past the 200 ms lead: late), one
+    // out of its joint limits, one sent twice (the repeat is out of order).
+    assert_eq!(one["stream"]["late"], 5, "{one}");
+    assert_eq!(one["stream"]["out_of_range"], 1, "{one}");
+    assert_eq!(one["stream"]["out_of_order"], 1, "{one}");
+    assert_eq!(one["stream"]["lost"], 0, "{one}");
+    // joint 2: every 10th sample dropped, the last one sent.
+    let dropped = v["samples"].as_u64().expect("n") - sent(two);
+    assert!(dropped >= 20, "{v}");
+    assert_eq!(two["stream"]["lost"].as_u64(), Some(dropped), "{two}");
+    for key in ["late", "out_of_range", "out_of_order"] {
+        assert_eq!(two["stream"][key], 0, "{key}: {two}");
+    }
+    // Stopped: each holds its last sample, and status says so.
+    for (a, want) in [(one, f(&v, "last1")), (two, f(&v, "last2"))] {
+        assert_eq!(a["stream"]["state"], "stopped", "{a}");
+        assert!((f(a, "setpoint") - want).abs() < 1e-12, "{a}");
+    }
+    let line =
+        String::from_utf8_lossy(&run(&["ctl", "status", "joint2", "--prefix", &prefix]).stdout)
+            .into_owned();
+    assert!(line.contains("stream stopped (holding"), "{line}");
+    let (status, log) = stop(daemon, "-TERM");
+    assert!(status.success(), "{log}");
+}
