@@ -178,7 +178,7 @@ fn the_python_clients_layouts_are_the_rust_definitions() {
     // structs, daemon/src/ipc/wire.rs).
     let rust = run_json(&["ctl", "layouts"]);
     let python = command_json(&mut python_client(&["-m", "fractune_client", "layouts"]));
-    assert_eq!(f(&rust, "wire_version"), 3.0, "{rust}");
+    assert_eq!(f(&rust, "wire_version"), 4.0, "{rust}");
     let sections = |v: &Value| {
         v.as_object()
             .expect("object")
@@ -261,16 +261,14 @@ fn the_python_package_raises_typed_errors_on_both_transports_and_checks_the_wire
     let v: Value = serde_json::from_str(&line).unwrap_or_else(|e| panic!("{e}: `{line}`"));
     assert_eq!(code, 1, "{err}");
     assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+    let ours = format!("version {}", run_json(&["ctl", "layouts"])["wire_version"]);
     assert!(
-        err.contains("wire version 1 (FractuneRequest)") && err.contains("wire version 3"),
+        err.contains("wire version 1 (FractuneRequest)") && err.contains(&format!("wire {ours}")),
         "{err}"
     );
     let old = &v["old_client"];
     assert_eq!(old["class"], "WireMismatch", "{v}");
-    assert!(
-        old["message"].as_str().unwrap_or("").contains("version 3"),
-        "{v}"
-    );
+    assert!(old["message"].as_str().unwrap_or("").contains(&ours), "{v}");
 
     assert_eq!(v["setpoint"], 3.25, "{v}");
     assert_eq!(v["status"], serde_json::json!(["servo", "vtol"]), "{v}");

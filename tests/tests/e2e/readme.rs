@@ -165,6 +165,10 @@ const NOT_OFFLINE: &[(&str, &str)] = &[
         "drives::modbus_tcp_drive_relay_tune_and_drive_loss (configs/modbus-tcp.toml against sim-drive)",
     ),
     (
+        "fractune run --config configs/arm.toml",
+        "arm::both_joints_of_the_live_arm_track_the_papers_move_under_load_and_the_pid_run_matches_offline, arm::a_client_that_drops_delays_and_garbles_samples_is_counted_by_rule_and_the_stopped_stream_holds",
+    ),
+    (
         "fractune ctl tune servo",
         "live::live_retunes_on_both_axes_under_load_are_bumpless_and_validated",
     ),
