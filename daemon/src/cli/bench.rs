@@ -3,6 +3,7 @@
 //! `tokio::time::interval` loop doing the same controller work, run side by
 //! side in one process so both see the same machine.
 
+use super::load::{bare_loop, coefficients};
 use super::output::print_json;
 use crate::config::{DEFAULT_CONFIG, load};
 use crate::rt::clock;
@@ -53,6 +54,11 @@ pub struct LoopArgs {
     /// loops' period errors with and without the scrape, from the same run.
     #[arg(long, value_name = "MS", value_parser = super::parse_positive)]
     pub scrape: Option<f64>,
+    /// Run N copies of the servo in one process (after one alone, in the
+    /// same invocation) beside the bare reference loop: each axis's period
+    /// error against the single axis's, and the CPU per axis-second.
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..=256), conflicts_with = "scrape")]
+    pub axes: Option<u32>,
     /// Print one JSON object.
     #[arg(long)]
     pub json: bool,
@@ -78,6 +84,27 @@ fn bench_loop(a: &LoopArgs) -> Result<()> {
     let text = DEFAULT_CONFIG.replacen("rate_hz = 1000.0", &format!("rate_hz = {:?}", a.rate), 1);
     let loaded = load(&text, "built-in sim.toml").context("the benchmark axis")?;
     let axis = loaded.axes[0].clone();
+    if let Some(n) = a.axes {
+        let v =
+            super::bench_axes::run(&axis, &loaded.daemon, n as usize, a.rate, a.seconds, a.load)?;
+        if a.json {
+            println!("{v}");
+            return Ok(());
+        }
+        println!(
+            "{n} axes at {} Hz, {} s, {} busy thread(s): worst axis p99 {:.0} µs (one axis alone {:.0} µs: ×{:.2}; bare loop {:.0} µs), {} overruns, {:.1} ms CPU per axis-second",
+            a.rate,
+            a.seconds,
+            a.load,
+            v["worst_p99_us"].as_f64().unwrap_or(f64::NAN),
+            v["single_axis_p99_us"].as_f64().unwrap_or(f64::NAN),
+            v["worst_over_single_p99"].as_f64().unwrap_or(f64::NAN),
+            v["reference_p99_us"].as_f64().unwrap_or(f64::NAN),
+            v["overruns"],
+            v["cpu_ms_per_axis_s"].as_f64().unwrap_or(f64::NAN)
+        );
+        return Ok(());
+    }
     let quiet = measure(a, &axis, &loaded.daemon, a.scrape)?;
     let mut out = quiet.json(a);
     out.insert(
@@ -356,41 +383,6 @@ fn scrape(addr: std::net::SocketAddr) -> std::io::Result<usize> {
     )?;
     let mut body = Vec::with_capacity(16 * 1024);
     s.read_to_end(&mut body)
-}
-
-/// A loop with no work: `clock_nanosleep` to absolute deadlines, the period
-/// error of each wake-up (what `../shared/tools/loopref.c` measures).
-fn bare_loop(rate: f64, ticks: u64, priority: Option<i32>, stats: TimingStats) -> TimingSummary {
-    crate::rt::realtime::apply_to_current_thread(
-        "bench-bare",
-        crate::rt::realtime::ThreadSettings {
-            priority,
-            cpu: None,
-        },
-    );
-    let period_ns = (1e9 / rate).round() as u64;
-    let start = clock::now_ns();
-    let mut last = start;
-    for k in 0..ticks {
-        let deadline = start + (k + 1) * period_ns;
-        clock::sleep_until(deadline);
-        let now = clock::now_ns();
-        stats.record_period(now.abs_diff(last + period_ns));
-        last = now;
-    }
-    stats.summary()
-}
-
-fn coefficients(
-    axis: &crate::config::ReadyAxis,
-) -> Result<fractune_tuning::discrete::DiscreteCoefficients> {
-    Ok(fractune_tuning::discrete::DiscreteCoefficients::with_fir(
-        axis.discrete.sections.clone(),
-        axis.discrete.fir.clone(),
-        axis.discrete.ts,
-        axis.config.output_min,
-        axis.config.output_max,
-    )?)
 }
 
 /// The same controller and simulator work on a `tokio::time::interval`.

@@ -1,6 +1,10 @@
 //! CPU load for the benchmarks: busy threads pinned to every core (a cell
-//! controller is never idle), shared by `bench loop` and `bench retune`.
+//! controller is never idle), shared by `bench loop` and `bench retune`; the
+//! bare reference loop (the machine's own timing limit) and the benchmark
+//! axis's controller.
 
+use crate::rt::clock;
+use crate::rt::stats::{TimingStats, TimingSummary};
 use anyhow::Result;
 
 /// `n` threads spinning until `stop`, pinned round-robin to the CPUs.
@@ -30,4 +34,45 @@ pub fn busy_threads(
                 .map_err(anyhow::Error::from)
         })
         .collect()
+}
+
+/// A loop with no work: `clock_nanosleep` to absolute deadlines, the period
+/// error of each wake-up (what `../shared/tools/loopref.c` measures).
+pub fn bare_loop(
+    rate: f64,
+    ticks: u64,
+    priority: Option<i32>,
+    stats: TimingStats,
+) -> TimingSummary {
+    crate::rt::realtime::apply_to_current_thread(
+        "bench-bare",
+        crate::rt::realtime::ThreadSettings {
+            priority,
+            cpu: None,
+        },
+    );
+    let period_ns = (1e9 / rate).round() as u64;
+    let start = clock::now_ns();
+    let mut last = start;
+    for k in 0..ticks {
+        let deadline = start + (k + 1) * period_ns;
+        clock::sleep_until(deadline);
+        let now = clock::now_ns();
+        stats.record_period(now.abs_diff(last + period_ns));
+        last = now;
+    }
+    stats.summary()
+}
+
+/// The axis's discrete controller with its output limits.
+pub fn coefficients(
+    axis: &crate::config::ReadyAxis,
+) -> Result<fractune_tuning::discrete::DiscreteCoefficients> {
+    Ok(fractune_tuning::discrete::DiscreteCoefficients::with_fir(
+        axis.discrete.sections.clone(),
+        axis.discrete.fir.clone(),
+        axis.discrete.ts,
+        axis.config.output_min,
+        axis.config.output_max,
+    )?)
 }

@@ -3,6 +3,7 @@
 pub mod analyze;
 pub mod autotune;
 pub mod bench;
+mod bench_axes;
 pub mod bench_drive;
 pub mod bench_retune;
 pub mod csv;

@@ -1110,6 +1110,41 @@ fn optimize_robot2link_is_seeded_and_reports_table_5() {
 }
 
 #[test]
+fn bench_loop_axes_runs_n_axes_beside_one_alone_and_the_bare_loop() {
+    let v = run_json(&["bench", "loop", "--axes", "4", "--seconds", "1", "--json"]);
+    assert_eq!(v["axes"], 4, "{v}");
+    let per_axis = v["per_axis"].as_array().expect("per_axis");
+    assert_eq!(per_axis.len(), 4, "{v}");
+    for a in per_axis {
+        // Every deadline of the second is a period measured or skipped.
+        assert!(f(a, "periods") + f(a, "skipped") >= 999.0, "{a}");
+        assert!(
+            f(a, "p50_us") <= f(a, "p99_us") && f(a, "p99_us") <= f(a, "max_us") + 1.0,
+            "{a}"
+        );
+    }
+    let worst = per_axis.iter().map(|a| f(a, "p99_us")).fold(0.0, f64::max);
+    assert_eq!(f(&v, "worst_p99_us"), worst, "{v}");
+    assert!(
+        f(&v, "single_axis_p99_us") > 0.0 && f(&v, "reference_p99_us") > 0.0,
+        "{v}"
+    );
+    assert!(
+        (f(&v, "worst_over_single_p99") - worst / f(&v, "single_axis_p99_us")).abs() < 1e-9,
+        "{v}"
+    );
+    // Four axes for a second: CPU spent, and per axis-second what the total says.
+    let cpu = f(&v, "cpu_s");
+    assert!(cpu > 0.0 && cpu < 8.0, "{v}");
+    assert!(
+        (f(&v, "cpu_ms_per_axis_s") - 1e3 * cpu / 4.0).abs() < 1e-6,
+        "{v}"
+    );
+    let (code, err) = run_err(&["bench", "loop", "--axes", "0"]);
+    assert_eq!(code, 2, "{err}");
+}
+
+#[test]
 fn bench_loop_reports_both_loops() {
     let v = run_json(&[
         "bench",
