@@ -19,31 +19,18 @@ struct Phase {
     cpu_s: f64,
 }
 
-/// The process's CPU time so far (user + system, s).
-fn process_cpu_s() -> f64 {
+/// CPU time so far on `clock` (`CLOCK_PROCESS_CPUTIME_ID`: the process,
+/// `CLOCK_THREAD_CPUTIME_ID`: the calling thread), in seconds.
+fn cpu_s(clock: libc::clockid_t) -> f64 {
     let mut ts = libc::timespec {
         tv_sec: 0,
         tv_nsec: 0,
     };
     // SAFETY: `ts` is a valid, exclusively borrowed timespec for the call's
-    // duration; CLOCK_PROCESS_CPUTIME_ID is always supported on Linux, so
+    // duration, and both CPU-time clocks are always supported on Linux, so
     // the call only writes into `ts`.
     unsafe {
-        libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut ts);
-    }
-    ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
-}
-
-/// The calling thread's CPU time so far (s).
-fn thread_cpu_s() -> f64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: as in `process_cpu_s`, with CLOCK_THREAD_CPUTIME_ID (always
-    // supported on Linux).
-    unsafe {
-        libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts);
+        libc::clock_gettime(clock, &mut ts);
     }
     ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
 }
@@ -57,12 +44,12 @@ fn phase(
 ) -> Result<Phase> {
     let prefix = format!("fractune-bench-axes-{}", std::process::id());
     let priority = daemon.loop_priority();
-    let cpu0 = process_cpu_s();
+    let cpu0 = cpu_s(libc::CLOCK_PROCESS_CPUTIME_ID);
     let bare = std::thread::Builder::new()
         .name("bench-bare".into())
         .spawn(move || {
             let t = super::load::bare_loop(rate, ticks, priority, TimingStats::default());
-            (t, thread_cpu_s())
+            (t, cpu_s(libc::CLOCK_THREAD_CPUTIME_ID))
         })?;
     let mut handles = Vec::new();
     for i in 0..axes {
@@ -90,7 +77,7 @@ fn phase(
     Ok(Phase {
         per_axis,
         bare,
-        cpu_s: process_cpu_s() - cpu0 - bare_cpu,
+        cpu_s: cpu_s(libc::CLOCK_PROCESS_CPUTIME_ID) - cpu0 - bare_cpu,
     })
 }
 

@@ -87,33 +87,49 @@ pub fn setpoints(
         (),
     >,
 > {
-    let name = setpoints_service(prefix, axis);
+    pub_sub(
+        node,
+        &setpoints_service(prefix, axis),
+        SETPOINT_BUFFER,
+        Some(SETPOINT_PUBLISHERS),
+        "FractuneSetpoint.v4",
+    )
+}
+
+/// A publish-subscribe service of this wire, opened or created with its QoS
+/// (every participant uses the same, or the open fails: crates.md §4); a
+/// service of another wire version is refused in one line.
+fn pub_sub<T: std::fmt::Debug + ZeroCopySend>(
+    node: &Node<ipc::Service>,
+    name: &str,
+    buffer: usize,
+    publishers: Option<usize>,
+    type_name: &str,
+) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>> {
     let service_name: ServiceName = name
-        .as_str()
         .try_into()
         .map_err(|e| anyhow!("service `{name}`: {e:?}"))?;
     use iceoryx2::service::builder::publish_subscribe::{
         PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
     };
-    node.service_builder(&service_name)
-        .publish_subscribe::<SetpointSample>()
-        .subscriber_max_buffer_size(SETPOINT_BUFFER)
-        .history_size(0)
-        .max_publishers(SETPOINT_PUBLISHERS)
-        .open_or_create()
-        .map_err(|e| match e {
-            PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
-                PublishSubscribeOpenError::IncompatibleTypes,
-            ) => anyhow!(
-                "{}",
-                wire::mismatch(
-                    &name,
-                    MessagingPattern::PublishSubscribe,
-                    "FractuneSetpoint.v4"
-                )
-            ),
-            e => anyhow!("service `{name}`: {e:?}"),
-        })
+    let builder = node
+        .service_builder(&service_name)
+        .publish_subscribe::<T>()
+        .subscriber_max_buffer_size(buffer)
+        .history_size(0);
+    let builder = match publishers {
+        Some(n) => builder.max_publishers(n),
+        None => builder,
+    };
+    builder.open_or_create().map_err(|e| match e {
+        PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
+            PublishSubscribeOpenError::IncompatibleTypes,
+        ) => anyhow!(
+            "{}",
+            wire::mismatch(name, MessagingPattern::PublishSubscribe, type_name)
+        ),
+        e => anyhow!("service `{name}`: {e:?}"),
+    })
 }
 
 /// The telemetry service name of an axis.
@@ -139,32 +155,13 @@ pub fn telemetry(
 ) -> Result<
     iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, Telemetry, ()>,
 > {
-    let name = telemetry_service(prefix, axis);
-    let service_name: ServiceName = name
-        .as_str()
-        .try_into()
-        .map_err(|e| anyhow!("service `{name}`: {e:?}"))?;
-    use iceoryx2::service::builder::publish_subscribe::{
-        PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
-    };
-    node.service_builder(&service_name)
-        .publish_subscribe::<Telemetry>()
-        .subscriber_max_buffer_size(TELEMETRY_BUFFER)
-        .history_size(0)
-        .open_or_create()
-        .map_err(|e| match e {
-            PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
-                PublishSubscribeOpenError::IncompatibleTypes,
-            ) => anyhow!(
-                "{}",
-                wire::mismatch(
-                    &name,
-                    MessagingPattern::PublishSubscribe,
-                    "FractuneTelemetry.v4"
-                )
-            ),
-            e => anyhow!("service `{name}`: {e:?}"),
-        })
+    pub_sub(
+        node,
+        &telemetry_service(prefix, axis),
+        TELEMETRY_BUFFER,
+        None,
+        "FractuneTelemetry.v4",
+    )
 }
 
 /// Event ids on `{prefix}/{axis}/events`: clients wait on these instead of polling.

@@ -218,10 +218,11 @@ pub(super) fn follow(prefix: &str, f: &FollowArgs) -> Result<()> {
         }
     }
     let duration_s = trajectory.t.last().copied().unwrap_or(0.0);
-    let counts: Vec<StreamCounts> = views
+    // The daemon counts since its start: this run's is the difference.
+    let counts: Vec<_> = views
         .iter()
         .zip(&before)
-        .map(|(v, b)| StreamCounts::between(b, v))
+        .map(|(v, b)| v.stream.since(&b.stream))
         .collect();
     let task = if f.arm {
         Some(task_space(&recorders, start_ns, last_due)?)
@@ -269,51 +270,6 @@ pub(super) fn follow(prefix: &str, f: &FollowArgs) -> Result<()> {
     drop(publishers);
     drop(services);
     Ok(())
-}
-
-/// One axis's stream counts over one `ctl follow` (the daemon's counters
-/// run since its start: the difference of two status replies), and the
-/// tracking error of this stream.
-#[derive(Debug, Clone, serde::Serialize)]
-pub struct StreamCounts {
-    /// Received.
-    pub received: u64,
-    /// Taken as the setpoint.
-    pub applied: u64,
-    /// Late.
-    pub late: u64,
-    /// Lost.
-    pub lost: u64,
-    /// Out of order.
-    pub out_of_order: u64,
-    /// Out of range.
-    pub out_of_range: u64,
-    /// Held during an experiment.
-    pub held: u64,
-    /// Mean squared tracking error (null: none).
-    pub mse: Option<f64>,
-    /// Largest |e|.
-    pub max_error: Option<f64>,
-    /// Ticks the error covers.
-    pub error_ticks: u64,
-}
-
-impl StreamCounts {
-    fn between(before: &StatusView, after: &StatusView) -> Self {
-        let (b, a) = (&before.stream, &after.stream);
-        StreamCounts {
-            received: a.received - b.received.min(a.received),
-            applied: a.applied - b.applied.min(a.applied),
-            late: a.late - b.late.min(a.late),
-            lost: a.lost - b.lost.min(a.lost),
-            out_of_order: a.out_of_order - b.out_of_order.min(a.out_of_order),
-            out_of_range: a.out_of_range - b.out_of_range.min(a.out_of_range),
-            held: a.held - b.held.min(a.held),
-            mse: a.mse,
-            max_error: a.max_error,
-            error_ticks: a.error_ticks,
-        }
-    }
 }
 
 /// One axis's telemetry over the run: `(time_ns, setpoint, measurement)`.

@@ -67,6 +67,24 @@ pub struct StreamView {
     pub error_ticks: u64,
 }
 
+impl StreamView {
+    /// What was counted since `earlier` (the daemon counts since its
+    /// start); the state and the tracking error are this view's.
+    pub fn since(&self, earlier: &StreamView) -> StreamView {
+        let d = |now: u64, then: u64| now.saturating_sub(then);
+        StreamView {
+            received: d(self.received, earlier.received),
+            applied: d(self.applied, earlier.applied),
+            late: d(self.late, earlier.late),
+            lost: d(self.lost, earlier.lost),
+            out_of_order: d(self.out_of_order, earlier.out_of_order),
+            out_of_range: d(self.out_of_range, earlier.out_of_range),
+            held: d(self.held, earlier.held),
+            ..self.clone()
+        }
+    }
+}
+
 /// How the validation windows ended.
 #[derive(Debug, Clone, Serialize)]
 pub struct ValidationsView {
