@@ -6,6 +6,7 @@
 //! channels and the control server every 5 ms. Design jobs (seconds of
 //! numerics and file writes) run on worker threads.
 
+mod coupling;
 mod ports;
 mod refusal;
 mod restore;
@@ -206,6 +207,7 @@ fn supervise(controls: &mut [AxisControl], prefix: &str, board: Option<&crate::m
     let mut last_warning = Instant::now();
     let mut last_beat = Instant::now();
     let mut last_board = Instant::now();
+    let mut coupling = coupling::Coupling::of(controls);
     while !controls.iter().all(|c| c.handle.thread.is_finished()) {
         std::thread::sleep(Duration::from_millis(5));
         if let Some((_, _, server)) = &server {
@@ -230,6 +232,7 @@ fn supervise(controls: &mut [AxisControl], prefix: &str, board: Option<&crate::m
             c.retune
                 .sample(sh.setpoint(), sh.measurement(), sh.output());
         }
+        coupling.watch(controls);
         // The metrics board: every axis's status, at most 100 ms old.
         if last_board.elapsed() >= Duration::from_millis(100) {
             last_board = Instant::now();

@@ -8,18 +8,27 @@ use super::*;
 /// the joint controllers replaced by `controllers` (TOML bodies of
 /// `[axis.controller]`, one per joint) when given.
 fn arm_config(tag: &str, controllers: Option<[String; 2]>) -> (String, String) {
+    arm_config_with(tag, controllers, |t| t)
+}
+
+/// [`arm_config`] with the text edited by `edit` first.
+fn arm_config_with(
+    tag: &str,
+    controllers: Option<[String; 2]>,
+    edit: impl Fn(String) -> String,
+) -> (String, String) {
     let dir = tempdir();
     let prefix = format!("fractune-e2e-arm-{tag}-{}", std::process::id());
-    let mut text = std::fs::read_to_string(workspace_root().join("configs/arm.toml"))
-        .expect("arm.toml")
-        .replace(
-            "ipc_prefix = \"fractune-arm\"",
-            &format!("ipc_prefix = \"{prefix}\""),
-        )
-        .replace(
-            "state_dir = \"/tmp/fractune-arm-state\"",
-            &format!("state_dir = \"{}\"", dir.join("state").display()),
-        );
+    let mut text =
+        edit(std::fs::read_to_string(workspace_root().join("configs/arm.toml")).expect("arm.toml"))
+            .replace(
+                "ipc_prefix = \"fractune-arm\"",
+                &format!("ipc_prefix = \"{prefix}\""),
+            )
+            .replace(
+                "state_dir = \"/tmp/fractune-arm-state\"",
+                &format!("state_dir = \"{}\"", dir.join("state").display()),
+            );
     if let Some(bodies) = controllers {
         let mut out = String::new();
         let mut joint = 0;
@@ -228,6 +237,47 @@ fn a_client_that_drops_delays_and_garbles_samples_is_counted_by_rule_and_the_sto
         String::from_utf8_lossy(&run(&["ctl", "status", "joint2", "--prefix", &prefix]).stdout)
             .into_owned();
     assert!(line.contains("stream stopped (holding"), "{line}");
+    let (status, log) = stop(daemon, "-TERM");
+    assert!(status.success(), "{log}");
+}
+
+#[test]
+fn a_retune_of_joint_1_is_aborted_when_joint_2_feels_more_than_its_envelope_and_names_it() {
+    // Joint 2's envelope tight enough that joint 1's relay test pushes it out.
+    let (cfg, prefix) = arm_config_with("coupled", None, |t| {
+        let at = t.rfind("max_deviation = 0.3").expect("joint 2's envelope");
+        format!(
+            "{}max_deviation = 0.0001{}",
+            &t[..at],
+            &t[at + "max_deviation = 0.3".len()..]
+        )
+    });
+    let _load = Load::on_every_core();
+    let daemon = spawn_daemon_ready(&cfg);
+    let before = wait_status(&prefix, "joint2", 20.0, |s| f(s, "ticks") > 2000.0);
+    let out = run(&[
+        "ctl", "--prefix", &prefix, "tune", "joint1", "--method", "relay", "--wait",
+    ]);
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(!out.status.success(), "{text}");
+    let one = wait_status(&prefix, "joint1", 10.0, |s| s["retune"] == "failed");
+    let message = one["message"].as_str().unwrap_or_default();
+    assert!(
+        message.contains("experiment aborted: coupled axis `joint2` (arm `arm`)")
+            && message.contains("beyond its max_deviation 0.0001"),
+        "{one}"
+    );
+    assert_eq!(one["mode"], "controller", "{one}");
+    // Joint 2 never left its controller, and is back where it stood.
+    let two = wait_status(&prefix, "joint2", 10.0, |s| {
+        (f(s, "measurement") - f(&before, "measurement")).abs() < 0.002
+    });
+    assert_eq!(two["mode"], "controller", "{two}");
+    assert_eq!(two["retune"], "idle", "{two}");
     let (status, log) = stop(daemon, "-TERM");
     assert!(status.success(), "{log}");
 }

@@ -384,10 +384,14 @@ pub fn record_abort(
     request: &Request,
     abort: Option<&Abort>,
     fault: bool,
+    because: Option<&str>,
     dir: &std::path::Path,
 ) -> String {
     let message = match abort {
         _ if fault => "experiment aborted: the axis went to its safe state".to_string(),
+        None if because.is_some() => {
+            format!("experiment aborted: {}", because.unwrap_or_default())
+        }
         Some(a) => {
             let reason = serde_json::to_value(&a.reason).unwrap_or(Value::Null);
             format!(

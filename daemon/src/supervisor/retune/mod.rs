@@ -199,6 +199,9 @@ pub struct Retune {
     last_event: String,
     /// `[daemon] keep_stages`.
     keep_stages: usize,
+    /// Why the supervisor aborts the running experiment (a coupled axis
+    /// left its envelope): the failure names it instead of "on request".
+    abort_because: Option<String>,
 }
 
 impl Retune {
@@ -227,6 +230,7 @@ impl Retune {
             last_stage: None,
             last_event: note,
             keep_stages,
+            abort_because: None,
         }
     }
 
@@ -344,6 +348,7 @@ impl Retune {
             "axis {axis}: {message}"
         );
         self.last_event = message.clone();
+        self.abort_because = None;
         self.state = State::Running {
             id,
             request: Box::new(request),
@@ -367,9 +372,27 @@ impl Retune {
         Ok(format!("aborting retune #{id}"))
     }
 
+    /// Aborts the running experiment because of something outside it
+    /// (`why`, e.g. a coupled axis left its envelope): the failure says so.
+    /// Nothing if no experiment runs or an abort is already on its way.
+    pub fn abort_because(&mut self, why: String, port: &mut impl LoopPort) {
+        if !matches!(self.state, State::Running { .. }) || self.abort_because.is_some() {
+            return;
+        }
+        if port.send(Command::Abort).is_ok() {
+            tracing::warn!(
+                axis = self.name(),
+                "axis {}: aborting its experiment: {why}",
+                self.name()
+            );
+            self.abort_because = Some(why);
+        }
+    }
+
     /// Experiment `id` finished: the design job to run off the supervisor
     /// thread (`None`: no experiment of that id was running).
     pub fn on_experiment_done(&mut self, id: u64, finished: Finished) -> Option<DesignJob> {
+        self.abort_because = None;
         let State::Running {
             id: running,
             started,
@@ -411,8 +434,11 @@ impl Retune {
     /// axis went to its safe state): recorded in its stage, and the retune failed.
     pub fn on_experiment_aborted(&mut self, id: u64, abort: Option<&Abort>, fault: bool) {
         let dir = self.store.stage_dir(id);
+        let because = self.abort_because.take();
         let message = match &self.state {
-            State::Running { request, .. } => record_abort(id, request, abort, fault, &dir),
+            State::Running { request, .. } => {
+                record_abort(id, request, abort, fault, because.as_deref(), &dir)
+            }
             _ => "experiment aborted".into(),
         };
         tracing::info!(
