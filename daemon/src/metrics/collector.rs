@@ -136,7 +136,7 @@ impl Collector for BoardCollector {
                 .filter_map(|a| f(&a.status).map(|v| (vec![("axis", a.name.as_str())], v)))
                 .collect()
         };
-        let counters: [(Family, Read); 10] = [
+        let counters: [(Family, Read); 15] = [
             (
                 counter(
                     "fractune_loop_ticks",
@@ -204,11 +204,46 @@ impl Collector for BoardCollector {
                 ),
                 |r| Some(Value::Count(r.controller.validation_rollbacks)),
             ),
+            (
+                counter(
+                    "fractune_stream_samples",
+                    "Setpoint-stream samples received",
+                ),
+                |r| Some(Value::Count(r.stream.received)),
+            ),
+            (
+                counter(
+                    "fractune_stream_late_samples",
+                    "Stream samples that arrived more than a period after they were due (used)",
+                ),
+                |r| Some(Value::Count(r.stream.late)),
+            ),
+            (
+                counter(
+                    "fractune_stream_lost_samples",
+                    "Stream samples missing from the numbering",
+                ),
+                |r| Some(Value::Count(r.stream.lost)),
+            ),
+            (
+                counter(
+                    "fractune_stream_dropped_samples",
+                    "Stream samples dropped: out of order, repeated, or outside the setpoint range",
+                ),
+                |r| Some(Value::Count(r.stream.out_of_order + r.stream.out_of_range)),
+            ),
+            (
+                counter(
+                    "fractune_stream_held_samples",
+                    "Stream samples due while an experiment owned the output (not used)",
+                ),
+                |r| Some(Value::Count(r.stream.held)),
+            ),
         ];
         for (f, get) in &counters {
             encode_family(&mut enc, f, &per_axis(get))?;
         }
-        let gauges: [(Family, Read); 13] = [
+        let gauges: [(Family, Read); 15] = [
             (
                 gauge("fractune_loop_rate_hertz", "The loop's nominal rate"),
                 |r| Some(Value::Level(r.rate_hz)),
@@ -295,6 +330,20 @@ impl Collector for BoardCollector {
                     "How long the last retune took, from its request to its stage or failure",
                 ),
                 |r| finite(r.retune.last_retune_s),
+            ),
+            (
+                gauge(
+                    "fractune_stream_following",
+                    "1 while the axis follows a setpoint stream (0: idle or stopped, holding)",
+                ),
+                |r| Some(Value::Level(flag(r.stream.state == 1))),
+            ),
+            (
+                gauge(
+                    "fractune_stream_tracking_mse",
+                    "Mean squared tracking error since the setpoint stream started",
+                ),
+                |r| finite(r.stream.mse),
             ),
         ];
         for (f, get) in &gauges {

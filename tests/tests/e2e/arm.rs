@@ -194,7 +194,13 @@ fn a_client_that_drops_delays_and_garbles_samples_is_counted_by_rule_and_the_sto
     if !python_with_iceoryx2() {
         return;
     }
-    let (cfg, prefix) = arm_config("counting", None);
+    let port = free_port();
+    let (cfg, prefix) = arm_config_with("counting", None, |t| {
+        t.replace(
+            "log_format = \"text\"",
+            &format!("log_format = \"text\"\nmetrics_listen = \"127.0.0.1:{port}\""),
+        )
+    });
     let daemon = spawn_daemon_ready(&cfg);
     let _load = Load::on_every_core();
     let out = python_client(&[
@@ -233,6 +239,32 @@ fn a_client_that_drops_delays_and_garbles_samples_is_counted_by_rule_and_the_sto
         assert_eq!(a["stream"]["state"], "stopped", "{a}");
         assert!((f(a, "setpoint") - want).abs() < 1e-12, "{a}");
     }
+    // The metrics say the same (the board is refreshed every 100 ms).
+    let lost = two["stream"]["lost"].as_f64().expect("lost");
+    wait_metric(
+        port,
+        "fractune_stream_lost_samples_total{axis=\"joint2\"}",
+        5.0,
+        |v| v == lost,
+    );
+    wait_metric(
+        port,
+        "fractune_stream_late_samples_total{axis=\"joint1\"}",
+        5.0,
+        |v| v == 5.0,
+    );
+    wait_metric(
+        port,
+        "fractune_stream_dropped_samples_total{axis=\"joint1\"}",
+        5.0,
+        |v| v == 2.0,
+    );
+    wait_metric(
+        port,
+        "fractune_stream_following{axis=\"joint1\"}",
+        5.0,
+        |v| v == 0.0,
+    );
     let line =
         String::from_utf8_lossy(&run(&["ctl", "status", "joint2", "--prefix", &prefix]).stdout)
             .into_owned();
