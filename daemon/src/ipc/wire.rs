@@ -489,6 +489,13 @@ pub struct StreamStatus {
     pub mse: f64,
     /// Largest |e| over those ticks.
     pub max_error: f64,
+    /// An arm joint: the gripper's mean squared x error since the arm's
+    /// stream started (m², sampled every supervisor cycle; NaN: none).
+    pub task_mse_x: f64,
+    /// Its y error (m²; NaN: none).
+    pub task_mse_y: f64,
+    /// Samples of the task-space figures.
+    pub task_samples: u64,
     /// 0 idle, 1 following, 2 stopped (holding the last setpoint).
     pub state: u32,
     /// Reserved; 0.
@@ -754,6 +761,9 @@ pub fn layouts() -> Vec<Layout> {
             error_ticks,
             mse,
             max_error,
+            task_mse_x,
+            task_mse_y,
+            task_samples,
             state,
             reserved,
         ),

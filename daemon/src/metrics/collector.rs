@@ -243,7 +243,7 @@ impl Collector for BoardCollector {
         for (f, get) in &counters {
             encode_family(&mut enc, f, &per_axis(get))?;
         }
-        let gauges: [(Family, Read); 15] = [
+        let gauges: [(Family, Read); 17] = [
             (
                 gauge("fractune_loop_rate_hertz", "The loop's nominal rate"),
                 |r| Some(Value::Level(r.rate_hz)),
@@ -344,6 +344,20 @@ impl Collector for BoardCollector {
                     "Mean squared tracking error since the setpoint stream started",
                 ),
                 |r| finite(r.stream.mse),
+            ),
+            (
+                gauge(
+                    "fractune_arm_task_mse_x",
+                    "An arm joint: the gripper's mean squared x error since the arm's stream started (m²)",
+                ),
+                |r| finite(r.stream.task_mse_x),
+            ),
+            (
+                gauge(
+                    "fractune_arm_task_mse_y",
+                    "An arm joint: the gripper's mean squared y error since the arm's stream started (m²)",
+                ),
+                |r| finite(r.stream.task_mse_y),
             ),
         ];
         for (f, get) in &gauges {

@@ -226,6 +226,13 @@ impl AxisShared {
     pub fn stream_status(&self) -> crate::ipc::wire::StreamStatus {
         let s = &self.stream;
         let n = |a: &AtomicU64| a.load(Ordering::Relaxed);
+        let task = |a: &AtomicU64| {
+            if n(&s.task_samples) == 0 {
+                f64::NAN
+            } else {
+                Self::load(a)
+            }
+        };
         crate::ipc::wire::StreamStatus {
             received: n(&s.received),
             applied: n(&s.applied),
@@ -237,6 +244,9 @@ impl AxisShared {
             error_ticks: n(&s.error_ticks),
             mse: s.mse(),
             max_error: Self::load(&s.max_error),
+            task_mse_x: task(&s.task_mse_x),
+            task_mse_y: task(&s.task_mse_y),
+            task_samples: n(&s.task_samples),
             state: s.state().wire(),
             reserved: 0,
         }

@@ -82,6 +82,15 @@ pub struct StreamShared {
     pub error_ticks: AtomicU64,
     /// Largest |e| over them (f64 bits).
     pub max_error: AtomicU64,
+    /// The arm's task-space tracking since its stream started, for an arm
+    /// joint: mean squared x and y error of the gripper (f64 bits) and the
+    /// samples they cover. Written by the supervisor's coupling watch (both
+    /// joints at one instant, every cycle), never by the loop.
+    pub task_mse_x: AtomicU64,
+    /// See `task_mse_x`.
+    pub task_mse_y: AtomicU64,
+    /// Samples of `task_mse_x` / `task_mse_y` (0: none).
+    pub task_samples: AtomicU64,
 }
 
 impl StreamShared {

@@ -233,6 +233,7 @@ fn supervise(controls: &mut [AxisControl], prefix: &str, board: Option<&crate::m
                 .sample(sh.setpoint(), sh.measurement(), sh.output());
         }
         coupling.watch(controls);
+        coupling.track(controls);
         // The metrics board: every axis's status, at most 100 ms old.
         if last_board.elapsed() >= Duration::from_millis(100) {
             last_board = Instant::now();

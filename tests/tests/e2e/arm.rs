@@ -149,8 +149,11 @@ fn both_joints_of_the_live_arm_track_the_papers_move_under_load_and_the_pid_run_
             for key in ["lost", "out_of_order", "out_of_range", "held"] {
                 assert_eq!(s[key], 0, "{tag} {}: {key} in {a}", a["axis"]);
             }
-            // Two samples due within one tick leave one of them superseded.
-            assert!(f(s, "applied") >= 1400.0, "{tag}: {a}");
+            // Two samples due within one tick leave one of them superseded
+            // (a tick late on a loaded machine takes the newest): most are
+            // taken one by one, none is lost.
+            assert!(f(s, "applied") >= 1000.0, "{tag}: {a}");
+            assert_eq!(s["received"], 1501, "{tag}: {a}");
             assert_eq!(a["state"], "stopped", "{a}");
             // Held at the end pose.
             assert!(
@@ -160,6 +163,22 @@ fn both_joints_of_the_live_arm_track_the_papers_move_under_load_and_the_pid_run_
         }
         let task = &v["task_space"];
         assert!(f(task, "ticks") >= 1400.0, "{v}");
+        // The daemon's own task-space figures (both joints read at one
+        // instant every supervisor cycle) tell the same run's story.
+        for axis in ["joint1", "joint2"] {
+            let s = axis_status(&prefix, axis);
+            let own = &s["stream"]["task_space"];
+            assert!(f(own, "samples") >= 100.0, "{tag} {axis}: {s}");
+            for key in ["mse_x", "mse_y"] {
+                let ratio = f(own, key) / f(task, key);
+                assert!(
+                    (0.5..2.0).contains(&ratio),
+                    "{tag} {axis}: daemon {key} {} vs follow's {}",
+                    f(own, key),
+                    f(task, key)
+                );
+            }
+        }
         assert!(
             f(task, "max_error_m") < 0.01,
             "{tag}: within 1 cm all along: {v}"
@@ -234,6 +253,14 @@ fn a_client_that_drops_delays_and_garbles_samples_is_counted_by_rule_and_the_sto
     for key in ["late", "out_of_range", "out_of_order"] {
         assert_eq!(two["stream"][key], 0, "{key}: {two}");
     }
+    // Tracked while it streamed: joint 2 over the whole second (its stream
+    // never paused), joint 1 since its late samples restarted it (a pause
+    // beyond stream_timeout_ms ends a stream).
+    for a in [one, two] {
+        let rms = f(&a["stream"], "mse").sqrt();
+        assert!(rms < 0.005, "rms tracking error {rms} rad: {a}");
+    }
+    assert!(f(&two["stream"], "error_ticks") >= 1000.0, "{two}");
     // Stopped: each holds its last sample, and status says so.
     for (a, want) in [(one, f(&v, "last1")), (two, f(&v, "last2"))] {
         assert_eq!(a["stream"]["state"], "stopped", "{a}");

@@ -194,6 +194,8 @@ def _stream_of(s: wire.StreamStatus) -> dict[str, Any]:
         "late": s.late, "lost": s.lost, "out_of_order": s.out_of_order, "out_of_range": s.out_of_range,
         "held": s.held, "mse": wire.finite_or_none(s.mse),
         "max_error": s.max_error if s.error_ticks > 0 else None, "error_ticks": s.error_ticks,
+        "task_space": {"mse_x": s.task_mse_x, "mse_y": s.task_mse_y, "samples": s.task_samples}
+        if s.task_samples > 0 else None,
     }
 
 

@@ -179,6 +179,9 @@ class StreamStatus(ctypes.Structure):
         ("error_ticks", ctypes.c_uint64),
         ("mse", ctypes.c_double),
         ("max_error", ctypes.c_double),
+        ("task_mse_x", ctypes.c_double),
+        ("task_mse_y", ctypes.c_double),
+        ("task_samples", ctypes.c_uint64),
         ("state", ctypes.c_uint32),
         ("reserved", ctypes.c_uint32),
     ]

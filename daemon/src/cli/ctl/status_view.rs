@@ -65,6 +65,20 @@ pub struct StreamView {
     pub max_error: Option<f64>,
     /// Ticks those cover.
     pub error_ticks: u64,
+    /// An arm joint: the gripper's tracking since the arm's stream started.
+    pub task_space: Option<TaskSpaceView>,
+}
+
+/// The gripper's tracking of an arm (both joints at one instant, sampled
+/// every supervisor cycle).
+#[derive(Debug, Clone, Serialize)]
+pub struct TaskSpaceView {
+    /// Mean squared x error (m²).
+    pub mse_x: f64,
+    /// Mean squared y error (m²).
+    pub mse_y: f64,
+    /// Samples.
+    pub samples: u64,
 }
 
 impl StreamView {
@@ -270,6 +284,11 @@ impl StatusView {
                 mse: given(r.stream.mse),
                 max_error: (r.stream.error_ticks > 0).then_some(r.stream.max_error),
                 error_ticks: r.stream.error_ticks,
+                task_space: (r.stream.task_samples > 0).then_some(TaskSpaceView {
+                    mse_x: r.stream.task_mse_x,
+                    mse_y: r.stream.task_mse_y,
+                    samples: r.stream.task_samples,
+                }),
             },
             message: control::unpack(&r.message),
         }
@@ -295,7 +314,9 @@ impl StatusView {
             s.out_of_order,
             s.out_of_range,
             s.mse.map_or(f64::NAN, f64::sqrt)
-        )
+        ) + &s.task_space.as_ref().map_or(String::new(), |t| {
+            format!(", gripper MSE x {:.3e} y {:.3e} m²", t.mse_x, t.mse_y)
+        })
     }
 
     /// As JSON (the keys `--json` has always printed).
