@@ -342,7 +342,11 @@ fn run_loop(
     let setpoints = setpoint_subscriber(prefix, &lp.name);
     let mut stream =
         stream::SetpointStream::new(lp.setpoint_range, lp.period_ns, lp.stream_timeout_ns);
-    let start = clock::now_ns();
+    // Deadlines on multiples of the period of CLOCK_MONOTONIC: the axes of
+    // one rate tick in phase whenever they started (the nodes of one CAN
+    // bus then share one SYNC round per period, the joints of an arm step
+    // together).
+    let start = clock::now_ns().div_ceil(lp.period_ns) * lp.period_ns;
     let mut last = start;
     // `k` is the index of the deadline this tick runs at (tick k runs at
     // `start + k·period`); after an overrun it jumps over the missed ones.

@@ -728,9 +728,11 @@ fn vcan_python_can_sees_the_daemons_sync_and_rpdo() {
     );
     // The target torque is the loop's output in 10⁻³ units (INTEGER16); the
     // actual value its measurement.
+    // (The last RPDO seen and the status's output are a few ticks apart:
+    // at the setpoint the output moves by a few hundredths between ticks.)
     let target = f(&v, "target") * 1e-3;
     assert!(
-        (target - f(&s, "output")).abs() < 0.05,
+        (target - f(&s, "output")).abs() < 0.15,
         "target {target}: {s}"
     );
     let actual = f(&v, "actual") * 1e-3;
