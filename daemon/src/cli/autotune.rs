@@ -191,6 +191,7 @@ pub fn run(a: AutotuneArgs) -> Result<()> {
             max_duration: a.max_duration.unwrap_or(f64::INFINITY),
         },
         sine_kp,
+        through_controller: false,
         sine_periods: a.sine_periods,
         settle_window: a.settle_window,
         noise_sigma: a.noise,

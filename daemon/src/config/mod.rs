@@ -594,6 +594,47 @@ mod tests {
         assert_eq!(builtin.axes[0].config.name, "servo");
     }
 
+    /// `tuning.through_controller`: the amplitude is a reference offset
+    /// bounded by `max_deviation`; a step test or a P-loop sine is refused
+    /// by key; the arm ships with it.
+    #[test]
+    fn experiments_through_the_controller_are_checked_by_key() {
+        let arm = include_str!("../../../configs/arm.toml");
+        let ok = load(arm, "arm.toml").expect("arm");
+        assert!(ok.axes.iter().all(|a| a.config.tuning.through_controller));
+        let e = load(
+            &arm.replacen("amplitude = 0.02", "amplitude = 0.5", 1),
+            "a.toml",
+        )
+        .expect_err("above max_deviation")
+        .to_string();
+        assert!(
+            e.contains(
+                "axis[0].tuning.amplitude: 0.5 must be non-zero and within safety.max_deviation 0.3"
+            ),
+            "{e}"
+        );
+        let e = load(
+            &arm.replacen("method = \"sine\"", "method = \"step\"", 1)
+                .replacen(
+                    "through_controller = true",
+                    "through_controller = true\nsine_kp = 1.0",
+                    1,
+                ),
+            "b.toml",
+        )
+        .expect_err("step and sine_kp")
+        .to_string();
+        assert!(
+            e.contains("axis[0].tuning.method: step cannot run with tuning.through_controller"),
+            "{e}"
+        );
+        assert!(
+            e.contains("axis[0].tuning.sine_kp: a sine test through the controller"),
+            "{e}"
+        );
+    }
+
     #[test]
     fn retune_and_apply_keys_are_checked() {
         let text = DEFAULT_CONFIG

@@ -81,6 +81,28 @@ pub struct TuningDefaults {
     /// second at most this (default: a tenth of `safety.max_deviation`).
     #[serde(default)]
     pub max_start_error: Option<f64>,
+    /// Run the experiment through the running controller: it moves the
+    /// controller's reference, not the drive's output, so a joint that open
+    /// loop would fall (unstable, or pushed by its neighbours) stays held;
+    /// the plant is recovered from the closed loop
+    /// (`fractune_tuning::autotune::ThroughLoop`). `amplitude` and
+    /// `hysteresis` are then in setpoint units (within `safety.max_deviation`);
+    /// relay and sine only.
+    #[serde(default)]
+    pub through_controller: bool,
+}
+
+impl TuningDefaults {
+    /// The largest excitation amplitude: the reference may move by at most
+    /// `max_deviation` through the controller, the output by `max_amplitude`
+    /// otherwise.
+    pub fn amplitude_limit(&self, s: &SafetyConfig) -> (f64, &'static str) {
+        if self.through_controller {
+            (s.max_deviation, "safety.max_deviation")
+        } else {
+            (s.max_amplitude, "safety.max_amplitude")
+        }
+    }
 }
 
 impl Default for TuningDefaults {
@@ -95,6 +117,7 @@ impl Default for TuningDefaults {
             sine_periods: default_sine_periods(),
             settle_window_s: default_settle_window_s(),
             max_start_error: None,
+            through_controller: false,
         }
     }
 }
@@ -288,16 +311,28 @@ impl TuningDefaults {
         if !(t.pm_deg > 0.0 && t.pm_deg < 90.0) {
             bad("tuning.pm_deg", format!("{} must be in (0, 90)", t.pm_deg));
         }
+        let (limit, limit_key) = t.amplitude_limit(s);
         if let Some(amp) = t.amplitude
-            && !(amp.is_finite() && amp != 0.0 && amp.abs() <= s.max_amplitude)
+            && !(amp.is_finite() && amp != 0.0 && amp.abs() <= limit)
         {
             bad(
                 "tuning.amplitude",
-                format!(
-                    "{amp} must be non-zero and within safety.max_amplitude {}",
-                    s.max_amplitude
-                ),
+                format!("{amp} must be non-zero and within {limit_key} {limit}"),
             );
+        }
+        if t.through_controller {
+            if t.method == fractune_tuning::autotune::Method::Step {
+                bad(
+                    "tuning.method",
+                    "step cannot run with tuning.through_controller: a step through the running controller identifies the closed loop, not the plant (use relay or sine)".into(),
+                );
+            }
+            if t.sine_kp.is_some() {
+                bad(
+                    "tuning.sine_kp",
+                    "a sine test through the controller runs in the axis's own loop: drop sine_kp or through_controller".into(),
+                );
+            }
         }
         if let Some(h) = t.hysteresis
             && !(h.is_finite() && h >= 0.0)

@@ -40,6 +40,7 @@ pub fn request_json(r: &Request) -> Value {
     json!({"method": r.method, "wc_rad_s": r.wc, "pm_deg": r.pm, "ts": r.ts,
            "amplitude": r.amplitude, "hysteresis": r.hysteresis, "envelope": r.envelope,
            "sine_kp": r.sine_kp, "sine_periods": r.sine_periods,
+           "through_controller": r.through_controller,
            "settle_window_s": r.settle_window})
 }
 

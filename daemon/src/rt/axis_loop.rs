@@ -27,7 +27,9 @@
 //!   at its DC steady state for the current error (the fast modes carry `e`)
 //!   and the integrating / slowest mode shifted so that the output equals the
 //!   output in use (`settle_into`, and `shift_to` at a warm-up's switch). The output is continuous
-//!   and the controller's own dynamics start from rest.
+//!   and the controller's own dynamics start from rest. An experiment run through
+//!   the controller (`tuning.through_controller`) moves only its reference: the
+//!   controller drives the output throughout and nothing restarts at its end.
 //! - **Safe first.** A fault is handled before any command or control: the
 //!   safe output is written in the tick that sees it.
 //! - **Late ticks.** A tick that ends past the next deadline does not cause
@@ -58,7 +60,8 @@ enum Phase {
     WaitingForDrive,
     /// The safe output until re-armed.
     Safe(FaultReason),
-    /// An experiment drives the output in place of the controller.
+    /// An experiment drives the output in place of the controller (or,
+    /// through the controller, its reference).
     Experimenting(Experimenting),
     /// The controller drives the output.
     Controlling(Handover),
@@ -136,6 +139,9 @@ pub(super) struct AxisLoop {
     pub(super) mean_output: SlidingMean,
     /// Output applied when the loop stops.
     pub(super) safe_output: f64,
+    /// Experiments move the controller's reference (`tuning.through_controller`):
+    /// the controller keeps running through them.
+    through_controller: bool,
     commands: Receiver<Command>,
     events: SyncSender<Event>,
     /// Feedback older than this many ticks is stale.
@@ -169,6 +175,7 @@ impl AxisLoop {
         let ts = 1.0 / c.rate_hz;
         let output = c.safety.safe_output;
         Ok(AxisLoop {
+            through_controller: c.tuning.through_controller,
             name: c.name.clone(),
             period_ns: (1e9 / c.rate_hz).round() as u64,
             rate_hz: c.rate_hz,
@@ -254,7 +261,10 @@ impl AxisLoop {
             self.phase = phase;
             return;
         };
-        Self::settle_at(&mut self.active, x.running.safe_output(), e);
+        // Through the controller there is nothing to hand back: it ran all along.
+        if !self.through_controller {
+            Self::settle_at(&mut self.active, x.running.safe_output(), e);
+        }
         self.tell(shared, event(x.id, x.running));
     }
 
@@ -504,9 +514,12 @@ impl AxisLoop {
             self.hold_safe(y, e);
             return;
         }
-        let u = match self.experiment_step(k, y, e, shared) {
-            Some(u) => u,
-            None => self.control(e, elapsed, shared),
+        // The controller's input: the setpoint error, or through the
+        // controller the error to the experiment's reference.
+        let (u, seen) = match self.experiment_step(k, y, e, shared) {
+            Some(r) if self.through_controller => (self.control(r - y, elapsed, shared), r - y),
+            Some(u) => (u, e),
+            None => (self.control(e, elapsed, shared), e),
         };
         let limited = u
             .clamp(
@@ -518,6 +531,7 @@ impl AxisLoop {
         // by the slew limit or of an experiment's output.
         self.clamped = limited != u;
         self.apply(limited, y, e);
+        self.last_error = seen;
     }
 
     /// Writes `u` and records the tick's means.
@@ -537,8 +551,9 @@ impl AxisLoop {
         self.apply(self.safe_output, y, e);
     }
 
-    /// The running experiment's output for this sample, or `None` when no
-    /// experiment runs (or it ended in this sample: the controller takes over).
+    /// The running experiment's output for this sample (through the
+    /// controller: its reference), or `None` when no experiment runs (or it
+    /// ended in this sample: the controller takes over, or carries on).
     fn experiment_step(&mut self, k: u64, y: f64, e: f64, shared: &AxisShared) -> Option<f64> {
         let Phase::Experimenting(x) = &mut self.phase else {
             return None;
@@ -880,6 +895,7 @@ mod tests {
                 max_duration: 200.0,
             },
             sine_kp: None,
+            through_controller: false,
             sine_periods: 20,
             settle_window: 5.0,
             noise_sigma: 0.01,

@@ -132,21 +132,28 @@ impl Coupling {
                 self.baselines[i] = None;
                 continue;
             }
+            // A neighbour's deviation is its error's change since the start:
+            // one that holds its setpoint is measured from where it stood,
+            // one that follows a trajectory from its moving reference (the
+            // motion it was asked for is not a disturbance).
             let at: Vec<f64> = self.neighbours[i]
                 .iter()
-                .map(|&j| controls[j].handle.shared.measurement())
+                .map(|&j| {
+                    let sh = &controls[j].handle.shared;
+                    sh.measurement() - sh.setpoint()
+                })
                 .collect();
             let base = self.baselines[i].get_or_insert_with(|| at.clone());
             let beyond = self.neighbours[i].iter().zip(&at).zip(base.iter()).find_map(
-                |((&j, &y), &y0)| {
+                |((&j, &e), &e0)| {
                     let limit = controls[j].retune.axis().config.safety.max_deviation;
-                    ((y - y0).abs() > limit).then(|| {
+                    ((e - e0).abs() > limit).then(|| {
                         format!(
-                            "coupled axis `{}` (arm `{}`) moved {:+.3e} from {:.5}, beyond its max_deviation {limit}",
+                            "coupled axis `{}` (arm `{}`) moved {:+.3e} off its reference (error {:.5} at the start), beyond its max_deviation {limit}",
                             controls[j].name(),
                             arm_of(&controls[j]).unwrap_or_default(),
-                            y - y0,
-                            y0
+                            e - e0,
+                            e0
                         )
                     })
                 },

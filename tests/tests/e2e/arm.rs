@@ -303,12 +303,19 @@ fn a_client_that_drops_delays_and_garbles_samples_is_counted_by_rule_and_the_sto
 #[test]
 fn a_retune_of_joint_1_is_aborted_when_joint_2_feels_more_than_its_envelope_and_names_it() {
     // Joint 2's envelope tight enough that joint 1's relay test pushes it out.
+    // (Its own retune amplitude, a reference offset, must fit inside it.)
     let (cfg, prefix) = arm_config_with("coupled", None, |t| {
         let at = t.rfind("max_deviation = 0.3").expect("joint 2's envelope");
-        format!(
+        let t = format!(
             "{}max_deviation = 0.0001{}",
             &t[..at],
             &t[at + "max_deviation = 0.3".len()..]
+        );
+        let at = t.rfind("amplitude = 0.02").expect("joint 2's amplitude");
+        format!(
+            "{}amplitude = 0.00005{}",
+            &t[..at],
+            &t[at + "amplitude = 0.02".len()..]
         )
     });
     let _load = Load::on_every_core();
@@ -337,6 +344,139 @@ fn a_retune_of_joint_1_is_aborted_when_joint_2_feels_more_than_its_envelope_and_
     });
     assert_eq!(two["mode"], "controller", "{two}");
     assert_eq!(two["retune"], "idle", "{two}");
+    let (status, log) = stop(daemon, "-TERM");
+    assert!(status.success(), "{log}");
+}
+
+/// Joint 2's trajectory for the retune test: a 0.1 rad, 0.25 Hz sine about
+/// its setpoint for `secs`, at 100 Hz (`t,joint2`).
+fn joint2_sway(setpoint: f64, secs: f64) -> String {
+    let mut csv = String::from("t,joint2\n");
+    for k in 0..=(secs * 100.0) as usize {
+        let t = k as f64 * 0.01;
+        let y = setpoint + 0.1 * (std::f64::consts::TAU * 0.25 * t).sin();
+        csv.push_str(&format!("{t:.2},{y:.6}\n"));
+    }
+    csv
+}
+
+/// The live case: joint 1 retuned (`configs/arm.toml`'s sine,
+/// through its controller) while joint 2 follows a trajectory, under load on
+/// every core. The experiment completes with joint 1 held throughout (the
+/// measured joint response agrees with the model at the pose: the answer
+/// known without the experiment), the gate names the pose it checked,
+/// joint 2 tracks inside its envelope the whole time, and the apply
+/// validates without a bump on either joint.
+#[test]
+fn a_retune_of_joint_1_while_joint_2_follows_a_trajectory_completes_and_the_apply_validates() {
+    let (cfg, prefix) = arm_config("retune", None);
+    let _load = Load::on_every_core();
+    let daemon = spawn_daemon_ready(&cfg);
+    let one = wait_status(&prefix, "joint1", 30.0, |s| {
+        f(s, "ticks") > 2000.0 && settled(s)
+    });
+    let sp2 = f(&axis_status(&prefix, "joint2"), "setpoint");
+    let dir = tempdir();
+    let csv = dir.join("sway.csv");
+    std::fs::write(&csv, joint2_sway(sp2, 35.0)).expect("write the trajectory");
+    let follow = std::process::Command::new(fractune_bin())
+        .args(["ctl", "--config", &cfg, "follow", "joint2"])
+        .arg(&csv)
+        .args(["--lead-ms", "100", "--json"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("ctl follow");
+    wait_status(&prefix, "joint2", 10.0, |s| {
+        s["stream"]["state"] == "following"
+    });
+    let tune = run(&[
+        "ctl", "--prefix", &prefix, "tune", "joint1", "--wait", "--json",
+    ]);
+    let text = String::from_utf8_lossy(&tune.stdout).into_owned();
+    assert!(
+        tune.status.success(),
+        "{text}{}",
+        String::from_utf8_lossy(&tune.stderr)
+    );
+    let staged: Value = serde_json::from_str(&text).expect("json");
+    assert_eq!(staged["retune"], "staged", "{staged}");
+    assert_eq!(staged["gate_passed"], true, "{staged}");
+    // The report: the joint's response measured through the controller
+    // against the model at the pose the gate names.
+    let report: Value = serde_json::from_str(
+        &std::fs::read_to_string(
+            std::path::Path::new(staged["report_dir"].as_str().expect("dir")).join("report.json"),
+        )
+        .expect("report"),
+    )
+    .expect("report json");
+    let checked_on = report["checked_on"]
+        .as_str()
+        .unwrap_or_default()
+        .to_string();
+    assert!(
+        checked_on.starts_with("joint 1 of arm `arm` linearised at its pose")
+            && checked_on.contains("β1 = "),
+        "{checked_on}"
+    );
+    let beta: f64 = checked_on
+        .rsplit("β1 = ")
+        .next()
+        .and_then(|t| t.split(' ').next())
+        .and_then(|t| t.parse().ok())
+        .expect("the pose");
+    assert!((beta - f(&one, "setpoint")).abs() < 0.01, "{checked_on}");
+    // 1/(D11 s² + c s + ∂G1/∂β1) at 20 rad/s, D11 = (7/12 m1 + m2 + m3) l1²,
+    // ∂G1/∂β1 = −(m1/2 + m2 + m3) g l1 sin β1 (eq. 13a, 13c, the paper's arm).
+    let (l1, w) = (0.425, 20.0);
+    let d11 = (7.0 / 12.0 * 10.0 + 6.0 + 2.0) * l1 * l1;
+    let k1 = -(5.0 + 6.0 + 2.0) * 9.81 * l1 * beta.sin();
+    let (re, im) = (k1 - d11 * w * w, 0.5 * w);
+    let model = [re / (re * re + im * im), -im / (re * re + im * im)];
+    let p = &report["experiment"]["estimates"]["plant_response"];
+    let measured = [p[0].as_f64().expect("re"), p[1].as_f64().expect("im")];
+    let err = ((measured[0] - model[0]).powi(2) + (measured[1] - model[1]).powi(2)).sqrt()
+        / (model[0].powi(2) + model[1].powi(2)).sqrt();
+    eprintln!("joint 1 at 20 rad/s: measured {measured:?}, model {model:?}, error {err:.4}");
+    assert!(err < 0.05, "measured {measured:?} vs model {model:?}");
+    assert_eq!(report["request"]["through_controller"], true, "{report}");
+    assert_eq!(report["gate"]["stable"], true, "{}", report["gate"]);
+    // Joint 2 kept tracking through the experiment, inside its envelope.
+    let two = axis_status(&prefix, "joint2");
+    assert_eq!(two["mode"], "controller", "{two}");
+    assert_eq!(two["stream"]["state"], "following", "{two}");
+    let max2 = f(&two["stream"], "max_error");
+    assert!(
+        max2 < 0.3,
+        "joint 2's error reached {max2} (max_deviation 0.3)"
+    );
+    // The apply: validated, joint 1 without a bump, joint 2 undisturbed.
+    let apply = run(&[
+        "ctl", "--prefix", &prefix, "apply", "joint1", "--wait", "--json",
+    ]);
+    let text = String::from_utf8_lossy(&apply.stdout).into_owned();
+    assert!(
+        apply.status.success(),
+        "{text}{}",
+        String::from_utf8_lossy(&apply.stderr)
+    );
+    let after = wait_status(&prefix, "joint1", 20.0, |s| s["outcome"] == "validated");
+    assert_eq!(f(&after, "active_id"), f(&staged, "stage_id"), "{after}");
+    let two = axis_status(&prefix, "joint2");
+    let max2_after = f(&two["stream"], "max_error");
+    eprintln!("joint 2 max |e| while following: {max2:.5} before the apply, {max2_after:.5} after");
+    // (Its envelope is 0.3; a bump on either joint would show here.)
+    assert!(max2_after < 0.01, "joint 2's error reached {max2_after}");
+    assert_eq!(two["mode"], "controller", "{two}");
+    let out = follow.wait_with_output().expect("follow ends");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let followed: Value = serde_json::from_slice(&out.stdout).expect("follow json");
+    eprintln!("follow: {followed}");
     let (status, log) = stop(daemon, "-TERM");
     assert!(status.success(), "{log}");
 }

@@ -166,7 +166,7 @@ const NOT_OFFLINE: &[(&str, &str)] = &[
     ),
     (
         "fractune run --config configs/arm.toml",
-        "arm::both_joints_of_the_live_arm_track_the_papers_move_under_load_and_the_pid_run_matches_offline, arm::a_client_that_drops_delays_and_garbles_samples_is_counted_by_rule_and_the_stopped_stream_holds",
+        "arm::both_joints_of_the_live_arm_track_the_papers_move_under_load_and_the_pid_run_matches_offline, arm::a_client_that_drops_delays_and_garbles_samples_is_counted_by_rule_and_the_stopped_stream_holds, arm::a_retune_of_joint_1_while_joint_2_follows_a_trajectory_completes_and_the_apply_validates",
     ),
     (
         "fractune ctl tune servo",

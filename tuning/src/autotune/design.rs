@@ -7,13 +7,14 @@ use serde::Serialize;
 use crate::auto_discrete::{self as auto, LoopCheck};
 use crate::design::{
     AfopiSpec, FoKcSpec, PidType, Relaxation, RelayFopidSpec, afopi, astrom_hagglund_pi,
-    flat_fo_pi, fo_kc, relay_fopid, simc, ziegler_nichols,
+    flat_fo_pi, fo_kc, fopid_family, loop_phase_slope, relay_fopid, simc, ziegler_nichols,
 };
 use crate::discrete::Discretization;
 use crate::experiment::{Record, RelayResult, SineMode};
 use crate::frequency::{FrequencyResponse, phase_slope};
 use crate::identify::{self, IdentifyOptions, Quality, identify};
 use crate::{Controller, Plant, PlantSpec, Result, TuningError};
+use num_complex::Complex64;
 
 use super::experiment::Finished;
 use super::loop_margins::LoopMargins;
@@ -130,11 +131,21 @@ struct Designed {
 /// where no FO-PI stabilises). Refused when the estimate's own margins miss
 /// the specified PM by 15° or more, or show an unstable loop.
 pub fn design(req: &Request, finished: Finished) -> Result<Design> {
+    design_on(req, finished, None)
+}
+
+/// [`design()`], where the axis has a model the design must be stable on
+/// (the gate checks it there): a relay or sine design that is not is
+/// replaced by the FOPID through the same measured point (multilink eq. 14,
+/// [`fopid_family`]) that is stable on the model, preferring one within
+/// the high-frequency gain limit, then the flattest loop phase at ωc (the
+/// relay method's iso-damping aim), said as a relaxation.
+pub fn design_on(req: &Request, finished: Finished, model: Option<&Plant>) -> Result<Design> {
     let mut warnings = Vec::new();
     let mut relaxed = Vec::new();
     let d = match finished {
-        Finished::Relay(r) => from_relay(req, r, &mut relaxed)?,
-        Finished::Sine(r) => from_sine(req, r, &mut relaxed)?,
+        Finished::Relay(r) => from_relay(req, r, model, &mut relaxed)?,
+        Finished::Sine(r) => from_sine(req, r, model, &mut relaxed)?,
         Finished::Step(r) => from_step(req, r, &mut relaxed, &mut warnings)?,
     };
     check_prediction(&d.predicted, req.pm)?;
@@ -168,35 +179,43 @@ pub fn design(req: &Request, finished: Finished) -> Result<Design> {
 fn from_relay(
     req: &Request,
     r: crate::experiment::RelaySearchResult,
+    model: Option<&Plant>,
     relaxed: &mut Vec<Relaxation>,
 ) -> Result<Designed> {
     let spec = RelayFopidSpec {
         max_hf_gain: req.max_hf_gain(1.0 / r.plant_point().norm()),
         ..RelayFopidSpec::new(req.wc, req.pm, r.plant_point(), r.phase_slope)
     };
-    let controller = match relay_fopid(&spec) {
+    let designed = match relay_fopid(&spec) {
         Ok(design) => {
             relaxed.extend(design.relaxed.iter().cloned());
-            design.controller
+            Ok(design.controller)
         }
         // The relay point supports an FO-PI where it admits no PI^λD^μ.
         Err(TuningError::Infeasible { reason, .. }) => {
-            let fo_pi =
-                flat_fo_pi(req.wc, req.pm, r.plant_point(), r.phase_slope).map_err(|e| {
+            flat_fo_pi(req.wc, req.pm, r.plant_point(), r.phase_slope)
+                .map_err(|e| {
                     e.context(format!(
                         "no PI^λD^μ for the relay point ({reason}), and no FO-PI either"
                     ))
-                })?;
-            relaxed.push(Relaxation {
-                what: "method",
-                detail: format!(
-                    "FO-PI at the relay point (flat-phase order, loop phase slope {:.4} left of the plant's {:.4}): the relay method has no PI^λD^μ here ({reason})",
-                    fo_pi.residual_phase_slope, fo_pi.plant_phase_slope
-                ),
-            });
-            fo_pi.controller
+                })
+                .map(|fo_pi| {
+                    relaxed.push(Relaxation {
+                        what: "method",
+                        detail: format!(
+                            "FO-PI at the relay point (flat-phase order, loop phase slope {:.4} left of the plant's {:.4}): the relay method has no PI^λD^μ here ({reason})",
+                            fo_pi.residual_phase_slope, fo_pi.plant_phase_slope
+                        ),
+                    });
+                    fo_pi.controller
+                })
         }
-        Err(e) => return Err(e),
+        Err(e) => Err(e),
+    };
+    let point = (r.plant_point(), r.phase_slope);
+    let controller = match designed {
+        Ok(c) => stable_on_model(model, req, c, point, relaxed)?,
+        Err(e) => or_on_model(model, req, point, e, relaxed)?,
     };
     let predicted = LoopMargins::at_point(&controller, r.plant_point(), req.wc);
     let zn = ziegler_nichols(r.ultimate[0], r.ultimate[1], PidType::Pid, 10.0)?;
@@ -224,12 +243,13 @@ fn from_relay(
 fn from_sine(
     req: &Request,
     r: crate::experiment::SineResult,
+    model: Option<&Plant>,
     relaxed: &mut Vec<Relaxation>,
 ) -> Result<Designed> {
-    let controller = match fo_kc(&FoKcSpec::new(req.wc, req.pm, r.response(), r.slope())) {
+    let designed = match fo_kc(&FoKcSpec::new(req.wc, req.pm, r.response(), r.slope())) {
         Ok(design) => {
             relaxed.extend(design.relaxed.iter().cloned());
-            design.controller
+            Ok(design.controller)
         }
         // A point that needs phase lead has no FO-PI: the relay method's
         // PI^λD^μ on the same point and phase slope.
@@ -239,21 +259,29 @@ fn from_sine(
                 max_hf_gain: req.max_hf_gain(1.0 / r.response().norm()),
                 ..RelayFopidSpec::new(req.wc, req.pm, r.response(), slope)
             };
-            let design = relay_fopid(&spec).map_err(|e| {
-                e.context(format!(
-                    "no FO-PI by FO-KC for the sine point ({reason}), and no PI^λD^μ either"
-                ))
-            })?;
-            relaxed.push(Relaxation {
-                what: "method",
-                detail: format!(
-                    "PI^λD^μ (relay method) on the sine test's point: FO-KC has no FO-PI here ({reason})"
-                ),
-            });
-            relaxed.extend(design.relaxed.iter().cloned());
-            design.controller
+            relay_fopid(&spec)
+                .map_err(|e| {
+                    e.context(format!(
+                        "no FO-PI by FO-KC for the sine point ({reason}), and no PI^λD^μ either"
+                    ))
+                })
+                .map(|design| {
+                    relaxed.push(Relaxation {
+                        what: "method",
+                        detail: format!(
+                            "PI^λD^μ (relay method) on the sine test's point: FO-KC has no FO-PI here ({reason})"
+                        ),
+                    });
+                    relaxed.extend(design.relaxed.iter().cloned());
+                    design.controller
+                })
         }
-        Err(e) => return Err(e),
+        Err(e) => Err(e),
+    };
+    let point = (r.response(), phase_slope(r.response(), r.slope()));
+    let controller = match designed {
+        Ok(c) => stable_on_model(model, req, c, point, relaxed)?,
+        Err(e) => or_on_model(model, req, point, e, relaxed)?,
     };
     let predicted = LoopMargins::at_point(&controller, r.response(), req.wc);
     // The baseline is a comparison, not a precondition: a point that needs
@@ -356,6 +384,141 @@ fn model_design(model: &Plant, req: &Request, relaxed: &mut Vec<Relaxation>) -> 
         ),
     };
     Err(TuningError::NoController { reason })
+}
+
+/// `c` if the model (when there is one) finds its loop stable, else the
+/// FOPID through the measured point `(g, d∠g/dω)` that is (see
+/// [`design_on`]), or why none is.
+fn stable_on_model(
+    model: Option<&Plant>,
+    req: &Request,
+    c: Controller,
+    point: (Complex64, f64),
+    relaxed: &mut Vec<Relaxation>,
+) -> Result<Controller> {
+    let Some(m) = model else { return Ok(c) };
+    let first = LoopMargins::on(m, &c, req.wc)?;
+    if first.stable != Some(false) {
+        return Ok(c);
+    }
+    let why = match first.unstable_poles {
+        Some(n) => format!("the {} was unstable there ({n} RHP poles)", c.kind()),
+        None => format!("the {} was unstable there", c.kind()),
+    };
+    family_on_model(m, req, point, &why, relaxed)
+}
+
+/// The method's design failed (`e`): with a model, the FOPID through the
+/// point that is stable on it (see [`design_on`]); without, `e`.
+fn or_on_model(
+    model: Option<&Plant>,
+    req: &Request,
+    point: (Complex64, f64),
+    e: TuningError,
+    relaxed: &mut Vec<Relaxation>,
+) -> Result<Controller> {
+    match model {
+        Some(m) => family_on_model(
+            m,
+            req,
+            point,
+            &format!("the method has no design there ({e})"),
+            relaxed,
+        )
+        .map_err(|_| e),
+        None => Err(e),
+    }
+}
+
+/// The best FOPID through the measured point `(g, d∠g/dω)` that is stable
+/// on `m` (see [`design_on`]); `why` says why the method's own design is not used.
+fn family_on_model(
+    m: &Plant,
+    req: &Request,
+    (g, plant_slope): (Complex64, f64),
+    why: &str,
+    relaxed: &mut Vec<Relaxation>,
+) -> Result<Controller> {
+    let hf_limit = req.max_hf_gain(1.0 / g.norm());
+    let band_hi = crate::discrete::band(req.wc, req.ts)[1];
+    // Ranked by: within the HF limit, its unit step on the model settles
+    // within the check's 8 periods, the least overshoot, the flattest loop
+    // phase at ωc.
+    let mut best: Option<(Rank, Controller)> = None;
+    for cand in fopid_family(req.wc, req.pm, g) {
+        if !LoopMargins::on(m, &cand, req.wc).is_ok_and(|x| x.stable == Some(true)) {
+            continue;
+        }
+        let Ok(step) = model_step(m, &cand, req) else {
+            continue;
+        };
+        let rank = Rank {
+            within: cand.response(band_hi).norm() <= hf_limit,
+            settles: step.settling_time.is_some(),
+            overshoot: -step.overshoot_pct,
+            flat: -loop_phase_slope(&cand, req.wc, plant_slope).abs(),
+        };
+        if best.as_ref().is_none_or(|(r, _)| rank.better_than(r)) {
+            best = Some((rank, cand));
+        }
+    }
+    let Some((Rank { within, flat, .. }, chosen)) = best else {
+        return Err(TuningError::NoController {
+            reason: format!(
+                "{why}, and no FOPID through the measured point (λ 0.5-1, μ 0.5-1.2) is stable on the axis's model"
+            ),
+        });
+    };
+    relaxed.push(Relaxation {
+        what: "structure",
+        detail: format!(
+            "FOPID kp(1 + ki s^-λ + kd s^μ) through the measured point, stable on the axis's model, loop phase slope {:.4} rad/(rad/s) at ωc: {why}",
+            -flat
+        ),
+    });
+    if !within {
+        relaxed.push(Relaxation {
+            what: "hf_gain",
+            detail: format!(
+                "no stable FOPID through the point keeps its gain at {band_hi:.0} rad/s within {hf_limit:.4e}: the best stable one is used"
+            ),
+        });
+    }
+    Ok(chosen)
+}
+
+/// How a candidate of [`stable_on_model`] ranks (larger is better, in order).
+#[derive(Debug, Clone, Copy)]
+struct Rank {
+    within: bool,
+    settles: bool,
+    overshoot: f64,
+    flat: f64,
+}
+
+impl Rank {
+    fn better_than(&self, o: &Rank) -> bool {
+        (self.within, self.settles)
+            .cmp(&(o.within, o.settles))
+            .then(self.overshoot.total_cmp(&o.overshoot))
+            .then(self.flat.total_cmp(&o.flat))
+            .is_gt()
+    }
+}
+
+/// The unit step of `c` on `m` at the loop rate (Oustaloup N = 4 at ωc:
+/// enough to rank candidates; the chosen one is discretised as any design).
+fn model_step(m: &Plant, c: &Controller, req: &Request) -> Result<crate::simulate::StepMetrics> {
+    use crate::discrete::{DiscreteCoefficients, DiscretizeSpec, discretize};
+    let d = discretize(c, &DiscretizeSpec::oustaloup(req.ts, req.wc, 4))?;
+    let k = DiscreteCoefficients::with_fir(
+        d.sections,
+        d.fir,
+        req.ts,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+    )?;
+    Ok(crate::simulate::closed_loop(m, &k, &step_spec(m, req.wc))?.metrics)
 }
 
 /// Refuses designs whose estimate-based check fails: unstable on the

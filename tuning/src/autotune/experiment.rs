@@ -39,23 +39,36 @@ pub enum Finished {
 impl AnyExperiment {
     /// The experiment of `req` around the operating point `(u0, y0)`: the
     /// output it holds and the measurement it oscillates or steps about.
+    ///
+    /// Through the controller (`req.through_controller`) `u0` is the
+    /// reference the experiment moves about (the setpoint), the sine test
+    /// runs open on the reference, and a step test is refused
+    /// ([`step_through_loop`](super::step_through_loop)).
     pub fn start(req: &Request, u0: f64, y0: f64) -> Result<Self> {
+        if req.through_controller && req.method == Method::Step {
+            return Err(super::step_through_loop());
+        }
         Ok(match req.method {
             Method::Relay => {
                 let relay = RelaySettings {
                     hysteresis: req.hysteresis,
                     ..RelaySettings::new(u0, y0, req.amplitude, req.envelope)
                 };
-                AnyExperiment::Relay(RelaySearch::new(RelaySearchSettings::new(relay, req.wc))?)
+                let mut search = RelaySearchSettings::new(relay, req.wc);
+                if req.through_controller {
+                    search.initial_theta = std::f64::consts::PI / req.wc;
+                }
+                AnyExperiment::Relay(RelaySearch::new(search)?)
             }
             Method::Sine => AnyExperiment::Sine(SineTest::new(SineSettings {
                 u0,
                 y0,
                 amplitude: req.amplitude,
                 omega: req.wc,
-                mode: req
-                    .sine_kp
-                    .map_or(SineMode::Open, |kp| SineMode::Closed { kp }),
+                mode: match req.sine_kp {
+                    Some(kp) if !req.through_controller => SineMode::Closed { kp },
+                    _ => SineMode::Open,
+                },
                 periods: req.sine_periods,
                 measure_periods: (req.sine_periods / 2).max(2),
                 envelope: req.envelope,

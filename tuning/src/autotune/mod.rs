@@ -11,17 +11,19 @@ mod design;
 mod experiment;
 mod loop_margins;
 mod request;
+mod through_loop;
 mod verify;
 
 pub use design::{
     Design, Estimates, ExperimentSummary, RelayEstimates, SineEstimates, StepEstimates, Ultimate,
-    design,
+    design, design_on,
 };
 pub use experiment::{AnyExperiment, Finished};
 pub use loop_margins::{LoopMargins, serialize_margin_db};
 pub use request::{
     HF_RATIO, Method, NOISE_SHARE, PLAN_MARGIN, Plan, RELAY_PLAN_PERIODS, Request, STEP_BASELINE_S,
 };
+pub use through_loop::{ThroughLoop, step_through_loop};
 pub use verify::{
     Baseline, Outcome, Verified, limited_step, limited_step_of, overshoot_over_gains, step_run,
     step_run_of, verify_design,

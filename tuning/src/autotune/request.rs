@@ -47,6 +47,10 @@ pub struct Request {
     pub envelope: Envelope,
     /// Sine test in closed loop around this P gain (`None`: open loop).
     pub sine_kp: Option<f64>,
+    /// The experiment drives the running controller's reference instead of
+    /// its output ([`ThroughLoop`](super::ThroughLoop)): `u0`, the amplitude
+    /// and the envelope's output limits are then in setpoint units.
+    pub through_controller: bool,
     /// Whole periods of the sine test.
     pub sine_periods: usize,
     /// Trailing flat window that ends a step test (s).

@@ -318,6 +318,11 @@ impl DiscreteCoefficients {
 }
 
 impl DiscreteCoefficients {
+    /// The recurrence's frequency response `C(e^{jωTs})` at ω (rad/s).
+    pub fn response(&self, w: f64) -> num_complex::Complex64 {
+        super::structure_response(&self.sections, &self.fir, w, self.ts)
+    }
+
     /// The DC gain of the whole controller (infinite with an integrator).
     pub fn dc_gain(&self) -> f64 {
         let iir: f64 = if self.sections.is_empty() {

@@ -27,6 +27,7 @@ fn request(method: Method, wc: f64, pm: f64, amplitude: f64, u_limit: f64) -> Re
             max_duration: f64::INFINITY,
         },
         sine_kp: None,
+        through_controller: false,
         sine_periods: 20,
         settle_window: 1.0,
         noise_sigma: 0.0,

@@ -520,3 +520,209 @@ fn relay_search_does_not_measure_the_replayed_oscillation() {
         r.plant_point()
     );
 }
+
+/// The arm's joint 1 at the paper's start pose (linearised: 1/(D11 s² + c s +
+/// ∂G/∂β), an unstable pole at 4.5 rad/s) under its two-zone FOPID,
+/// discretised at 1 kHz: the loop an experiment through the controller runs in.
+fn unstable_joint_loop() -> (Plant, fractune_tuning::discrete::DiscreteCoefficients) {
+    joint_loop(fractune_tuning::Controller::FoPid {
+        kp: 5000.0,
+        ki: 1.0,
+        lambda: 0.1,
+        kd: 0.04,
+        mu: 0.7,
+    })
+}
+
+/// The same joint under a well-damped PID (PM ≈ 60° at 40 rad/s): a relay
+/// through a loop needs one whose |T| has no resonant peak for the relay's
+/// harmonics to excite (the FOPID above peaks near 3.7).
+fn damped_joint_loop() -> (Plant, fractune_tuning::discrete::DiscreteCoefficients) {
+    joint_loop(fractune_tuning::Controller::FoPid {
+        kp: 2025.0,
+        ki: 1.0,
+        lambda: 1.0,
+        kd: 0.0433,
+        mu: 1.0,
+    })
+}
+
+fn joint_loop(
+    c: fractune_tuning::Controller,
+) -> (Plant, fractune_tuning::discrete::DiscreteCoefficients) {
+    use fractune_tuning::discrete::{DiscreteCoefficients, DiscretizeSpec, discretize};
+    let joint = Plant::tf(&[1.0], &[2.498, 0.5, -51.4], 0.0).expect("joint");
+    let d = discretize(&c, &DiscretizeSpec::oustaloup(0.001, 20.0, 4)).expect("discretize");
+    let k = DiscreteCoefficients::with_fir(d.sections, d.fir, 0.001, -500.0, 500.0)
+        .expect("coefficients");
+    (joint, k)
+}
+
+/// Runs `exp` as the reference of `controller` around `plant` (held at rest at
+/// 0), and returns the result.
+fn run_through<E: Experiment>(
+    exp: &mut E,
+    plant: &Plant,
+    controller: &fractune_tuning::discrete::DiscreteCoefficients,
+    limit: usize,
+) -> E::Result {
+    let ts = controller.ts();
+    let mut p = ZohPlant::new(plant, ts).expect("zoh");
+    let mut state = controller.zero_state();
+    for k in 0..limit {
+        let y = p.output();
+        match exp.step(k as f64 * ts, y) {
+            Step::Output(r) => p.step(controller.process(&mut state, r - y)),
+            Step::Done(r) => return r,
+            Step::Aborted(a) => panic!("aborted: {:?} at {}", a.reason, a.at),
+        }
+    }
+    panic!("experiment did not finish in {limit} samples")
+}
+
+/// Through the controller the relay search measures the closed loop T; the
+/// plant recovered from it is the open-loop plant's own response — on a
+/// plant that open loop runs away within a second (the answer is the
+/// plant's frequency response, known without the experiment).
+#[test]
+fn a_relay_through_the_controller_measures_the_unstable_plant() {
+    use fractune_tuning::autotune::{Finished, ThroughLoop};
+    let (joint, c) = damped_joint_loop();
+    for wc in [12.0, 20.0, 35.0] {
+        let relay = RelaySettings::new(0.0, 0.0, 0.004, envelope(0.3, 0.3, 120.0));
+        let settings = RelaySearchSettings {
+            initial_theta: std::f64::consts::PI / wc,
+            ..RelaySearchSettings::new(relay, wc)
+        };
+        let mut search = RelaySearch::new(settings).expect("settings");
+        let r = run_through(&mut search, &joint, &c, 200_000);
+        let closed = r.plant_point();
+        let Finished::Relay(p) = ThroughLoop::new(&c)
+            .plant_side(Finished::Relay(r))
+            .expect("plant side")
+        else {
+            unreachable!()
+        };
+        // The relay's harmonic ratio (trapezoids on the samples) measures
+        // the plant with its hold, P·H, open loop as through the loop.
+        let hold = |w: f64| {
+            (1.0 - Complex64::from_polar(1.0, -w * 0.001)) / Complex64::new(0.0, w * 0.001)
+        };
+        let truth = joint.response(wc) * hold(wc);
+        let slope_truth = {
+            let h = 1e-4 * wc;
+            let ph = |w: f64| (joint.response(w) * hold(w)).arg();
+            (ph(wc + h) - ph(wc - h)) / (2.0 * h)
+        };
+        eprintln!(
+            "ωc {wc}: T {closed:.4}, P {:.4e} (truth {truth:.4e}), slope {:.5} (truth {slope_truth:.5})",
+            p.plant_point(),
+            p.phase_slope
+        );
+        assert!(
+            rel(p.plant_point(), truth) < 0.03,
+            "ωc {wc}: P {} vs {truth}",
+            p.plant_point()
+        );
+        // The phase is nearly flat here (≈ −π): the slope as d∠/d ln ω
+        // within 0.05 rad (under 0.3° across the ±10 % slope tests).
+        assert!(
+            ((p.phase_slope - slope_truth) * wc).abs() < 0.05,
+            "ωc {wc}: slope {} vs {slope_truth}",
+            p.phase_slope
+        );
+    }
+}
+
+/// The same for the sine test run on the reference: `P` and `dP/dω` of the
+/// unstable joint from `T`, `T'`, and scaling the plant's gain by 3 scales
+/// the recovered `P` by 3 (the controller and the loop are not the plant).
+#[test]
+fn a_sine_through_the_controller_measures_the_plant_and_scales_with_it() {
+    use fractune_tuning::autotune::{Finished, ThroughLoop};
+    let (_, c) = unstable_joint_loop();
+    let w = 20.0;
+    let mut found = Vec::new();
+    for gain in [1.0, 3.0] {
+        let plant = Plant::tf(&[gain], &[2.498, 0.5, -51.4], 0.0).expect("joint");
+        let mut test = SineTest::new(SineSettings {
+            u0: 0.0,
+            y0: 0.0,
+            amplitude: 0.02,
+            omega: w,
+            mode: SineMode::Open,
+            periods: 20,
+            measure_periods: 10,
+            envelope: envelope(0.3, 0.3, 60.0),
+        })
+        .expect("settings");
+        let r = run_through(&mut test, &plant, &c, 100_000);
+        let Finished::Sine(p) = ThroughLoop::new(&c)
+            .plant_side(Finished::Sine(r))
+            .expect("plant side")
+        else {
+            unreachable!()
+        };
+        let (truth, dtruth) = (plant.response(w), plant.derivative(w));
+        assert!(
+            rel(p.response(), truth) < 0.02,
+            "P {} vs {truth}",
+            p.response()
+        );
+        assert!(rel(p.slope(), dtruth) < 0.1, "P' {} vs {dtruth}", p.slope());
+        found.push(p.response());
+    }
+    assert!(rel(found[1], 3.0 * found[0]) < 0.02, "{found:?}");
+}
+
+/// A step test through the controller would identify the closed loop: refused.
+#[test]
+fn a_step_through_the_controller_is_refused() {
+    use fractune_tuning::autotune::{AnyExperiment, Finished, Method, ThroughLoop};
+    let (_, c) = unstable_joint_loop();
+    let mut req = fractune_tuning_request(Method::Step);
+    req.through_controller = true;
+    let e = AnyExperiment::start(&req, 0.0, 0.0).expect_err("refused");
+    assert!(e.to_string().contains("closed loop, not the plant"), "{e}");
+    let step = StepTest::new(StepSettings {
+        u0: 0.0,
+        y0: 0.0,
+        step: 0.1,
+        pre_step: 0.1,
+        settle_window: 0.1,
+        min_duration: 0.1,
+        settle_timeout: 10.0,
+        envelope: envelope(1.0, 1.0, 20.0),
+        return_to_start: false,
+    })
+    .expect("settings");
+    let mut step = step;
+    let r = run(
+        &mut step,
+        &Plant::fopdt(1.0, 0.05, 0.0).expect("lag"),
+        0.001,
+        100_000,
+    );
+    let Step::Done(r) = r else { panic!("{r:?}") };
+    assert!(ThroughLoop::new(&c).plant_side(Finished::Step(r)).is_err());
+}
+
+fn fractune_tuning_request(
+    method: fractune_tuning::autotune::Method,
+) -> fractune_tuning::autotune::Request {
+    fractune_tuning::autotune::Request {
+        method,
+        wc: 20.0,
+        pm: 60.0,
+        ts: 0.001,
+        amplitude: 0.02,
+        hysteresis: 0.0,
+        envelope: envelope(0.3, 0.3, 60.0),
+        sine_kp: None,
+        through_controller: false,
+        sine_periods: 20,
+        settle_window: 1.0,
+        noise_sigma: 0.0,
+        output_span: 1000.0,
+    }
+}

@@ -58,8 +58,10 @@ pub enum RequestError {
         max: f64,
     },
     /// The experiment's output would leave the axis's output limits.
-    #[error("output {shown} would leave the output limits [{min}, {max}]")]
+    #[error("{what} {shown} would leave the {what} limits [{min}, {max}]")]
     OutsideLimits {
+        /// `output`, or `reference` through the controller.
+        what: &'static str,
         /// The output range it would span (`0.5000 ± 1`).
         shown: String,
         /// `output_min`.
@@ -70,6 +72,14 @@ pub enum RequestError {
     /// The experiment's plan does not fit `safety.max_duration_s`.
     #[error("{0}")]
     Plan(fractune_tuning::TuningError),
+    /// A step test on an axis whose experiments run through its controller.
+    #[error(
+        "axis `{axis}` runs its experiments through its controller (tuning.through_controller): a step test there identifies the closed loop, not the plant; use relay or sine"
+    )]
+    StepThroughController {
+        /// The axis.
+        axis: String,
+    },
 }
 
 /// Why a design job staged nothing (the text goes to `failed.json`, the
@@ -129,21 +139,42 @@ pub fn request(
         return Err(RequestError::PhaseMargin { pm });
     }
     let s = &c.safety;
-    let amplitude = p.amplitude.or(t.amplitude).unwrap_or(0.5 * s.max_amplitude);
+    let through = t.through_controller;
+    if through && method == Method::Step {
+        return Err(RequestError::StepThroughController {
+            axis: c.name.clone(),
+        });
+    }
+    let (limit, _) = t.amplitude_limit(s);
+    // Through the controller the excitation is a reference offset: a tenth
+    // of the deviation allowed (the loop's |T| near ωc can exceed 1).
+    let default_amplitude = if through { 0.1 * limit } else { 0.5 * limit };
+    let amplitude = p.amplitude.or(t.amplitude).unwrap_or(default_amplitude);
     if !(amplitude.is_finite() && amplitude != 0.0) {
         return Err(RequestError::Amplitude { amplitude });
     }
-    if amplitude.abs() > s.max_amplitude {
+    if amplitude.abs() > limit {
         return Err(RequestError::AboveEnvelope {
             amplitude,
             axis: c.name.clone(),
-            max: s.max_amplitude,
+            max: limit,
         });
     }
-    // The experiment may move the output by max_amplitude about u0, within the limits.
+    // The experiment may move the output by max_amplitude about u0, within
+    // the limits; through the controller, the reference by max_deviation
+    // about the setpoint, within the setpoint limits.
+    let (u0, out_min, out_max) = if through {
+        (
+            setpoint,
+            c.setpoint_min.unwrap_or(f64::NEG_INFINITY),
+            c.setpoint_max.unwrap_or(f64::INFINITY),
+        )
+    } else {
+        (u0, c.output_min, c.output_max)
+    };
     let envelope = Envelope {
-        u_min: (u0 - s.max_amplitude).max(c.output_min),
-        u_max: (u0 + s.max_amplitude).min(c.output_max),
+        u_min: (u0 - limit).max(out_min),
+        u_max: (u0 + limit).min(out_max),
         max_deviation: s.max_deviation,
         max_duration: s.max_duration_s.unwrap_or(f64::INFINITY),
     };
@@ -160,9 +191,10 @@ pub fn request(
     };
     if hi > envelope.u_max || lo < envelope.u_min {
         return Err(RequestError::OutsideLimits {
+            what: if through { "reference" } else { "output" },
             shown,
-            min: c.output_min,
-            max: c.output_max,
+            min: out_min,
+            max: out_max,
         });
     }
     let noise_sigma = match c.drive {
@@ -182,11 +214,12 @@ pub fn request(
         amplitude,
         hysteresis: t.hysteresis.unwrap_or(3.0 * noise_sigma),
         envelope,
-        sine_kp: if method == Method::Sine {
+        sine_kp: if method == Method::Sine && !through {
             sine_kp
         } else {
             None
         },
+        through_controller: through,
         sine_periods: t.sine_periods,
         settle_window: t.settle_window_s,
         noise_sigma,
@@ -202,7 +235,7 @@ pub fn request(
         None => req.envelope.max_duration = autotune::PLAN_MARGIN * req.plan().duration_s,
     }
     // Relay and closed-loop sine work about the setpoint; open-loop tests about where y is.
-    let closed = method == Method::Relay || req.sine_kp.is_some();
+    let closed = method == Method::Relay || req.sine_kp.is_some() || through;
     let y0 = if closed { setpoint } else { y_measured };
     Ok((req, u0, y0))
 }
@@ -228,13 +261,15 @@ pub struct DesignJob {
     pub id: u64,
     /// The request it ran.
     pub request: Request,
-    /// What it found.
+    /// The controller it ran through (`None`: it drove the output).
+    pub through: Option<fractune_tuning::discrete::DiscreteCoefficients>,
+    /// What it found (through a controller: the closed loop's response).
     pub finished: Finished,
     /// The plant the gate checks on (the simulated drive's, or a real
     /// drive's configured model); none: the identified model, if any.
     pub plant: Option<Plant>,
     /// What `plant` is, for the report (`simulated plant`, `configured model`).
-    pub plant_source: &'static str,
+    pub plant_source: String,
     /// The axis (gate settings).
     pub apply: crate::config::ApplyConfig,
     /// The axis's output limits.
@@ -249,6 +284,7 @@ pub fn run_design(job: DesignJob) -> Result<Staged, DesignError> {
     let DesignJob {
         id,
         request,
+        through,
         finished,
         plant,
         plant_source,
@@ -267,9 +303,18 @@ pub fn run_design(job: DesignJob) -> Result<Staged, DesignError> {
         );
         e
     };
-    let design = autotune::design(&request, finished).map_err(|e| fail(DesignError::Design(e)))?;
+    // Through the controller the experiment measured the closed loop: the
+    // plant's point (and slope) from it and the controller's known response.
+    let finished = match &through {
+        Some(c) => autotune::ThroughLoop::new(c)
+            .plant_side(finished)
+            .map_err(|e| fail(DesignError::Design(e)))?,
+        None => finished,
+    };
+    let design = autotune::design_on(&request, finished, plant.as_ref())
+        .map_err(|e| fail(DesignError::Design(e)))?;
     let (plant, checked_on, identified) = match (plant, &design.model) {
-        (Some(p), _) => (p, plant_source, None),
+        (Some(p), _) => (p, plant_source.as_str(), None),
         (None, Some(m)) => (m.clone(), "identified model", Some(m.clone())),
         (None, None) => return stage_unchecked(id, &request, design, &apply, &dir, fail),
     };

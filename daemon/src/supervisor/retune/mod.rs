@@ -71,6 +71,13 @@ pub enum State {
         id: u64,
         /// What it runs.
         request: Box<Request>,
+        /// The controller it runs through (`tuning.through_controller`),
+        /// whose response turns the measured closed loop into the plant.
+        through: Option<Box<fractune_tuning::discrete::DiscreteCoefficients>>,
+        /// The model the design is checked on, when it depends on where the
+        /// experiment started (an arm joint: linearised at the pose then),
+        /// and how the gate names it.
+        model: Option<Box<(fractune_tuning::Plant, String)>>,
         /// When it was requested.
         started: Instant,
     },
@@ -324,6 +331,18 @@ impl Retune {
             });
         }
         let mut running = AnyExperiment::start(&request, u0, y0).map_err(Refusal::Experiment)?;
+        let through = if request.through_controller {
+            let (coefficients, _) = coefficients_of(&self.controllers.current, &self.axis)
+                .map_err(|e| {
+                    Refusal::Experiment(fractune_tuning::TuningError::Invalid {
+                        what: "the running controller an experiment would run through",
+                        reason: e.to_string(),
+                    })
+                })?;
+            Some(Box::new(coefficients))
+        } else {
+            None
+        };
         running.reserve((request.envelope.max_duration / request.ts).ceil() as usize + 16);
         let Some(id) = self.next_id else {
             return Err(Refusal::IdsExhausted {
@@ -352,9 +371,36 @@ impl Retune {
         self.state = State::Running {
             id,
             request: Box::new(request),
+            through,
+            model: self.model_at(at.measurement).map(Box::new),
             started: Instant::now(),
         };
         Ok(message)
+    }
+
+    /// The model a design from an experiment starting at `measurement` is
+    /// checked on where it depends on the pose: an arm joint linearised at
+    /// the angle it stands at (`1/(D_kk s² + c_k s + ∂G_k/∂β_k)`, eq. 13a,
+    /// 13c; the diagonal terms depend on that joint's angle alone), named
+    /// with it. `None`: the axis's own model.
+    fn model_at(&self, measurement: f64) -> Option<(fractune_tuning::Plant, String)> {
+        let crate::config::Backend::ArmJoint {
+            arm,
+            joint,
+            settings,
+        } = &self.axis.backend
+        else {
+            return None;
+        };
+        let model = crate::config::joint_model(&settings.parameters, *joint, measurement).ok()?;
+        Some((
+            model,
+            format!(
+                "joint {} of arm `{arm}` linearised at its pose when the experiment started (β{} = {measurement:.4} rad)",
+                joint + 1,
+                joint + 1
+            ),
+        ))
     }
 
     /// Asks the loop to stop the running experiment (it answers with
@@ -412,18 +458,31 @@ impl Retune {
             );
             return None;
         }
-        let State::Running { request, .. } =
-            std::mem::replace(&mut self.state, State::Designing { id, started })
+        let State::Running {
+            request,
+            through,
+            model,
+            ..
+        } = std::mem::replace(&mut self.state, State::Designing { id, started })
         else {
             unreachable!("matched above")
+        };
+        let (plant, plant_source) = match model {
+            Some(m) => (Some(m.0), m.1),
+            None => (
+                self.axis.plant.clone(),
+                crate::gate::door::model_of(&self.axis)
+                    .map_or("configured model", |(_, what)| what)
+                    .to_string(),
+            ),
         };
         Some(DesignJob {
             id,
             request: *request,
+            through: through.map(|c| *c),
             finished,
-            plant: self.axis.plant.clone(),
-            plant_source: crate::gate::door::model_of(&self.axis)
-                .map_or("configured model", |(_, what)| what),
+            plant,
+            plant_source,
             apply: self.axis.config.apply.clone(),
             u_limits: (self.axis.config.output_min, self.axis.config.output_max),
             dir: self.store.stage_dir(id),

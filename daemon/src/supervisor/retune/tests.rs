@@ -625,3 +625,122 @@ fn a_validation_rollback_restores_the_previous_controller_and_says_what_a_restar
     let _ = std::fs::remove_file(&blocked);
     let _ = std::fs::remove_dir_all(&state);
 }
+
+/// An idle retune of `configs/arm.toml`'s joint `index`.
+fn arm_retune_of(index: usize, state: &Path) -> Retune {
+    let axis = load(include_str!("../../../../configs/arm.toml"), "arm.toml")
+        .expect("arm.toml loads")
+        .axes
+        .remove(index);
+    let standing = Standing::Passed {
+        basis: "simulated plant".into(),
+    };
+    let current = super::super::restore::configured(&axis, &standing);
+    let store = Store::new(state, &axis.config.name);
+    let controllers = Controllers {
+        current,
+        standing,
+        previous: None,
+        persisted_id: 0,
+        persisted: true,
+    };
+    Retune::new(axis, store, controllers, Some(1), 10, String::new())
+}
+
+/// Through the controller on the arm's joint 1, unstable open loop: the
+/// sine moves the running controller's reference about the setpoint (the
+/// experiment's `u0` is the setpoint, not a torque), the loop the test runs
+/// in is the joint's model under that controller, the job recovers the
+/// joint from the closed loop, checks the design on the joint linearised at
+/// the pose it started from, names that pose, and the gate passes it; a
+/// step test is refused before anything runs.
+#[test]
+fn a_retune_through_the_controller_of_an_unstable_joint_stages_a_design_checked_at_its_pose() {
+    let state = scratch("through");
+    let mut r = arm_retune_of(0, &state);
+    let beta = 1.25;
+    let at = OperatingPoint {
+        mean_output: 17.13,
+        measurement: beta,
+        setpoint: r.axis().config.setpoint,
+        ..at_rest()
+    };
+    let mut port = Recorder::default();
+    let step = TuneParams {
+        method: Some(fractune_tuning::autotune::Method::Step),
+        ..TuneParams::default()
+    };
+    let e = r
+        .start(&step, at, &mut port)
+        .expect_err("a step through the controller");
+    assert!(
+        matches!(
+            e,
+            Refusal::BadRequest(RequestError::StepThroughController { .. })
+        ),
+        "{e}"
+    );
+    assert!(port.sent.is_empty());
+    r.start(&TuneParams::default(), at, &mut port)
+        .expect("starts");
+    let Command::Experiment { id, mut running } = port.sent.remove(0) else {
+        panic!("not an experiment")
+    };
+    let setpoint = r.axis().config.setpoint;
+    assert_eq!(running.safe_output(), setpoint, "the reference's rest");
+    // The loop: the joint's model (at the setpoint, in deviations from it)
+    // under the running controller.
+    let (c, _) = coefficients_of(&r.controllers().current, r.axis()).expect("coefficients");
+    let plant = r.axis().plant.clone().expect("the joint's model");
+    let ts = c.ts();
+    let mut zoh = ZohPlant::new(&plant, ts).expect("zoh");
+    let mut st = c.zero_state();
+    let finished = (0..200_000u64)
+        .find_map(|k| {
+            let y = setpoint + zoh.output();
+            match running.step(k as f64 * ts, y) {
+                Step::Output(reference) => {
+                    zoh.step(c.process(&mut st, reference - y));
+                    None
+                }
+                Step::Done(f) => Some(f),
+                Step::Aborted(a) => panic!("aborted: {:?}", a.reason),
+            }
+        })
+        .expect("the sine ends");
+    let job = r.on_experiment_done(id, finished).expect("a design job");
+    assert!(job.through.is_some());
+    assert_eq!(
+        job.plant_source,
+        "joint 1 of arm `arm` linearised at its pose when the experiment started (β1 = 1.2500 rad)"
+    );
+    let want = crate::config::joint_model(
+        &fractune_drivers::sim::arm::ArmParameters::default(),
+        0,
+        beta,
+    )
+    .expect("model");
+    assert_eq!(job.plant.as_ref(), Some(&want));
+    let staged = run_design(job).expect("designed");
+    assert!(staged.gate.passed, "{:?}", staged.gate.reasons);
+    assert!(
+        staged.gate.basis.contains("β1 = 1.2500 rad"),
+        "{}",
+        staged.gate.basis
+    );
+    // The measured point is the joint's own response (the model at the
+    // setpoint drove the loop; 5 mrad from the checked pose changes it by
+    // well under 1 %).
+    let report: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(state.join("axes/joint1/stages/1/report.json")).expect("report"),
+    )
+    .expect("json");
+    let p = &report["experiment"]["estimates"]["plant_response"];
+    let got = num_complex::Complex64::new(p[0].as_f64().expect("re"), p[1].as_f64().expect("im"));
+    use fractune_tuning::FrequencyResponse;
+    let truth = plant.response(20.0);
+    assert!(
+        (got - truth).norm() < 0.01 * truth.norm(),
+        "{got} vs {truth}"
+    );
+}

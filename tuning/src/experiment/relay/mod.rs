@@ -9,5 +9,6 @@
 mod search;
 mod test;
 
+pub(crate) use search::interpolate_at_target;
 pub use search::{RelaySearch, RelaySearchResult, RelaySearchSettings};
 pub use test::{RelayResult, RelaySettings, RelayTest};

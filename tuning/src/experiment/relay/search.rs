@@ -35,6 +35,11 @@ pub struct RelaySearchSettings {
     pub max_tests: usize,
     /// Relative frequency offset of the two slope tests (default 0.1).
     pub slope_span: f64,
+    /// The first test's delay (default 0: the classic ultimate point). A
+    /// relay on a closed loop (through the controller) has no useful
+    /// ultimate point: it starts at `π/ωc`, where a loop of phase ≈ 0 at
+    /// ωc would oscillate.
+    pub initial_theta: f64,
 }
 
 impl RelaySearchSettings {
@@ -46,6 +51,7 @@ impl RelaySearchSettings {
             tolerance: 0.01,
             max_tests: 12,
             slope_span: 0.1,
+            initial_theta: 0.0,
         }
     }
 }
@@ -102,8 +108,15 @@ impl RelaySearch {
         positive("target", settings.target)?;
         positive("tolerance", settings.tolerance)?;
         positive("slope_span", settings.slope_span)?;
+        if !(settings.initial_theta.is_finite() && settings.initial_theta >= 0.0) {
+            return Err(crate::error::TuningError::OutOfRange {
+                name: "initial_theta",
+                value: settings.initial_theta,
+                expected: "finite and ≥ 0",
+            });
+        }
         let test = RelayTest::new(RelaySettings {
-            theta: 0.0,
+            theta: settings.initial_theta,
             ..settings.relay
         })?;
         Ok(RelaySearch {
@@ -130,6 +143,17 @@ impl RelaySearch {
                 if (r.omega - wc).abs() <= self.s.tolerance * wc {
                     self.at_target = n - 1;
                     return Ok(self.slope_tests());
+                }
+                if n == 1 && self.s.initial_theta > 0.0 {
+                    // One point of the phase curve: the delay that puts
+                    // the loop phase of this test at ωc, the curve taken flat.
+                    let p = self.phase_points()[0];
+                    let theta = (p.plant_phase - p.loop_phase) / wc;
+                    return Ok(Some(if theta.is_finite() && theta > 0.0 {
+                        theta
+                    } else {
+                        0.5 * r.theta
+                    }));
                 }
                 if n == 1 {
                     if wc > r.omega {
@@ -390,60 +414,72 @@ impl RelaySearch {
     /// distinct frequency stand in, and with only two (one) distinct
     /// frequencies the interpolation is linear (the point itself).
     fn finish(&self) -> RelaySearchResult {
-        let k = self.at_target;
-        let n = self.tests.len();
-        let mid = self.tests[k];
-        let g = |r: &RelayResult| r.plant_response();
-        let distinct = |a: f64, b: f64| (a - b).abs() > 1e-6 * self.s.target;
-        // The slope tests first, then every other test nearest the target.
-        let mut order: Vec<RelayResult> = vec![self.tests[n - 2], self.tests[n - 1]];
-        let mut rest: Vec<RelayResult> = self.tests.clone();
-        rest.sort_by(|a, b| {
-            (a.omega - self.s.target)
-                .abs()
-                .total_cmp(&(b.omega - self.s.target).abs())
-        });
-        order.extend(rest);
-        let mut pts = vec![mid];
-        for r in order {
-            if pts.len() == 3 {
-                break;
-            }
-            if pts.iter().all(|p| distinct(p.omega, r.omega)) {
-                pts.push(r);
-            }
-        }
-        let phase_of = |r: &RelayResult| g(&mid).arg() + wrap_pi(g(r).arg() - g(&mid).arg());
-        let (p, slope) = match pts.as_slice() {
-            [a, b, c] => {
-                let w = [a.omega, b.omega, c.omega];
-                let ln_mag = [g(a).norm().ln(), g(b).norm().ln(), g(c).norm().ln()];
-                let phase = [phase_of(a), phase_of(b), phase_of(c)];
-                let at = lagrange(&w, &ln_mag, self.s.target);
-                let ph = lagrange(&w, &phase, self.s.target);
-                // The slope of the same parabola at ωc.
-                let slope = lagrange_slope(&w, &phase, self.s.target);
-                (Complex64::from_polar(at.exp(), ph), slope)
-            }
-            [a, b] => {
-                let f = (self.s.target - a.omega) / (b.omega - a.omega);
-                let ln = g(a).norm().ln() + f * (g(b).norm().ln() - g(a).norm().ln());
-                let ph = phase_of(a) + f * (phase_of(b) - phase_of(a));
-                let slope = (phase_of(b) - phase_of(a)) / (b.omega - a.omega);
-                (Complex64::from_polar(ln.exp(), ph), slope)
-            }
-            _ => (g(&mid), 0.0),
-        };
+        let (p, slope) = interpolate_at_target(&self.tests, self.at_target, self.s.target);
         let first = self.tests[0];
         RelaySearchResult {
             target: self.s.target,
             tests: self.tests.clone(),
-            at_target: k,
+            at_target: self.at_target,
             plant_response: [p.re, p.im],
             phase_slope: slope,
             ultimate: [first.ultimate_gain(self.s.relay.amplitude), first.period],
             record: self.test.record().clone(),
         }
+    }
+}
+
+/// `G(jωc)` and the phase slope at `target` from the tests (see
+/// [`RelaySearch`]'s result): quadratic in `(ln |G|, arg G)` through the test
+/// at the target and the two nearest other frequencies (the slope tests
+/// first), linear with two, the point itself with one.
+pub(crate) fn interpolate_at_target(
+    tests: &[RelayResult],
+    at_target: usize,
+    target: f64,
+) -> (Complex64, f64) {
+    let k = at_target;
+    let n = tests.len();
+    let mid = tests[k];
+    let g = |r: &RelayResult| r.plant_response();
+    let distinct = |a: f64, b: f64| (a - b).abs() > 1e-6 * target;
+    // The slope tests first, then every other test nearest the target.
+    let mut order: Vec<RelayResult> = vec![tests[n - 2], tests[n - 1]];
+    let mut rest: Vec<RelayResult> = tests.to_vec();
+    rest.sort_by(|a, b| {
+        (a.omega - target)
+            .abs()
+            .total_cmp(&(b.omega - target).abs())
+    });
+    order.extend(rest);
+    let mut pts = vec![mid];
+    for r in order {
+        if pts.len() == 3 {
+            break;
+        }
+        if pts.iter().all(|p| distinct(p.omega, r.omega)) {
+            pts.push(r);
+        }
+    }
+    let phase_of = |r: &RelayResult| g(&mid).arg() + wrap_pi(g(r).arg() - g(&mid).arg());
+    match pts.as_slice() {
+        [a, b, c] => {
+            let w = [a.omega, b.omega, c.omega];
+            let ln_mag = [g(a).norm().ln(), g(b).norm().ln(), g(c).norm().ln()];
+            let phase = [phase_of(a), phase_of(b), phase_of(c)];
+            let at = lagrange(&w, &ln_mag, target);
+            let ph = lagrange(&w, &phase, target);
+            // The slope of the same parabola at ωc.
+            let slope = lagrange_slope(&w, &phase, target);
+            (Complex64::from_polar(at.exp(), ph), slope)
+        }
+        [a, b] => {
+            let f = (target - a.omega) / (b.omega - a.omega);
+            let ln = g(a).norm().ln() + f * (g(b).norm().ln() - g(a).norm().ln());
+            let ph = phase_of(a) + f * (phase_of(b) - phase_of(a));
+            let slope = (phase_of(b) - phase_of(a)) / (b.omega - a.omega);
+            (Complex64::from_polar(ln.exp(), ph), slope)
+        }
+        _ => (g(&mid), 0.0),
     }
 }
 
