@@ -10,6 +10,7 @@ use crate::files::load_plant;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use fractune_drivers::modbus::server;
+use fractune_drivers::sim::arm_drive::ArmPeers;
 use fractune_drivers::sim::peer::{Faults, ModbusPeer, PeerState, PlantThread};
 use fractune_drivers::sim::{SimOptions, Window};
 use std::io::Write as _;
@@ -19,9 +20,16 @@ use std::time::{Duration, Instant};
 /// `fractune sim-drive`.
 #[derive(Debug, Args)]
 pub struct SimDriveArgs {
-    /// Plant: a built-in name (servo, vtol, ur10-joint) or a plant file.
+    /// Plant: a built-in name (servo, vtol, ur10-joint) or a plant file; or
+    /// `arm2`, the multilink paper's two-link arm as two drives — joint 1 at
+    /// `--node-id`/`--unit-id`, joint 2 at the next id — each taking its
+    /// joint torque (N·m) and answering its absolute joint angle (rad).
     #[arg(long)]
     pub plant: String,
+    /// `arm2`: the joint angles it starts at rest at (rad; default the
+    /// paper's start pose, (500, 320) mm).
+    #[arg(long, value_name = "B1,B2", value_parser = parse_pose)]
+    pub start: Option<[f64; 2]>,
     /// Serve Modbus TCP on this address (port 0: any free port, printed).
     #[arg(long, value_name = "HOST:PORT")]
     pub modbus_tcp: Option<String>,
@@ -96,6 +104,75 @@ fn parse_window(s: &str) -> Result<Window, String> {
     })
 }
 
+/// Parses `B1,B2` (two finite angles, rad).
+fn parse_pose(s: &str) -> Result<[f64; 2], String> {
+    let (a, b) = s
+        .split_once(',')
+        .ok_or_else(|| format!("`{s}` is not B1,B2"))?;
+    Ok([
+        super::parse_finite(a.trim())?,
+        super::parse_finite(b.trim())?,
+    ])
+}
+
+/// What `sim-drive` steps (one plant's thread, or the arm's): held while
+/// it serves, stopped when dropped.
+type Stepped = Box<dyn std::any::Any>;
+
+/// Starts what `a` asks for behind its peer states (one per drive).
+fn start_plant(a: &SimDriveArgs, faults: Faults) -> Result<(Stepped, Vec<Arc<PeerState>>)> {
+    let period = Duration::from_secs_f64(a.period_ms * 1e-3);
+    if a.plant == crate::config::ARM_PLANT {
+        if a.can_raw.is_some() {
+            bail!(
+                "--plant arm2 is two drives: serve it with --can (two CiA 402 nodes) or Modbus (two unit ids), not --can-raw"
+            );
+        }
+        if a.node_id > 126 || a.unit_id > 246 || a.unit_id == 0 {
+            bail!(
+                "--plant arm2 takes two ids from --node-id {} (at most 126) and --unit-id {} (1-246)",
+                a.node_id,
+                a.unit_id
+            );
+        }
+        let parameters = fractune_drivers::sim::arm::ArmParameters::default();
+        let start = match a.start {
+            Some(p) => p,
+            None => parameters
+                .inverse([0.5, 0.32], 1.0)
+                .context("the paper's start pose")?,
+        };
+        let states = vec![PeerState::new(faults), PeerState::new(faults)];
+        let arm = ArmPeers::spawn(
+            fractune_drivers::sim::arm_drive::ArmSettings {
+                parameters,
+                start,
+                period: period.as_secs_f64(),
+                noise_sigma: a.noise_sigma,
+                seed: a.seed,
+            },
+            [Arc::clone(&states[0]), Arc::clone(&states[1])],
+        )?;
+        return Ok((Box::new(arm), states));
+    }
+    if a.start.is_some() {
+        bail!("--start is the arm's start pose: only with --plant arm2");
+    }
+    let plant = load_plant(&a.plant)?;
+    let state = PeerState::new(faults);
+    let thread = PlantThread::spawn(
+        &plant,
+        period,
+        SimOptions {
+            noise_sigma: a.noise_sigma,
+            seed: a.seed,
+            ..SimOptions::default()
+        },
+        Arc::clone(&state),
+    )?;
+    Ok((Box::new(thread), vec![state]))
+}
+
 /// Runs `fractune sim-drive`.
 pub fn run(a: SimDriveArgs) -> Result<()> {
     if !(0.0..=10_000.0).contains(&a.delay_ms) {
@@ -139,50 +216,57 @@ pub fn run(a: SimDriveArgs) -> Result<()> {
     if a.delay_ms < 0.0 {
         bail!("--delay-ms {} must be non-negative", a.delay_ms);
     }
-    let plant = load_plant(&a.plant)?;
-    let state = PeerState::new(Faults {
+    let faults = Faults {
         silent: a.silent,
         fault: a.fault,
         drop_every: a.drop_every,
         delay: Duration::from_secs_f64(a.delay_ms * 1e-3),
         heartbeat_stop: a.stop_heartbeat,
-    });
-    let _plant = PlantThread::spawn(
-        &plant,
-        Duration::from_secs_f64(a.period_ms * 1e-3),
-        SimOptions {
-            noise_sigma: a.noise_sigma,
-            seed: a.seed,
-            ..SimOptions::default()
-        },
-        Arc::clone(&state),
-    )?;
+    };
+    let (_stepped, states) = start_plant(&a, faults)?;
     crate::rt::systemd::install_signal_handlers();
     let runtime =
         fractune_drivers::runtime::current_thread().context("cannot start the runtime")?;
-    runtime.block_on(serve(&a, state))
+    runtime.block_on(serve(&a, states))
 }
 
-async fn serve(a: &SimDriveArgs, state: Arc<PeerState>) -> Result<()> {
+async fn serve(a: &SimDriveArgs, states: Vec<Arc<PeerState>>) -> Result<()> {
     let mut ready = serde_json::Map::new();
     ready.insert("plant".into(), a.plant.clone().into());
     ready.insert("unit_id".into(), a.unit_id.into());
+    // One unit id and node id per drive, from the given ones up.
+    let units: Vec<(Arc<PeerState>, u8)> = states
+        .iter()
+        .zip(a.unit_id..)
+        .map(|(s, id)| (Arc::clone(s), id))
+        .collect();
+    let nodes: Vec<(Arc<PeerState>, u8)> = states
+        .iter()
+        .zip(a.node_id..)
+        .map(|(s, id)| (Arc::clone(s), id))
+        .collect();
+    let peer = || ModbusPeer::units(units.clone()).context("distinct unit ids");
+    if states.len() > 1 {
+        ready.insert(
+            "unit_ids".into(),
+            units.iter().map(|(_, id)| *id).collect::<Vec<_>>().into(),
+        );
+    }
     let mut tasks = Vec::new();
     if let Some(address) = &a.modbus_tcp {
         let listener = std::net::TcpListener::bind(address)
             .with_context(|| format!("--modbus-tcp {address}: cannot listen"))?;
         let bound = listener.local_addr()?;
         ready.insert("modbus_tcp".into(), bound.to_string().into());
-        let peer = ModbusPeer::new(Arc::clone(&state), a.unit_id);
         tasks.push((
             "modbus-tcp",
-            tokio::spawn(server::serve_tcp(listener, peer)),
+            tokio::spawn(server::serve_tcp(listener, peer()?)),
         ));
     }
     // Held while serving: the pty's slave end (so the master never hangs up).
     let mut _slave = None;
     if let Some(spec) = &a.modbus_rtu {
-        let peer = ModbusPeer::new(Arc::clone(&state), a.unit_id);
+        let peer = peer()?;
         let port = if let Some(link) = spec.strip_prefix("pty") {
             let (master, slave, path) = server::pty_pair()?;
             _slave = Some(slave);
@@ -202,23 +286,31 @@ async fn serve(a: &SimDriveArgs, state: Arc<PeerState>) -> Result<()> {
         tasks.push(("modbus-rtu", tokio::spawn(server::serve_rtu(port, peer))));
     }
     if let Some(iface) = &a.can {
-        let sock = fractune_drivers::can::open(iface).context("--can")?;
         ready.insert("can".into(), iface.clone().into());
         ready.insert("node_id".into(), a.node_id.into());
-        let (state, node) = (Arc::clone(&state), a.node_id);
-        tasks.push((
-            "CiA 402 node",
-            tokio::spawn(async move {
-                fractune_drivers::sim::can_peer::serve_cia402(sock, state, node)
-                    .await
-                    .map_err(std::io::Error::other)
-            }),
-        ));
+        if nodes.len() > 1 {
+            ready.insert(
+                "node_ids".into(),
+                nodes.iter().map(|(_, id)| *id).collect::<Vec<_>>().into(),
+            );
+        }
+        // One node per drive, each on its own socket of the interface.
+        for (state, node) in nodes.iter().cloned() {
+            let sock = fractune_drivers::can::open(iface).context("--can")?;
+            tasks.push((
+                "CiA 402 node",
+                tokio::spawn(async move {
+                    fractune_drivers::sim::can_peer::serve_cia402(sock, state, node)
+                        .await
+                        .map_err(std::io::Error::other)
+                }),
+            ));
+        }
     }
     if let Some(iface) = &a.can_raw {
         let sock = fractune_drivers::can::open(iface).context("--can-raw")?;
         ready.insert("can_raw".into(), iface.clone().into());
-        let state = Arc::clone(&state);
+        let state = Arc::clone(&states[0]);
         tasks.push((
             "raw CAN peer",
             tokio::spawn(async move {

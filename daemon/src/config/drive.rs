@@ -274,6 +274,16 @@ pub(super) fn default_seed() -> u64 {
 }
 
 impl DriveConfig {
+    /// The model a real drive names (`model`), none for the simulator.
+    pub fn model_name(&self) -> Option<&str> {
+        match self {
+            DriveConfig::Sim { .. } => None,
+            DriveConfig::ModbusTcp(m) | DriveConfig::ModbusRtu(m) => m.model.as_deref(),
+            DriveConfig::Canopen(c) => c.model.as_deref(),
+            DriveConfig::CanRaw(c) => c.model.as_deref(),
+        }
+    }
+
     /// Checks `[axis.drive]` of axis `a` and resolves it: the plant the gate
     /// checks on (`Some(None)`: none known; `None`: refused) and the backend
     /// that opens the drive (`None`: refused). A CiA 402 axis with a bit
@@ -345,12 +355,12 @@ impl DriveConfig {
             }
             DriveConfig::ModbusTcp(m) | DriveConfig::ModbusRtu(m) => {
                 let tcp = matches!(self, DriveConfig::ModbusTcp(_));
-                let model = load_model(m.model.as_deref(), bad);
+                let model = load_model(m.model.as_deref(), a.setpoint, bad);
                 let link = modbus_link(m, tcp, a, bad, warnings);
                 (model, link.map(Backend::Modbus))
             }
             DriveConfig::Canopen(c) => {
-                let model = load_model(c.model.as_deref(), bad);
+                let model = load_model(c.model.as_deref(), a.setpoint, bad);
                 let link = canopen_link(c, a, bad);
                 if let (Some(l), true) = (&link, rate_ok(a)) {
                     bus_loads.push(BusLoad::of(l, c.bitrate, a));
@@ -358,7 +368,7 @@ impl DriveConfig {
                 (model, link.map(Backend::Cia402))
             }
             DriveConfig::CanRaw(c) => {
-                let model = load_model(c.model.as_deref(), bad);
+                let model = load_model(c.model.as_deref(), a.setpoint, bad);
                 // Sent whenever the drive is disabled: it must be a command
                 // the axis could send itself.
                 if let Some(d) = c.disabled_command
@@ -581,10 +591,24 @@ fn window([start_s, duration_s]: [f64; 2]) -> fractune_drivers::sim::Window {
 }
 
 /// A real drive's optional model: `Some(model)` or `None` on an error.
+/// `arm2:1` / `arm2:2`: the drive moves that joint of the multilink
+/// paper's arm (served e.g. by `fractune sim-drive --plant arm2`), its
+/// model the joint linearised at the axis's `setpoint` ([`joint_model`]).
 pub(super) fn load_model(
     name: Option<&str>,
+    setpoint: f64,
     bad: &mut dyn FnMut(&str, String),
 ) -> Option<Option<Plant>> {
+    if let Some(joint) = name.and_then(arm_model) {
+        let p = fractune_drivers::sim::arm::ArmParameters::default();
+        return match joint.and_then(|j| joint_model(&p, j, setpoint).map_err(|e| e.to_string())) {
+            Ok(m) => Some(Some(m)),
+            Err(e) => {
+                bad("drive.model", e);
+                None
+            }
+        };
+    }
     match name.map(config_plant) {
         None => Some(None),
         Some(Ok(p)) => Some(Some(p)),
@@ -1129,6 +1153,19 @@ fn arm_joint(
         settings,
     };
     (Some(Some(model)), Some(backend))
+}
+
+/// `arm2:N` as a drive's model: `Some(Ok(joint index))`, `Some(Err)` for
+/// another joint, `None` for any other model name.
+pub fn arm_model(name: &str) -> Option<Result<usize, String>> {
+    let rest = name.strip_prefix(ARM_PLANT)?.strip_prefix(':')?;
+    Some(match rest {
+        "1" => Ok(0),
+        "2" => Ok(1),
+        _ => Err(format!(
+            "`{name}`: the arm has joints {ARM_PLANT}:1 (inner link) and {ARM_PLANT}:2 (outer)"
+        )),
+    })
 }
 
 /// Joint `joint` of the arm linearised at angle `beta` with the other joint

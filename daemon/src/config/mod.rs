@@ -209,6 +209,24 @@ pub struct ReadyAxis {
     pub setpoint_range: [f64; 2],
 }
 
+impl ReadyAxis {
+    /// The arm joint this axis drives, `(arm, joint index, parameters)`:
+    /// a simulated arm's joint, or a real drive whose model is `arm2:N`
+    /// (arm `arm`).
+    pub fn arm_joint(&self) -> Option<(&str, usize, fractune_drivers::sim::arm::ArmParameters)> {
+        if let Backend::ArmJoint {
+            arm,
+            joint,
+            settings,
+        } = &self.backend
+        {
+            return Some((arm, *joint, settings.parameters));
+        }
+        let joint = self.config.drive.model_name().and_then(arm_model)?.ok()?;
+        Some((DEFAULT_ARM, joint, Default::default()))
+    }
+}
+
 /// A validated configuration.
 #[derive(Debug, Clone)]
 pub struct Loaded {

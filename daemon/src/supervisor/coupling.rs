@@ -8,7 +8,6 @@
 //! instant each cycle) is summed into both joints' status.
 
 use super::AxisControl;
-use crate::config::Backend;
 use crate::rt::stream::StreamState;
 use fractune_drivers::sim::arm::ArmParameters;
 use std::sync::atomic::Ordering;
@@ -32,10 +31,7 @@ pub(super) struct Coupling {
 }
 
 fn arm_of(c: &AxisControl) -> Option<&str> {
-    match &c.retune.axis().backend {
-        Backend::ArmJoint { arm, .. } => Some(arm),
-        _ => None,
-    }
+    c.retune.axis().arm_joint().map(|(arm, ..)| arm)
 }
 
 impl Coupling {
@@ -53,19 +49,14 @@ impl Coupling {
             .collect();
         let mut arms = Vec::new();
         for (i, c) in controls.iter().enumerate() {
-            if let Backend::ArmJoint {
-                arm,
-                joint: 0,
-                settings,
-            } = &c.retune.axis().backend
-            {
-                let outer = controls.iter().position(|o| {
-                    matches!(&o.retune.axis().backend, Backend::ArmJoint { arm: a, joint: 1, .. } if a == arm)
-                });
+            if let Some((arm, 0, parameters)) = c.retune.axis().arm_joint() {
+                let outer = controls.iter().position(
+                    |o| matches!(o.retune.axis().arm_joint(), Some((a, 1, _)) if a == arm),
+                );
                 if let Some(j) = outer {
                     arms.push(ArmTrack {
                         joints: [i, j],
-                        parameters: settings.parameters,
+                        parameters,
                         following: false,
                         sums: [0.0; 2],
                         samples: 0,

@@ -9,6 +9,7 @@
 //! commanded is braked too, so the arm does not fall before its loops start.
 
 use super::arm::{ArmParameters, TwoLinkArm};
+use super::peer::PeerState;
 use crate::can::bus::shared;
 use crate::drive::{Drive, Health, ImageDrive, ProcessImage, Reading};
 use crate::error::{DriverError, Result};
@@ -106,7 +107,15 @@ impl ArmCell {
             .name(thread_name.clone())
             .spawn(move || {
                 crate::drive::run_backend_start_hook(&thread_name);
-                run(settings, &images, &halt);
+                for image in &images {
+                    image.set_connected(true);
+                }
+                let mut links = images.map(|image| ImageLink {
+                    image,
+                    released: false,
+                    seen: u64::MAX,
+                });
+                run(settings, &mut links, &halt);
             })
             .map_err(|e| DriverError::Config {
                 what: format!("simulated arm `{name}`"),
@@ -147,41 +156,82 @@ impl Drop for ArmCell {
     }
 }
 
+/// Where the arm's thread meets one joint's drive.
+trait JointLink {
+    /// The joint's torque now, `None` while it is braked; `t` is the arm's
+    /// time (s).
+    fn torque(&mut self, t: f64) -> Option<f64>;
+    /// Publishes the joint's measured angle at arm time `t`.
+    fn publish(&self, beta: f64, t: f64);
+}
+
+/// A joint in this process: the loop's process image. Released by its
+/// first command while enabled; braked while disabled.
+struct ImageLink {
+    image: Arc<ProcessImage>,
+    released: bool,
+    seen: u64,
+}
+
+impl JointLink for ImageLink {
+    fn torque(&mut self, _: f64) -> Option<f64> {
+        let (u, seq) = self.image.take_command();
+        self.released |= seq != self.seen && self.seen != u64::MAX && self.image.enabled();
+        self.seen = seq;
+        (self.released && self.image.enabled() && u.is_finite()).then_some(u)
+    }
+    fn publish(&self, beta: f64, _: f64) {
+        self.image.publish_feedback(beta, false);
+    }
+}
+
+/// A joint served as a real peer (`fractune sim-drive --plant arm2`): its
+/// protocol server's [`PeerState`], with the peer's injected faults on the
+/// arm's clock. Braked while its power stage is off or in fault.
+struct PeerLink {
+    state: Arc<PeerState>,
+}
+
+impl JointLink for PeerLink {
+    fn torque(&mut self, t: f64) -> Option<f64> {
+        self.state.follow_faults(t);
+        (self.state.enabled() && !self.state.fault()).then(|| self.state.command())
+    }
+    fn publish(&self, beta: f64, t: f64) {
+        self.state.set_y(beta);
+        self.state.set_time(t);
+    }
+}
+
 /// The arm's own clock: it steps every `period` on absolute deadlines; a
 /// late wake-up is caught up (at most a second of steps at once) so that
 /// simulated time stays wall-clock time.
-fn run(settings: ArmSettings, joints: &[Arc<ProcessImage>; 2], stop: &AtomicBool) {
+fn run(settings: ArmSettings, joints: &mut [impl JointLink; 2], stop: &AtomicBool) {
     let mut arm = TwoLinkArm::at_rest(settings.parameters, settings.start);
     let mut rng = Rng::new(settings.seed);
-    let mut released = [false; 2];
-    let mut seen = [u64::MAX; 2];
     let period = Duration::from_secs_f64(settings.period);
     let catch_up = (1.0 / settings.period).ceil() as u32;
-    for j in joints {
-        j.set_connected(true);
-    }
+    let mut t = 0.0;
     let mut next = Instant::now();
     while !stop.load(Ordering::Relaxed) {
         let mut steps = 0;
         while Instant::now() >= next && steps < catch_up {
             let mut tau = [0.0; 2];
             let mut braked = [true; 2];
-            for (k, image) in joints.iter().enumerate() {
-                let (u, seq) = image.take_command();
-                // Released by its first command while enabled.
-                released[k] |= seq != seen[k] && seen[k] != u64::MAX && image.enabled();
-                seen[k] = seq;
-                braked[k] = !(released[k] && image.enabled() && u.is_finite());
-                tau[k] = if braked[k] { 0.0 } else { u };
+            for (k, joint) in joints.iter_mut().enumerate() {
+                if let Some(u) = joint.torque(t) {
+                    (tau[k], braked[k]) = (u, false);
+                }
             }
             step_braked(&mut arm, tau, braked, settings.period);
-            for (k, image) in joints.iter().enumerate() {
+            t += settings.period;
+            for (k, joint) in joints.iter().enumerate() {
                 let noise = if settings.noise_sigma > 0.0 {
                     settings.noise_sigma * rng.normal()
                 } else {
                     0.0
                 };
-                image.publish_feedback(arm.beta[k] + noise, false);
+                joint.publish(arm.beta[k] + noise, t);
             }
             next += period;
             steps += 1;
@@ -193,6 +243,48 @@ fn run(settings: ArmSettings, joints: &[Arc<ProcessImage>; 2], stop: &AtomicBool
         let now = Instant::now();
         if next > now {
             std::thread::sleep(next - now);
+        }
+    }
+}
+
+/// The arm served as two real peers (`fractune sim-drive --plant arm2`):
+/// its thread steps the arm with each joint's command from its protocol
+/// server's [`PeerState`] (joint 1, joint 2) and publishes each joint's
+/// angle there; it stops when dropped.
+#[derive(Debug)]
+pub struct ArmPeers {
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl ArmPeers {
+    /// Starts the arm of `settings` behind `states`.
+    pub fn spawn(settings: ArmSettings, states: [Arc<PeerState>; 2]) -> Result<Self> {
+        settings.check()?;
+        let stop = Arc::new(AtomicBool::new(false));
+        let halt = Arc::clone(&stop);
+        let thread = std::thread::Builder::new()
+            .name("sim-arm".into())
+            .spawn(move || {
+                let mut links = states.map(|state| PeerLink { state });
+                run(settings, &mut links, &halt);
+            })
+            .map_err(|e| DriverError::Config {
+                what: "simulated arm".into(),
+                reason: format!("cannot start its thread: {e}"),
+            })?;
+        Ok(ArmPeers {
+            stop,
+            thread: Some(thread),
+        })
+    }
+}
+
+impl Drop for ArmPeers {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
         }
     }
 }

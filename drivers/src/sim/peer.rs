@@ -159,6 +159,26 @@ impl PeerState {
         }
         s
     }
+    /// Plays the injected fault windows at plant time `t` (s): fault,
+    /// silence, the heartbeat's stop.
+    pub fn follow_faults(&self, t: f64) {
+        let within = |w: Option<Window>| w.is_some_and(|w| w.contains(t));
+        if self.faults.fault.is_some() {
+            self.set_fault(within(self.faults.fault));
+        }
+        if self.faults.silent.is_some() {
+            self.silent
+                .store(within(self.faults.silent), Ordering::Relaxed);
+        }
+        self.heartbeat.store(
+            self.faults.heartbeat_stop.is_none_or(|s| t < s),
+            Ordering::Relaxed,
+        );
+    }
+    /// Publishes the plant time (s).
+    pub fn set_time(&self, t: f64) {
+        self.time_ms.store((t * 1e3) as u32, Ordering::Relaxed);
+    }
     /// Counts a request; whether the injected faults drop it.
     pub fn drops_request(&self) -> bool {
         let n = self.requests.fetch_add(1, Ordering::Relaxed) + 1;
@@ -200,24 +220,11 @@ impl PlantThread {
             .spawn(move || {
                 let start = Instant::now();
                 let mut next = start;
-                let faults = state.faults;
-                let within = |w: Option<Window>, t: f64| w.is_some_and(|w| w.contains(t));
                 while !halt.load(Ordering::Relaxed) {
                     let t = axis.time();
-                    if faults.fault.is_some() {
-                        state.set_fault(within(faults.fault, t));
-                    }
-                    if faults.silent.is_some() {
-                        state
-                            .silent
-                            .store(within(faults.silent, t), Ordering::Relaxed);
-                    }
-                    state.heartbeat.store(
-                        faults.heartbeat_stop.is_none_or(|s| t < s),
-                        Ordering::Relaxed,
-                    );
+                    state.follow_faults(t);
                     state.set_y(axis.measure());
-                    state.time_ms.store((t * 1e3) as u32, Ordering::Relaxed);
+                    state.set_time(t);
                     let u = if state.enabled() && !state.fault() {
                         state.command()
                     } else {
@@ -252,6 +259,8 @@ pub struct ModbusPeer {
     state: Arc<PeerState>,
     unit_id: u8,
     holding_i32: Arc<AtomicU32>,
+    /// The other units on the same server or bus (an arm's joints).
+    also: Arc<Vec<ModbusPeer>>,
 }
 
 impl ModbusPeer {
@@ -261,7 +270,28 @@ impl ModbusPeer {
             state,
             unit_id,
             holding_i32: Arc::new(AtomicU32::new(0)),
+            also: Arc::new(Vec::new()),
         }
+    }
+
+    /// One server for several units (each `(state, unit id)`, ids
+    /// distinct): each request is answered by the unit it names, as
+    /// several drives on one RTU bus or behind one gateway. `None` when
+    /// `units` is empty or two share an id.
+    pub fn units(units: Vec<(Arc<PeerState>, u8)>) -> Option<Self> {
+        let mut peers: Vec<ModbusPeer> = units
+            .into_iter()
+            .map(|(state, unit)| ModbusPeer::new(state, unit))
+            .collect();
+        let mut ids: Vec<u8> = peers.iter().map(|p| p.unit_id).collect();
+        ids.sort_unstable();
+        ids.dedup();
+        if peers.is_empty() || ids.len() != peers.len() {
+            return None;
+        }
+        let mut first = peers.remove(0);
+        first.also = Arc::new(peers);
+        Some(first)
     }
 
     fn input_registers(&self) -> [u16; 7] {
@@ -313,7 +343,13 @@ impl ModbusPeer {
         &self,
         req: &SlaveRequest<'_>,
     ) -> std::result::Result<Option<Response>, ExceptionCode> {
-        if req.slave != self.unit_id || self.state.drops_request() {
+        if req.slave != self.unit_id {
+            return match self.also.iter().find(|p| p.unit_id == req.slave) {
+                Some(other) => other.answer(req),
+                None => Ok(None),
+            };
+        }
+        if self.state.drops_request() {
             return Ok(None);
         }
         let slice = |regs: &[u16], at: u16, n: u16| {
@@ -383,6 +419,42 @@ mod tests {
 
     fn req(request: Request<'static>) -> SlaveRequest<'static> {
         SlaveRequest { slave: 1, request }
+    }
+
+    /// Two units on one server: each request reaches the unit it names,
+    /// another id gets no reply, and two units of one id are refused.
+    #[test]
+    fn a_server_of_two_units_answers_each_by_its_id() {
+        let (a, b) = (
+            PeerState::new(Faults::default()),
+            PeerState::new(Faults::default()),
+        );
+        a.set_y(1.0);
+        b.set_y(2.0);
+        let peer = ModbusPeer::units(vec![(Arc::clone(&a), 3), (Arc::clone(&b), 4)]).expect("two");
+        let read = |slave: u8| {
+            peer.answer(&SlaveRequest {
+                slave,
+                request: Request::ReadInputRegisters(5, 2),
+            })
+        };
+        let Ok(Some(Response::ReadInputRegisters(r))) = read(4) else {
+            panic!("unit 4");
+        };
+        assert_eq!((u32::from(r[0]) << 16) | u32::from(r[1]), 20_000);
+        let Ok(Some(Response::ReadInputRegisters(r))) = read(3) else {
+            panic!("unit 3");
+        };
+        assert_eq!((u32::from(r[0]) << 16) | u32::from(r[1]), 10_000);
+        assert_eq!(read(5), Ok(None));
+        let write = SlaveRequest {
+            slave: 4,
+            request: Request::WriteSingleCoil(0, true),
+        };
+        peer.answer(&write).expect("enable");
+        assert!(b.enabled() && !a.enabled());
+        assert!(ModbusPeer::units(vec![(Arc::clone(&a), 3), (b, 3)]).is_none());
+        assert!(ModbusPeer::units(Vec::new()).is_none());
     }
 
     #[test]

@@ -360,6 +360,30 @@ fn joint2_sway(setpoint: f64, secs: f64) -> String {
     csv
 }
 
+/// `configs/{file}` under a prefix and state directory of its own, with
+/// `edit` applied.
+fn shipped_config(file: &str, tag: &str, edit: impl Fn(String) -> String) -> (String, String) {
+    let dir = tempdir();
+    let prefix = format!("fractune-e2e-arm-{tag}-{}", std::process::id());
+    let text =
+        edit(std::fs::read_to_string(workspace_root().join("configs").join(file)).expect(file));
+    let text: String = text
+        .lines()
+        .map(|l| {
+            if l.starts_with("ipc_prefix = ") {
+                format!("ipc_prefix = \"{prefix}\"\n")
+            } else if l.starts_with("state_dir = ") {
+                format!("state_dir = \"{}\"\n", dir.join("state").display())
+            } else {
+                format!("{l}\n")
+            }
+        })
+        .collect();
+    let path = dir.join(file);
+    std::fs::write(&path, text).expect("write");
+    (path.to_str().expect("utf8").to_string(), prefix)
+}
+
 /// The live case: joint 1 retuned (`configs/arm.toml`'s sine,
 /// through its controller) while joint 2 follows a trajectory, under load on
 /// every core. The experiment completes with joint 1 held throughout (the
@@ -372,26 +396,79 @@ fn a_retune_of_joint_1_while_joint_2_follows_a_trajectory_completes_and_the_appl
     let (cfg, prefix) = arm_config("retune", None);
     let _load = Load::on_every_core();
     let daemon = spawn_daemon_ready(&cfg);
-    let one = wait_status(&prefix, "joint1", 30.0, |s| {
-        f(s, "ticks") > 2000.0 && settled(s)
+    retune_joint_1_while_joint_2_sways(&cfg, &prefix, 35.0, 0.05);
+    let (status, log) = stop(daemon, "-TERM");
+    assert!(status.success(), "{log}");
+}
+
+/// The arm over Modbus TCP on loopback: `sim-drive --plant arm2` serves
+/// its two joints as units 1 and 2 of one server (`configs/arm-modbus.toml`,
+/// 100 Hz), both joints hold the arm, and the same retune of joint 1 while
+/// joint 2 sways completes and validates, under load on every core. The
+/// measured joint response carries the link's delay (a transport tick at
+/// 100 Hz is ~6° at 10 rad/s): within 20 % of the model.
+#[test]
+fn the_arm_over_modbus_tcp_as_two_units_holds_and_retunes_joint_1_while_joint_2_sways() {
+    let _load = Load::on_every_core();
+    let (_peer, ready) =
+        super::drives::spawn_sim_drive(&["--plant", "arm2", "--modbus-tcp", "127.0.0.1:0"]);
+    assert_eq!(ready["unit_ids"], serde_json::json!([1, 2]), "{ready}");
+    let address = ready["modbus_tcp"].as_str().expect("address").to_string();
+    let (cfg, prefix) = shipped_config("arm-modbus.toml", "modbus", |t| {
+        t.replace("127.0.0.1:5021", &address)
     });
-    let sp2 = f(&axis_status(&prefix, "joint2"), "setpoint");
+    let daemon = spawn_daemon_ready(&cfg);
+    retune_joint_1_while_joint_2_sways(&cfg, &prefix, 45.0, 0.2);
+    let (status, log) = stop(daemon, "-TERM");
+    assert!(status.success(), "{log}");
+}
+
+/// The same over vcan in the guest: the arm as two CiA 402 nodes of one bus
+/// (`configs/arm-canopen.toml`, one SYNC per period for both).
+#[test]
+fn vcan_the_arm_as_two_cia402_nodes_holds_and_retunes_joint_1_while_joint_2_sways() {
+    let Some(iface) = super::drives::vcan() else {
+        return;
+    };
+    let (_peer, ready) =
+        super::drives::spawn_sim_drive(&["--plant", "arm2", "--can", &iface, "--node-id", "1"]);
+    assert_eq!(ready["node_ids"], serde_json::json!([1, 2]), "{ready}");
+    let (cfg, prefix) = shipped_config("arm-canopen.toml", "can", |t| {
+        t.replace("interface = \"vcan0\"", &format!("interface = \"{iface}\""))
+    });
+    let daemon = spawn_daemon_ready(&cfg);
+    retune_joint_1_while_joint_2_sways(&cfg, &prefix, 60.0, 0.2);
+    let (status, log) = stop(daemon, "-TERM");
+    assert!(status.success(), "{log}");
+}
+
+/// Joint 2 follows a sway of `secs` while joint 1 is retuned (its config's
+/// method, through the controller) and the design applied: the measured
+/// joint response within `tolerance` of the model at the pose the gate
+/// names, the gate passes, the apply validates, joint 2 inside its
+/// envelope throughout.
+fn retune_joint_1_while_joint_2_sways(cfg: &str, prefix: &str, secs: f64, tolerance: f64) {
+    let one = wait_status(prefix, "joint1", 60.0, |s| {
+        f(s, "ticks") > 200.0 && settled(s)
+    });
+    wait_status(prefix, "joint2", 30.0, settled);
+    let sp2 = f(&axis_status(prefix, "joint2"), "setpoint");
     let dir = tempdir();
     let csv = dir.join("sway.csv");
-    std::fs::write(&csv, joint2_sway(sp2, 35.0)).expect("write the trajectory");
+    std::fs::write(&csv, joint2_sway(sp2, secs)).expect("write the trajectory");
     let follow = std::process::Command::new(fractune_bin())
-        .args(["ctl", "--config", &cfg, "follow", "joint2"])
+        .args(["ctl", "--config", cfg, "follow", "joint2"])
         .arg(&csv)
         .args(["--lead-ms", "100", "--json"])
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
         .spawn()
         .expect("ctl follow");
-    wait_status(&prefix, "joint2", 10.0, |s| {
+    wait_status(prefix, "joint2", 10.0, |s| {
         s["stream"]["state"] == "following"
     });
     let tune = run(&[
-        "ctl", "--prefix", &prefix, "tune", "joint1", "--wait", "--json",
+        "ctl", "--prefix", prefix, "tune", "joint1", "--wait", "--json",
     ]);
     let text = String::from_utf8_lossy(&tune.stdout).into_owned();
     assert!(
@@ -427,9 +504,9 @@ fn a_retune_of_joint_1_while_joint_2_follows_a_trajectory_completes_and_the_appl
         .and_then(|t| t.parse().ok())
         .expect("the pose");
     assert!((beta - f(&one, "setpoint")).abs() < 0.01, "{checked_on}");
-    // 1/(D11 s² + c s + ∂G1/∂β1) at 20 rad/s, D11 = (7/12 m1 + m2 + m3) l1²,
+    // 1/(D11 s² + c s + ∂G1/∂β1) at ωc, D11 = (7/12 m1 + m2 + m3) l1²,
     // ∂G1/∂β1 = −(m1/2 + m2 + m3) g l1 sin β1 (eq. 13a, 13c, the paper's arm).
-    let (l1, w) = (0.425, 20.0);
+    let (l1, w) = (0.425, f(&report["request"], "wc_rad_s"));
     let d11 = (7.0 / 12.0 * 10.0 + 6.0 + 2.0) * l1 * l1;
     let k1 = -(5.0 + 6.0 + 2.0) * 9.81 * l1 * beta.sin();
     let (re, im) = (k1 - d11 * w * w, 0.5 * w);
@@ -438,12 +515,12 @@ fn a_retune_of_joint_1_while_joint_2_follows_a_trajectory_completes_and_the_appl
     let measured = [p[0].as_f64().expect("re"), p[1].as_f64().expect("im")];
     let err = ((measured[0] - model[0]).powi(2) + (measured[1] - model[1]).powi(2)).sqrt()
         / (model[0].powi(2) + model[1].powi(2)).sqrt();
-    eprintln!("joint 1 at 20 rad/s: measured {measured:?}, model {model:?}, error {err:.4}");
-    assert!(err < 0.05, "measured {measured:?} vs model {model:?}");
+    eprintln!("joint 1 at {w} rad/s: measured {measured:?}, model {model:?}, error {err:.4}");
+    assert!(err < tolerance, "measured {measured:?} vs model {model:?}");
     assert_eq!(report["request"]["through_controller"], true, "{report}");
     assert_eq!(report["gate"]["stable"], true, "{}", report["gate"]);
     // Joint 2 kept tracking through the experiment, inside its envelope.
-    let two = axis_status(&prefix, "joint2");
+    let two = axis_status(prefix, "joint2");
     assert_eq!(two["mode"], "controller", "{two}");
     assert_eq!(two["stream"]["state"], "following", "{two}");
     let max2 = f(&two["stream"], "max_error");
@@ -453,7 +530,7 @@ fn a_retune_of_joint_1_while_joint_2_follows_a_trajectory_completes_and_the_appl
     );
     // The apply: validated, joint 1 without a bump, joint 2 undisturbed.
     let apply = run(&[
-        "ctl", "--prefix", &prefix, "apply", "joint1", "--wait", "--json",
+        "ctl", "--prefix", prefix, "apply", "joint1", "--wait", "--json",
     ]);
     let text = String::from_utf8_lossy(&apply.stdout).into_owned();
     assert!(
@@ -461,13 +538,17 @@ fn a_retune_of_joint_1_while_joint_2_follows_a_trajectory_completes_and_the_appl
         "{text}{}",
         String::from_utf8_lossy(&apply.stderr)
     );
-    let after = wait_status(&prefix, "joint1", 20.0, |s| s["outcome"] == "validated");
+    let after = wait_status(prefix, "joint1", 20.0, |s| s["outcome"] == "validated");
     assert_eq!(f(&after, "active_id"), f(&staged, "stage_id"), "{after}");
-    let two = axis_status(&prefix, "joint2");
+    let two = axis_status(prefix, "joint2");
     let max2_after = f(&two["stream"], "max_error");
     eprintln!("joint 2 max |e| while following: {max2:.5} before the apply, {max2_after:.5} after");
-    // (Its envelope is 0.3; a bump on either joint would show here.)
-    assert!(max2_after < 0.01, "joint 2's error reached {max2_after}");
+    // (Its envelope is 0.3; a bump of the switch on either joint would
+    // raise joint 2's largest error over what the sway alone gave it.)
+    assert!(
+        max2_after <= 1.5 * max2 + 0.002,
+        "joint 2's error reached {max2_after} after the apply ({max2} before)"
+    );
     assert_eq!(two["mode"], "controller", "{two}");
     let out = follow.wait_with_output().expect("follow ends");
     assert!(
@@ -477,6 +558,4 @@ fn a_retune_of_joint_1_while_joint_2_follows_a_trajectory_completes_and_the_appl
     );
     let followed: Value = serde_json::from_slice(&out.stdout).expect("follow json");
     eprintln!("follow: {followed}");
-    let (status, log) = stop(daemon, "-TERM");
-    assert!(status.success(), "{log}");
 }

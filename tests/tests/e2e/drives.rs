@@ -17,7 +17,7 @@ fn write_servo4(dir: &std::path::Path) -> String {
 }
 
 /// A running `fractune sim-drive` and what it printed when it started serving.
-fn spawn_sim_drive(args: &[&str]) -> (Daemon, Value) {
+pub(super) fn spawn_sim_drive(args: &[&str]) -> (Daemon, Value) {
     // A Modbus stand-in on this (loaded) host gets real-time priority, as a
     // drive's own hardware would not be slowed by it; the CAN peers run in
     // the emulated guest, where real-time threads would starve the rest.

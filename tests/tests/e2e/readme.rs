@@ -165,6 +165,10 @@ const NOT_OFFLINE: &[(&str, &str)] = &[
         "drives::modbus_tcp_drive_relay_tune_and_drive_loss (configs/modbus-tcp.toml against sim-drive)",
     ),
     (
+        "fractune sim-drive --plant arm2",
+        "arm::the_arm_over_modbus_tcp_as_two_units_holds_and_retunes_joint_1_while_joint_2_sways, arm::vcan_the_arm_as_two_cia402_nodes_holds_and_retunes_joint_1_while_joint_2_sways",
+    ),
+    (
         "fractune run --config configs/arm.toml",
         "arm::both_joints_of_the_live_arm_track_the_papers_move_under_load_and_the_pid_run_matches_offline, arm::a_client_that_drops_delays_and_garbles_samples_is_counted_by_rule_and_the_stopped_stream_holds, arm::a_retune_of_joint_1_while_joint_2_follows_a_trajectory_completes_and_the_apply_validates",
     ),

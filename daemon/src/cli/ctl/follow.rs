@@ -170,9 +170,13 @@ pub(super) fn follow(prefix: &str, f: &FollowArgs) -> Result<()> {
     if f.arm && axes.len() != 2 {
         bail!("--arm needs two axes: joint 1's and joint 2's");
     }
+    // Telemetry is kept only for `--arm`'s task-space figures (it grows
+    // with the trajectory).
     let mut recorders = Vec::new();
-    for a in &axes {
-        recorders.push(Recorder::new(&node, prefix, a)?);
+    if f.arm {
+        for a in &axes {
+            recorders.push(Recorder::new(&node, prefix, a)?);
+        }
     }
     let before: Vec<StatusView> = axes
         .iter()

@@ -384,15 +384,8 @@ impl Retune {
     /// 13c; the diagonal terms depend on that joint's angle alone), named
     /// with it. `None`: the axis's own model.
     fn model_at(&self, measurement: f64) -> Option<(fractune_tuning::Plant, String)> {
-        let crate::config::Backend::ArmJoint {
-            arm,
-            joint,
-            settings,
-        } = &self.axis.backend
-        else {
-            return None;
-        };
-        let model = crate::config::joint_model(&settings.parameters, *joint, measurement).ok()?;
+        let (arm, joint, parameters) = self.axis.arm_joint()?;
+        let model = crate::config::joint_model(&parameters, joint, measurement).ok()?;
         Some((
             model,
             format!(

@@ -52,8 +52,13 @@ fn scratch(tag: &str) -> PathBuf {
 /// An idle retune of the default config's axis `index` (0 servo, 1 vtol),
 /// running its configured controller, with its store under `state`.
 fn retune_of(index: usize, state: &Path) -> Retune {
-    let axis = load(DEFAULT_CONFIG, "sim.toml")
-        .expect("the default config loads")
+    retune_in(DEFAULT_CONFIG, "sim.toml", index, state)
+}
+
+/// An idle retune of axis `index` of the config `text`.
+fn retune_in(text: &str, source: &str, index: usize, state: &Path) -> Retune {
+    let axis = load(text, source)
+        .expect("the config loads")
         .axes
         .remove(index);
     let standing = Standing::Passed {
@@ -628,23 +633,12 @@ fn a_validation_rollback_restores_the_previous_controller_and_says_what_a_restar
 
 /// An idle retune of `configs/arm.toml`'s joint `index`.
 fn arm_retune_of(index: usize, state: &Path) -> Retune {
-    let axis = load(include_str!("../../../../configs/arm.toml"), "arm.toml")
-        .expect("arm.toml loads")
-        .axes
-        .remove(index);
-    let standing = Standing::Passed {
-        basis: "simulated plant".into(),
-    };
-    let current = super::super::restore::configured(&axis, &standing);
-    let store = Store::new(state, &axis.config.name);
-    let controllers = Controllers {
-        current,
-        standing,
-        previous: None,
-        persisted_id: 0,
-        persisted: true,
-    };
-    Retune::new(axis, store, controllers, Some(1), 10, String::new())
+    retune_in(
+        include_str!("../../../../configs/arm.toml"),
+        "arm.toml",
+        index,
+        state,
+    )
 }
 
 /// Through the controller on the arm's joint 1, unstable open loop: the
