@@ -36,6 +36,15 @@ pub enum BenchCommand {
     Retune(super::bench_retune::RetuneArgs),
 }
 
+/// `--threads` of `bench loop`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ThreadsArg {
+    /// One thread per axis.
+    PerAxis,
+    /// One thread per CPU.
+    PerCore,
+}
+
 /// `fractune bench loop`.
 #[derive(Debug, Args)]
 pub struct LoopArgs {
@@ -59,6 +68,11 @@ pub struct LoopArgs {
     /// error against the single axis's, and the CPU per axis-second.
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..=256), conflicts_with = "scrape")]
     pub axes: Option<u32>,
+    /// With --axes: how the loops are put on threads (`[daemon]
+    /// loop_threads`): `per-axis`, or `per-core` (the axes on one thread
+    /// per CPU, ticked in order each period).
+    #[arg(long, value_enum, default_value = "per-axis", requires = "axes")]
+    pub threads: ThreadsArg,
     /// Print one JSON object.
     #[arg(long)]
     pub json: bool,
@@ -85,8 +99,12 @@ fn bench_loop(a: &LoopArgs) -> Result<()> {
     let loaded = load(&text, "built-in sim.toml").context("the benchmark axis")?;
     let axis = loaded.axes[0].clone();
     if let Some(n) = a.axes {
-        let v =
-            super::bench_axes::run(&axis, &loaded.daemon, n as usize, a.rate, a.seconds, a.load)?;
+        let mut daemon = loaded.daemon.clone();
+        daemon.loop_threads = match a.threads {
+            ThreadsArg::PerAxis => crate::config::LoopThreads::PerAxis,
+            ThreadsArg::PerCore => crate::config::LoopThreads::PerCore,
+        };
+        let v = super::bench_axes::run(&axis, &daemon, n as usize, a.rate, a.seconds, a.load)?;
         if a.json {
             println!("{v}");
             return Ok(());

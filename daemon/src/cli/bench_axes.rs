@@ -5,7 +5,7 @@
 //! invocation: each axis's period error against the single axis's, and the
 //! CPU the axes take per axis-second.
 
-use crate::config::ReadyAxis;
+use crate::config::{LoopThreads, ReadyAxis};
 use crate::rt::command::Active;
 use crate::rt::stats::{TimingStats, TimingSummary};
 use anyhow::{Result, anyhow};
@@ -51,19 +51,49 @@ fn phase(
             let t = super::load::bare_loop(rate, ticks, priority, TimingStats::default());
             (t, cpu_s(libc::CLOCK_THREAD_CPUTIME_ID))
         })?;
+    let copies: Vec<ReadyAxis> = (0..axes)
+        .map(|i| {
+            let mut a = axis.clone();
+            a.config.name = format!("servo{i}");
+            a
+        })
+        .collect();
     let mut handles = Vec::new();
-    for i in 0..axes {
-        let mut a = axis.clone();
-        a.config.name = format!("servo{i}");
-        let active = Active::new(0, super::load::coefficients(&a)?);
-        handles.push(crate::rt::spawn(
-            &a,
-            active,
-            None,
-            Some(ticks),
-            &prefix,
-            daemon,
-        )?);
+    match daemon.loop_threads {
+        LoopThreads::PerAxis => {
+            for a in &copies {
+                let active = Active::new(0, super::load::coefficients(a)?);
+                handles.push(crate::rt::spawn(
+                    a,
+                    active,
+                    None,
+                    Some(ticks),
+                    &prefix,
+                    daemon,
+                )?);
+            }
+        }
+        LoopThreads::PerCore => {
+            // As the supervisor does: axis i on thread i mod min(CPUs, N).
+            let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+            let threads = cpus.min(axes);
+            let mut slots: Vec<Option<crate::rt::LoopHandle>> =
+                copies.iter().map(|_| None).collect();
+            for t in 0..threads {
+                let mine: Vec<usize> = (t..axes).step_by(threads).collect();
+                let mut group = Vec::new();
+                for &i in &mine {
+                    let active = Active::new(0, super::load::coefficients(&copies[i])?);
+                    group.push((&copies[i], active, None));
+                }
+                let cpu = (threads > 1).then_some(t);
+                let started = crate::rt::spawn_group(group, Some(ticks), &prefix, daemon, cpu)?;
+                for (i, h) in mine.into_iter().zip(started) {
+                    slots[i] = Some(h);
+                }
+            }
+            handles.extend(slots.into_iter().flatten());
+        }
     }
     let mut per_axis = Vec::new();
     for h in handles {
@@ -112,7 +142,10 @@ pub(super) fn run(
         "rate_hz": rate,
         "seconds": seconds,
         "load_threads": load,
-        "design": "one SCHED_FIFO thread per axis",
+        "design": match daemon.loop_threads {
+            LoopThreads::PerAxis => "one SCHED_FIFO thread per axis",
+            LoopThreads::PerCore => "one SCHED_FIFO thread per CPU, its axes ticked in order",
+        },
         "per_axis": per_axis,
         "worst_p99_us": worst_p99,
         "overruns": overruns,

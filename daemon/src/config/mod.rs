@@ -56,6 +56,9 @@ pub struct Config {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DaemonConfig {
+    /// How the loops are put on threads: `per-axis` (default) or `per-core`.
+    #[serde(default)]
+    pub loop_threads: LoopThreads,
     /// Where applied controllers and reports live.
     #[serde(default = "default_state_dir")]
     pub state_dir: PathBuf,
@@ -93,6 +96,7 @@ pub struct DaemonConfig {
 impl Default for DaemonConfig {
     fn default() -> Self {
         DaemonConfig {
+            loop_threads: LoopThreads::PerAxis,
             state_dir: default_state_dir(),
             ipc_prefix: default_prefix(),
             log_format: LogFormat::Text,
@@ -225,6 +229,18 @@ impl ReadyAxis {
         let joint = self.config.drive.model_name().and_then(arm_model)?.ok()?;
         Some((DEFAULT_ARM, joint, Default::default()))
     }
+}
+
+/// How the loops are put on real-time threads.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LoopThreads {
+    /// One thread per axis.
+    #[default]
+    PerAxis,
+    /// The axes of one rate on one thread per CPU, ticked in their order
+    /// each period (an axis with `cpu` set keeps a thread of its own).
+    PerCore,
 }
 
 /// A validated configuration.

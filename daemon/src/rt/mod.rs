@@ -10,6 +10,7 @@
 mod axis_loop;
 pub mod clock;
 pub mod command;
+mod loop_thread;
 pub mod realtime;
 pub mod stats;
 pub mod stream;
@@ -29,6 +30,7 @@ use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 /// What an axis is doing, why it is safe, and its per-tick flags: defined
 /// by the wire ([`crate::ipc::wire`]), which this layer reports in.
 pub use crate::ipc::wire::{Fault, Mode, TickFlag};
+pub use loop_thread::LoopThread;
 
 /// What a loop reports when it stops.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -329,113 +331,6 @@ impl AxisShared {
 }
 
 /// Runs `lp` until `ticks` (or SIGTERM), publishing telemetry every tick.
-fn run_loop(
-    mut lp: AxisLoop,
-    ticks: Option<u64>,
-    prefix: &str,
-    shared: &AxisShared,
-    rt: realtime::ThreadSettings,
-) -> LoopReport {
-    realtime::apply_to_current_thread(&lp.name, rt);
-    // iceoryx2 ports are !Send: created here, on the loop's own thread.
-    let ipc = telemetry_publisher(prefix, &lp.name);
-    let setpoints = setpoint_subscriber(prefix, &lp.name);
-    let mut stream =
-        stream::SetpointStream::new(lp.setpoint_range, lp.period_ns, lp.stream_timeout_ns);
-    // Deadlines on multiples of the period of CLOCK_MONOTONIC: the axes of
-    // one rate tick in phase whenever they started (the nodes of one CAN
-    // bus then share one SYNC round per period, the joints of an arm step
-    // together).
-    let start = clock::now_ns().div_ceil(lp.period_ns) * lp.period_ns;
-    let mut last = start;
-    // `k` is the index of the deadline this tick runs at (tick k runs at
-    // `start + k·period`); after an overrun it jumps over the missed ones.
-    let mut k = 0u64;
-    let mut elapsed = 1u64;
-    // Telemetry numbers its samples consecutively (a gap is a lost sample,
-    // not a skipped deadline: `time_ns` tells when each was taken).
-    let mut published = 0u64;
-    while ticks.is_none_or(|n| k < n) && !systemd::SHUTDOWN.load(Ordering::Relaxed) {
-        let deadline = start + (k + 1) * lp.period_ns;
-        if let Some((_, _, subscriber)) = &setpoints {
-            let now = clock::now_ns();
-            // Bounded: at most PENDING copies a tick; the rest waits in
-            // the subscriber's buffer (no allocation: samples are copied).
-            while stream.has_room() {
-                match subscriber.receive() {
-                    Ok(Some(sample)) => stream.offer(*sample, now, &shared.stream),
-                    _ => break,
-                }
-            }
-            let hold = lp.mode() == Mode::Experiment;
-            if let Some(v) = stream.due(now, hold, &shared.stream) {
-                shared.setpoint.store(v.to_bits(), Ordering::Relaxed);
-            }
-        }
-        lp.follow_setpoint(shared.setpoint());
-        lp.tick(k, elapsed, shared);
-        stream.track(lp.setpoint - lp.measurement, &shared.stream);
-        shared.publish(&lp);
-        let done = clock::now_ns();
-        let late = done > deadline;
-        // The next tick runs at the first deadline still ahead: no
-        // back-to-back catch-up ticks after an overrun (see axis_loop).
-        let next = if late {
-            (done - start).div_ceil(lp.period_ns).max(k + 1)
-        } else {
-            k + 1
-        };
-        if late {
-            lp.stats.record_overrun(k + 1, next - k - 1);
-            shared.overruns.fetch_add(1, Ordering::Relaxed);
-            shared.skipped.fetch_add(next - k - 1, Ordering::Relaxed);
-        }
-        elapsed = next - k;
-        k = next;
-        let flags = TickFlag::Overrun.put(0, late);
-        let flags = TickFlag::Clamped.put(flags, lp.clamped);
-        let flags = TickFlag::Validating.put(flags, lp.validating());
-        shared.flags.store(flags, Ordering::Relaxed);
-        published += 1;
-        if let Some((_, _, publisher)) = &ipc {
-            let sample = Telemetry {
-                time_ns: done,
-                seq: published,
-                setpoint: lp.setpoint,
-                measurement: lp.measurement,
-                output: lp.output,
-                error: lp.setpoint - lp.measurement,
-                mode: lp.mode().wire(),
-                flags,
-                tick: k,
-            };
-            // A full or absent subscriber never blocks the loop.
-            let _ = publisher.send_copy(sample);
-        }
-        let wake = start + k * lp.period_ns;
-        clock::sleep_until(wake);
-        let now = clock::now_ns();
-        lp.stats
-            .record_period(now.abs_diff(last + elapsed * lp.period_ns));
-        last = now;
-        shared.ticks.store(k, Ordering::Relaxed);
-    }
-    // Stopping: the drive gets its safe output.
-    lp.safe_stop();
-    shared.output.store(lp.output.to_bits(), Ordering::Relaxed);
-    shared.mode.store(Mode::Safe.wire(), Ordering::Relaxed);
-    LoopReport {
-        name: lp.name.clone(),
-        ticks: k,
-        rate_hz: lp.rate_hz,
-        timing: lp.stats.summary(),
-        setpoint: lp.setpoint,
-        measurement: lp.measurement,
-        output: lp.output,
-        mean_abs_error_last_s: lp.abs_error.mean(),
-    }
-}
-
 type TelemetryPorts = (
     iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>,
     iceoryx2::service::port_factory::publish_subscribe::PortFactory<
@@ -510,13 +405,16 @@ pub struct LoopHandle {
     pub commands: SyncSender<Command>,
     /// Events from the loop.
     pub events: Receiver<Event>,
-    /// The loop thread.
-    pub thread: std::thread::JoinHandle<LoopReport>,
+    /// The thread that ticks it (alone, or with the other axes of its group).
+    pub thread: LoopThread,
 }
+
+/// One axis to start: its config, the controller it runs and its rollback target.
+pub type Start<'a> = (&'a ReadyAxis, Box<Active>, Option<Box<Active>>);
 
 /// Starts the loop of `axis` running `active` (for `ticks` ticks, forever if
 /// `None`, until SIGTERM/SIGINT sets [`systemd::SHUTDOWN`]), publishing
-/// telemetry under `prefix`.
+/// telemetry under `prefix`, on a thread of its own.
 pub fn spawn(
     axis: &ReadyAxis,
     active: Box<Active>,
@@ -525,28 +423,78 @@ pub fn spawn(
     prefix: &str,
     daemon: &crate::config::DaemonConfig,
 ) -> anyhow::Result<LoopHandle> {
-    let (command_tx, command_rx) = sync_channel(CHANNEL_DEPTH);
-    let (event_tx, event_rx) = sync_channel(CHANNEL_DEPTH);
-    let drive = axis
-        .backend
-        .open()
-        .map_err(|e| anyhow::anyhow!("axis `{}`: its drive: {e}", axis.config.name))?;
-    let active_id = active.id;
-    let lp = AxisLoop::new(axis, drive, active, previous, command_rx, event_tx)?;
-    let shared = Arc::new(AxisShared::new(axis, active_id, lp.stats.histogram()));
+    let cpu = axis.config.cpu;
+    let mut handles = spawn_group(vec![(axis, active, previous)], ticks, prefix, daemon, cpu)?;
+    Ok(handles.remove(0))
+}
+
+/// Starts the loops of `axes` (one rate) on one thread that ticks them in
+/// this order every period (`cpu`: the CPU it is pinned to).
+pub fn spawn_group(
+    axes: Vec<Start<'_>>,
+    ticks: Option<u64>,
+    prefix: &str,
+    daemon: &crate::config::DaemonConfig,
+    cpu: Option<usize>,
+) -> anyhow::Result<Vec<LoopHandle>> {
+    let mut loops = Vec::new();
+    let mut ends = Vec::new();
+    for (axis, active, previous) in axes {
+        let (command_tx, command_rx) = sync_channel(CHANNEL_DEPTH);
+        let (event_tx, event_rx) = sync_channel(CHANNEL_DEPTH);
+        let drive = axis
+            .backend
+            .open()
+            .map_err(|e| anyhow::anyhow!("axis `{}`: its drive: {e}", axis.config.name))?;
+        let active_id = active.id;
+        let lp = AxisLoop::new(axis, drive, active, previous, command_rx, event_tx)?;
+        let shared = Arc::new(AxisShared::new(axis, active_id, lp.stats.histogram()));
+        ends.push((Arc::clone(&shared), command_tx, event_rx));
+        loops.push((lp, shared));
+    }
+    if let Some(w) = loops
+        .windows(2)
+        .find(|w| w[0].0.period_ns != w[1].0.period_ns)
+    {
+        anyhow::bail!(
+            "axes `{}` and `{}` run at different rates: one loop thread ticks one rate",
+            w[0].0.name,
+            w[1].0.name
+        );
+    }
+    let name = match loops.as_slice() {
+        [(lp, _)] => format!("loop-{}", lp.name),
+        [(first, _), ..] => format!("loops-{}+{}", first.name, loops.len() - 1),
+        [] => return Ok(Vec::new()),
+    };
     let prefix = prefix.to_string();
     let rt = realtime::ThreadSettings {
         priority: daemon.loop_priority(),
-        cpu: axis.config.cpu,
+        cpu,
     };
-    let state = Arc::clone(&shared);
-    let thread = std::thread::Builder::new()
-        .name(format!("loop-{}", axis.config.name))
-        .spawn(move || run_loop(lp, ticks, &prefix, &state, rt))?;
-    Ok(LoopHandle {
-        shared,
-        commands: command_tx,
-        events: event_rx,
-        thread,
-    })
+    let count = loops.len();
+    let thread_name = name.clone();
+    let thread = std::thread::Builder::new().name(name).spawn(move || {
+        loop_thread::run_group(
+            &thread_name,
+            || {
+                loops
+                    .into_iter()
+                    .map(|(lp, shared)| loop_thread::Member::new(lp, shared, &prefix))
+                    .collect()
+            },
+            ticks,
+            rt,
+        )
+    })?;
+    Ok(ends
+        .into_iter()
+        .zip(LoopThread::of(thread, count))
+        .map(|((shared, commands, events), thread)| LoopHandle {
+            shared,
+            commands,
+            events,
+            thread,
+        })
+        .collect())
 }

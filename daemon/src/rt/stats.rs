@@ -172,6 +172,12 @@ impl TimingStats {
         Arc::clone(&self.period)
     }
 
+    /// Records deadlines skipped because another axis of its thread overran.
+    #[inline]
+    pub fn record_skipped(&mut self, skipped: u64) {
+        self.skipped += skipped;
+    }
+
     /// Records an overrun at tick `tick` that skipped `skipped` deadlines.
     #[inline]
     pub fn record_overrun(&mut self, tick: u64, skipped: u64) {

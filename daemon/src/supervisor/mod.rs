@@ -46,6 +46,64 @@ struct DesignDone {
     result: Result<Staged, retune::DesignError>,
 }
 
+/// Starts every axis's loop (`[daemon] loop_threads`): each on a thread of
+/// its own, or the axes of one rate on one thread per CPU, in their order
+/// (an axis pinned to a CPU keeps a thread of its own). The handles in the
+/// axes' order.
+fn spawn_loops(
+    axes: &[ReadyAxis],
+    controllers: Vec<(Box<Active>, Option<Box<Active>>)>,
+    duration_s: Option<f64>,
+    prefix: &str,
+    daemon: &DaemonConfig,
+) -> Result<Vec<rt::LoopHandle>> {
+    let ticks = |a: &ReadyAxis| duration_s.map(|d| (d * a.config.rate_hz).round() as u64);
+    let mut handles: Vec<Option<rt::LoopHandle>> = axes.iter().map(|_| None).collect();
+    let mut groups: Vec<(u64, Vec<usize>)> = Vec::new();
+    let mut starts: Vec<Option<rt::Start<'_>>> = axes
+        .iter()
+        .zip(controllers)
+        .map(|(a, (active, previous))| Some((a, active, previous)))
+        .collect();
+    for (i, a) in axes.iter().enumerate() {
+        let alone =
+            daemon.loop_threads == crate::config::LoopThreads::PerAxis || a.config.cpu.is_some();
+        if alone {
+            let (axis, active, previous) = starts[i].take().expect("once");
+            handles[i] = Some(rt::spawn(axis, active, previous, ticks(a), prefix, daemon)?);
+            continue;
+        }
+        let rate = a.config.rate_hz.to_bits();
+        match groups.iter_mut().find(|(r, _)| *r == rate) {
+            Some((_, members)) => members.push(i),
+            None => groups.push((rate, vec![i])),
+        }
+    }
+    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+    for (_, members) in groups {
+        let threads = cpus.min(members.len());
+        for t in 0..threads {
+            let mine: Vec<usize> = members.iter().copied().skip(t).step_by(threads).collect();
+            let group: Vec<rt::Start<'_>> = mine
+                .iter()
+                .map(|&i| starts[i].take().expect("once"))
+                .collect();
+            let n = ticks(&axes[mine[0]]);
+            let cpu = (threads > 1).then_some(t % cpus);
+            for (i, h) in mine
+                .iter()
+                .zip(rt::spawn_group(group, n, prefix, daemon, cpu)?)
+            {
+                handles[*i] = Some(h);
+            }
+        }
+    }
+    Ok(handles
+        .into_iter()
+        .map(|h| h.expect("every axis started"))
+        .collect())
+}
+
 /// Runs every axis on its own thread for `duration_s` (forever if `None`,
 /// until SIGTERM/SIGINT), with the controllers persisted in the state dir;
 /// `configured` is how each axis's configured controller got through the
@@ -73,7 +131,7 @@ pub fn run(
         rt::realtime::lock_memory();
     }
     rt::realtime::prioritise_backends(daemon.loop_priority());
-    let mut controls = Vec::new();
+    let mut prepared = Vec::new();
     for (axis, configured) in axes.iter().zip(configured) {
         let name = &axis.config.name;
         let store = Store::new(&daemon.state_dir, name);
@@ -95,8 +153,6 @@ pub fn run(
             .previous
             .as_ref()
             .map(|(p, adm)| Active::new(p.id, adm.coefficients.clone()));
-        let ticks = duration_s.map(|d| (d * axis.config.rate_hz).round() as u64);
-        let handle = rt::spawn(axis, active, previous_active, ticks, prefix, daemon)?;
         let (next_id, beyond) = store.next_id();
         for id in beyond {
             tracing::warn!(
@@ -122,9 +178,9 @@ pub fn run(
             previous: start.previous.map(|(p, adm)| (p, adm.standing)),
             persisted: true,
         };
-        controls.push(AxisControl {
-            handle,
-            retune: Retune::new(
+        prepared.push((
+            (active, previous_active),
+            Retune::new(
                 axis.clone(),
                 store,
                 controllers,
@@ -132,8 +188,15 @@ pub fn run(
                 daemon.keep_stages,
                 last_event,
             ),
-        });
+        ));
     }
+    let (controllers, retunes): (Vec<_>, Vec<_>) = prepared.into_iter().unzip();
+    let handles = spawn_loops(axes, controllers, duration_s, prefix, daemon)?;
+    let mut controls: Vec<AxisControl> = handles
+        .into_iter()
+        .zip(retunes)
+        .map(|(handle, retune)| AxisControl { handle, retune })
+        .collect();
     // Metrics before READY: a taken port fails the start, naming it.
     let board = match daemon.metrics_addr {
         Some(addr) => {

@@ -31,6 +31,39 @@ fn run_on_the_simulator_holds_its_rates_and_tracks() {
     );
 }
 
+/// `[daemon] loop_threads = "per-core"` on sim.toml with three more copies
+/// of the servo: the four 1 kHz servos on one thread per CPU, ticked in
+/// order, the VTOL at its own rate on its own; every axis holds its rate
+/// and tracks as on threads of its own, under load on every core.
+#[test]
+fn per_core_loop_threads_tick_every_axis_at_its_rate_and_track() {
+    let (cfg, _) = sim_config("per-core");
+    let text = std::fs::read_to_string(&cfg).expect("config");
+    let servo_at = text.find("[[axis]]").expect("servo");
+    let vtol_at = text[servo_at + 1..].find("[[axis]]").expect("vtol") + servo_at + 1;
+    let servo = &text[servo_at..vtol_at];
+    let copies: String = (2..=4)
+        .map(|i| servo.replacen("name = \"servo\"", &format!("name = \"servo{i}\""), 1))
+        .collect();
+    let text = text.replacen("[daemon]\n", "[daemon]\nloop_threads = \"per-core\"\n", 1);
+    std::fs::write(&cfg, format!("{text}\n{copies}")).expect("write");
+    let _load = Load::on_every_core();
+    let v = run_json(&["run", "--config", &cfg, "--duration", "5", "--json"]);
+    let axes = v["axes"].as_array().expect("axes");
+    assert_eq!(axes.len(), 5, "{v}");
+    for a in axes {
+        let rate = f(a, "rate_hz");
+        let ticks = f(a, "ticks");
+        assert!((ticks - 5.0 * rate).abs() <= 1.0, "{a}");
+        let t = &a["timing"];
+        assert!(f(t, "periods") + f(t, "skipped") >= ticks - 1.0, "{t}");
+        assert!(f(t, "p50_us") < 500.0, "{t}");
+        if a["name"].as_str().is_some_and(|n| n.starts_with("servo")) {
+            assert!((f(a, "measurement") - 1.0).abs() < 0.3, "{a}");
+        }
+    }
+}
+
 #[test]
 fn the_realtime_example_runs_with_or_without_privileges() {
     let dir = tempdir();

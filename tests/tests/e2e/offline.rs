@@ -1144,6 +1144,37 @@ fn bench_loop_axes_runs_n_axes_beside_one_alone_and_the_bare_loop() {
     assert_eq!(code, 2, "{err}");
 }
 
+/// `--threads per-core`: the axes on one thread per CPU (`[daemon]
+/// loop_threads = "per-core"`), every axis still ticking every deadline of
+/// the second with its own figures, and the design named.
+#[test]
+fn bench_loop_axes_per_core_ticks_every_axis_on_one_thread_per_cpu() {
+    let v = run_json(&[
+        "bench",
+        "loop",
+        "--axes",
+        "6",
+        "--seconds",
+        "1",
+        "--threads",
+        "per-core",
+        "--json",
+    ]);
+    assert_eq!(v["axes"], 6, "{v}");
+    assert!(
+        v["design"].as_str().is_some_and(|d| d.contains("per CPU")),
+        "{v}"
+    );
+    let per_axis = v["per_axis"].as_array().expect("per_axis");
+    assert_eq!(per_axis.len(), 6, "{v}");
+    for a in per_axis {
+        assert!(f(a, "periods") + f(a, "skipped") >= 998.0, "{a}");
+        assert!(f(a, "p50_us") <= f(a, "p99_us"), "{a}");
+    }
+    let (code, err) = run_err(&["bench", "loop", "--threads", "per-core"]);
+    assert_eq!(code, 2, "--threads needs --axes: {err}");
+}
+
 #[test]
 fn bench_loop_reports_both_loops() {
     let v = run_json(&[

@@ -140,7 +140,11 @@ pub fn design(req: &Request, finished: Finished) -> Result<Design> {
 /// [`fopid_family`]) that is stable on the model, preferring one within
 /// the high-frequency gain limit, then the flattest loop phase at ωc (the
 /// relay method's iso-damping aim), said as a relaxation.
-pub fn design_on(req: &Request, finished: Finished, model: Option<&Plant>) -> Result<Design> {
+pub fn design_on(
+    req: &Request,
+    finished: Finished,
+    model: Option<ModelCheck<'_>>,
+) -> Result<Design> {
     let mut warnings = Vec::new();
     let mut relaxed = Vec::new();
     let d = match finished {
@@ -179,7 +183,7 @@ pub fn design_on(req: &Request, finished: Finished, model: Option<&Plant>) -> Re
 fn from_relay(
     req: &Request,
     r: crate::experiment::RelaySearchResult,
-    model: Option<&Plant>,
+    model: Option<ModelCheck<'_>>,
     relaxed: &mut Vec<Relaxation>,
 ) -> Result<Designed> {
     let spec = RelayFopidSpec {
@@ -243,7 +247,7 @@ fn from_relay(
 fn from_sine(
     req: &Request,
     r: crate::experiment::SineResult,
-    model: Option<&Plant>,
+    model: Option<ModelCheck<'_>>,
     relaxed: &mut Vec<Relaxation>,
 ) -> Result<Designed> {
     let designed = match fo_kc(&FoKcSpec::new(req.wc, req.pm, r.response(), r.slope())) {
@@ -390,14 +394,14 @@ fn model_design(model: &Plant, req: &Request, relaxed: &mut Vec<Relaxation>) -> 
 /// FOPID through the measured point `(g, d∠g/dω)` that is (see
 /// [`design_on`]), or why none is.
 fn stable_on_model(
-    model: Option<&Plant>,
+    model: Option<ModelCheck<'_>>,
     req: &Request,
     c: Controller,
     point: (Complex64, f64),
     relaxed: &mut Vec<Relaxation>,
 ) -> Result<Controller> {
     let Some(m) = model else { return Ok(c) };
-    let first = LoopMargins::on(m, &c, req.wc)?;
+    let first = LoopMargins::on(m.plant, &c, req.wc)?;
     if first.stable != Some(false) {
         return Ok(c);
     }
@@ -411,7 +415,7 @@ fn stable_on_model(
 /// The method's design failed (`e`): with a model, the FOPID through the
 /// point that is stable on it (see [`design_on`]); without, `e`.
 fn or_on_model(
-    model: Option<&Plant>,
+    model: Option<ModelCheck<'_>>,
     req: &Request,
     point: (Complex64, f64),
     e: TuningError,
@@ -433,7 +437,7 @@ fn or_on_model(
 /// The best FOPID through the measured point `(g, d∠g/dω)` that is stable
 /// on `m` (see [`design_on`]); `why` says why the method's own design is not used.
 fn family_on_model(
-    m: &Plant,
+    m: ModelCheck<'_>,
     req: &Request,
     (g, plant_slope): (Complex64, f64),
     why: &str,
@@ -441,12 +445,12 @@ fn family_on_model(
 ) -> Result<Controller> {
     let hf_limit = req.max_hf_gain(1.0 / g.norm());
     let band_hi = crate::discrete::band(req.wc, req.ts)[1];
-    // Ranked by: within the HF limit, its unit step on the model settles
-    // within the check's 8 periods, the least overshoot, the flattest loop
-    // phase at ωc.
+    // Ranked by: within the HF limit, its step on the model (the gate's, with
+    // the output limits) settles within the check's 8 periods, the least
+    // overshoot, the flattest loop phase at ωc.
     let mut best: Option<(Rank, Controller)> = None;
     for cand in fopid_family(req.wc, req.pm, g) {
-        if !LoopMargins::on(m, &cand, req.wc).is_ok_and(|x| x.stable == Some(true)) {
+        if !LoopMargins::on(m.plant, &cand, req.wc).is_ok_and(|x| x.stable == Some(true)) {
             continue;
         }
         let Ok(step) = model_step(m, &cand, req) else {
@@ -506,19 +510,35 @@ impl Rank {
     }
 }
 
-/// The unit step of `c` on `m` at the loop rate (Oustaloup N = 4 at ωc:
-/// enough to rank candidates; the chosen one is discretised as any design).
-fn model_step(m: &Plant, c: &Controller, req: &Request) -> Result<crate::simulate::StepMetrics> {
+/// The gate's step of `c` on the model at the loop rate, with its step size
+/// and output limits (Oustaloup N = 4 at ωc: enough to rank candidates; the
+/// chosen one is discretised as any design).
+fn model_step(
+    m: ModelCheck<'_>,
+    c: &Controller,
+    req: &Request,
+) -> Result<crate::simulate::StepMetrics> {
     use crate::discrete::{DiscreteCoefficients, DiscretizeSpec, discretize};
     let d = discretize(c, &DiscretizeSpec::oustaloup(req.ts, req.wc, 4))?;
-    let k = DiscreteCoefficients::with_fir(
-        d.sections,
-        d.fir,
-        req.ts,
-        f64::NEG_INFINITY,
-        f64::INFINITY,
-    )?;
-    Ok(crate::simulate::closed_loop(m, &k, &step_spec(m, req.wc))?.metrics)
+    let (u_min, u_max) = m.u_limits;
+    let k = DiscreteCoefficients::with_fir(d.sections, d.fir, req.ts, u_min, u_max)?;
+    let spec = SimulationSpec {
+        step: m.step,
+        ..step_spec(m.plant, req.wc)
+    };
+    Ok(crate::simulate::closed_loop(m.plant, &k, &spec)?.metrics)
+}
+
+/// The model a design must pass on (the gate's): the plant, and its step
+/// check's size and output limits.
+#[derive(Debug, Clone, Copy)]
+pub struct ModelCheck<'a> {
+    /// The model.
+    pub plant: &'a Plant,
+    /// The step the gate runs on it.
+    pub step: f64,
+    /// The output limits of that step.
+    pub u_limits: (f64, f64),
 }
 
 /// Refuses designs whose estimate-based check fails: unstable on the

@@ -15,8 +15,8 @@ mod through_loop;
 mod verify;
 
 pub use design::{
-    Design, Estimates, ExperimentSummary, RelayEstimates, SineEstimates, StepEstimates, Ultimate,
-    design, design_on,
+    Design, Estimates, ExperimentSummary, ModelCheck, RelayEstimates, SineEstimates, StepEstimates,
+    Ultimate, design, design_on,
 };
 pub use experiment::{AnyExperiment, Finished};
 pub use loop_margins::{LoopMargins, serialize_margin_db};

@@ -311,8 +311,13 @@ pub fn run_design(job: DesignJob) -> Result<Staged, DesignError> {
             .map_err(|e| fail(DesignError::Design(e)))?,
         None => finished,
     };
-    let design = autotune::design_on(&request, finished, plant.as_ref())
-        .map_err(|e| fail(DesignError::Design(e)))?;
+    let check = plant.as_ref().map(|plant| autotune::ModelCheck {
+        plant,
+        step: apply.check_step,
+        u_limits,
+    });
+    let design =
+        autotune::design_on(&request, finished, check).map_err(|e| fail(DesignError::Design(e)))?;
     let (plant, checked_on, identified) = match (plant, &design.model) {
         (Some(p), _) => (p, plant_source.as_str(), None),
         (None, Some(m)) => (m.clone(), "identified model", Some(m.clone())),
