@@ -3,8 +3,12 @@
 //! Every gain crossover (`|L| = 1`) and every phase crossover
 //! (`arg L = −180° mod 360°`) inside a frequency band is found by scanning a
 //! grid that resolves the dead-time phase, subdividing where the response
-//! moves fast, then refining each bracket to machine precision. The phase
-//! margin is the smallest over all gain crossovers.
+//! moves fast, then refining each bracket to machine precision. An interval
+//! in which `|L|` or `arg L` turns (a resonance's narrow bump over `|L| = 1`,
+//! two crossovers closer than any grid) is split at the turning point, found
+//! from the exact derivative, so that each part is monotone and no pair of
+//! crossings hides between two samples. The phase margin is the smallest
+//! over all gain crossovers.
 //!
 //! **One gain-margin convention** (issue #13). A conditionally stable loop
 //! (a PI^λ with λ > 1, a lead that lifts the phase over −180° below ωc) has
@@ -148,6 +152,9 @@ struct Sample {
     ln_mag: f64,
     phase: f64,
     ctrl_phase: f64,
+    /// `d ln L / d ln ω = ω L'/L`: its real part is the slope of `ln |L|`,
+    /// its imaginary part the slope of `arg L`.
+    slope: Complex64,
 }
 
 /// Most points a frequency scan may take (a band and a dead time that need
@@ -225,6 +232,7 @@ pub fn margins(lp: &OpenLoop<'_>, opts: &MarginOptions) -> Result<Margins> {
             ln_mag: l.norm().ln(),
             phase,
             ctrl_phase,
+            slope: w * lp.derivative(w) / l,
         }
     };
 
@@ -248,7 +256,9 @@ pub fn margins(lp: &OpenLoop<'_>, opts: &MarginOptions) -> Result<Margins> {
                 stack.push(mid);
                 continue;
             }
-            crossings_in(lp, &left, &right, &mut gain, &mut phase);
+            for (a, b) in monotone_parts(lp, left, right, &sample) {
+                crossings_in(lp, &a, &b, &mut gain, &mut phase);
+            }
             left = right;
         }
         prev = left;
@@ -314,6 +324,52 @@ fn check_finite(s: &Sample) -> Result<()> {
             reason: format!("non-finite L(jω) at ω = {}", s.w),
         })
     }
+}
+
+/// Turning points of `ln |L|` and of `arg L` strictly inside `(a, b)`, found
+/// where the sign of their slope changes (exact derivative), sorted; at most
+/// one of each, since the interval is already one that moves slowly.
+fn turning_points(lp: &OpenLoop<'_>, a: &Sample, b: &Sample) -> Vec<f64> {
+    let (ua, ub) = (a.w.ln(), b.w.ln());
+    let slope = |u: f64, part: fn(Complex64) -> f64| {
+        let w = u.exp();
+        part(w * lp.derivative(w) / lp.response(w))
+    };
+    let mut out = Vec::with_capacity(2);
+    for part in [|z: Complex64| z.re, |z: Complex64| z.im] {
+        let (sa, sb) = (part(a.slope), part(b.slope));
+        if sa.is_finite() && sb.is_finite() && sa * sb < 0.0 {
+            let u = illinois(|u| slope(u, part), ua, ub, 1e-15);
+            if u > ua && u < ub {
+                out.push(u.exp());
+            }
+        }
+    }
+    out.sort_by(f64::total_cmp);
+    out
+}
+
+/// `(a, b)` cut at its turning points into parts on which `|L|` and `arg L`
+/// are monotone, so that a sign test at the ends of each part sees every
+/// crossing (a bump over `|L| = 1` between two samples is two crossings).
+fn monotone_parts(
+    lp: &OpenLoop<'_>,
+    a: Sample,
+    b: Sample,
+    sample: &impl Fn(f64, f64) -> Sample,
+) -> Vec<(Sample, Sample)> {
+    let mut parts = Vec::with_capacity(3);
+    let mut left = a;
+    for w in turning_points(lp, &a, &b) {
+        let mid = sample(w, left.ctrl_phase);
+        if !(mid.ln_mag.is_finite() && mid.phase.is_finite()) {
+            continue;
+        }
+        parts.push((left, mid));
+        left = mid;
+    }
+    parts.push((left, b));
+    parts
 }
 
 fn crossings_in(
@@ -394,6 +450,47 @@ mod tests {
         assert!((m.gain_crossover.expect("gc") - wc).abs() < 1e-10);
         let pm = 180.0 - 3.0 * wc.atan().to_degrees();
         assert!((m.phase_margin_deg.expect("pm") - pm).abs() < 1e-8);
+    }
+
+    #[test]
+    fn a_bump_over_unit_gain_narrower_than_the_grid_is_two_crossovers() {
+        // L = k ωn²/(s² + 2ζωn s + ωn²), k a hair over 2ζ√(1−ζ²): |L| rises
+        // above 1 only within ~1e-4 of the resonance ωn√(1−2ζ²), between two
+        // grid points. |L|² = 1 ⇔ x² − 2ωn²(1−2ζ²) x + ωn⁴(1−k²) = 0, x = ω².
+        let (wn, zeta) = (7.0f64, 0.3f64);
+        let k = 2.0 * zeta * (1.0 - zeta * zeta).sqrt() * (1.0 + 1e-8);
+        let (bh, ch) = (
+            -2.0 * wn * wn * (1.0 - 2.0 * zeta * zeta),
+            wn.powi(4) * (1.0 - k * k),
+        );
+        let disc = (bh * bh - 4.0 * ch).sqrt();
+        let expected = [((-bh - disc) / 2.0).sqrt(), ((-bh + disc) / 2.0).sqrt()];
+        for scale in [1.0, 1e-3, 1e3] {
+            // The same loop as a·P · C/a: the same crossovers whatever a.
+            let scaled = Plant::tf(
+                &[scale * k * wn * wn],
+                &[1.0, 2.0 * zeta * wn, wn * wn],
+                0.0,
+            )
+            .expect("plant");
+            let c = Controller::Pid {
+                kp: 1.0 / scale,
+                ki: 0.0,
+                kd: 0.0,
+                tf: 0.0,
+            };
+            let m =
+                margins(&OpenLoop::new(&scaled, &c), &MarginOptions::default()).expect("margins");
+            let found: Vec<f64> = m.gain_crossovers.iter().map(|c| c.frequency).collect();
+            assert_eq!(found.len(), 2, "scale {scale}: {found:?}");
+            for (f, e) in found.iter().zip(expected) {
+                assert!((f - e).abs() < 1e-6 * e, "scale {scale}: {f} vs {e}");
+            }
+            // The phase lag grows with ω: the margin is at the second.
+            let w = expected[1];
+            let pm = 180.0 - (2.0 * zeta * wn * w).atan2(wn * wn - w * w).to_degrees();
+            assert!((m.phase_margin_deg.expect("pm") - pm).abs() < 1e-3, "{m:?}");
+        }
     }
 
     #[test]
