@@ -30,6 +30,10 @@ pub struct Tried {
     /// Closed-loop output MSE against the continuous loop (with a plant, top candidates only).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub closed_loop_mse: Option<f64>,
+    /// The controller integrates and this approximation does not (a finite
+    /// DC gain: a constant load leaves a standing error); ranked last.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub loses_integral_action: bool,
 }
 
 /// The selection and everything that was compared.
@@ -122,32 +126,43 @@ pub fn select_orders(
             reason: "no method applies".into(),
         }));
     }
-    // A candidate that rings above the band (a pole near z = −1 gives it a
-    // gain at Nyquist far above the controller's own) amplifies noise there:
-    // such ones go last. Then the best score first; among equal scores the
-    // lower order.
+    // A candidate that loses the controller's integral action (a fitted
+    // fractional integrator with a finite DC gain: a gravity-loaded joint
+    // then rests off its setpoint by load / C(1)) goes last, whatever its
+    // band error; so does one that rings above the band (a pole near z = −1
+    // gives it a gain at Nyquist far above the controller's own and amplifies
+    // noise there). Then the best score first; among equal scores the lower
+    // order.
+    let loses: Vec<bool> = results
+        .iter()
+        .map(|d| loses_integral_action(c, d, wc))
+        .collect();
     let rings: Vec<bool> = results.iter().map(|d| rings_above_band(c, d, wc)).collect();
     let mut order: Vec<usize> = (0..results.len()).collect();
     order.sort_by(|&i, &j| {
         let (a, b) = (&results[i], &results[j]);
-        rings[i]
-            .cmp(&rings[j])
+        loses[i]
+            .cmp(&loses[j])
+            .then(rings[i].cmp(&rings[j]))
             .then(a.band_error.score().total_cmp(&b.band_error.score()))
             .then(a.order.cmp(&b.order))
     });
     let mut slots: Vec<Option<Discretization>> = results.into_iter().map(Some).collect();
-    let mut results: Vec<Discretization> =
-        order.into_iter().filter_map(|i| slots[i].take()).collect();
-    let mut tried: Vec<Tried> = results
-        .iter()
-        .map(|d| Tried {
-            method: d.method,
-            order: d.order,
-            alpha: d.alpha,
-            band_error: d.band_error,
-            closed_loop_mse: None,
-        })
-        .collect();
+    let mut results: Vec<Discretization> = Vec::with_capacity(order.len());
+    let mut tried: Vec<Tried> = Vec::with_capacity(order.len());
+    for i in order {
+        if let Some(d) = slots[i].take() {
+            tried.push(Tried {
+                method: d.method,
+                order: d.order,
+                alpha: d.alpha,
+                band_error: d.band_error,
+                closed_loop_mse: None,
+                loses_integral_action: loses[i],
+            });
+            results.push(d);
+        }
+    }
     let Some(check) = check else {
         let chosen = results.swap_remove(0);
         return Ok(AutoChoice {
@@ -197,6 +212,22 @@ pub fn select_orders(
         closed_loop_mse: Some(mse),
         tried,
     })
+}
+
+/// Whether `c` integrates ([`Controller::integrates`]) and `d` does not: its
+/// DC gain is finite and within 10⁶ of `|C(jωc)|` (a pole at `z = 1`, which
+/// Oustaloup keeps as the integer part of `s^-λ` and NRTF as the operator it
+/// divides by, gives an infinite one; CFE of an integral order below 0.5,
+/// the refined filter, whose zero at `s = 0` cancels the integrator, and a
+/// finite Grünwald–Letnikov memory a finite one). Such a loop under a
+/// constant load `u0` rests at the error `u0 / C(1)` instead of 0.
+pub fn loses_integral_action(c: &Controller, d: &Discretization, wc: f64) -> bool {
+    if !c.integrates() {
+        return false;
+    }
+    let iir: f64 = d.sections.iter().map(|s| s.dc_gain()).product();
+    let dc = if d.sections.is_empty() { 0.0 } else { iir } + d.fir.iter().sum::<f64>();
+    dc.is_finite() && dc.abs() < 1e6 * c.response(wc).norm()
 }
 
 /// Whether `d`'s gain anywhere between the band's upper edge and Nyquist is
@@ -266,5 +297,108 @@ mod tests {
             })
             .fold(0.0, f64::max);
         assert!(peak < 3000.0, "peak gain {peak}");
+    }
+
+    /// An integrating controller, fractional order as low as 0.1, is run
+    /// with its integral action: held bumplessly at a load `u0` with zero
+    /// error, it stays at `u0` (a finite DC gain would walk it off to rest
+    /// at the error `u0 / C(1)`), whatever the gain's scale or sign.
+    #[test]
+    fn the_choice_keeps_the_integral_action_of_an_integrating_controller() {
+        let designs = [
+            // The arm's joint-1 FOPID of `optimize robot2link` (λ 0.1).
+            Controller::FoPid {
+                kp: 4999.988404034513,
+                ki: 0.998804,
+                lambda: 0.1,
+                kd: 0.0398164,
+                mu: 0.7,
+            },
+            Controller::FoPi {
+                kp: 0.4,
+                ki: 4.0,
+                lambda: 0.3,
+            },
+            Controller::FoPi {
+                kp: 2.0,
+                ki: 1.5,
+                lambda: 0.88,
+            },
+        ];
+        for c in &designs {
+            for scale in [1.0, -1e-3, 1e3] {
+                let c = match *c {
+                    Controller::FoPid {
+                        kp,
+                        ki,
+                        lambda,
+                        kd,
+                        mu,
+                    } => Controller::FoPid {
+                        kp: kp * scale,
+                        ki,
+                        lambda,
+                        kd,
+                        mu,
+                    },
+                    Controller::FoPi { kp, ki, lambda } => Controller::FoPi {
+                        kp: kp * scale,
+                        ki,
+                        lambda,
+                    },
+                    ref other => other.clone(),
+                };
+                let choice = select(&c, 0.001, 20.0, None).expect("auto");
+                let d = &choice.chosen;
+                assert!(
+                    !loses_integral_action(&c, d, 20.0),
+                    "{c:?}: {:?} order {}",
+                    d.method,
+                    d.order
+                );
+                let coeffs =
+                    DiscreteCoefficients::new(d.sections.clone(), 0.001, f64::MIN, f64::MAX)
+                        .expect("coefficients");
+                let u0 = 17.0 * scale;
+                let mut state = coeffs.bumpless_state(u0, 0.0);
+                let mut u = u0;
+                for _ in 0..5000 {
+                    u = coeffs.process(&mut state, 0.0);
+                }
+                assert!(
+                    (u - u0).abs() <= 1e-6 * u0.abs(),
+                    "{c:?}: held {u0}, after 5 s at zero error {u} ({:?} order {})",
+                    d.method,
+                    d.order
+                );
+            }
+        }
+        // The ones that lose it are said so, and ranked after every one that does not.
+        let c = designs[0].clone();
+        let choice = select(&c, 0.001, 20.0, None).expect("auto");
+        let first_losing = choice
+            .tried
+            .iter()
+            .position(|t| t.loses_integral_action)
+            .expect("a direct fit loses it");
+        assert!(
+            choice.tried[first_losing..]
+                .iter()
+                .all(|t| t.loses_integral_action)
+        );
+        // CFE splits s^-0.1 at the nearest integer, 0: a finite DC gain.
+        assert!(
+            choice
+                .tried
+                .iter()
+                .any(|t| t.method == Method::Cfe && t.loses_integral_action)
+        );
+        // NRTF fits C·w and divides by w exactly: it integrates.
+        assert!(
+            choice
+                .tried
+                .iter()
+                .any(|t| t.method == Method::Nrtf && !t.loses_integral_action)
+        );
     }
 }

@@ -299,6 +299,17 @@ impl Controller {
         Ok(())
     }
 
+    /// Whether `C` has integral action: `|C(jω)| → ∞` as `ω → 0` (an
+    /// integral term of any order λ > 0 with a non-zero gain), so that the
+    /// loop rejects a constant load (gravity, friction) with no standing error.
+    pub fn integrates(&self) -> bool {
+        match *self {
+            Controller::FoPi { ki, .. } | Controller::FoPid { ki, .. } => ki != 0.0,
+            Controller::PiLambdaDMu { .. } => true,
+            Controller::Pid { ki, .. } => ki != 0.0,
+        }
+    }
+
     /// The JSON `kind` string.
     pub fn kind(&self) -> &'static str {
         match self {

@@ -1,6 +1,7 @@
 //! Command-line interface: argument definitions and dispatch.
 
 pub mod analyze;
+pub mod arm_report;
 pub mod autotune;
 pub mod bench;
 mod bench_axes;

@@ -28,6 +28,10 @@ pub enum Problem {
     /// (`t,joint1,joint2`: the quintic straight line (500, 320) mm → (200,
     /// 600) mm in 1 s through the inverse kinematics, eq. 4-5).
     ArmMove(ArmMoveArgs),
+    /// One HTML page comparing live runs of the move (`ctl follow --arm
+    /// --trace` traces): task-space MSE in x and y per run, the ratios to the
+    /// first, the gripper's path and the errors over time.
+    ArmReport(super::arm_report::ArmReportArgs),
 }
 
 /// `fractune optimize arm-move`.
@@ -106,6 +110,7 @@ pub fn run(a: OptimizeArgs) -> Result<()> {
     match a.problem {
         Problem::Robot2link(r) => robot2link(r),
         Problem::ArmMove(m) => arm_move(&m),
+        Problem::ArmReport(r) => super::arm_report::run(&r),
     }
 }
 
@@ -144,7 +149,13 @@ fn describe(p: &ArmParameters, d: &ArmDesign, zones: Zones, evaluations: usize) 
         bail!("the optimised design runs away on the trajectory");
     };
     let (margin, penalty, roots) = robot::stability(p, d, zones)?;
+    // How the fractional design was run (the realisation a live axis must
+    // pin to reproduce these figures); the integer PID runs as written.
+    let discretization = (d.lambda != 1.0 || d.mu != 1.0).then(|| {
+        json!({"method": "oustaloup", "order": robot::DISCRETE_ORDER, "wc_rad_s": robot::DISCRETE_WC})
+    });
     Ok(json!({
+        "discretization": discretization,
         "joints": d.joints,
         "lambda": d.lambda,
         "mu": d.mu,

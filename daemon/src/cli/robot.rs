@@ -22,6 +22,11 @@ pub const RUN_TIME: f64 = 1.5;
 pub const TS: f64 = 0.001;
 /// Joint torque limit (N·m).
 pub const TORQUE_LIMIT: f64 = 500.0;
+/// The fractional designs are run as Oustaloup of this order on the
+/// fractional remainder (the integer part of `s^-λ` kept as an integrator)…
+pub const DISCRETE_ORDER: usize = 4;
+/// …and Tustin pre-warped at this frequency (rad/s).
+pub const DISCRETE_WC: f64 = 20.0;
 /// Commensurate denominator: λ and μ are multiples of 1/N_GRID.
 pub const N_GRID: usize = 10;
 const ELBOW: f64 = 1.0;
@@ -134,7 +139,10 @@ fn joints(design: &ArmDesign, hold: [f64; 2]) -> Result<[Joint; 2]> {
             kd: g.kd / g.kp,
             mu: design.mu,
         };
-        let d = discretize(&c, &DiscretizeSpec::oustaloup(TS, 20.0, 4))?;
+        let d = discretize(
+            &c,
+            &DiscretizeSpec::oustaloup(TS, DISCRETE_WC, DISCRETE_ORDER),
+        )?;
         let coeffs = DiscreteCoefficients::new(d.sections, TS, -TORQUE_LIMIT, TORQUE_LIMIT)?;
         // Bumpless start: the controller already holds the arm against gravity.
         let state = coeffs.bumpless_state(hold[k], 0.0);

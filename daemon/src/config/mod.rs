@@ -362,6 +362,21 @@ pub fn load(text: &str, source: &str) -> Result<Loaded> {
             bad("controller", e.to_string());
             continue;
         }
+        if fractune_tuning::auto_discrete::loses_integral_action(&a.controller, &discrete, wc) {
+            let method = serde_json::to_value(discrete.method)
+                .ok()
+                .and_then(|v| v.as_str().map(str::to_owned))
+                .unwrap_or_default();
+            let which = if a.discretization.method.is_some() {
+                format!("discretization.method = \"{method}\"")
+            } else {
+                format!("the automatic discretisation ({method}, the only one that applies)")
+            };
+            warnings.push(format!(
+                "axis `{}`: {which} loses the controller's integral action (a finite DC gain): under a constant load the axis rests off its setpoint by load / C(1); oustaloup and nrtf keep it",
+                a.name,
+            ));
+        }
         let Some(setpoint_range) = setpoint_range(
             a,
             plant.as_ref().and_then(Option::as_ref),
@@ -554,6 +569,32 @@ mod tests {
             fractune_tuning::discrete::Method::Cfe
         );
         assert_eq!(l.axes[1].discrete.order, 5);
+        let l = load(
+            &text.replace(vtol, &format!("{vtol}\nmethod = \"gl\"")),
+            "sim.toml",
+        )
+        .expect("loads");
+        // The vtol's FO-PI integrates; a Grünwald–Letnikov sum of finite
+        // memory has a finite DC gain: said, naming the axis. Oustaloup
+        // keeps it: nothing said.
+        assert!(
+            l.warnings.iter().any(|w| w.contains("axis `vtol`")
+                && w.contains(
+                    "discretization.method = \"gl\" loses the controller's integral action"
+                )),
+            "{:?}",
+            l.warnings
+        );
+        let kept = load(
+            &text.replace(vtol, &format!("{vtol}\nmethod = \"oustaloup\"")),
+            "sim.toml",
+        )
+        .expect("loads");
+        assert!(
+            !kept.warnings.iter().any(|w| w.contains("integral action")),
+            "{:?}",
+            kept.warnings
+        );
         let e = load(
             &text.replace(vtol, &format!("{vtol}\norder = 5")),
             "sim.toml",

@@ -196,7 +196,8 @@ pub struct ApplyConfig {
     pub max_kick_ratio: f64,
     /// Longest 2 % settling time of that check, in periods of the design's
     /// crossover (2π/ωc): a step that creeps for longer is refused like one
-    /// that overshoots. At most 8 (the check runs 8 periods and 5 dead times).
+    /// that overshoots. At most 100; the check runs 2 periods beyond it (at
+    /// least 8) and 5 dead times.
     #[serde(default = "default_max_settling_periods")]
     pub max_settling_periods: f64,
 }
@@ -418,11 +419,11 @@ impl ApplyConfig {
                 format!("{} must be positive", ap.max_kick_ratio),
             );
         }
-        if !(ap.max_settling_periods > 0.0 && ap.max_settling_periods <= 8.0) {
+        if !(ap.max_settling_periods > 0.0 && ap.max_settling_periods <= 100.0) {
             bad(
                 "apply.max_settling_periods",
                 format!(
-                    "{} must be in (0, 8] (the check step runs 8 periods of 2π/ωc)",
+                    "{} must be in (0, 100] periods of 2π/ωc (the check step runs 2 beyond it, at least 8)",
                     ap.max_settling_periods
                 ),
             );

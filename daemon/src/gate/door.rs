@@ -156,15 +156,21 @@ pub fn examine(
     let linear = autotune::step_run_of(model, c.recurrence(), c.wc)
         .map_err(|e| format!("its step on the {name}: {e}"))?
         .metrics;
-    let saturated =
-        autotune::limited_step_of(model, c.recurrence(), c.wc, apply.check_step, u_limits)
-            .map(|metrics| SaturatedCheck {
-                step: apply.check_step,
-                u_limits,
-                metrics,
-                settling_limit_s: apply.max_settling_periods * std::f64::consts::TAU / c.wc,
-            })
-            .map_err(|e| format!("its saturated step on the {name}: {e}"))?;
+    let saturated = autotune::limited_step_of(
+        model,
+        c.recurrence(),
+        c.wc,
+        apply.check_step,
+        u_limits,
+        apply.max_settling_periods,
+    )
+    .map(|metrics| SaturatedCheck {
+        step: apply.check_step,
+        u_limits,
+        metrics,
+        settling_limit_s: apply.max_settling_periods * std::f64::consts::TAU / c.wc,
+    })
+    .map_err(|e| format!("its saturated step on the {name}: {e}"))?;
     let effort = Effort::of(
         c.recurrence(),
         noise_sigma,

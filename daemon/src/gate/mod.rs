@@ -344,8 +344,10 @@ pub fn judge(
                         s.step, s.settling_limit_s, cfg.max_settling_periods
                     )),
                     None => Some(format!(
-                        "a step of {} does not settle into its 2 % band within the check's window (8 periods of 2π/ωc; it ends at {:.4})",
-                        s.step, m.final_output
+                        "a step of {} does not settle into its 2 % band within the check's window ({} periods of 2π/ωc; it ends at {:.4})",
+                        s.step,
+                        fractune_tuning::autotune::check_periods(cfg.max_settling_periods),
+                        m.final_output
                     )),
                 },
             );

@@ -51,13 +51,13 @@ pub fn read_stage(dir: &Path) -> Result<StageFile> {
 }
 
 /// An SVG file as an element to put in a page (its XML prolog dropped).
-fn inline_svg(text: &str) -> String {
+pub(crate) fn inline_svg(text: &str) -> String {
     let start = text.find("<svg").unwrap_or(0);
     text[start..].to_string()
 }
 
 /// Text for HTML (`&`, `<`, `>`, `"` escaped).
-fn esc(s: &str) -> String {
+pub(crate) fn esc(s: &str) -> String {
     let mut out = String::with_capacity(s.len());
     for c in s.chars() {
         match c {
@@ -145,7 +145,7 @@ fn status_of(report: &StageFile, validation: Option<&ValidationRecord>) -> (Stri
     }
 }
 
-const STYLE: &str = "body{font:15px/1.45 system-ui,sans-serif;margin:0;background:#f6f7f9;color:#1d2330}\
+pub(crate) const STYLE: &str = "body{font:15px/1.45 system-ui,sans-serif;margin:0;background:#f6f7f9;color:#1d2330}\
 main{max-width:1040px;margin:0 auto;padding:24px}\
 h1{font-size:24px;margin:0 0 4px}h2{font-size:18px;margin:28px 0 8px;border-bottom:1px solid #d5d9e0;padding-bottom:4px}\
 .badge{display:inline-block;padding:2px 10px;border-radius:12px;font-weight:600;font-size:13px}\

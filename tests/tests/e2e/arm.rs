@@ -4,76 +4,33 @@
 
 use super::*;
 
-/// `configs/arm.toml` under a prefix and state directory of its own, with
-/// the joint controllers replaced by `controllers` (TOML bodies of
-/// `[axis.controller]`, one per joint) when given.
-fn arm_config(tag: &str, controllers: Option<[String; 2]>) -> (String, String) {
-    arm_config_with(tag, controllers, |t| t)
+/// `configs/arm.toml` under a prefix and state directory of its own.
+fn arm_config(tag: &str) -> (String, String) {
+    arm_config_with(tag, |t| t)
 }
 
 /// [`arm_config`] with the text edited by `edit` first.
-fn arm_config_with(
-    tag: &str,
-    controllers: Option<[String; 2]>,
-    edit: impl Fn(String) -> String,
-) -> (String, String) {
-    let dir = tempdir();
-    let prefix = format!("fractune-e2e-arm-{tag}-{}", std::process::id());
-    let mut text =
-        edit(std::fs::read_to_string(workspace_root().join("configs/arm.toml")).expect("arm.toml"))
-            .replace(
-                "ipc_prefix = \"fractune-arm\"",
-                &format!("ipc_prefix = \"{prefix}\""),
-            )
-            .replace(
-                "state_dir = \"/tmp/fractune-arm-state\"",
-                &format!("state_dir = \"{}\"", dir.join("state").display()),
-            );
-    if let Some(bodies) = controllers {
-        let mut out = String::new();
-        let mut joint = 0;
-        let mut skipping = false;
-        for line in text.lines() {
-            if line.starts_with('[') {
-                skipping = false;
-            }
-            if line == "[axis.controller]" {
-                out.push_str(line);
-                out.push('\n');
-                out.push_str(&bodies[joint]);
-                out.push('\n');
-                joint += 1;
-                skipping = true;
-                continue;
-            }
-            if !skipping {
-                out.push_str(line);
-                out.push('\n');
-            }
-        }
-        assert_eq!(joint, 2, "two [axis.controller] sections");
-        text = out;
-    }
-    let path = dir.join("arm.toml");
-    std::fs::write(&path, text).expect("write");
-    (path.to_str().expect("utf8").to_string(), prefix)
+fn arm_config_with(tag: &str, edit: impl Fn(String) -> String) -> (String, String) {
+    shipped_config("arm.toml", tag, edit)
 }
 
-/// `key = value` of the joint's `[axis.controller]` in `configs/arm.toml`.
-fn configured_gain(joint: usize, key: &str) -> f64 {
-    let text = std::fs::read_to_string(workspace_root().join("configs/arm.toml")).expect("read");
+/// `key = value` of the joint's `[axis.controller]` in `configs/FILE`.
+fn configured_gain(file: &str, joint: usize, key: &str) -> f64 {
+    let text = std::fs::read_to_string(workspace_root().join("configs").join(file)).expect("read");
     let section = text
         .split("[axis.controller]")
         .nth(joint + 1)
         .expect("the joint's controller");
     config_value(section, key)
         .and_then(|v| v.parse().ok())
-        .unwrap_or_else(|| panic!("{key} of joint {}", joint + 1))
+        .unwrap_or_else(|| panic!("{key} of joint {} in {file}", joint + 1))
 }
 
-/// Streams the paper's move to both joints (`ctl follow --arm --json`).
-fn follow_move(cfg: &str, csv: &std::path::Path) -> Value {
-    command_json(std::process::Command::new(fractune_bin()).args([
+/// Streams the paper's move to both joints (`ctl follow --arm --json`),
+/// writing the run's trace to `trace` when given.
+fn follow_move(cfg: &str, csv: &std::path::Path, trace: Option<&std::path::Path>) -> Value {
+    let mut c = std::process::Command::new(fractune_bin());
+    c.args([
         "ctl",
         "--config",
         cfg,
@@ -84,7 +41,11 @@ fn follow_move(cfg: &str, csv: &std::path::Path) -> Value {
         "--lead-ms",
         "100",
         "--json",
-    ]))
+    ]);
+    if let Some(t) = trace {
+        c.arg("--trace").arg(t);
+    }
+    command_json(&mut c)
 }
 
 #[test]
@@ -103,7 +64,7 @@ fn both_joints_of_the_live_arm_track_the_papers_move_under_load_and_the_pid_run_
             ("lambda", f(fo, "lambda")),
             ("mu", f(fo, "mu")),
         ] {
-            let got = configured_gain(joint, key);
+            let got = configured_gain("arm.toml", joint, key);
             assert!(
                 rel(got, want) < 1e-5,
                 "joint {}: {key} = {got} in configs/arm.toml, optimize finds {want}",
@@ -111,17 +72,41 @@ fn both_joints_of_the_live_arm_track_the_papers_move_under_load_and_the_pid_run_
             );
         }
     }
+    // …run as `optimize` ran it (the same realisation of s^-λ and s^μ).
+    let text = std::fs::read_to_string(workspace_root().join("configs/arm.toml")).expect("read");
+    let pinned: Vec<&str> = text.split("[axis.discretization]").skip(1).collect();
+    assert_eq!(pinned.len(), 2, "both joints pin their discretisation");
+    let how = &fo["discretization"];
+    for section in pinned {
+        let section = section.split("\n[").next().expect("section");
+        assert_eq!(
+            config_value(section, "method").as_deref(),
+            how["method"].as_str(),
+            "{section}"
+        );
+        for key in ["order", "wc_rad_s"] {
+            let got: f64 = config_value(section, key)
+                .and_then(|v| v.parse().ok())
+                .unwrap_or_else(|| panic!("{key} in {section}"));
+            assert_eq!(got, f(how, key), "{key}: {section}");
+        }
+    }
+    // configs/arm-pid.toml carries the integer PID of the same search (the
+    // offline loop's: derivative filtered at 5 ms).
     let pid = &offline["pid"];
-    let pid_bodies = [0, 1].map(|j| {
-        let g = &pid["joints"][j];
-        // The offline loop's PID: derivative filtered at 5 ms.
-        format!(
-            "kind = \"pid\"\nkp = {}\nki = {}\nkd = {}\ntf = 0.005",
-            f(g, "kp"),
-            f(g, "ki"),
-            f(g, "kd")
-        )
-    });
+    for joint in 0..2 {
+        let g = &pid["joints"][joint];
+        for key in ["kp", "ki", "kd"] {
+            let got = configured_gain("arm-pid.toml", joint, key);
+            assert!(
+                rel(got, f(g, key)) < 1e-12,
+                "joint {}: {key} = {got} in configs/arm-pid.toml, optimize finds {}",
+                joint + 1,
+                f(g, key)
+            );
+        }
+        assert_eq!(configured_gain("arm-pid.toml", joint, "tf"), 0.005);
+    }
     let dir = tempdir();
     let csv = dir.join("move.csv");
     let out = run(&["optimize", "arm-move"]);
@@ -132,8 +117,8 @@ fn both_joints_of_the_live_arm_track_the_papers_move_under_load_and_the_pid_run_
 
     let _load = Load::on_every_core();
     let mut live = Vec::new();
-    for (tag, controllers) in [("fopid", None), ("pid", Some(pid_bodies))] {
-        let (cfg, prefix) = arm_config(tag, controllers);
+    for (tag, file) in [("fopid", "arm.toml"), ("pid", "arm-pid.toml")] {
+        let (cfg, prefix) = shipped_config(file, tag, |t| t);
         let daemon = spawn_daemon_ready(&cfg);
         // At rest at the start pose before the move (the controllers hold
         // the arm against gravity).
@@ -142,7 +127,7 @@ fn both_joints_of_the_live_arm_track_the_papers_move_under_load_and_the_pid_run_
                 f(s, "ticks") > 2000.0 && (f(s, "setpoint") - f(s, "measurement")).abs() < 0.01
             });
         }
-        let v = follow_move(&cfg, &csv);
+        let v = follow_move(&cfg, &csv, Some(&dir.join(format!("{tag}.csv"))));
         for a in v["axes"].as_array().expect("axes") {
             let s = &a["stream"];
             assert_eq!(a["sent"], 1501, "{a}");
@@ -191,20 +176,83 @@ fn both_joints_of_the_live_arm_track_the_papers_move_under_load_and_the_pid_run_
     let (fo_live, pid_live) = (&live[0], &live[1]);
     // The integer PID's run agrees with the offline simulation of the same
     // design (which starts with its integrators holding the arm exactly).
-    for (key, tol) in [("mse_x", 0.35), ("mse_y", 0.6)] {
+    // (Measured: within 0.3 %; the arm steps on its own clock, one step per
+    // tick, so a loaded machine's late ticks do not change the run.)
+    for (key, tol) in [("mse_x", 0.05), ("mse_y", 0.05)] {
         let (l, o) = (f(pid_live, key), f(pid, key));
         assert!(
             rel(l, o) < tol,
             "PID {key}: live {l:.3e}, offline {o:.3e} (tolerance {tol})"
         );
     }
-    // Table 5's ordering in x: the FOPID tracks the move's long axis better.
+    // So does the FOPID's, run as `optimize` ran it (integral action kept:
+    // held at the start pose with no standing error, as offline).
+    for (key, tol) in [("mse_x", 0.05), ("mse_y", 0.05)] {
+        let (l, o) = (f(fo_live, key), f(fo, key));
+        assert!(
+            rel(l, o) < tol,
+            "FOPID {key}: live {l:.3e}, offline {o:.3e} (tolerance {tol})"
+        );
+    }
+    // The report page of both runs, from their traces: the same figures
+    // as `ctl follow` gave, the ratio, the offline ones beside them.
+    let offline_json = dir.join("optimize.json");
+    std::fs::write(&offline_json, offline.to_string()).expect("write");
+    let page = dir.join("arm.html");
+    let r = run_json(&[
+        "optimize",
+        "arm-report",
+        "--run",
+        &format!("PID={}", dir.join("pid.csv").display()),
+        "--run",
+        &format!("FOPID={}", dir.join("fopid.csv").display()),
+        "--offline",
+        offline_json.to_str().expect("utf8"),
+        "--out",
+        page.to_str().expect("utf8"),
+        "--json",
+    ]);
+    let shown = r["runs"].as_array().expect("runs");
+    for (i, live) in [(0, pid_live), (1, fo_live)] {
+        for key in ["mse_x", "mse_y", "max_error_m"] {
+            assert!(
+                rel(f(&shown[i], key), f(live, key)) < 1e-9,
+                "{key}: {r} vs {live}"
+            );
+        }
+        assert_eq!(shown[i]["ticks"], live["ticks"], "{r}");
+    }
     assert!(
-        f(fo_live, "mse_x") < 0.5 * f(pid_live, "mse_x"),
-        "FOPID x {} vs PID x {}",
-        f(fo_live, "mse_x"),
-        f(pid_live, "mse_x")
+        rel(
+            f(&shown[1], "ratio_x"),
+            f(fo_live, "mse_x") / f(pid_live, "mse_x")
+        ) < 1e-9
     );
+    assert!(
+        rel(f(&shown[1]["offline"], "mse_y"), f(fo, "mse_y")) < 1e-12,
+        "{r}"
+    );
+    assert!(
+        rel(f(&shown[0]["offline"], "mse_x"), f(pid, "mse_x")) < 1e-12,
+        "{r}"
+    );
+    let html = std::fs::read_to_string(&page).expect("page");
+    assert_eq!(html.matches("<svg").count(), 2, "the path and the traces");
+    assert!(
+        html.contains("FOPID") && html.contains("x / PID"),
+        "{html:.2000}"
+    );
+    // Table 5's ordering in both axes: the FOPID tracks better in x and in y,
+    // by the factors the offline run finds (MSE × 0.53 in x, × 0.69 in y)
+    // with the tolerance above on each side.
+    for (key, factor) in [("mse_x", 0.6), ("mse_y", 0.77)] {
+        assert!(
+            f(fo_live, key) < factor * f(pid_live, key),
+            "FOPID {key} {} vs PID {key} {}",
+            f(fo_live, key),
+            f(pid_live, key)
+        );
+    }
 }
 
 #[test]
@@ -214,7 +262,7 @@ fn a_client_that_drops_delays_and_garbles_samples_is_counted_by_rule_and_the_sto
         return;
     }
     let port = free_port();
-    let (cfg, prefix) = arm_config_with("counting", None, |t| {
+    let (cfg, prefix) = arm_config_with("counting", |t| {
         t.replace(
             "log_format = \"text\"",
             &format!("log_format = \"text\"\nmetrics_listen = \"127.0.0.1:{port}\""),
@@ -304,7 +352,7 @@ fn a_client_that_drops_delays_and_garbles_samples_is_counted_by_rule_and_the_sto
 fn a_retune_of_joint_1_is_aborted_when_joint_2_feels_more_than_its_envelope_and_names_it() {
     // Joint 2's envelope tight enough that joint 1's relay test pushes it out.
     // (Its own retune amplitude, a reference offset, must fit inside it.)
-    let (cfg, prefix) = arm_config_with("coupled", None, |t| {
+    let (cfg, prefix) = arm_config_with("coupled", |t| {
         let at = t.rfind("max_deviation = 0.3").expect("joint 2's envelope");
         let t = format!(
             "{}max_deviation = 0.0001{}",
@@ -393,7 +441,7 @@ fn shipped_config(file: &str, tag: &str, edit: impl Fn(String) -> String) -> (St
 /// validates without a bump on either joint.
 #[test]
 fn a_retune_of_joint_1_while_joint_2_follows_a_trajectory_completes_and_the_apply_validates() {
-    let (cfg, prefix) = arm_config("retune", None);
+    let (cfg, prefix) = arm_config("retune");
     let _load = Load::on_every_core();
     let daemon = spawn_daemon_ready(&cfg);
     retune_joint_1_while_joint_2_sways(&cfg, &prefix, 35.0, 0.05);

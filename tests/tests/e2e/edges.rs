@@ -303,8 +303,13 @@ fn the_relay_pi_lambda_d_mu_runs_offline() {
     assert!(f(&v, "closed_loop_mse") < 1e-3, "{v}");
     let overshoot = f(&v["metrics"], "overshoot_pct");
     assert!((0.0..40.0).contains(&overshoot), "{v}");
-    for method in ["auto", "nrtf"] {
-        let d = run_json(&[
+    // Both keep the integral action (NRTF fits C·w and divides by w); NRTF
+    // of order 6 fits this PI^λD^μ within 3.5 % (order 5: 14 %).
+    for args in [
+        &["--method", "auto"][..],
+        &["--method", "nrtf", "--order", "6"],
+    ] {
+        let mut all = vec![
             "discretize",
             "--controller",
             rs,
@@ -314,11 +319,17 @@ fn the_relay_pi_lambda_d_mu_runs_offline() {
             "2.3",
             "--plant",
             "servo",
-            "--method",
-            method,
             "--json",
-        ]);
-        assert!(f(&d["band_error"], "max_rel_mag") < 0.1, "{method}: {d}");
+        ];
+        all.extend_from_slice(args);
+        let d = run_json(&all);
+        assert!(f(&d["band_error"], "max_rel_mag") < 0.1, "{args:?}: {d}");
+        let sections = d["sos"].as_array().expect("sos");
+        let integrates = sections.iter().any(|s| {
+            let a = |i: usize| s[i].as_f64().expect("coefficient");
+            (1.0 + a(3) + a(4)).abs() < 1e-9
+        });
+        assert!(integrates, "{args:?}: a pole at z = 1: {d}");
     }
     for method in ["oustaloup", "cfe"] {
         let (rc, err) = run_err(&[

@@ -306,27 +306,49 @@ fn discretize_auto_beats_oustaloup_and_checks_the_loop() {
         bode.to_str().expect("utf8"),
         "--json",
     ]);
-    // Measured: refined Oustaloup order 8 (0.29 % / 0.133°, loop MSE 3.4e-8) wins the
-    // closed-loop check among the three best band scores; NRTF N 8 is 0.32 % / 0.082°.
-    assert_eq!(v["method"], "refined-oustaloup");
+    // Measured: NRTF order 8, fitted to C·w and divided by w exactly (0.33 % /
+    // 0.100°, loop MSE 4.0e-8), wins the closed-loop check among the three
+    // best band scores of those that keep the integral action; refined
+    // Oustaloup (0.29 % / 0.133°, MSE 3.4e-8) does not keep it (its zero at
+    // s = 0 cancels the integrator) and is ranked after them all.
+    assert_eq!(v["method"], "nrtf");
     let be = &v["band_error"];
     assert!(
         f(be, "max_rel_mag") < 0.0035 && f(be, "max_phase_deg") < 0.17,
         "{be}"
     );
     assert!(f(&v, "closed_loop_mse") < 1e-6);
+    let candidates = v["candidates"].as_array().expect("candidates");
+    let losing = candidates
+        .iter()
+        .position(|c| c["loses_integral_action"] == true)
+        .expect("some lose it");
+    assert!(
+        candidates[losing..]
+            .iter()
+            .all(|c| c["loses_integral_action"] == true),
+        "ranked after every one that integrates"
+    );
+    assert!(
+        candidates[losing..]
+            .iter()
+            .any(|c| c["method"] == "refined-oustaloup"),
+        "{candidates:?}"
+    );
     let nrtf = v["candidates"]
         .as_array()
         .and_then(|c| c.iter().find(|c| c["method"] == "nrtf" && c["order"] == 8))
         .expect("nrtf order 8 was tried");
     assert!((0.0..=1.0).contains(&f(nrtf, "alpha")));
-    assert!(f(&nrtf["band_error"], "max_phase_deg") < 0.1, "{nrtf}");
+    assert!(f(&nrtf["band_error"], "max_phase_deg") < 0.11, "{nrtf}");
     assert!(v["candidates"].as_array().is_some_and(|c| c.len() > 20));
     let svg = std::fs::read_to_string(&bode).expect("bode plot written");
     assert!(svg.contains("<svg") && svg.contains("exact C"));
 
-    // FO-KC at Ts = 0.1 s, order 4 (the paper's setting): NRTF 2.6 % / 4.1°,
-    // Oustaloup+Tustin 22.6 % / 8.2° (ωc is half the Nyquist frequency).
+    // FO-KC at Ts = 0.1 s, order 4 (the paper's setting): NRTF 3.3 % / 5.6°
+    // with the integrator kept (a fit of C itself, with a finite DC gain, was
+    // 2.6 % / 4.1°), Oustaloup+Tustin 22.6 % / 8.2° (ωc is half the Nyquist
+    // frequency).
     let k = dir.join("fokc.toml");
     std::fs::write(
         &k,
@@ -355,7 +377,7 @@ fn discretize_auto_beats_oustaloup_and_checks_the_loop() {
     };
     let (nm, np) = band("nrtf");
     let (om, op) = band("oustaloup");
-    assert!(nm < 0.03 && np < 4.5, "nrtf {nm} {np}");
+    assert!(nm < 0.04 && np < 6.5, "nrtf {nm} {np}");
     assert!(om < 0.25 && op < 9.0, "oustaloup {om} {op}");
     let (gm, _) = band("gl");
     assert!(

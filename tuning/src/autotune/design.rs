@@ -446,7 +446,7 @@ fn family_on_model(
     let hf_limit = req.max_hf_gain(1.0 / g.norm());
     let band_hi = crate::discrete::band(req.wc, req.ts)[1];
     // Ranked by: within the HF limit, its step on the model (the gate's, with
-    // the output limits) settles within the check's 8 periods, the least
+    // the output limits) settles within the gate's bound, the least
     // overshoot, the flattest loop phase at ωc.
     let mut best: Option<(Rank, Controller)> = None;
     for cand in fopid_family(req.wc, req.pm, g) {
@@ -458,7 +458,9 @@ fn family_on_model(
         };
         let rank = Rank {
             within: cand.response(band_hi).norm() <= hf_limit,
-            settles: step.settling_time.is_some(),
+            settles: step
+                .settling_time
+                .is_some_and(|t| t <= m.settling_periods * std::f64::consts::TAU / req.wc),
             overshoot: -step.overshoot_pct,
             flat: -loop_phase_slope(&cand, req.wc, plant_slope).abs(),
         };
@@ -524,7 +526,7 @@ fn model_step(
     let k = DiscreteCoefficients::with_fir(d.sections, d.fir, req.ts, u_min, u_max)?;
     let spec = SimulationSpec {
         step: m.step,
-        ..step_spec(m.plant, req.wc)
+        ..step_spec_over(m.plant, req.wc, check_periods(m.settling_periods))
     };
     Ok(crate::simulate::closed_loop(m.plant, &k, &spec)?.metrics)
 }
@@ -539,6 +541,9 @@ pub struct ModelCheck<'a> {
     pub step: f64,
     /// The output limits of that step.
     pub u_limits: (f64, f64),
+    /// The gate's settling bound in periods of 2π/ωc (the step runs
+    /// [`check_periods`] of them).
+    pub settling_periods: f64,
 }
 
 /// Refuses designs whose estimate-based check fails: unstable on the
@@ -579,10 +584,27 @@ pub struct ExperimentSummary {
 /// The closed-loop run that checks a design: a unit step over 8 periods of
 /// ωc plus 5 dead times.
 pub(super) fn step_spec(plant: &Plant, wc: f64) -> SimulationSpec {
+    step_spec_over(plant, wc, 8.0)
+}
+
+/// [`step_spec`] over `periods` periods of 2π/ωc (plus 5 dead times).
+pub(super) fn step_spec_over(plant: &Plant, wc: f64, periods: f64) -> SimulationSpec {
     SimulationSpec {
         step: 1.0,
-        duration: 8.0 * std::f64::consts::TAU / wc + 5.0 * plant.delay(),
+        duration: periods * std::f64::consts::TAU / wc + 5.0 * plant.delay(),
         noise_sigma: 0.0,
         seed: 1,
+    }
+}
+
+/// How many periods of 2π/ωc the gate's limited step runs for a settling
+/// bound of `settling_periods`: 8, or 2 beyond a longer bound, so that a
+/// step allowed to settle in N periods is run long enough to be seen to
+/// settle and stay.
+pub fn check_periods(settling_periods: f64) -> f64 {
+    if settling_periods.is_finite() {
+        (settling_periods + 2.0).max(8.0)
+    } else {
+        8.0
     }
 }

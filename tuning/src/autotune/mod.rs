@@ -16,7 +16,7 @@ mod verify;
 
 pub use design::{
     Design, Estimates, ExperimentSummary, ModelCheck, RelayEstimates, SineEstimates, StepEstimates,
-    Ultimate, design, design_on,
+    Ultimate, check_periods, design, design_on,
 };
 pub use experiment::{AnyExperiment, Finished};
 pub use loop_margins::{LoopMargins, serialize_margin_db};

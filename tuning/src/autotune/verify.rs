@@ -10,7 +10,7 @@ use crate::experiment::Record;
 use crate::simulate::{SimulationSpec, StepMetrics, Trace, closed_loop};
 use crate::{Controller, Plant, Result};
 
-use super::design::{Design, ExperimentSummary, step_spec};
+use super::design::{Design, ExperimentSummary, check_periods, step_spec, step_spec_over};
 use super::loop_margins::LoopMargins;
 use super::request::Request;
 
@@ -83,15 +83,24 @@ pub fn step_run_of(
 
 /// Step metrics of `d` on `plant` for a step of `step` with the output
 /// clamped to `[u_min, u_max]` (what the loop will really do, saturation and
-/// anti-windup included).
+/// anti-windup included), run over [`check_periods`]`(settling_periods)`
+/// periods of 2π/ωc.
 pub fn limited_step(
     plant: &Plant,
     d: &Discretization,
     wc: f64,
     step: f64,
     limits: (f64, f64),
+    settling_periods: f64,
 ) -> Result<StepMetrics> {
-    limited_step_of(plant, (&d.sections, &d.fir, d.ts), wc, step, limits)
+    limited_step_of(
+        plant,
+        (&d.sections, &d.fir, d.ts),
+        wc,
+        step,
+        limits,
+        settling_periods,
+    )
 }
 
 /// [`limited_step`] of the recurrence `(sections, fir, ts)` the loop runs.
@@ -101,11 +110,12 @@ pub fn limited_step_of(
     wc: f64,
     step: f64,
     (u_min, u_max): (f64, f64),
+    settling_periods: f64,
 ) -> Result<StepMetrics> {
     let coeffs = DiscreteCoefficients::with_fir(sections.to_vec(), fir.to_vec(), ts, u_min, u_max)?;
     let spec = SimulationSpec {
         step,
-        ..step_spec(plant, wc)
+        ..step_spec_over(plant, wc, check_periods(settling_periods))
     };
     Ok(closed_loop(plant, &coeffs, &spec)?.metrics)
 }

@@ -131,6 +131,10 @@ pub(super) fn cfe(c: &Controller, ts: f64, n: usize, alpha: f64) -> Result<Vec<S
     let k = operator_gain(alpha, ts);
     let mut terms = Vec::new();
     for (coef, a) in power_terms(c)? {
+        // (Split at the nearest integer: the expansion of a remainder near
+        // ±1, s^0.9 for an integral s^-1 · s^0.9, is poor over the band, so
+        // an integral of order below 0.5 keeps a finite DC gain here and
+        // `auto` ranks it after the ones that integrate.)
         let int = a.round();
         let frac = a - int;
         let mut term = if frac.abs() < 1e-12 {
@@ -167,6 +171,12 @@ pub(super) fn cfe(c: &Controller, ts: f64, n: usize, alpha: f64) -> Result<Vec<S
 /// `[w_lo, w_hi]` with `w` evaluated at `z = e^{jωTs}`: Levy's linearised fit,
 /// then Sanathanan–Koerner iterations (the frequency-domain Steiglitz–McBride),
 /// relative error weighting. Unstable fits are rejected.
+///
+/// A controller with integral action ([`Controller::integrates`]) keeps it:
+/// the fit is of `C·w`, and the result is divided by the operator `w`
+/// exactly (a pole at `z = 1`), so that its DC gain is infinite as `C`'s is
+/// (a fit of `C` itself over a band has a finite one: a loop under a
+/// constant load would rest off its setpoint by `load / C(1)`).
 pub(super) fn nrtf(
     c: &Controller,
     ts: f64,
@@ -178,12 +188,18 @@ pub(super) fn nrtf(
     // Scale w by the band's geometric centre for conditioning.
     let scale = (band[0] * band[1]).sqrt();
     let points = 24 * n + 48;
+    let integrates = c.integrates();
     let grid: Vec<(Complex64, Complex64)> = crate::frequency::logspace(band[0], band[1], points)
         .into_iter()
         .map(|om| {
             let z = Complex64::from_polar(1.0, om * ts);
-            let w = k * (z - 1.0) / (z + alpha) / scale;
-            (w, c.response(om))
+            let w = k * (z - 1.0) / (z + alpha);
+            let target = if integrates {
+                c.response(om) * w
+            } else {
+                c.response(om)
+            };
+            (w / scale, target)
         })
         .collect();
     // Unknowns: b_0..b_n, a_0..a_{n-1}; a_n = 1.
@@ -259,12 +275,18 @@ pub(super) fn nrtf(
         a = real_monic(&reflected);
         b = refit_numerator(&grid, &a, n)?;
     }
-    let t = term_of_w_rational(&b, &a, kw, alpha)?;
+    let mut t = term_of_w_rational(&b, &a, kw, alpha)?;
     if t.poles.iter().any(|d| (d + 1.0).norm() >= 1.0 - 1e-12) {
         return Err(TuningError::Numerical {
             what: "NRTF fit",
             reason: format!("order {n}, alpha {alpha}: a pole stays on the unit circle"),
         });
+    }
+    if integrates {
+        // ÷ w = (z + α)/(k (z − 1)): a zero at z = −α, the pole at z = 1.
+        t.zeros.push(Complex64::new(-alpha - 1.0, 0.0));
+        t.poles.push(Complex64::new(0.0, 0.0));
+        t.gain /= k;
     }
     sections(&t)
 }

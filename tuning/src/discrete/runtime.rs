@@ -448,9 +448,13 @@ mod tests {
             lambda: 0.932,
         };
         let ts = 0.0065;
-        let d = crate::auto_discrete::select(&c, ts, 0.4, None)
-            .expect("discretise")
-            .chosen;
+        // A realisation with a finite but huge DC gain (Xue's refined filter
+        // cancels the integrator), the kind that made the VTOL jump.
+        let spec = crate::discrete::DiscretizeSpec {
+            method: crate::discrete::Method::RefinedOustaloup,
+            ..crate::discrete::DiscretizeSpec::oustaloup(ts, 0.4, 5)
+        };
+        let d = crate::discrete::discretize(&c, &spec).expect("discretise");
         let k = DiscreteCoefficients::with_fir(d.sections, d.fir, ts, 0.0, 12.0).expect("valid");
         let (u0, e0) = (2.28, -0.57);
         let mut st = k.zero_state();

@@ -146,8 +146,16 @@ fn bumpless_swap_does_not_kick_a_high_gain_lead() {
     for _ in 0..100 {
         worst = worst.max((coeffs.process(&mut st, e0) - u0).abs());
     }
-    // Integral action over 0.1 s: of order ki·e0·t ≈ 0.1 at most.
-    assert!(worst < 0.1, "kick of {worst} within 0.1 s");
+    // The kick it must not give is the lead's high-frequency gain × e0:
+    // k'·λ1^λ·x^-μ·e0 ≈ 100. What it may do is integrate e0: the PI^λ's
+    // rate k'·λ1^λ·λ/λ1·e0 ≈ 0.1 /s, which its lead turns into an offset of
+    // about λ2^μ × that rate (≈ 0.5) within a few of its 4 ms time constant.
+    let kick = fractune_tuning::frequency::FrequencyResponse::response(&c, 1e6).norm() * e0;
+    assert!(kick > 50.0, "{kick}");
+    assert!(
+        worst < 0.5,
+        "moved {worst} within 0.1 s (a kick would be {kick})"
+    );
 }
 
 /// The switch of a tracked bumpless transfer: a controller that has run on

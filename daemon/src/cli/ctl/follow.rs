@@ -31,6 +31,11 @@ pub struct FollowArgs {
     /// the trajectory, from both joints' telemetry.
     #[arg(long)]
     pub arm: bool,
+    /// With `--arm`: write the run's task-space trace to this CSV (`t,x_ref,
+    /// y_ref,x,y,joint1_ref,joint1,joint2_ref,joint2`: s from the start, m,
+    /// rad; one row per paired tick), for `fractune optimize arm-report`.
+    #[arg(long, requires = "arm")]
+    pub trace: Option<PathBuf>,
     /// Print one JSON object.
     #[arg(long)]
     pub json: bool,
@@ -229,7 +234,11 @@ pub(super) fn follow(prefix: &str, f: &FollowArgs) -> Result<()> {
         .map(|(v, b)| v.stream.since(&b.stream))
         .collect();
     let task = if f.arm {
-        Some(task_space(&recorders, start_ns, last_due)?)
+        let (task, rows) = task_space(&recorders, start_ns, last_due)?;
+        if let Some(path) = &f.trace {
+            write_trace(path, &rows)?;
+        }
+        Some(task)
     } else {
         None
     };
@@ -333,11 +342,17 @@ pub struct TaskSpace {
 }
 
 /// Pairs each joint-1 tick with joint 2's nearest in time and compares the
-/// gripper at the measured angles with the gripper at the setpoints (eq. 3).
-fn task_space(recorders: &[Recorder], from_ns: u64, to_ns: u64) -> Result<TaskSpace> {
+/// gripper at the measured angles with the gripper at the setpoints (eq. 3);
+/// also returns the paired trace.
+fn task_space(
+    recorders: &[Recorder],
+    from_ns: u64,
+    to_ns: u64,
+) -> Result<(TaskSpace, Vec<TraceRow>)> {
     let p = fractune_drivers::sim::arm::ArmParameters::default();
     let (one, two) = (&recorders[0].samples, &recorders[1].samples);
     let (mut sx, mut sy, mut worst, mut n) = (0.0, 0.0, 0.0f64, 0usize);
+    let mut rows = Vec::with_capacity(one.len());
     let mut j = 0;
     for &(t, sp1, y1) in one.iter().filter(|s| s.0 >= from_ns && s.0 <= to_ns) {
         while j + 1 < two.len() && two[j + 1].0.abs_diff(t) <= two[j].0.abs_diff(t) {
@@ -350,6 +365,12 @@ fn task_space(recorders: &[Recorder], from_ns: u64, to_ns: u64) -> Result<TaskSp
             continue;
         }
         let e = crate::cli::robot::task_error(&p, [sp1, sp2], [y1, y2]);
+        rows.push(TraceRow {
+            t: (t - from_ns) as f64 * 1e-9,
+            reference: p.forward([sp1, sp2]),
+            at: p.forward([y1, y2]),
+            joints: [[sp1, y1], [sp2, y2]],
+        });
         sx += e[0] * e[0];
         sy += e[1] * e[1];
         worst = worst.max(e[0].hypot(e[1]));
@@ -358,12 +379,125 @@ fn task_space(recorders: &[Recorder], from_ns: u64, to_ns: u64) -> Result<TaskSp
     if n == 0 {
         bail!("no telemetry of both joints over the trajectory: is the daemon publishing it?");
     }
-    Ok(TaskSpace {
-        mse_x: sx / n as f64,
-        mse_y: sy / n as f64,
-        max_error_m: worst,
-        ticks: n,
-    })
+    Ok((
+        TaskSpace {
+            mse_x: sx / n as f64,
+            mse_y: sy / n as f64,
+            max_error_m: worst,
+            ticks: n,
+        },
+        rows,
+    ))
+}
+
+/// One paired tick of the arm's run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TraceRow {
+    /// Seconds from the trajectory's start.
+    pub t: f64,
+    /// The gripper at the setpoints (m).
+    pub reference: [f64; 2],
+    /// The gripper at the measured angles (m).
+    pub at: [f64; 2],
+    /// `[setpoint, measurement]` of joints 1 and 2 (rad).
+    pub joints: [[f64; 2]; 2],
+}
+
+/// The header of a trace CSV.
+pub const TRACE_HEADER: &str = "t,x_ref,y_ref,x,y,joint1_ref,joint1,joint2_ref,joint2";
+
+fn write_trace(path: &std::path::Path, rows: &[TraceRow]) -> Result<()> {
+    use std::fmt::Write as _;
+    let mut text = String::with_capacity(rows.len() * 160);
+    text.push_str(TRACE_HEADER);
+    text.push('\n');
+    for r in rows {
+        // Full precision: the figures recomputed from the file are the run's.
+        let _ = writeln!(
+            text,
+            "{},{},{},{},{},{},{},{},{}",
+            r.t,
+            r.reference[0],
+            r.reference[1],
+            r.at[0],
+            r.at[1],
+            r.joints[0][0],
+            r.joints[0][1],
+            r.joints[1][0],
+            r.joints[1][1]
+        );
+    }
+    std::fs::write(path, text)
+        .map_err(|e| anyhow!("cannot write the trace {}: {e}", path.display()))
+}
+
+/// Reads a trace CSV written by `--trace`; errors name the file and line.
+pub fn parse_trace(text: &str, source: &str) -> Result<Vec<TraceRow>> {
+    let mut rows = Vec::new();
+    let mut lines = text
+        .lines()
+        .enumerate()
+        .map(|(i, l)| (i + 1, l.trim()))
+        .filter(|(_, l)| !l.is_empty());
+    match lines.next() {
+        Some((_, h)) if h == TRACE_HEADER => {}
+        Some((line, h)) => bail!(
+            "{source}:{line}: header `{h}` is not a trace's (`{TRACE_HEADER}`, written by `ctl follow --arm --trace`)"
+        ),
+        None => bail!("{source}: empty"),
+    }
+    for (line, row) in lines {
+        let cells: Vec<&str> = row.split(',').map(str::trim).collect();
+        if cells.len() != 9 {
+            bail!("{source}:{line}: {} columns; a trace has 9", cells.len());
+        }
+        let mut v = [0.0; 9];
+        for (i, c) in cells.iter().enumerate() {
+            v[i] = c
+                .parse::<f64>()
+                .ok()
+                .filter(|x| x.is_finite())
+                .ok_or_else(|| {
+                    anyhow!(
+                        "{source}:{line}: column {} `{c}` is not a finite number",
+                        i + 1
+                    )
+                })?;
+        }
+        if rows.last().is_some_and(|r: &TraceRow| v[0] < r.t) {
+            bail!("{source}:{line}: t {} goes back in time", v[0]);
+        }
+        rows.push(TraceRow {
+            t: v[0],
+            reference: [v[1], v[2]],
+            at: [v[3], v[4]],
+            joints: [[v[5], v[6]], [v[7], v[8]]],
+        });
+    }
+    if rows.is_empty() {
+        bail!("{source}: no rows");
+    }
+    Ok(rows)
+}
+
+impl TaskSpace {
+    /// The figures of a trace (as `ctl follow` computes them over the run).
+    pub fn of(rows: &[TraceRow]) -> TaskSpace {
+        let (mut sx, mut sy, mut worst) = (0.0, 0.0, 0.0f64);
+        for r in rows {
+            let (ex, ey) = (r.at[0] - r.reference[0], r.at[1] - r.reference[1]);
+            sx += ex * ex;
+            sy += ey * ey;
+            worst = worst.max(ex.hypot(ey));
+        }
+        let n = rows.len().max(1) as f64;
+        TaskSpace {
+            mse_x: sx / n,
+            mse_y: sy / n,
+            max_error_m: worst,
+            ticks: rows.len(),
+        }
+    }
 }
 
 #[cfg(test)]

@@ -1,7 +1,7 @@
 //! `fractune ctl`: the client of a running daemon: status, setpoint, retunes
 //! (tune, abort, apply, rollback, report) and live telemetry.
 
-mod follow;
+pub(crate) mod follow;
 mod report;
 mod retune;
 mod status_view;

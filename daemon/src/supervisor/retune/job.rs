@@ -315,6 +315,7 @@ pub fn run_design(job: DesignJob) -> Result<Staged, DesignError> {
         plant,
         step: apply.check_step,
         u_limits,
+        settling_periods: apply.max_settling_periods,
     });
     let design =
         autotune::design_on(&request, finished, check).map_err(|e| fail(DesignError::Design(e)))?;
