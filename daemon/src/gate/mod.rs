@@ -105,6 +105,23 @@ pub struct Gate {
     pub checks: Vec<Check>,
 }
 
+impl Gate {
+    /// One more check, made outside [`judge`] (the coupled arm at a pose):
+    /// recorded in order, and a failure fails the gate with its reason.
+    pub fn add_check(&mut self, name: &str, value: String, limit: String, failure: Option<String>) {
+        self.checks.push(Check {
+            name: name.to_string(),
+            value,
+            limit,
+            passed: failure.is_none(),
+        });
+        if let Some(why) = failure {
+            self.passed = false;
+            self.reasons.push(why);
+        }
+    }
+}
+
 /// One check of the gate: what was compared with what.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Check {

@@ -473,6 +473,26 @@ impl AxisControl {
     }
 }
 
+/// The other joint of the arm `axis` drives, as it stands now: its axis,
+/// angle and running controller (`None`: not an arm joint, or the other
+/// joint is not on this daemon).
+fn arm_partner(controls: &[AxisControl], axis: &str) -> Option<retune::ArmPartner> {
+    let own = controls.iter().find(|c| c.name() == axis)?;
+    let (arm, joint, _) = own.retune.axis().arm_joint()?;
+    let other = controls.iter().find(|c| {
+        c.name() != axis
+            && c.retune
+                .axis()
+                .arm_joint()
+                .is_some_and(|(a, j, _)| a == arm && j != joint)
+    })?;
+    Some(retune::ArmPartner {
+        axis: other.name().to_string(),
+        angle: other.handle.shared.measurement(),
+        controller: other.retune.controllers().current.controller.clone(),
+    })
+}
+
 /// Answers one request: decoded once ([`ControlRequest`]), then dispatched
 /// to the axis's retune or loop; every refusal is a typed [`Refusal`].
 fn answer(req: &control::Request, controls: &mut [AxisControl]) -> control::Response {
@@ -487,6 +507,12 @@ fn answer(req: &control::Request, controls: &mut [AxisControl]) -> control::Resp
             ..control::Response::default()
         };
     };
+    // A tune on an arm joint: the other joint as it stands now, if it runs
+    // here (the design is also checked on the coupled arm at this pose).
+    let partner = match &req {
+        ControlRequest::Tune(..) => arm_partner(controls, axis),
+        _ => None,
+    };
     let Some(c) = controls.iter_mut().find(|c| c.name() == axis) else {
         return Refusal::UnknownAxis {
             axis: axis.to_string(),
@@ -500,7 +526,8 @@ fn answer(req: &control::Request, controls: &mut [AxisControl]) -> control::Resp
         ControlRequest::Setpoint(_, value) => c.setpoint(*value),
         ControlRequest::Tune(_, params) => {
             let at = c.operating_point();
-            c.retune.start(params, at, &mut c.handle.commands)
+            c.retune
+                .start_beside(params, at, partner, &mut c.handle.commands)
         }
         ControlRequest::Abort(_) => c.retune.abort(&mut c.handle.commands),
         ControlRequest::Apply(_, expected) => c.retune.apply(*expected, &mut c.handle.commands),

@@ -2,6 +2,7 @@
 //! of the multilink-robot paper (eq. 30, Table 3).
 
 pub mod commensurate;
+pub mod coupled;
 
 use crate::rng::Rng;
 use serde::Serialize;

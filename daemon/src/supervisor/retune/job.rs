@@ -255,6 +255,69 @@ pub struct Staged {
     pub identified: Option<Plant>,
 }
 
+/// The other joint of an arm, as it stood when an experiment on this joint
+/// started.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ArmPartner {
+    /// Its axis.
+    pub axis: String,
+    /// Its angle then (rad).
+    pub angle: f64,
+    /// The controller it runs.
+    pub controller: fractune_tuning::Controller,
+}
+
+/// The coupled arm a joint's design is also checked on: both joints
+/// linearised at the pose the experiment started from (the off-diagonal
+/// inertia included), the other joint under its running controller.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CoupledAt {
+    /// The arm's name.
+    pub arm: String,
+    /// Which joint the design is for (0: joint 1).
+    pub joint: usize,
+    /// Both joints' angles then (rad).
+    pub pose: [f64; 2],
+    /// The linearisation there.
+    pub linear: fractune_tuning::optimize::commensurate::LinearArm,
+    /// The other joint.
+    pub partner: ArmPartner,
+}
+
+impl CoupledAt {
+    /// The gate's check of `design` for joint [`joint`](Self::joint) on the
+    /// coupled arm: stable, or refused naming the pose and the roots.
+    pub fn check(&self, design: &fractune_tuning::Controller, gate: &mut Gate) {
+        let mut pair = [design, &self.partner.controller];
+        if self.joint == 1 {
+            pair.swap(0, 1);
+        }
+        let name = format!(
+            "stability of arm `{}` at its pose (β1 = {:.4}, β2 = {:.4} rad), coupled, `{}` under its running controller",
+            self.arm, self.pose[0], self.pose[1], self.partner.axis
+        );
+        let found = fractune_tuning::optimize::coupled::coupled_stability(&self.linear, pair);
+        let (value, failure) = match found {
+            Ok(s) if s.stable => (format!("stable (distance {:.3})", s.distance), None),
+            Ok(s) => (
+                format!("{} root(s) in the right half-plane", s.unstable_roots),
+                Some(format!(
+                    "on arm `{}` linearised at its pose (β1 = {:.4}, β2 = {:.4} rad) with `{}` under its running controller, the coupled closed loop has {} root(s) in the right half-plane",
+                    self.arm, self.pose[0], self.pose[1], self.partner.axis, s.unstable_roots
+                )),
+            ),
+            Err(e) => (
+                "undecided".into(),
+                Some(format!(
+                    "the coupled arm at its pose (β1 = {:.4}, β2 = {:.4} rad): {e}",
+                    self.pose[0], self.pose[1]
+                )),
+            ),
+        };
+        gate.add_check(&name, value, "stable".into(), failure);
+    }
+}
+
 /// A finished experiment to design from.
 pub struct DesignJob {
     /// Stage id.
@@ -276,6 +339,9 @@ pub struct DesignJob {
     pub u_limits: (f64, f64),
     /// Stage directory.
     pub dir: PathBuf,
+    /// The coupled arm the design is also checked on (an arm joint whose
+    /// other joint runs on this daemon).
+    pub coupled: Option<CoupledAt>,
 }
 
 /// Designs, verifies and writes the stage (`report.json`, `experiment.csv`,
@@ -291,6 +357,7 @@ pub fn run_design(job: DesignJob) -> Result<Staged, DesignError> {
         apply,
         u_limits,
         dir,
+        coupled,
     } = job;
     // The samples first: whatever happens next, they are kept.
     if let Err(e) = report::write_samples(&dir, finished.record()) {
@@ -329,7 +396,7 @@ pub fn run_design(job: DesignJob) -> Result<Staged, DesignError> {
     // The door's checks on the model (the axis's own, else the identified
     // one, which is then the design's own prediction).
     let predicted = identified.is_none().then_some(&outcome.predicted);
-    let gate = door::examine(
+    let mut gate = door::examine(
         &apply,
         (&plant, checked_on),
         &Candidate::of(&outcome.controller, request.wc, &outcome.discrete),
@@ -338,6 +405,9 @@ pub fn run_design(job: DesignJob) -> Result<Staged, DesignError> {
         u_limits,
     )
     .map_err(|e| fail(DesignError::Gate(e)))?;
+    if let Some(coupled) = &coupled {
+        coupled.check(&outcome.controller, &mut gate);
+    }
     let discrete =
         report::discrete_json(&outcome.discrete, request.wc).map_err(|e| fail(report_error(&e)))?;
     let stage = StageReport {

@@ -28,7 +28,10 @@ mod job;
 #[cfg(test)]
 mod tests;
 
-pub use job::{DesignError, DesignJob, RequestError, Staged, record_abort, request, run_design};
+pub use job::{
+    ArmPartner, CoupledAt, DesignError, DesignJob, RequestError, Staged, record_abort, request,
+    run_design,
+};
 
 use super::refusal::{NotStaged, Refusal};
 use super::restore::{checked_for, coefficients_of};
@@ -78,6 +81,8 @@ pub enum State {
         /// experiment started (an arm joint: linearised at the pose then),
         /// and how the gate names it.
         model: Option<Box<(fractune_tuning::Plant, String)>>,
+        /// The coupled arm at the pose then, when the other joint runs here.
+        coupled: Option<Box<CoupledAt>>,
         /// When it was requested.
         started: Instant,
     },
@@ -299,6 +304,19 @@ impl Retune {
         at: OperatingPoint,
         port: &mut impl LoopPort,
     ) -> Result<String, Refusal> {
+        self.start_beside(params, at, None, port)
+    }
+
+    /// [`start`](Self::start) on an arm joint whose other joint, `partner`,
+    /// runs on this daemon: the design will also be checked on the coupled
+    /// arm at the pose both stand at now.
+    pub fn start_beside(
+        &mut self,
+        params: &TuneParams,
+        at: OperatingPoint,
+        partner: Option<ArmPartner>,
+        port: &mut impl LoopPort,
+    ) -> Result<String, Refusal> {
         let axis = self.name().to_string();
         match &self.state {
             State::Running { id, .. } | State::Designing { id, .. } => {
@@ -373,9 +391,31 @@ impl Retune {
             request: Box::new(request),
             through,
             model: self.model_at(at.measurement).map(Box::new),
+            coupled: partner
+                .and_then(|p| self.coupled_at(at.measurement, p))
+                .map(Box::new),
             started: Instant::now(),
         };
         Ok(message)
+    }
+
+    /// The coupled arm at the pose this joint (at `angle`) and `partner`
+    /// stand at; `None` when this axis drives no arm joint.
+    fn coupled_at(&self, angle: f64, partner: ArmPartner) -> Option<CoupledAt> {
+        let (arm, joint, p) = self.axis.arm_joint()?;
+        let mut pose = [angle; 2];
+        pose[1 - joint] = partner.angle;
+        Some(CoupledAt {
+            arm: arm.to_string(),
+            joint,
+            pose,
+            linear: fractune_tuning::optimize::commensurate::LinearArm {
+                inertia: p.inertia(pose),
+                damping: p.damping,
+                stiffness: p.gravity_stiffness(pose),
+            },
+            partner,
+        })
     }
 
     /// The model a design from an experiment starting at `measurement` is
@@ -455,6 +495,7 @@ impl Retune {
             request,
             through,
             model,
+            coupled,
             ..
         } = std::mem::replace(&mut self.state, State::Designing { id, started })
         else {
@@ -479,6 +520,7 @@ impl Retune {
             apply: self.axis.config.apply.clone(),
             u_limits: (self.axis.config.output_min, self.axis.config.output_max),
             dir: self.store.stage_dir(id),
+            coupled: coupled.map(|c| *c),
         })
     }
 

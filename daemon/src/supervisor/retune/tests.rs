@@ -675,7 +675,15 @@ fn a_retune_through_the_controller_of_an_unstable_joint_stages_a_design_checked_
         "{e}"
     );
     assert!(port.sent.is_empty());
-    r.start(&TuneParams::default(), at, &mut port)
+    // Joint 2 as it stands: at its setpoint under its configured controller.
+    let other_state = scratch("through-joint2");
+    let other = arm_retune_of(1, &other_state);
+    let partner = ArmPartner {
+        axis: other.name().to_string(),
+        angle: other.axis().config.setpoint,
+        controller: other.controllers().current.controller.clone(),
+    };
+    r.start_beside(&TuneParams::default(), at, Some(partner.clone()), &mut port)
         .expect("starts");
     let Command::Experiment { id, mut running } = port.sent.remove(0) else {
         panic!("not an experiment")
@@ -715,8 +723,44 @@ fn a_retune_through_the_controller_of_an_unstable_joint_stages_a_design_checked_
     )
     .expect("model");
     assert_eq!(job.plant.as_ref(), Some(&want));
+    let coupled = job.coupled.clone().expect("the coupled arm at the pose");
+    assert_eq!(coupled.pose, [beta, partner.angle]);
     let staged = run_design(job).expect("designed");
     assert!(staged.gate.passed, "{:?}", staged.gate.reasons);
+    // Also checked on the coupled arm at the pose, named, and passed.
+    let pose = format!("at its pose (β1 = 1.2500, β2 = {:.4} rad)", partner.angle);
+    let check = staged
+        .gate
+        .checks
+        .iter()
+        .find(|c| c.name.starts_with("stability of arm `arm`"))
+        .expect("the coupled check");
+    assert!(check.passed && check.name.contains(&pose), "{check:?}");
+    // With joint 2 under a controller of the wrong sign (a stiffness of
+    // −10⁴ N·m/rad, far beyond gravity's), the same design is refused on
+    // the coupled arm, naming the pose.
+    let weak = CoupledAt {
+        partner: ArmPartner {
+            controller: fractune_tuning::Controller::Pid {
+                kp: -1e4,
+                ki: 0.0,
+                kd: 0.0,
+                tf: 0.0,
+            },
+            ..partner
+        },
+        ..coupled
+    };
+    let mut gate = staged.gate.clone();
+    weak.check(&staged.applied.controller, &mut gate);
+    assert!(!gate.passed);
+    let why = gate.reasons.last().expect("a reason");
+    assert!(
+        why.contains(&pose.replace("at its pose ", "linearised at its pose "))
+            && why.contains("root(s) in the right half-plane"),
+        "{why}"
+    );
+    let _ = std::fs::remove_dir_all(&other_state);
     assert!(
         staged.gate.basis.contains("β1 = 1.2500 rad"),
         "{}",
