@@ -74,19 +74,15 @@ fn phase(
             }
         }
         LoopThreads::PerCore => {
-            // As the supervisor does: axis i on thread i mod min(CPUs, N).
-            let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
-            let threads = cpus.min(axes);
+            // As the supervisor deals them.
             let mut slots: Vec<Option<crate::rt::LoopHandle>> =
                 copies.iter().map(|_| None).collect();
-            for t in 0..threads {
-                let mine: Vec<usize> = (t..axes).step_by(threads).collect();
+            for (mine, cpu) in crate::rt::deal(axes) {
                 let mut group = Vec::new();
                 for &i in &mine {
                     let active = Active::new(0, super::load::coefficients(&copies[i])?);
                     group.push((&copies[i], active, None));
                 }
-                let cpu = (threads > 1).then_some(t);
                 let started = crate::rt::spawn_group(group, Some(ticks), &prefix, daemon, cpu)?;
                 for (i, h) in mine.into_iter().zip(started) {
                     slots[i] = Some(h);

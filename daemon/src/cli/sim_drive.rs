@@ -115,9 +115,13 @@ fn parse_pose(s: &str) -> Result<[f64; 2], String> {
     ])
 }
 
-/// What `sim-drive` steps (one plant's thread, or the arm's): held while
-/// it serves, stopped when dropped.
-type Stepped = Box<dyn std::any::Any>;
+/// What `sim-drive` steps: held while it serves, stopped when dropped.
+enum Stepped {
+    /// One plant's thread behind one peer state.
+    Plant { _thread: PlantThread },
+    /// The arm's thread behind its joints' peer states.
+    Arm { _arm: ArmPeers },
+}
 
 /// Starts what `a` asks for behind its peer states (one per drive).
 fn start_plant(a: &SimDriveArgs, faults: Faults) -> Result<(Stepped, Vec<Arc<PeerState>>)> {
@@ -153,7 +157,7 @@ fn start_plant(a: &SimDriveArgs, faults: Faults) -> Result<(Stepped, Vec<Arc<Pee
             },
             [Arc::clone(&states[0]), Arc::clone(&states[1])],
         )?;
-        return Ok((Box::new(arm), states));
+        return Ok((Stepped::Arm { _arm: arm }, states));
     }
     if a.start.is_some() {
         bail!("--start is the arm's start pose: only with --plant arm2");
@@ -170,7 +174,7 @@ fn start_plant(a: &SimDriveArgs, faults: Faults) -> Result<(Stepped, Vec<Arc<Pee
         },
         Arc::clone(&state),
     )?;
-    Ok((Box::new(thread), vec![state]))
+    Ok((Stepped::Plant { _thread: thread }, vec![state]))
 }
 
 /// Runs `fractune sim-drive`.

@@ -12,9 +12,9 @@
 //! axis whose own tick ends after the deadline counts the overrun; the
 //! deadlines the thread missed are skipped by every axis of the group.
 
+use super::LoopPorts;
 use super::axis_loop::AxisLoop;
 use super::{AxisShared, LoopReport, Mode, TickFlag, clock, realtime, stream, systemd};
-use super::{SetpointPorts, TelemetryPorts, setpoint_subscriber, telemetry_publisher};
 use crate::ipc::Telemetry;
 use std::sync::atomic::Ordering;
 use std::sync::{Arc, Mutex, OnceLock};
@@ -23,8 +23,7 @@ use std::sync::{Arc, Mutex, OnceLock};
 pub(super) struct Member {
     lp: AxisLoop,
     shared: Arc<AxisShared>,
-    ipc: Option<TelemetryPorts>,
-    setpoints: Option<SetpointPorts>,
+    ports: LoopPorts,
     stream: stream::SetpointStream,
     /// Telemetry samples published (numbered consecutively).
     published: u64,
@@ -38,15 +37,13 @@ impl Member {
     /// The member of `lp`: its ports are made here, on the thread that
     /// ticks it (iceoryx2 ports are `!Send`).
     pub(super) fn new(lp: AxisLoop, shared: Arc<AxisShared>, prefix: &str) -> Self {
-        let ipc = telemetry_publisher(prefix, &lp.name);
-        let setpoints = setpoint_subscriber(prefix, &lp.name);
+        let ports = LoopPorts::of(prefix, &lp.name);
         let stream =
             stream::SetpointStream::new(lp.setpoint_range, lp.period_ns, lp.stream_timeout_ns);
         Member {
             lp,
             shared,
-            ipc,
-            setpoints,
+            ports,
             stream,
             published: 0,
             last_start: None,
@@ -65,7 +62,7 @@ impl Member {
         }
         self.last_start = Some(begun);
         let shared = &*self.shared;
-        if let Some((_, _, subscriber)) = &self.setpoints {
+        if let Some((_, subscriber)) = &self.ports.setpoints {
             // Bounded: at most PENDING copies a tick; the rest waits in
             // the subscriber's buffer (no allocation: samples are copied).
             while self.stream.has_room() {
@@ -106,7 +103,7 @@ impl Member {
         let flags = TickFlag::Validating.put(flags, self.lp.validating());
         shared.flags.store(flags, Ordering::Relaxed);
         self.published += 1;
-        if let Some((_, _, publisher)) = &self.ipc {
+        if let Some((_, publisher)) = &self.ports.telemetry {
             let lp = &self.lp;
             let sample = Telemetry {
                 time_ns: clock::now_ns(),
@@ -147,14 +144,14 @@ impl Member {
 
 /// Ticks `members` (one rate) in their order every period, `ticks` times
 /// (forever if `None`) or until [`systemd::SHUTDOWN`]; their reports in
-/// the same order.
+/// the same order. `who` names the axes in the thread's warnings.
 pub(super) fn run_group(
-    name: &str,
+    who: &str,
     make: impl FnOnce() -> Vec<Member>,
     ticks: Option<u64>,
     rt: realtime::ThreadSettings,
 ) -> Vec<LoopReport> {
-    realtime::apply_to_current_thread(name, rt);
+    realtime::apply_to_current_thread(who, rt);
     let mut members = make();
     let Some(period) = members.first().map(|m| m.lp.period_ns) else {
         return Vec::new();

@@ -330,69 +330,74 @@ impl AxisShared {
     }
 }
 
-/// Runs `lp` until `ticks` (or SIGTERM), publishing telemetry every tick.
-type TelemetryPorts = (
-    iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>,
-    iceoryx2::service::port_factory::publish_subscribe::PortFactory<
-        iceoryx2::prelude::ipc::Service,
-        Telemetry,
-        (),
-    >,
-    iceoryx2::port::publisher::Publisher<iceoryx2::prelude::ipc::Service, Telemetry, ()>,
-);
+type Node = iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>;
+type PubSub<T> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+    iceoryx2::prelude::ipc::Service,
+    T,
+    (),
+>;
 
-/// The axis's telemetry publisher, or `None` (with a warning) if IPC is unavailable.
-fn telemetry_publisher(prefix: &str, axis: &str) -> Option<TelemetryPorts> {
-    let made = ipc::with_retry("telemetry", || -> anyhow::Result<TelemetryPorts> {
-        let node = ipc::node(&format!("fractune-loop-{axis}"))?;
-        let service = ipc::telemetry(&node, prefix, axis)?;
-        let publisher = service
-            .publisher_builder()
-            .create()
-            .map_err(|e| anyhow::anyhow!("telemetry publisher: {e:?}"))?;
-        Ok((node, service, publisher))
-    });
-    match made {
-        Ok(p) => Some(p),
-        Err(e) => {
-            tracing::warn!("axis {axis}: no telemetry: {e:#}");
-            None
-        }
-    }
+/// An axis's iceoryx2 ports, on one node made on the thread that ticks it
+/// (iceoryx2 ports are `!Send`): its telemetry publisher and its setpoint
+/// subscriber, each `None` (with a warning) when it could not be made — the
+/// loop runs without it. Fields drop in order: the ports before the node.
+pub(super) struct LoopPorts {
+    pub(super) telemetry: Option<(
+        PubSub<Telemetry>,
+        iceoryx2::port::publisher::Publisher<iceoryx2::prelude::ipc::Service, Telemetry, ()>,
+    )>,
+    pub(super) setpoints: Option<(
+        PubSub<ipc::SetpointSample>,
+        iceoryx2::port::subscriber::Subscriber<
+            iceoryx2::prelude::ipc::Service,
+            ipc::SetpointSample,
+            (),
+        >,
+    )>,
+    _node: Option<Node>,
 }
 
-type SetpointPorts = (
-    iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>,
-    iceoryx2::service::port_factory::publish_subscribe::PortFactory<
-        iceoryx2::prelude::ipc::Service,
-        ipc::SetpointSample,
-        (),
-    >,
-    iceoryx2::port::subscriber::Subscriber<
-        iceoryx2::prelude::ipc::Service,
-        ipc::SetpointSample,
-        (),
-    >,
-);
-
-/// The axis's setpoint stream subscriber, or `None` (with a warning) if IPC
-/// is unavailable.
-fn setpoint_subscriber(prefix: &str, axis: &str) -> Option<SetpointPorts> {
-    let made = ipc::with_retry("setpoint stream", || -> anyhow::Result<SetpointPorts> {
-        let node = ipc::node(&format!("fractune-loop-{axis}-setpoints"))?;
-        let service = ipc::setpoints(&node, prefix, axis)?;
-        let subscriber = service
-            .subscriber_builder()
-            .buffer_size(ipc::SETPOINT_BUFFER)
-            .create()
-            .map_err(|e| anyhow::anyhow!("setpoint subscriber: {e:?}"))?;
-        Ok((node, service, subscriber))
-    });
-    match made {
-        Ok(p) => Some(p),
-        Err(e) => {
-            tracing::warn!("axis {axis}: no setpoint stream: {e:#}");
-            None
+impl LoopPorts {
+    /// The ports of `axis` under `prefix`.
+    pub(super) fn of(prefix: &str, axis: &str) -> Self {
+        let node = match ipc::with_retry("the loop's node", || {
+            ipc::node(&format!("fractune-loop-{axis}"))
+        }) {
+            Ok(n) => n,
+            Err(e) => {
+                tracing::warn!("axis {axis}: no telemetry and no setpoint stream: {e:#}");
+                return LoopPorts {
+                    telemetry: None,
+                    setpoints: None,
+                    _node: None,
+                };
+            }
+        };
+        let telemetry = ipc::with_retry("telemetry", || -> anyhow::Result<_> {
+            let service = ipc::telemetry(&node, prefix, axis)?;
+            let publisher = service
+                .publisher_builder()
+                .create()
+                .map_err(|e| anyhow::anyhow!("telemetry publisher: {e:?}"))?;
+            Ok((service, publisher))
+        })
+        .map_err(|e| tracing::warn!("axis {axis}: no telemetry: {e:#}"))
+        .ok();
+        let setpoints = ipc::with_retry("setpoint stream", || -> anyhow::Result<_> {
+            let service = ipc::setpoints(&node, prefix, axis)?;
+            let subscriber = service
+                .subscriber_builder()
+                .buffer_size(ipc::SETPOINT_BUFFER)
+                .create()
+                .map_err(|e| anyhow::anyhow!("setpoint subscriber: {e:?}"))?;
+            Ok((service, subscriber))
+        })
+        .map_err(|e| tracing::warn!("axis {axis}: no setpoint stream: {e:#}"))
+        .ok();
+        LoopPorts {
+            telemetry,
+            setpoints,
+            _node: Some(node),
         }
     }
 }
@@ -426,6 +431,23 @@ pub fn spawn(
     let cpu = axis.config.cpu;
     let mut handles = spawn_group(vec![(axis, active, previous)], ticks, prefix, daemon, cpu)?;
     Ok(handles.remove(0))
+}
+
+/// How `n` axes of one rate are dealt onto loop threads: round-robin onto
+/// `min(CPUs, n)` threads (axis `i` on thread `i mod threads`, in order),
+/// each pinned to its own CPU when there is more than one; per thread, its
+/// axes' indices and its CPU.
+pub fn deal(n: usize) -> Vec<(Vec<usize>, Option<usize>)> {
+    let cpus = std::thread::available_parallelism().map_or(1, |c| c.get());
+    let threads = cpus.min(n);
+    (0..threads)
+        .map(|t| {
+            (
+                (t..n).step_by(threads).collect(),
+                (threads > 1).then_some(t),
+            )
+        })
+        .collect()
 }
 
 /// Starts the loops of `axes` (one rate) on one thread that ticks them in
@@ -473,10 +495,15 @@ pub fn spawn_group(
         cpu,
     };
     let count = loops.len();
-    let thread_name = name.clone();
+    // What the thread runs, for its warnings: the axes, not the thread.
+    let names: Vec<&str> = loops.iter().map(|(lp, _)| lp.name.as_str()).collect();
+    let who = match names.as_slice() {
+        [one] => format!("axis {one}"),
+        many => format!("axes {}", many.join(", ")),
+    };
     let thread = std::thread::Builder::new().name(name).spawn(move || {
         loop_thread::run_group(
-            &thread_name,
+            &who,
             || {
                 loops
                     .into_iter()

@@ -11,8 +11,9 @@ pub struct ThreadSettings {
     pub cpu: Option<usize>,
 }
 
-/// Applies `s` to the calling thread, warning on what the system refuses.
-pub fn apply_to_current_thread(axis: &str, s: ThreadSettings) {
+/// Applies `s` to the calling thread, warning on what the system refuses;
+/// `who` names what the thread runs (`axis servo`, `axes a, b`).
+pub fn apply_to_current_thread(who: &str, s: ThreadSettings) {
     if let Some(priority) = s.priority {
         let param = libc::sched_param {
             sched_priority: priority,
@@ -24,7 +25,7 @@ pub fn apply_to_current_thread(axis: &str, s: ThreadSettings) {
         static WARNED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
         if rc != 0 && !WARNED.swap(true, std::sync::atomic::Ordering::Relaxed) {
             tracing::warn!(
-                "axis {axis}: SCHED_FIFO priority {priority} refused ({}); the loops run with normal scheduling (set [daemon] realtime = false to not ask)",
+                "{who}: SCHED_FIFO priority {priority} refused ({}); the loops run with normal scheduling (set [daemon] realtime = false to not ask)",
                 std::io::Error::last_os_error()
             );
         }
@@ -44,7 +45,7 @@ pub fn apply_to_current_thread(axis: &str, s: ThreadSettings) {
         };
         if rc != 0 {
             tracing::warn!(
-                "axis {axis}: pinning to CPU {cpu} refused ({}); running unpinned",
+                "{who}: pinning to CPU {cpu} refused ({}); running unpinned",
                 std::io::Error::last_os_error()
             );
         }

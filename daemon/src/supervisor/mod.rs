@@ -79,17 +79,14 @@ fn spawn_loops(
             None => groups.push((rate, vec![i])),
         }
     }
-    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
     for (_, members) in groups {
-        let threads = cpus.min(members.len());
-        for t in 0..threads {
-            let mine: Vec<usize> = members.iter().copied().skip(t).step_by(threads).collect();
+        for (dealt, cpu) in rt::deal(members.len()) {
+            let mine: Vec<usize> = dealt.into_iter().map(|k| members[k]).collect();
             let group: Vec<rt::Start<'_>> = mine
                 .iter()
                 .map(|&i| starts[i].take().expect("once"))
                 .collect();
             let n = ticks(&axes[mine[0]]);
-            let cpu = (threads > 1).then_some(t % cpus);
             for (i, h) in mine
                 .iter()
                 .zip(rt::spawn_group(group, n, prefix, daemon, cpu)?)
@@ -104,7 +101,8 @@ fn spawn_loops(
         .collect())
 }
 
-/// Runs every axis on its own thread for `duration_s` (forever if `None`,
+/// Runs every axis on its loop thread (one per axis, or one per CPU for
+/// `[daemon] loop_threads = "per-core"`) for `duration_s` (forever if `None`,
 /// until SIGTERM/SIGINT), with the controllers persisted in the state dir;
 /// `configured` is how each axis's configured controller got through the
 /// door ([`crate::gate::door::admit_configured_all`]).

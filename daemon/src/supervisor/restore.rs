@@ -483,4 +483,44 @@ mod tests {
         a.fir = vec![f64::NAN];
         assert_eq!(check_stored_shape(&a), Err(StoredError::NotFinite));
     }
+
+    /// An arm joint's stored controller moved to the other joint's state:
+    /// bound to joint 1, it is refused on joint 2 naming both; unbound (a
+    /// file of an earlier release), it is re-checked on joint 2's own model
+    /// and runs only if it passes there — and joint 1's own file is
+    /// admitted on joint 1.
+    #[test]
+    fn an_arm_joints_controller_moved_to_the_other_joint_is_refused_or_rechecked() {
+        let mut axes = load(include_str!("../../../configs/arm.toml"), "arm.toml")
+            .expect("loads")
+            .axes;
+        let (one, two) = (axes.remove(0), axes.remove(0));
+        let (standing, _) = door::admit_configured(&one).expect("joint 1's passes");
+        let mut stored = configured(&one, &standing);
+        stored.id = 3;
+        stored.checked_for = Some(checked_for(&one, &standing, None));
+        let on_one = admit_stored(&stored, &one).expect("on its own joint");
+        assert!(on_one.notes.is_empty(), "{:?}", on_one.notes);
+        let Err(SetAside::Refused(why)) = admit_stored(&stored, &two) else {
+            panic!("joint 1's controller admitted on joint 2");
+        };
+        assert!(
+            why.contains("was checked for axis joint1") && why.contains("this is joint2"),
+            "{why}"
+        );
+        let legacy = AppliedController {
+            checked_for: None,
+            ..stored
+        };
+        match admit_stored(&legacy, &two) {
+            // Re-checked on joint 2's model: it says so.
+            Ok(a) => assert!(
+                a.notes.iter().any(|n| n.contains("re-checked")),
+                "{:?}",
+                a.notes
+            ),
+            Err(SetAside::Refused(why)) => assert!(why.contains("gate"), "{why}"),
+            Err(e) => panic!("{e:?}"),
+        }
+    }
 }

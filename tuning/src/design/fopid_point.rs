@@ -69,16 +69,34 @@ pub fn fopid_at_point(
 /// The FOPIDs through the point over λ ∈ {1, 0.9, …, 0.5}, μ ∈ {0.5, 0.6,
 /// …, 1.2} and shares {0.1, 0.25, 0.5}, each with `(λ, μ, share)`; the
 /// orders the point admits (a lead of `pm − 180° − ∠P` needs `μ` high
-/// enough to give it).
+/// enough to give it). Both signs of the controller: the point alone cannot
+/// tell `P` from `−P` turned by 180°, so each design for `−g` comes negated
+/// (`kp < 0`) beside those for `g`, and the model the caller checks them on
+/// decides (a negated plant keeps only the negated ones).
 pub fn fopid_family(wc: f64, pm_deg: f64, g: Complex64) -> Vec<Controller> {
     let mut out = Vec::new();
-    for l in 0..6 {
-        let lambda = 1.0 - 0.1 * l as f64;
-        for m in 0..8 {
-            let mu = 0.5 + 0.1 * m as f64;
-            for share in [0.1, 0.25, 0.5] {
-                if let Ok(c) = fopid_at_point(wc, pm_deg, g, lambda, mu, share) {
-                    out.push(c);
+    for sign in [1.0, -1.0] {
+        for l in 0..6 {
+            let lambda = 1.0 - 0.1 * l as f64;
+            for m in 0..8 {
+                let mu = 0.5 + 0.1 * m as f64;
+                for share in [0.1, 0.25, 0.5] {
+                    if let Ok(Controller::FoPid {
+                        kp,
+                        ki,
+                        lambda,
+                        kd,
+                        mu,
+                    }) = fopid_at_point(wc, pm_deg, g * sign, lambda, mu, share)
+                    {
+                        out.push(Controller::FoPid {
+                            kp: kp * sign,
+                            ki,
+                            lambda,
+                            kd,
+                            mu,
+                        });
+                    }
                 }
             }
         }
@@ -107,5 +125,42 @@ mod tests {
         }
         // A lead of 60° cannot come from μ = 0.5 (45° at most).
         assert!(fopid_at_point(20.0, 60.0, g, 1.0, 0.5, 0.1).is_err());
+    }
+
+    /// The family of −P's point is the family of P's negated, and every
+    /// design meets the point of its own sign (C·P for kp > 0, C·(−P) for
+    /// the negated ones).
+    #[test]
+    fn the_family_of_a_negated_point_is_the_family_negated() {
+        let g = Complex64::new(-9.5e-4, -9e-6);
+        let family = fopid_family(20.0, 60.0, g);
+        let negated = fopid_family(20.0, 60.0, -g);
+        assert_eq!(family.len(), negated.len());
+        let kp = |c: &Controller| match *c {
+            Controller::FoPid { kp, .. } => kp,
+            _ => panic!("not a FOPID"),
+        };
+        let (pos, neg) = (
+            family.iter().filter(|c| kp(c) > 0.0).count(),
+            family.iter().filter(|c| kp(c) < 0.0).count(),
+        );
+        // This point asks for a positive controller, its negation for a
+        // negative one: the same designs, negated.
+        assert!(pos > 0 && neg == 0, "{pos} {neg}");
+        assert!(negated.iter().all(|c| kp(c) < 0.0));
+        for c in &family {
+            let sign = kp(c).signum();
+            let lw = c.response(20.0) * g * sign;
+            assert!((lw.norm() - 1.0).abs() < 1e-9, "{lw}");
+            assert!((lw.arg().to_degrees() + 120.0).abs() < 1e-7, "{lw}");
+            // …and its negation is in the family of −g.
+            let ki = |c: &Controller| match *c {
+                Controller::FoPid { ki, .. } => ki,
+                _ => panic!("not a FOPID"),
+            };
+            assert!(negated.iter().any(|d| {
+                (kp(c) + kp(d)).abs() < 1e-9 * kp(c).abs() && (ki(c) - ki(d)).abs() < 1e-12
+            }));
+        }
     }
 }

@@ -782,3 +782,55 @@ fn a_retune_through_the_controller_of_an_unstable_joint_stages_a_design_checked_
         "{got} vs {truth}"
     );
 }
+
+/// A relay through the arm's lightly damped FOPID loop (|T| peaks ≈ 3.7)
+/// locks onto the loop's resonance whatever its delay: the search says so
+/// and ends within seconds, not after the envelope's minute.
+#[test]
+fn a_relay_through_a_resonant_loop_ends_early_naming_the_resonance() {
+    let state = scratch("relay-resonant");
+    let mut r = arm_retune_of(0, &state);
+    let beta = r.axis().config.setpoint;
+    let at = OperatingPoint {
+        mean_output: 17.13,
+        measurement: beta,
+        setpoint: beta,
+        ..at_rest()
+    };
+    let mut port = Recorder::default();
+    let relay = TuneParams {
+        method: Some(fractune_tuning::autotune::Method::Relay),
+        ..TuneParams::default()
+    };
+    r.start(&relay, at, &mut port).expect("starts");
+    let Command::Experiment { mut running, .. } = port.sent.remove(0) else {
+        panic!("not an experiment")
+    };
+    let (c, _) = coefficients_of(&r.controllers().current, r.axis()).expect("coefficients");
+    let plant = r.axis().plant.clone().expect("the joint's model");
+    let ts = c.ts();
+    let mut zoh = ZohPlant::new(&plant, ts).expect("zoh");
+    let mut st = c.zero_state();
+    let limit = r.axis().config.safety.max_duration_s.expect("an envelope");
+    let abort = (0..((limit / ts) as u64 + 10))
+        .find_map(|k| {
+            let y = beta + zoh.output();
+            match running.step(k as f64 * ts, y) {
+                Step::Output(reference) => {
+                    zoh.step(c.process(&mut st, reference - y));
+                    None
+                }
+                Step::Done(_) => panic!("a relay through this loop cannot reach 20 rad/s"),
+                Step::Aborted(a) => Some((a, k as f64 * ts)),
+            }
+        })
+        .expect("it ends");
+    let (a, at_s) = abort;
+    assert!(at_s < 10.0, "ended only after {at_s} s of {limit}");
+    let why = format!("{:?}", a.reason);
+    assert!(
+        why.contains("locks the relay onto its resonance") && why.contains("use the sine test"),
+        "{why}"
+    );
+    let _ = std::fs::remove_dir_all(&state);
+}

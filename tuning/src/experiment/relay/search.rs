@@ -185,7 +185,7 @@ impl RelaySearch {
                         ),
                     });
                 }
-                Ok(Some(self.search_theta()))
+                self.within_a_period(self.search_theta()).map(Some)
             }
             Phase::SlopeLow => {
                 self.phase = Phase::SlopeHigh;
@@ -199,6 +199,31 @@ impl RelaySearch {
                 Ok(None)
             }
         }
+    }
+
+    /// `theta`, if it is a delay the target can need: under one period of
+    /// ωc (the phase condition is modulo 2π, and an open-loop plant needs
+    /// `(π + arg G(jωc))/ωc`, less). A search that asks for more has tests
+    /// whose frequency does not follow the delay — a closed loop with a
+    /// resonance locks the relay onto it — and ends with that said, not
+    /// after the envelope's whole duration.
+    fn within_a_period(&self, theta: f64) -> std::result::Result<f64, AbortReason> {
+        let wc = self.s.target;
+        if theta <= std::f64::consts::TAU / wc {
+            return Ok(theta);
+        }
+        let seen: Vec<String> = self
+            .tests
+            .iter()
+            .map(|t| format!("{:.2} rad/s at θ = {:.4} s", t.omega, t.theta))
+            .collect();
+        Err(AbortReason::Unreachable {
+            detail: format!(
+                "the relay's oscillation does not follow its delay towards {wc} rad/s ({}; the next would need θ = {theta:.3} s, beyond one period 2π/ωc = {:.3} s): a lightly damped closed loop locks the relay onto its resonance — use the sine test",
+                seen.join(", "),
+                std::f64::consts::TAU / wc
+            ),
+        })
     }
 
     /// The test nearest the target when the tightest bracket of it is
