@@ -434,26 +434,36 @@ impl BackendDrive {
     }
 }
 
-impl Drive for BackendDrive {
-    fn read(&mut self) -> Reading {
-        self.drive.read()
-    }
-    fn write(&mut self, u: f64) {
-        self.drive.write(u);
-    }
-    fn disable(&mut self) {
-        self.drive.disable();
-    }
-    fn enable(&mut self) {
-        self.drive.enable();
-    }
-    fn reset_fault(&mut self) {
-        self.drive.reset_fault();
-    }
-    fn health(&self) -> Health {
-        self.drive.health()
-    }
+/// `impl Drive for $owner` by handing every call to its field `$inner`, a
+/// [`Drive`] (a drive that is one with something kept alive beside it: a
+/// backend thread, a shared plant).
+macro_rules! delegate_drive {
+    ($owner:ty, $inner:ident) => {
+        impl $crate::drive::Drive for $owner {
+            fn read(&mut self) -> $crate::drive::Reading {
+                self.$inner.read()
+            }
+            fn write(&mut self, u: f64) {
+                self.$inner.write(u);
+            }
+            fn disable(&mut self) {
+                self.$inner.disable();
+            }
+            fn enable(&mut self) {
+                self.$inner.enable();
+            }
+            fn reset_fault(&mut self) {
+                self.$inner.reset_fault();
+            }
+            fn health(&self) -> $crate::drive::Health {
+                self.$inner.health()
+            }
+        }
+    };
 }
+pub(crate) use delegate_drive;
+
+delegate_drive!(BackendDrive, drive);
 
 impl Drop for BackendDrive {
     fn drop(&mut self) {

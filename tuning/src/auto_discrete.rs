@@ -327,27 +327,7 @@ mod tests {
         ];
         for c in &designs {
             for scale in [1.0, -1e-3, 1e3] {
-                let c = match *c {
-                    Controller::FoPid {
-                        kp,
-                        ki,
-                        lambda,
-                        kd,
-                        mu,
-                    } => Controller::FoPid {
-                        kp: kp * scale,
-                        ki,
-                        lambda,
-                        kd,
-                        mu,
-                    },
-                    Controller::FoPi { kp, ki, lambda } => Controller::FoPi {
-                        kp: kp * scale,
-                        ki,
-                        lambda,
-                    },
-                    ref other => other.clone(),
-                };
+                let c = c.scaled(scale);
                 let choice = select(&c, 0.001, 20.0, None).expect("auto");
                 let d = &choice.chosen;
                 assert!(

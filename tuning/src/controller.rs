@@ -310,6 +310,23 @@ impl Controller {
         }
     }
 
+    /// `k·C(s)`: the same controller with its overall gain scaled by `k`
+    /// (`kp`, `k'`, or every gain of the PID), its orders and time
+    /// constants unchanged (a plant scaled by `1/k` gives the same loop).
+    pub fn scaled(&self, k: f64) -> Controller {
+        let mut c = self.clone();
+        match &mut c {
+            Controller::FoPi { kp, .. } | Controller::FoPid { kp, .. } => *kp *= k,
+            Controller::PiLambdaDMu { k_prime, .. } => *k_prime *= k,
+            Controller::Pid { kp, ki, kd, .. } => {
+                *kp *= k;
+                *ki *= k;
+                *kd *= k;
+            }
+        }
+        c
+    }
+
     /// The JSON `kind` string.
     pub fn kind(&self) -> &'static str {
         match self {
@@ -535,6 +552,51 @@ mod tests {
                 tf: 0.01,
             },
         ]
+    }
+
+    /// `C.scaled(k)` is `k·C` at every frequency, for every kind and sign.
+    #[test]
+    fn a_scaled_controller_is_the_controller_times_k() {
+        let kinds = [
+            Controller::FoPi {
+                kp: 0.4,
+                ki: 3.0,
+                lambda: 0.8,
+            },
+            Controller::FoPid {
+                kp: 2.0,
+                ki: 0.5,
+                lambda: 1.2,
+                kd: 0.1,
+                mu: 0.7,
+            },
+            Controller::PiLambdaDMu {
+                k_prime: 1.0,
+                x: 0.007,
+                lambda1: 0.43,
+                lambda: 1.16,
+                lambda2: 3.6,
+                mu: 1.19,
+            },
+            Controller::Pid {
+                kp: 2.0,
+                ki: 3.0,
+                kd: 0.1,
+                tf: 0.005,
+            },
+        ];
+        for c in &kinds {
+            for k in [-1.0, 1e-3, 250.0] {
+                let s = c.scaled(k);
+                for w in [1e-3, 0.7, 20.0, 3e3] {
+                    let (a, b) = (s.response(w), c.response(w) * k);
+                    assert!(
+                        (a - b).norm() <= 1e-12 * b.norm(),
+                        "{c:?} × {k} at {w}: {a} vs {b}"
+                    );
+                }
+            }
+        }
     }
 
     #[test]

@@ -11,7 +11,7 @@
 use super::arm::{ArmParameters, TwoLinkArm};
 use super::peer::PeerState;
 use crate::can::bus::shared;
-use crate::drive::{Drive, Health, ImageDrive, ProcessImage, Reading};
+use crate::drive::{ImageDrive, ProcessImage};
 use crate::error::{DriverError, Result};
 use fractune_tuning::rng::Rng;
 use std::collections::HashMap;
@@ -310,27 +310,12 @@ pub struct ArmJoint {
     _cell: Arc<ArmCell>,
 }
 
-impl Drive for ArmJoint {
-    fn read(&mut self) -> Reading {
-        self.drive.read()
-    }
-    fn write(&mut self, u: f64) {
-        self.drive.write(u);
-    }
-    fn disable(&mut self) {
-        self.drive.disable();
-    }
-    fn enable(&mut self) {
-        self.drive.enable();
-    }
-    fn health(&self) -> Health {
-        self.drive.health()
-    }
-}
+crate::drive::delegate_drive!(ArmJoint, drive);
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::drive::Drive;
 
     fn settings(name_seed: u64) -> ArmSettings {
         let p = ArmParameters::default();

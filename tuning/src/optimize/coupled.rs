@@ -330,27 +330,7 @@ mod tests {
                 damping: [0.5 * scale; 2],
                 stiffness: [g * scale; 2],
             };
-            let scaled = [c[0].clone(), c[1].clone()].map(|c| match c {
-                Controller::FoPi { kp, ki, lambda } => Controller::FoPi {
-                    kp: kp * scale,
-                    ki,
-                    lambda,
-                },
-                Controller::FoPid {
-                    kp,
-                    ki,
-                    lambda,
-                    kd,
-                    mu,
-                } => Controller::FoPid {
-                    kp: kp * scale,
-                    ki,
-                    lambda,
-                    kd,
-                    mu,
-                },
-                other => other,
-            });
+            let scaled = [c[0].scaled(scale), c[1].scaled(scale)];
             let s = coupled_stability(&scaled_arm, [&scaled[0], &scaled[1]]).expect("decided");
             assert_eq!(s.unstable_roots, both.unstable_roots, "g {g}");
         }
